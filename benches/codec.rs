@@ -1,0 +1,4 @@
+//! Codec benchmarks.
+fn main() {
+    divan::main();
+}

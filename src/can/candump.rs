@@ -1,0 +1,609 @@
+//! The candump log format, as `candump -l` writes it and `canplayer` reads it:
+//!
+//! ```text
+//! (1700000000.123456) can0 123#DEADBEEF        classic data frame, 11-bit ID
+//! (1700000000.123457) can0 12345678#01         classic data frame, 29-bit ID (8 hex digits)
+//! (1700000000.123458) can0 123#R               remote frame (optionally R0..R8: requested length)
+//! (1700000000.123459) can0 123##3DEADBEEF      CAN FD frame; the digit is the flags (1 BRS, 2 ESI)
+//! (1700000000.123460) can0 20000040#0000000000000000   error frame (CAN_ERR_FLAG in the ID)
+//! ```
+//!
+//! A line may end in ` R` or ` T` (receive/transmit, `candump -x`). Data bytes may be separated
+//! by dots (`11.22.33`), as `cansend` accepts. Lines in the canonical form that candump writes
+//! (upper-case hex, no dots) read and write back byte for byte.
+//!
+//! The reader does not allocate per line: [`Reader::next_record`] lends a [`Record`] that borrows
+//! the interface name from its line buffer.
+
+use std::fmt::Write as _;
+use std::io::{self, BufRead, Write};
+
+use super::BusEvent;
+use super::error::{BusError, CAN_ERR_FLAG};
+use super::frame::{CanId, Frame, FrameError, is_valid_fd_len};
+
+/// What is wrong with a log line.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LineError {
+    #[error("expected '(' and a timestamp at the start of the line")]
+    MissingTimestamp,
+    #[error("bad timestamp '{0}': expected (SECONDS.FRACTION)")]
+    BadTimestamp(String),
+    #[error("missing interface name after the timestamp")]
+    MissingInterface,
+    #[error("missing frame after the interface name")]
+    MissingFrame,
+    #[error("bad CAN ID '{0}': expected 3 hex digits (11-bit) or 8 hex digits (29-bit)")]
+    BadId(String),
+    #[error("missing '#' between the CAN ID and the data")]
+    MissingHash,
+    #[error("bad data '{0}': expected pairs of hex digits")]
+    BadData(String),
+    #[error("bad FD flags '{0}': expected one hex digit after '##'")]
+    BadFdFlags(String),
+    #[error("bad remote frame length '{0}': expected R or R0..R8")]
+    BadRemoteLength(String),
+    #[error("CAN XL frames ('###') are not supported")]
+    CanXl,
+    #[error("the _DLC suffix for classic frames with DLC 9..15 is not supported")]
+    Len8Dlc,
+    #[error("unexpected text after the frame: '{0}'")]
+    Trailing(String),
+    #[error("{0}")]
+    Frame(#[from] FrameError),
+    #[error("an error frame carries at most 8 data bytes, not {0}")]
+    ErrorFrameTooLong(usize),
+}
+
+/// A malformed line, with its 1-based line number.
+#[derive(Debug, thiserror::Error)]
+pub enum CandumpError {
+    #[error("line {line}: {kind}")]
+    Line { line: usize, kind: LineError },
+    #[error("line {line}: the line is not valid UTF-8")]
+    NotUtf8 { line: usize },
+    #[error("reading the log: {0}")]
+    Io(#[from] io::Error),
+}
+
+impl CandumpError {
+    /// The 1-based line number, when the error is about a line.
+    pub fn line(&self) -> Option<usize> {
+        match self {
+            CandumpError::Line { line, .. } | CandumpError::NotUtf8 { line } => Some(*line),
+            CandumpError::Io(_) => None,
+        }
+    }
+}
+
+/// A log timestamp, kept as written so that it writes back identically.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Hash)]
+pub struct Timestamp {
+    /// Whole seconds.
+    pub secs: u64,
+    /// The fractional part as an integer of `frac_digits` digits.
+    pub frac: u64,
+    /// Digits after the point (candump writes 6).
+    pub frac_digits: u8,
+    /// Digits before the point, including leading zeros (candump writes 10).
+    pub secs_digits: u8,
+}
+
+impl Timestamp {
+    /// A candump-style timestamp (10.6 digits) for a time in ns, truncated to µs.
+    pub fn from_ns(t_ns: u64) -> Self {
+        Timestamp {
+            secs: t_ns / 1_000_000_000,
+            frac: (t_ns % 1_000_000_000) / 1000,
+            frac_digits: 6,
+            secs_digits: 10,
+        }
+    }
+
+    /// The time in ns (digits past the ninth are cut off).
+    pub fn as_ns(&self) -> u64 {
+        let d = u32::from(self.frac_digits);
+        let frac_ns = if d <= 9 {
+            self.frac.saturating_mul(10u64.pow(9 - d))
+        } else {
+            self.frac / 10u64.pow(d - 9)
+        };
+        self.secs
+            .saturating_mul(1_000_000_000)
+            .saturating_add(frac_ns)
+    }
+
+    /// The time in seconds as a float.
+    pub fn as_secs_f64(&self) -> f64 {
+        self.secs as f64 + self.frac as f64 / 10f64.powi(i32::from(self.frac_digits))
+    }
+
+    /// Writes `SECS.FRAC` with the digits as read.
+    pub fn write_to(&self, out: &mut impl io::Write) -> io::Result<()> {
+        write!(
+            out,
+            "{:0sw$}.{:0fw$}",
+            self.secs,
+            self.frac,
+            sw = usize::from(self.secs_digits),
+            fw = usize::from(self.frac_digits)
+        )
+    }
+}
+
+impl std::fmt::Display for Timestamp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:0sw$}.{:0fw$}",
+            self.secs,
+            self.frac,
+            sw = usize::from(self.secs_digits),
+            fw = usize::from(self.frac_digits)
+        )
+    }
+}
+
+/// Direction marker of `candump -x` logs.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Direction {
+    Rx,
+    Tx,
+}
+
+/// One log line.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub struct Record<'a> {
+    pub timestamp: Timestamp,
+    pub iface: &'a str,
+    /// The frame or error frame; its receive timestamp is the line's timestamp in ns.
+    pub event: BusEvent,
+    pub direction: Option<Direction>,
+}
+
+fn hex_val(b: u8) -> Option<u8> {
+    match b {
+        b'0'..=b'9' => Some(b - b'0'),
+        b'a'..=b'f' => Some(b - b'a' + 10),
+        b'A'..=b'F' => Some(b - b'A' + 10),
+        _ => None,
+    }
+}
+
+fn parse_timestamp(s: &str) -> Result<Timestamp, LineError> {
+    let bad = || LineError::BadTimestamp(s.to_string());
+    let (secs, frac) = s.split_once('.').ok_or_else(bad)?;
+    if secs.is_empty() || secs.len() > 20 || frac.is_empty() || frac.len() > 18 {
+        return Err(bad());
+    }
+    let digits = |t: &str| -> Result<u64, LineError> {
+        let mut v: u64 = 0;
+        for b in t.bytes() {
+            if !b.is_ascii_digit() {
+                return Err(bad());
+            }
+            v = v
+                .checked_mul(10)
+                .and_then(|v| v.checked_add(u64::from(b - b'0')))
+                .ok_or_else(bad)?;
+        }
+        Ok(v)
+    };
+    Ok(Timestamp {
+        secs: digits(secs)?,
+        frac: digits(frac)?,
+        frac_digits: frac.len() as u8,
+        secs_digits: secs.len() as u8,
+    })
+}
+
+/// Parses hex data with optional '.' separators into `out`; returns the byte count.
+fn parse_hex_data(s: &str, out: &mut [u8; 64]) -> Result<usize, LineError> {
+    let b = s.as_bytes();
+    let mut n = 0;
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'.' {
+            i += 1;
+            continue;
+        }
+        let hi = hex_val(b[i]);
+        let lo = b.get(i + 1).copied().and_then(hex_val);
+        match (hi, lo) {
+            (Some(h), Some(l)) if n < 64 => {
+                out[n] = (h << 4) | l;
+                n += 1;
+                i += 2;
+            }
+            (Some(_), Some(_)) => return Err(LineError::Frame(FrameError::InvalidFdLength(n + 1))),
+            _ => return Err(LineError::BadData(s.to_string())),
+        }
+    }
+    Ok(n)
+}
+
+/// Parses the frame part of a line (`123#DEADBEEF`), stamping it with `t_ns`.
+pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
+    let hash = s.find('#').ok_or(LineError::MissingHash)?;
+    let (id_s, rest) = (&s[..hash], &s[hash + 1..]);
+    let mut id_v: u32 = 0;
+    for c in id_s.bytes() {
+        id_v =
+            (id_v << 4) | u32::from(hex_val(c).ok_or_else(|| LineError::BadId(id_s.to_string()))?);
+    }
+    let id = match id_s.len() {
+        3 => CanId::standard(id_v)?,
+        8 if id_v & CAN_ERR_FLAG != 0 => {
+            let mut data = [0u8; 64];
+            if rest.starts_with('#') {
+                return Err(LineError::BadData(rest.to_string()));
+            }
+            if rest.contains('_') {
+                return Err(LineError::Len8Dlc);
+            }
+            let n = parse_hex_data(rest, &mut data)?;
+            if n > 8 {
+                return Err(LineError::ErrorFrameTooLong(n));
+            }
+            return Ok(BusEvent::Error(
+                BusError::from_raw(id_v, &data[..n]).with_timestamp(t_ns),
+            ));
+        }
+        8 => CanId::extended(id_v)?,
+        _ => return Err(LineError::BadId(id_s.to_string())),
+    };
+    let mut data = [0u8; 64];
+    let frame = if let Some(fd) = rest.strip_prefix('#') {
+        if fd.starts_with('#') {
+            return Err(LineError::CanXl);
+        }
+        let flags_c = fd
+            .bytes()
+            .next()
+            .ok_or_else(|| LineError::BadFdFlags(fd.to_string()))?;
+        let flags = hex_val(flags_c).ok_or_else(|| LineError::BadFdFlags(fd.to_string()))?;
+        let n = parse_hex_data(&fd[1..], &mut data)?;
+        if !is_valid_fd_len(n) {
+            return Err(FrameError::InvalidFdLength(n).into());
+        }
+        Frame::new_fd(id, &data[..n], flags & 1 != 0, flags & 2 != 0)?
+    } else if let Some(r) = rest.strip_prefix(['R', 'r']) {
+        if r.contains('_') {
+            return Err(LineError::Len8Dlc);
+        }
+        let len = match r.as_bytes() {
+            [] => 0,
+            [d @ b'0'..=b'8'] => usize::from(d - b'0'),
+            _ => return Err(LineError::BadRemoteLength(r.to_string())),
+        };
+        Frame::new_remote(id, len)?
+    } else {
+        if rest.contains('_') {
+            return Err(LineError::Len8Dlc);
+        }
+        let n = parse_hex_data(rest, &mut data)?;
+        Frame::new(id, &data[..n])?
+    };
+    Ok(BusEvent::Frame(frame.with_timestamp(t_ns)))
+}
+
+/// Parses one line (without its newline). Returns `Ok(None)` for a blank line.
+pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
+    let line = line.trim_end_matches(['\r', '\n']);
+    let trimmed = line.trim_start();
+    if trimmed.trim_end().is_empty() {
+        return Ok(None);
+    }
+    let rest = trimmed
+        .strip_prefix('(')
+        .ok_or(LineError::MissingTimestamp)?;
+    let close = rest.find(')').ok_or(LineError::MissingTimestamp)?;
+    let timestamp = parse_timestamp(&rest[..close])?;
+    let mut parts = rest[close + 1..].split_ascii_whitespace();
+    let iface = parts.next().ok_or(LineError::MissingInterface)?;
+    let frame_s = parts.next().ok_or(LineError::MissingFrame)?;
+    let direction = match parts.next() {
+        None => None,
+        Some("R") => Some(Direction::Rx),
+        Some("T") => Some(Direction::Tx),
+        Some(other) => return Err(LineError::Trailing(other.to_string())),
+    };
+    if let Some(other) = parts.next() {
+        return Err(LineError::Trailing(other.to_string()));
+    }
+    let event = parse_frame(frame_s, timestamp.as_ns())?;
+    Ok(Some(Record {
+        timestamp,
+        iface,
+        event,
+        direction,
+    }))
+}
+
+/// Reads a candump log line by line, reusing one buffer.
+pub struct Reader<R> {
+    inner: R,
+    buf: String,
+    bytes: Vec<u8>,
+    line: usize,
+}
+
+impl<R: BufRead> Reader<R> {
+    pub fn new(inner: R) -> Self {
+        Reader {
+            inner,
+            buf: String::with_capacity(256),
+            bytes: Vec::with_capacity(256),
+            line: 0,
+        }
+    }
+
+    /// The number of the line read last (1-based).
+    pub fn line_number(&self) -> usize {
+        self.line
+    }
+
+    /// The next record, skipping blank lines; `Ok(None)` at the end of the log.
+    #[allow(clippy::should_implement_trait)]
+    pub fn next_record(&mut self) -> Result<Option<Record<'_>>, CandumpError> {
+        loop {
+            self.bytes.clear();
+            let n = self.inner.read_until(b'\n', &mut self.bytes)?;
+            if n == 0 {
+                return Ok(None);
+            }
+            self.line += 1;
+            let line = self.line;
+            let s = std::str::from_utf8(&self.bytes).map_err(|_| CandumpError::NotUtf8 { line })?;
+            if s.trim().is_empty() {
+                continue;
+            }
+            self.buf.clear();
+            self.buf.push_str(s);
+            break;
+        }
+        let line = self.line;
+        match parse_line(&self.buf) {
+            Ok(Some(r)) => Ok(Some(r)),
+            Ok(None) => Ok(None),
+            Err(kind) => Err(CandumpError::Line { line, kind }),
+        }
+    }
+}
+
+const HEX: &[u8; 16] = b"0123456789ABCDEF";
+
+/// Appends the candump notation of `event` (without timestamp and interface) to `out`.
+pub fn format_event(event: &BusEvent, out: &mut Vec<u8>) {
+    let push_hex = |out: &mut Vec<u8>, data: &[u8]| {
+        for b in data {
+            out.push(HEX[usize::from(b >> 4)]);
+            out.push(HEX[usize::from(b & 0xF)]);
+        }
+    };
+    match event {
+        BusEvent::Error(e) => {
+            let id = e.class() | CAN_ERR_FLAG;
+            let mut s = String::with_capacity(8);
+            let _ = write!(s, "{id:08X}");
+            out.extend_from_slice(s.as_bytes());
+            out.push(b'#');
+            push_hex(out, e.data());
+        }
+        BusEvent::Frame(f) => {
+            match f.id() {
+                CanId::Standard(id) => {
+                    for shift in [8u32, 4, 0] {
+                        out.push(HEX[usize::from((id >> shift) & 0xF)]);
+                    }
+                }
+                CanId::Extended(id) => {
+                    for shift in (0..8).rev() {
+                        out.push(HEX[((id >> (shift * 4)) & 0xF) as usize]);
+                    }
+                }
+            }
+            out.push(b'#');
+            if f.is_remote() {
+                out.push(b'R');
+                if f.len() > 0 {
+                    out.push(b'0' + f.len() as u8);
+                }
+            } else {
+                if f.is_fd() {
+                    out.push(b'#');
+                    out.push(HEX[usize::from(u8::from(f.brs()) | (u8::from(f.esi()) << 1))]);
+                }
+                push_hex(out, f.data());
+            }
+        }
+    }
+}
+
+/// Appends one whole log line (with newline) to `out`.
+pub fn format_line(
+    timestamp: &Timestamp,
+    iface: &str,
+    event: &BusEvent,
+    direction: Option<Direction>,
+    out: &mut Vec<u8>,
+) {
+    out.push(b'(');
+    let _ = timestamp.write_to(out);
+    out.extend_from_slice(b") ");
+    out.extend_from_slice(iface.as_bytes());
+    out.push(b' ');
+    format_event(event, out);
+    match direction {
+        Some(Direction::Rx) => out.extend_from_slice(b" R"),
+        Some(Direction::Tx) => out.extend_from_slice(b" T"),
+        None => {}
+    }
+    out.push(b'\n');
+}
+
+/// Writes candump log lines.
+pub struct Writer<W: Write> {
+    inner: W,
+    line: Vec<u8>,
+}
+
+impl<W: Write> Writer<W> {
+    pub fn new(inner: W) -> Self {
+        Writer {
+            inner,
+            line: Vec::with_capacity(256),
+        }
+    }
+
+    /// Writes one record.
+    pub fn write_record(&mut self, r: &Record<'_>) -> io::Result<()> {
+        self.write(&r.timestamp, r.iface, &r.event, r.direction)
+    }
+
+    /// Writes one event with an explicit timestamp.
+    pub fn write(
+        &mut self,
+        t: &Timestamp,
+        iface: &str,
+        event: &BusEvent,
+        direction: Option<Direction>,
+    ) -> io::Result<()> {
+        self.line.clear();
+        format_line(t, iface, event, direction, &mut self.line);
+        self.inner.write_all(&self.line)
+    }
+
+    /// Writes an event stamped with its own receive time (µs resolution, as candump).
+    pub fn write_event(&mut self, iface: &str, event: &BusEvent) -> io::Result<()> {
+        self.write(&Timestamp::from_ns(event.t_rx_ns()), iface, event, None)
+    }
+
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+
+    pub fn into_inner(self) -> W {
+        self.inner
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame_of(line: &str) -> Frame {
+        match parse_line(line).expect("parses").expect("not blank").event {
+            BusEvent::Frame(f) => f,
+            BusEvent::Error(e) => panic!("expected a frame, got {e:?}"),
+        }
+    }
+
+    fn roundtrip(line: &str) {
+        let r = parse_line(line).expect("parses").expect("not blank");
+        let mut out = Vec::new();
+        format_line(&r.timestamp, r.iface, &r.event, r.direction, &mut out);
+        assert_eq!(String::from_utf8(out).expect("utf8"), format!("{line}\n"));
+    }
+
+    #[test]
+    fn classic_extended_remote_fd_and_error_lines() {
+        let f = frame_of("(1700000000.123456) can0 123#DEADBEEF");
+        assert_eq!(f.id(), CanId::Standard(0x123));
+        assert_eq!(f.data(), &[0xDE, 0xAD, 0xBE, 0xEF]);
+        assert_eq!(f.t_rx_ns(), 1_700_000_000_123_456_000);
+
+        let e = frame_of("(1.000000) vcan0 00000123#");
+        assert_eq!(e.id(), CanId::Extended(0x123));
+        assert!(e.data().is_empty());
+
+        let r = frame_of("(1.000000) vcan0 7FF#R3");
+        assert!(r.is_remote());
+        assert_eq!(r.len(), 3);
+
+        let fd = frame_of("(1.000000) vcan1 1ABCDEF0##3000102030405060708090A0B");
+        assert!(fd.is_fd() && fd.brs() && fd.esi());
+        assert_eq!(fd.len(), 12);
+
+        let rec = parse_line("(1.000000) can0 20000040#0000000000000000")
+            .expect("ok")
+            .expect("line");
+        match rec.event {
+            BusEvent::Error(err) => assert!(err.is_bus_off()),
+            BusEvent::Frame(f) => panic!("expected an error frame, got {f:?}"),
+        }
+    }
+
+    #[test]
+    fn canonical_lines_round_trip_byte_for_byte() {
+        for line in [
+            "(1700000000.123456) can0 123#DEADBEEF",
+            "(0000000001.000001) can1 1FFFFFFF#0011223344556677",
+            "(1700000000.000000) can0 000#",
+            "(1700000000.000000) can0 123#R",
+            "(1700000000.000000) can0 123#R8",
+            "(1700000000.000000) can0 00000001##0",
+            "(1700000000.000000) can0 001##1000102030405060708090A0B0C0D0E0F",
+            "(1700000000.000000) can0 20000004#0004000000000000",
+            "(1700000000.000000) can0 123#11 T",
+            "(1700000000.123456789) can0 123#11 R",
+        ] {
+            roundtrip(line);
+        }
+    }
+
+    #[test]
+    fn dots_between_bytes_are_accepted() {
+        let f = frame_of("(1.5) can0 123#11.22.33");
+        assert_eq!(f.data(), &[0x11, 0x22, 0x33]);
+        assert_eq!(f.t_rx_ns(), 1_500_000_000);
+    }
+
+    #[test]
+    fn malformed_lines_say_what_is_wrong() {
+        let cases: &[(&str, LineError)] = &[
+            ("1.0 can0 123#00", LineError::MissingTimestamp),
+            ("(1.x) can0 123#00", LineError::BadTimestamp("1.x".into())),
+            ("(1.0)", LineError::MissingInterface),
+            ("(1.0) can0", LineError::MissingFrame),
+            ("(1.0) can0 1234#00", LineError::BadId("1234".into())),
+            (
+                "(1.0) can0 800#00",
+                LineError::Frame(FrameError::StandardIdTooLarge(0x800)),
+            ),
+            ("(1.0) can0 123", LineError::MissingHash),
+            ("(1.0) can0 123#0", LineError::BadData("0".into())),
+            (
+                "(1.0) can0 123#000102030405060708",
+                LineError::Frame(FrameError::ClassicTooLong(9)),
+            ),
+            (
+                "(1.0) can0 123##1000102030405060708",
+                LineError::Frame(FrameError::InvalidFdLength(9)),
+            ),
+            ("(1.0) can0 123##G00", LineError::BadFdFlags("G00".into())),
+            ("(1.0) can0 123#R9", LineError::BadRemoteLength("9".into())),
+            ("(1.0) can0 123###00", LineError::CanXl),
+            ("(1.0) can0 123#00 X", LineError::Trailing("X".into())),
+            ("(1.0) can0 123#0011223344556677_9", LineError::Len8Dlc),
+        ];
+        for (line, want) in cases {
+            assert_eq!(parse_line(line).as_ref().map(|_| ()), Err(want), "{line}");
+        }
+    }
+
+    #[test]
+    fn reader_numbers_lines_and_skips_blank_ones() {
+        let log = "(1.0) can0 123#00\n\n(2.0) can0 124#01\n(3.0) can0 XYZ#00\n";
+        let mut r = Reader::new(log.as_bytes());
+        assert!(r.next_record().expect("line 1").is_some());
+        let second = r.next_record().expect("line 3").expect("record");
+        assert_eq!(second.timestamp.secs, 2);
+        let err = r.next_record().expect_err("line 4 is bad");
+        assert_eq!(err.line(), Some(4));
+        assert!(
+            err.to_string().starts_with("line 4: bad CAN ID 'XYZ'"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,19 @@
+//! CAN frames, bus errors, the `CanBus` trait and its backends, and the candump log format.
+//!
+//! - [`frame`]: [`Frame`] (classic, FD, remote; receive timestamp) and [`CanId`].
+//! - [`error`]: [`BusError`], decoded from error frames.
+//! - [`bus`]: the async [`CanBus`] trait, [`BusEvent`] and [`BusIoError`].
+//! - [`virtual_bus`]: the in-process bus (ordered delivery, bounded queues, fault hooks).
+//! - [`socketcan`]: the Linux SocketCAN backend (real `canN` or `vcanN`).
+//! - [`candump`]: the candump log format, read and write.
+
+pub mod bus;
+pub mod candump;
+pub mod error;
+pub mod frame;
+pub mod socketcan;
+pub mod virtual_bus;
+
+pub use bus::{BusEvent, BusIoError, CanBus, Filter};
+pub use error::{BusError, ErrorState};
+pub use frame::{CanId, Frame, FrameError, FrameKind};

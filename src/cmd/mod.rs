@@ -1,0 +1,1 @@
+//! One file per subcommand: the thin shells that read files and buses and call the pure cores.

@@ -1,0 +1,1 @@
+//! DBC files (parsed by can-dbc) compiled into an allocation-free codec.

@@ -1,0 +1,12 @@
+//! Exit codes of the `cangate` binary (DESIGN.md, "Command line").
+
+/// The command did what it was asked.
+pub const OK: u8 = 0;
+/// A runtime failure (I/O, a bus that went away, a corrupt file met mid-way).
+pub const RUNTIME: u8 = 1;
+/// Bad usage, config or DBC: nothing was sent to any bus.
+pub const USAGE: u8 = 2;
+/// The run ended in a protective stop.
+pub const PROTECTIVE_STOP: u8 = 3;
+/// The run ended in an emergency stop.
+pub const EMERGENCY_STOP: u8 = 4;

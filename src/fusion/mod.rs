@@ -1,0 +1,1 @@
+//! Sensor fusion (pure): joint state from encoders, orientation from an IMU, wrenches, external torque.

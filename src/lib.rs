@@ -1,0 +1,22 @@
+//! cangate: a drive and sensor gateway for robot arms over CAN.
+//!
+//! # Layout
+//!
+//! - [`can`]: the `Frame` type, bus errors, the async `CanBus` trait with its SocketCAN and
+//!   in-process virtual backends, and the candump log format.
+//! - [`dbc`]: DBC files (parsed by can-dbc) compiled into an allocation-free codec.
+//! - [`model`]: the `RobotModel` trait, the book's two-link arm, serial chains from URDF.
+//! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
+//! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
+//! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
+//! - [`cli`]: the clap definitions.
+//! - [`exit`]: exit codes shared by the binary and the tests.
+
+pub mod can;
+pub mod cli;
+pub mod cmd;
+pub mod control;
+pub mod dbc;
+pub mod exit;
+pub mod fusion;
+pub mod model;

@@ -1,0 +1,1 @@
+//! The single integration-test binary (one link, fast CI). One module per area.
