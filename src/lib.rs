@@ -10,10 +10,12 @@
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
 //! - [`cli`]: the clap definitions.
+//! - [`clock`]: the injected `Clock` (system wall clock, or manual for tests and resim).
 //! - [`exit`]: exit codes shared by the binary and the tests.
 
 pub mod can;
 pub mod cli;
+pub mod clock;
 pub mod cmd;
 pub mod control;
 pub mod dbc;
