@@ -16,7 +16,14 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Record SocketCAN buses into an MCAP file.
+    Record(crate::cmd::record::RecordArgs),
+    /// Send a recording (candump log or MCAP) onto buses at its recorded times.
+    Replay(crate::cmd::replay::ReplayArgs),
+    /// Convert a candump log to MCAP or back.
+    Convert(crate::cmd::convert::ConvertArgs),
+}
 
 #[cfg(test)]
 mod tests {

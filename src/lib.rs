@@ -8,6 +8,7 @@
 //! - [`model`]: the `RobotModel` trait, the book's two-link arm, serial chains from URDF.
 //! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
+//! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines.
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
 //! - [`cli`]: the clap definitions.
 //! - [`clock`]: the injected `Clock` (system wall clock, or manual for tests and resim).
@@ -22,3 +23,4 @@ pub mod dbc;
 pub mod exit;
 pub mod fusion;
 pub mod model;
+pub mod record;

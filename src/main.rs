@@ -1,1 +1,61 @@
-fn main() {}
+//! The `cangate` binary: parse the command line, set up logging, dispatch, map errors to
+//! exit codes (DESIGN.md: 0 done, 1 runtime failure, 2 bad usage/config/DBC, 3 protective
+//! stop, 4 emergency stop).
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use tracing_subscriber::EnvFilter;
+
+use cangate::cli::{Cli, Command};
+use cangate::cmd::{self, UsageError};
+use cangate::exit;
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() {
+                exit::USAGE
+            } else {
+                exit::OK
+            });
+        }
+    };
+    let filter = EnvFilter::try_from_default_env().or_else(|_| EnvFilter::try_new(&cli.log));
+    let filter = match filter {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: --log '{}': {e}", cli.log);
+            return ExitCode::from(exit::USAGE);
+        }
+    };
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+
+    let result = match &cli.command {
+        Command::Record(a) => cmd::record::run(a),
+        Command::Replay(a) => cmd::replay::run(a),
+        Command::Convert(a) => cmd::convert::run(a),
+    };
+    match result {
+        Ok(code) => ExitCode::from(code),
+        Err(err) => {
+            // A closed stdout (`cangate decode ... | head`) is not a failure.
+            if err.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+            }) {
+                return ExitCode::from(exit::OK);
+            }
+            eprintln!("error: {err:#}");
+            let usage = err
+                .chain()
+                .any(|c| c.downcast_ref::<UsageError>().is_some());
+            ExitCode::from(if usage { exit::USAGE } else { exit::RUNTIME })
+        }
+    }
+}

@@ -41,6 +41,9 @@ pub enum BusIoError {
         "the TX queue of '{0}' is full (ENOBUFS): the frame was not sent; raise txqueuelen or check that the bus ACKs"
     )]
     TxQueueFull(String),
+    /// The socket's send buffer is full (EAGAIN): nothing was sent; try again shortly.
+    #[error("the socket send buffer of '{0}' is full: the frame was not sent")]
+    WouldBlock(String),
     /// An FD frame was sent on a bus opened for classic CAN only.
     #[error(
         "'{0}' is open for classic CAN only; this FD frame cannot be sent (open it with FD, MTU 72)"

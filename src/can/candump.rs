@@ -326,6 +326,7 @@ pub struct Reader<R> {
     buf: String,
     bytes: Vec<u8>,
     line: usize,
+    consumed: u64,
 }
 
 impl<R: BufRead> Reader<R> {
@@ -335,12 +336,18 @@ impl<R: BufRead> Reader<R> {
             buf: String::with_capacity(256),
             bytes: Vec::with_capacity(256),
             line: 0,
+            consumed: 0,
         }
     }
 
     /// The number of the line read last (1-based).
     pub fn line_number(&self) -> usize {
         self.line
+    }
+
+    /// Bytes of input consumed so far (for progress bars).
+    pub fn bytes_read(&self) -> u64 {
+        self.consumed
     }
 
     /// The next record, skipping blank lines; `Ok(None)` at the end of the log.
@@ -352,6 +359,7 @@ impl<R: BufRead> Reader<R> {
             if n == 0 {
                 return Ok(None);
             }
+            self.consumed += n as u64;
             self.line += 1;
             let line = self.line;
             let s = std::str::from_utf8(&self.bytes).map_err(|_| CandumpError::NotUtf8 { line })?;

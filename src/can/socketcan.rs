@@ -205,12 +205,14 @@ impl SocketCanBus {
     fn map_send_err(&self, e: io::Error) -> BusIoError {
         if e.raw_os_error() == Some(libc::ENOBUFS) {
             BusIoError::TxQueueFull(self.name.clone())
+        } else if e.kind() == io::ErrorKind::WouldBlock {
+            BusIoError::WouldBlock(self.name.clone())
         } else {
             io_err(&self.name, "sending a frame", e)
         }
     }
 
-    /// Sends without waiting: a full socket buffer is an `Io` error of kind `WouldBlock`, a full
+    /// Sends without waiting: a full socket buffer is [`BusIoError::WouldBlock`], a full
     /// interface queue is [`BusIoError::TxQueueFull`].
     pub fn try_send(&self, frame: &Frame) -> Result<(), BusIoError> {
         let any = self.to_any(frame)?;

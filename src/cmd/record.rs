@@ -1,0 +1,146 @@
+//! `cangate record --bus IFACE... [-o F.mcap] [--dbc F...] [--duration S]`: every frame of the
+//! given SocketCAN buses into an MCAP file, without running the gateway. Stops at
+//! `--duration`, Ctrl-C or SIGTERM, and always closes the file properly (summary and index).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use super::usage;
+use crate::can::CanBus;
+use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
+use crate::clock::{Clock, SystemClock};
+use crate::exit;
+use crate::record::recorder::{AttachmentFile, Recorder};
+
+#[derive(clap::Args, Debug)]
+pub struct RecordArgs {
+    /// SocketCAN interfaces to record (repeatable), e.g. --bus can0 --bus can1.
+    #[arg(long, required = true)]
+    pub bus: Vec<String>,
+    /// Output file (default: cangate-<unix time>.mcap).
+    #[arg(short = 'o', long)]
+    pub output: Option<PathBuf>,
+    /// DBC files to store in the recording as attachments.
+    #[arg(long)]
+    pub dbc: Vec<PathBuf>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
+    if let Some(d) = args.duration {
+        if !d.is_finite() || d <= 0.0 {
+            return Err(usage(format!(
+                "--duration must be a positive number of seconds, not {d}"
+            )));
+        }
+    }
+    let mut attachments = Vec::new();
+    for p in &args.dbc {
+        let data = std::fs::read(p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+        let name = p.file_name().map_or_else(
+            || p.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        attachments.push(AttachmentFile {
+            name,
+            media_type: "text/x-dbc".into(),
+            data,
+        });
+    }
+    let t0 = SystemClock.now_ns();
+    let output = args
+        .output
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("cangate-{}.mcap", t0 / 1_000_000_000)));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let mut buses = Vec::new();
+        for name in &args.bus {
+            let opts = SocketCanOptions {
+                fd: true,
+                ..SocketCanOptions::default()
+            };
+            let bus = match SocketCanBus::open(name, &opts) {
+                Ok(b) => b,
+                // A classic interface (MTU 16) is recorded as classic.
+                Err(crate::can::BusIoError::Io { .. }) => {
+                    SocketCanBus::open(name, &SocketCanOptions::default())
+                        .map_err(|e| usage(e.to_string()))?
+                }
+                Err(e) => return Err(usage(e.to_string())),
+            };
+            buses.push(bus);
+        }
+        let mut meta = BTreeMap::new();
+        meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
+        meta.insert("buses".to_string(), args.bus.join(","));
+        meta.insert("command".to_string(), "record".to_string());
+        let recorder =
+            Recorder::start(&output, meta, attachments, 1 << 16, t0).map_err(anyhow::Error::msg)?;
+        let handle = recorder
+            .handle()
+            .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
+        let mut tasks: tokio::task::JoinSet<Result<(), String>> = tokio::task::JoinSet::new();
+        for mut bus in buses {
+            let h = handle.clone();
+            let name: Arc<str> = Arc::from(bus.name());
+            tasks.spawn(async move {
+                loop {
+                    match bus.recv().await {
+                        Ok(ev) => h.frame(&name, &ev, SystemClock.now_ns()),
+                        Err(e) => return Err(e.to_string()),
+                    }
+                }
+            });
+        }
+        drop(handle);
+        let stop = async {
+            let term = async {
+                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                    Ok(mut s) => {
+                        s.recv().await;
+                    }
+                    Err(_) => std::future::pending::<()>().await,
+                }
+            };
+            let dur = async {
+                match args.duration {
+                    Some(d) => tokio::time::sleep(Duration::from_secs_f64(d)).await,
+                    None => std::future::pending::<()>().await,
+                }
+            };
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => None,
+                () = term => None,
+                () = dur => None,
+                r = tasks.join_next() => r.and_then(|r| r.ok()).and_then(|r| r.err()),
+            }
+        };
+        let bus_error = stop.await;
+        tasks.abort_all();
+        while tasks.join_next().await.is_some() {}
+        let stats = recorder.finish().map_err(anyhow::Error::msg)?;
+        eprintln!(
+            "recorded {} frames into {} ({} dropped because the writer fell behind)",
+            stats.frames,
+            output.display(),
+            stats.dropped
+        );
+        if let Some(e) = bus_error {
+            eprintln!("error: {e}");
+            return Ok(exit::RUNTIME);
+        }
+        Ok(if stats.dropped > 0 {
+            exit::RUNTIME
+        } else {
+            exit::OK
+        })
+    })
+}

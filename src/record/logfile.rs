@@ -1,0 +1,417 @@
+//! Reading recorded traffic from either format: candump `.log` or cangate `.mcap`.
+//!
+//! Both readers recover what they can: a malformed candump line, or a truncated or corrupt
+//! MCAP file, ends up as a [`Damage`] entry in the [`ReadReport`] (with the line number or
+//! byte offset), and every frame that could be read is still delivered.
+
+use std::io::BufReader;
+use std::path::Path;
+
+use super::mcap_sink::bus_of_raw_topic;
+use super::raw_json;
+use crate::can::BusEvent;
+use crate::can::candump::{CandumpError, Reader};
+
+/// File formats of recorded traffic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    Candump,
+    Mcap,
+}
+
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+impl Format {
+    /// The format of `path`: by content for existing files (MCAP magic), else by extension.
+    pub fn of(path: &Path) -> Format {
+        if let Ok(mut f) = std::fs::File::open(path) {
+            let mut head = [0u8; 8];
+            if std::io::Read::read_exact(&mut f, &mut head).is_ok() && head == MCAP_MAGIC {
+                return Format::Mcap;
+            }
+            return Format::Candump;
+        }
+        match path.extension().and_then(|e| e.to_str()) {
+            Some("mcap") => Format::Mcap,
+            _ => Format::Candump,
+        }
+    }
+}
+
+/// Something that was wrong with the input, and where.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Damage {
+    /// "line 12" or "byte 4096".
+    pub location: String,
+    pub what: String,
+}
+
+impl std::fmt::Display for Damage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.location, self.what)
+    }
+}
+
+/// What a read delivered and what it had to skip.
+#[derive(Debug, Default, Clone)]
+pub struct ReadReport {
+    pub frames: u64,
+    /// Messages on other channels of an MCAP file (decoded signals, state, foreign topics).
+    pub other_messages: u64,
+    /// Problems, in file order; reading went on past each of them when it could.
+    pub damage: Vec<Damage>,
+    /// Damage entries beyond the first 100 are only counted.
+    pub damage_count: u64,
+}
+
+impl ReadReport {
+    fn damaged(&mut self, location: String, what: String) {
+        self.damage_count += 1;
+        if self.damage.len() < 100 {
+            self.damage.push(Damage { location, what });
+        }
+    }
+}
+
+/// Errors that stop a read before it starts.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("{path}: {source}")]
+    Open {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: not an MCAP file: {what}")]
+    NotMcap { path: String, what: String },
+    #[error("{path}: stopped by the caller: {what}")]
+    Stopped { path: String, what: String },
+}
+
+/// Calls `f(bus, event, log_time_ns)` for every frame in the file, in file order.
+/// `f` returning `Err` stops the read.
+pub fn read_frames(
+    path: &Path,
+    f: impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
+) -> Result<ReadReport, ReadError> {
+    read_frames_with_progress(path, f, &mut |_, _| {})
+}
+
+/// As [`read_frames`], calling `progress(done, total)` now and then (bytes of a candump log,
+/// messages of an MCAP file; `total` is 0 when unknown).
+pub fn read_frames_with_progress(
+    path: &Path,
+    mut f: impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<ReadReport, ReadError> {
+    let p = path.display().to_string();
+    let open_err = |source| ReadError::Open {
+        path: p.clone(),
+        source,
+    };
+    match Format::of(path) {
+        Format::Candump => {
+            let file = std::fs::File::open(path).map_err(open_err)?;
+            let total = file.metadata().map_or(0, |m| m.len());
+            read_candump(
+                BufReader::with_capacity(1 << 16, file),
+                &p,
+                &mut f,
+                total,
+                progress,
+            )
+        }
+        Format::Mcap => {
+            let buf = std::fs::read(path).map_err(open_err)?;
+            read_mcap(&buf, &p, &mut f, progress)
+        }
+    }
+}
+
+/// Reads a candump log, skipping (and reporting) malformed lines.
+pub fn read_candump(
+    input: impl std::io::BufRead,
+    path: &str,
+    f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
+    total_bytes: u64,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<ReadReport, ReadError> {
+    let mut report = ReadReport::default();
+    let mut reader = Reader::new(input);
+    loop {
+        match reader.next_record() {
+            Ok(Some(rec)) => {
+                f(rec.iface, &rec.event, rec.timestamp.as_ns()).map_err(|what| {
+                    ReadError::Stopped {
+                        path: path.to_string(),
+                        what,
+                    }
+                })?;
+                report.frames += 1;
+                if report.frames % 4096 == 0 {
+                    progress(reader.bytes_read(), total_bytes);
+                }
+            }
+            Ok(None) => {
+                progress(reader.bytes_read(), total_bytes);
+                break;
+            }
+            Err(CandumpError::Io(e)) => {
+                report.damaged(
+                    format!("line {}", reader.line_number() + 1),
+                    format!("read error: {e}"),
+                );
+                break;
+            }
+            Err(e) => {
+                let line = e.line().unwrap_or(0);
+                let what = match e {
+                    CandumpError::Line { kind, .. } => kind.to_string(),
+                    other => other.to_string(),
+                };
+                report.damaged(format!("line {line}"), what);
+            }
+        }
+    }
+    Ok(report)
+}
+
+/// Reads the raw-frame channels of an MCAP file held in memory, recovering every complete
+/// record before any damage.
+pub fn read_mcap(
+    buf: &[u8],
+    path: &str,
+    f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<ReadReport, ReadError> {
+    if buf.len() < MCAP_MAGIC.len() || &buf[..MCAP_MAGIC.len()] != MCAP_MAGIC {
+        return Err(ReadError::NotMcap {
+            path: path.to_string(),
+            what: "the file does not start with the MCAP magic".into(),
+        });
+    }
+    let mut report = ReadReport::default();
+    let (clean, damage) = prescan(buf);
+    let cut = !damage.is_empty();
+    for d in damage {
+        report.damaged(d.location, d.what);
+    }
+    let buf: &[u8] = &clean;
+    let mut stream = mcap::read::RawMessageStream::new_with_options(
+        buf,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .map_err(|e| ReadError::NotMcap {
+        path: path.to_string(),
+        what: e.to_string(),
+    })?;
+    let total = 0;
+    let mut raw_channels: Vec<Option<Option<String>>> = Vec::new();
+    let mut saw_any_channel = false;
+    loop {
+        let msg = match stream.next() {
+            None => break,
+            Some(Ok(m)) => m,
+            // Past a cut the prescan already said where and why the data ends.
+            Some(Err(_)) if cut => break,
+            Some(Err(e)) => {
+                report.damaged(
+                    format!("after message {}", report.frames + report.other_messages),
+                    format!("{e}; the rest of the file is unreadable"),
+                );
+                break;
+            }
+        };
+        let seen = report.frames + report.other_messages;
+        if seen % 4096 == 0 {
+            progress(seen, total);
+        }
+        let cid = usize::from(msg.header.channel_id);
+        if raw_channels.len() <= cid {
+            raw_channels.resize(cid + 1, None);
+        }
+        if raw_channels[cid].is_none() {
+            let bus = stream.get_channel(msg.header.channel_id).and_then(|ch| {
+                let ours = ch
+                    .schema
+                    .as_ref()
+                    .is_some_and(|s| s.name == raw_json::SCHEMA_NAME);
+                if ours {
+                    bus_of_raw_topic(&ch.topic).map(str::to_string)
+                } else {
+                    None
+                }
+            });
+            saw_any_channel = true;
+            raw_channels[cid] = Some(bus);
+        }
+        let Some(Some(bus)) = &raw_channels[cid] else {
+            report.other_messages += 1;
+            continue;
+        };
+        match raw_json::decode(&msg.data) {
+            Ok(ev) => {
+                f(bus, &ev, msg.header.log_time).map_err(|what| ReadError::Stopped {
+                    path: path.to_string(),
+                    what,
+                })?;
+                report.frames += 1;
+            }
+            Err(what) => report.damaged(format!("{} message {}", bus, msg.header.sequence), what),
+        }
+    }
+    progress(report.frames + report.other_messages, total);
+    if report.frames == 0 && saw_any_channel && report.damage.is_empty() {
+        report.damaged(
+            "file".into(),
+            "no cangate.CanFrame channels (/can/<bus>/raw) in this MCAP file".into(),
+        );
+    }
+    Ok(report)
+}
+
+/// Largest uncompressed chunk we let the MCAP reader allocate for.
+const MAX_CHUNK_BYTES: u64 = 512 << 20;
+
+fn le_u64(buf: &[u8], at: usize) -> Option<u64> {
+    let b: [u8; 8] = buf.get(at..at.checked_add(8)?)?.try_into().ok()?;
+    Some(u64::from_le_bytes(b))
+}
+
+fn le_u32(buf: &[u8], at: usize) -> Option<u32> {
+    let b: [u8; 4] = buf.get(at..at.checked_add(4)?)?.try_into().ok()?;
+    Some(u32::from_le_bytes(b))
+}
+
+/// Checks one chunk record body: decompresses it within its declared size, verifies its CRC
+/// and that every record inside fits. Returns what is wrong, if anything.
+fn check_chunk(body: &[u8]) -> Option<String> {
+    check_chunk_body(body).err()
+}
+
+fn check_chunk_body(body: &[u8]) -> Result<(), String> {
+    const SHORT: &str = "chunk header is cut short";
+    let uncompressed = le_u64(body, 16).ok_or(SHORT)?;
+    if uncompressed > MAX_CHUNK_BYTES {
+        return Err(format!("chunk claims {uncompressed} bytes uncompressed"));
+    }
+    let crc = le_u32(body, 24).ok_or(SHORT)?;
+    let clen = le_u32(body, 28).ok_or(SHORT)? as usize;
+    let name = body.get(32..32usize.saturating_add(clen)).ok_or(SHORT)?;
+    let rlen_at = 32 + clen;
+    let rlen = le_u64(body, rlen_at).ok_or(SHORT)?;
+    let data_end = (rlen_at as u64 + 8).checked_add(rlen).ok_or(SHORT)?;
+    let data = body
+        .get(rlen_at + 8..usize::try_from(data_end).map_err(|_| SHORT)?)
+        .ok_or("chunk records run past the chunk")?;
+    let plain: std::borrow::Cow<'_, [u8]> = match name {
+        b"" => std::borrow::Cow::Borrowed(data),
+        b"zstd" => match zstd::bulk::decompress(data, uncompressed as usize) {
+            Ok(v) => std::borrow::Cow::Owned(v),
+            Err(e) => return Err(format!("zstd chunk does not decompress: {e}")),
+        },
+        b"lz4" => {
+            let mut out = Vec::new();
+            let dec = match lz4::Decoder::new(data) {
+                Ok(d) => d,
+                Err(e) => return Err(format!("lz4 chunk does not decompress: {e}")),
+            };
+            if let Err(e) = std::io::Read::read_to_end(
+                &mut std::io::Read::take(dec, uncompressed + 1),
+                &mut out,
+            ) {
+                return Err(format!("lz4 chunk does not decompress: {e}"));
+            }
+            std::borrow::Cow::Owned(out)
+        }
+        other => {
+            return Err(format!(
+                "chunk compression '{}' is not supported",
+                String::from_utf8_lossy(other)
+            ));
+        }
+    };
+    if plain.len() as u64 != uncompressed {
+        return Err(format!(
+            "chunk holds {} bytes, not the {uncompressed} it declares",
+            plain.len()
+        ));
+    }
+    if crc != 0 && crc32fast::hash(&plain) != crc {
+        return Err("chunk CRC mismatch (corrupt data)".into());
+    }
+    let mut pos = 0usize;
+    while pos < plain.len() {
+        let len = le_u64(&plain, pos + 1).ok_or("a record header inside the chunk is cut short")?;
+        let end = (pos as u64 + 9).saturating_add(len);
+        if end > plain.len() as u64 {
+            return Err(format!(
+                "a record inside the chunk claims {len} bytes, past the chunk's end"
+            ));
+        }
+        pos = end as usize;
+    }
+    Ok(())
+}
+
+/// Walks the top-level records of an MCAP file and returns the part that is safe to hand to
+/// the MCAP reader, and what was wrong. A record running past the end of the file ends the
+/// data (a truncated file); a damaged chunk (bad size, bad CRC, records that do not fit) is
+/// left out and reading goes on with the next one. The MCAP reader itself trusts sizes inside
+/// chunks and would try to allocate them, so this check comes first.
+pub fn prescan(buf: &[u8]) -> (std::borrow::Cow<'_, [u8]>, Vec<Damage>) {
+    let mut damage = Vec::new();
+    let mut kept: Option<Vec<u8>> = None;
+    let mut pos = MCAP_MAGIC.len();
+    let mut copied_to = 0;
+    let cut = |kept: &mut Option<Vec<u8>>, from: usize, to: usize, copied_to: &mut usize| {
+        let k = kept.get_or_insert_with(|| Vec::with_capacity(buf.len()));
+        k.extend_from_slice(&buf[*copied_to..from]);
+        *copied_to = to;
+    };
+    while pos < buf.len() {
+        let op = buf[pos];
+        let Some(len) = le_u64(buf, pos + 1) else {
+            damage.push(Damage {
+                location: format!("byte {pos}"),
+                what: "the file ends inside a record header (truncated)".into(),
+            });
+            cut(&mut kept, pos, buf.len(), &mut copied_to);
+            break;
+        };
+        let body = pos + 9;
+        let Some(end) = (body as u64)
+            .checked_add(len)
+            .filter(|&e| e <= buf.len() as u64)
+        else {
+            damage.push(Damage {
+                location: format!("byte {pos}"),
+                what: format!(
+                    "record 0x{op:02X} of {len} bytes runs past the end of the file (truncated)"
+                ),
+            });
+            cut(&mut kept, pos, buf.len(), &mut copied_to);
+            break;
+        };
+        let end = end as usize;
+        if op == 0x06 {
+            if let Some(what) = check_chunk(&buf[body..end]) {
+                damage.push(Damage {
+                    location: format!("chunk at byte {pos}"),
+                    what: format!("{what}; its messages are lost"),
+                });
+                cut(&mut kept, pos, end, &mut copied_to);
+            }
+        }
+        if op == 0x02 {
+            break;
+        }
+        pos = end;
+    }
+    match kept {
+        None => (std::borrow::Cow::Borrowed(buf), damage),
+        Some(mut k) => {
+            k.extend_from_slice(&buf[copied_to..]);
+            (std::borrow::Cow::Owned(k), damage)
+        }
+    }
+}

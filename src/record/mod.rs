@@ -1,0 +1,14 @@
+//! Recording and replay: MCAP files (raw frames per bus, JSON channels for Foxglove), reading
+//! candump and MCAP alike, and replaying frames onto a bus on absolute deadlines.
+//!
+//! - [`raw_json`]: the `cangate.CanFrame` JSON form of a frame (payload in base64).
+//! - [`mcap_sink`]: the MCAP writer.
+//! - [`logfile`]: reading frames from `.log` or `.mcap`, recovering what can be recovered.
+//! - [`recorder`]: the MCAP writer thread behind a bounded, never-blocking queue.
+//! - [`replay`]: the replay scheduler.
+
+pub mod logfile;
+pub mod mcap_sink;
+pub mod raw_json;
+pub mod recorder;
+pub mod replay;

@@ -1,0 +1,259 @@
+//! The JSON form of a raw CAN frame on an MCAP `/can/<bus>/raw` channel.
+//!
+//! `{"t_ns":1700000000123456000,"id":291,"extended":false,"rtr":false,"fd":false,"brs":false,
+//! "esi":false,"err":false,"len":4,"data":"3q2+7w=="}`: the payload is base64, with
+//! `"contentEncoding": "base64"` in the schema, as Foxglove expects binary data in JSON. For an
+//! error frame, `err` is true, `id` holds the error-class bits and `data` the 8 detail bytes.
+//! Written by hand into a reused buffer (no allocation per frame); read with serde.
+
+use serde::Deserialize;
+
+use crate::can::{BusError, BusEvent, CanId, Frame};
+
+/// Schema name of raw frame channels.
+pub const SCHEMA_NAME: &str = "cangate.CanFrame";
+
+/// JSON schema of raw frame messages.
+pub const SCHEMA: &str = r#"{
+  "title": "cangate.CanFrame",
+  "description": "One CAN frame as received or sent on a bus",
+  "type": "object",
+  "properties": {
+    "t_ns": {"type": "integer", "description": "bus (kernel) receive timestamp, ns since the Unix epoch"},
+    "id": {"type": "integer", "description": "CAN identifier without flag bits; error-class bits for error frames"},
+    "extended": {"type": "boolean", "description": "29-bit identifier"},
+    "rtr": {"type": "boolean", "description": "remote transmission request"},
+    "fd": {"type": "boolean", "description": "CAN FD frame"},
+    "brs": {"type": "boolean", "description": "CAN FD bit rate switch"},
+    "esi": {"type": "boolean", "description": "CAN FD error state indicator"},
+    "err": {"type": "boolean", "description": "SocketCAN error frame"},
+    "len": {"type": "integer", "description": "payload length in bytes (requested length for remote frames)"},
+    "data": {"type": "string", "contentEncoding": "base64", "description": "payload"}
+  },
+  "required": ["t_ns", "id", "extended", "rtr", "fd", "brs", "esi", "err", "len", "data"]
+}"#;
+
+const B64: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+
+/// Appends standard base64 (with padding) of `data` to `out`.
+pub fn base64_encode(data: &[u8], out: &mut Vec<u8>) {
+    for chunk in data.chunks(3) {
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        out.push(B64[(n >> 18) as usize & 63]);
+        out.push(B64[(n >> 12) as usize & 63]);
+        out.push(if chunk.len() > 1 {
+            B64[(n >> 6) as usize & 63]
+        } else {
+            b'='
+        });
+        out.push(if chunk.len() > 2 {
+            B64[n as usize & 63]
+        } else {
+            b'='
+        });
+    }
+}
+
+/// Decodes standard base64 into `out` (at most `out.len()` bytes); returns the byte count.
+pub fn base64_decode(s: &str, out: &mut [u8]) -> Result<usize, String> {
+    let val = |c: u8| -> Result<u32, String> {
+        Ok(match c {
+            b'A'..=b'Z' => c - b'A',
+            b'a'..=b'z' => c - b'a' + 26,
+            b'0'..=b'9' => c - b'0' + 52,
+            b'+' => 62,
+            b'/' => 63,
+            _ => return Err(format!("'{}' is not a base64 character", char::from(c))),
+        }
+        .into())
+    };
+    let b = s.as_bytes();
+    if b.len() % 4 != 0 {
+        return Err(format!("base64 length {} is not a multiple of 4", b.len()));
+    }
+    let mut n = 0;
+    for quad in b.chunks(4) {
+        let pad = quad.iter().rev().take_while(|&&c| c == b'=').count();
+        if pad > 2 {
+            return Err("bad base64 padding".into());
+        }
+        let mut acc = 0u32;
+        for (i, &c) in quad.iter().enumerate() {
+            acc <<= 6;
+            if i < 4 - pad {
+                acc |= val(c)?;
+            }
+        }
+        for k in 0..3 - pad {
+            if n >= out.len() {
+                return Err(format!("payload longer than {} bytes", out.len()));
+            }
+            out[n] = (acc >> (16 - 8 * k)) as u8;
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+fn push_u64(out: &mut Vec<u8>, v: u64) {
+    let mut buf = [0u8; 20];
+    let mut i = buf.len();
+    let mut v = v;
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (v % 10) as u8;
+        v /= 10;
+        if v == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&buf[i..]);
+}
+
+fn push_bool(out: &mut Vec<u8>, key: &[u8], v: bool) {
+    out.extend_from_slice(key);
+    out.extend_from_slice(if v { b"true" } else { b"false" });
+}
+
+/// Writes the JSON of `event` into `out` (cleared first).
+pub fn encode(event: &BusEvent, out: &mut Vec<u8>) {
+    out.clear();
+    out.extend_from_slice(b"{\"t_ns\":");
+    push_u64(out, event.t_rx_ns());
+    out.extend_from_slice(b",\"id\":");
+    match event {
+        BusEvent::Frame(f) => {
+            push_u64(out, u64::from(f.id().raw()));
+            push_bool(out, b",\"extended\":", f.id().is_extended());
+            push_bool(out, b",\"rtr\":", f.is_remote());
+            push_bool(out, b",\"fd\":", f.is_fd());
+            push_bool(out, b",\"brs\":", f.brs());
+            push_bool(out, b",\"esi\":", f.esi());
+            out.extend_from_slice(b",\"err\":false,\"len\":");
+            push_u64(out, f.len() as u64);
+            out.extend_from_slice(b",\"data\":\"");
+            base64_encode(f.data(), out);
+        }
+        BusEvent::Error(e) => {
+            push_u64(out, u64::from(e.class()));
+            out.extend_from_slice(
+                b",\"extended\":false,\"rtr\":false,\"fd\":false,\"brs\":false,\"esi\":false,\"err\":true,\"len\":",
+            );
+            push_u64(out, e.data().len() as u64);
+            out.extend_from_slice(b",\"data\":\"");
+            base64_encode(e.data(), out);
+        }
+    }
+    out.extend_from_slice(b"\"}");
+}
+
+#[derive(Deserialize)]
+struct RawJson<'a> {
+    t_ns: u64,
+    id: u32,
+    extended: bool,
+    rtr: bool,
+    fd: bool,
+    #[serde(default)]
+    brs: bool,
+    #[serde(default)]
+    esi: bool,
+    #[serde(default)]
+    err: bool,
+    len: usize,
+    #[serde(borrow)]
+    data: std::borrow::Cow<'a, str>,
+}
+
+/// Parses the JSON of a raw frame message; the error says what is wrong.
+pub fn decode(json: &[u8]) -> Result<BusEvent, String> {
+    let r: RawJson<'_> =
+        serde_json::from_slice(json).map_err(|e| format!("not a cangate.CanFrame message: {e}"))?;
+    let mut data = [0u8; 64];
+    let n = base64_decode(&r.data, &mut data)?;
+    if r.err {
+        return Ok(BusEvent::Error(
+            BusError::from_raw(r.id, &data[..n.min(8)]).with_timestamp(r.t_ns),
+        ));
+    }
+    let id = if r.extended {
+        CanId::extended(r.id)
+    } else {
+        CanId::standard(r.id)
+    }
+    .map_err(|e| e.to_string())?;
+    let frame = if r.rtr {
+        Frame::new_remote(id, r.len)
+    } else if r.fd {
+        Frame::new_fd(id, &data[..n], r.brs, r.esi)
+    } else {
+        Frame::new(id, &data[..n])
+    }
+    .map_err(|e| e.to_string())?;
+    if !r.rtr && frame.len() != r.len {
+        return Err(format!("len is {} but data holds {} bytes", r.len, n));
+    }
+    Ok(BusEvent::Frame(frame.with_timestamp(r.t_ns)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_the_rfc_vectors() {
+        for (plain, enc) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foobar", "Zm9vYmFy"),
+        ] {
+            let mut out = Vec::new();
+            base64_encode(plain.as_bytes(), &mut out);
+            assert_eq!(out, enc.as_bytes());
+            let mut back = [0u8; 64];
+            let n = base64_decode(enc, &mut back).expect("valid");
+            assert_eq!(&back[..n], plain.as_bytes());
+        }
+        assert!(base64_decode("Zg=", &mut [0; 8]).is_err());
+        assert!(base64_decode("Z!==", &mut [0; 8]).is_err());
+    }
+
+    #[test]
+    fn frames_and_errors_survive_json() {
+        let f = Frame::new_fd(CanId::Extended(0x1ABC), &[7; 12], true, false)
+            .expect("valid")
+            .with_timestamp(99);
+        let events = [
+            BusEvent::Frame(f),
+            BusEvent::Frame(Frame::new_remote(CanId::Standard(0x12), 3).expect("valid")),
+            BusEvent::Frame(Frame::new(CanId::Standard(0x7FF), &[0xDE, 0xAD]).expect("valid")),
+            BusEvent::Error(BusError::with_counters(130, 2).with_timestamp(5)),
+        ];
+        let mut buf = Vec::new();
+        for ev in events {
+            encode(&ev, &mut buf);
+            let v: serde_json::Value = serde_json::from_slice(&buf).expect("valid JSON");
+            assert!(v.is_object());
+            assert_eq!(decode(&buf).expect("decodes"), ev);
+        }
+    }
+
+    #[test]
+    fn foreign_json_is_refused_with_a_reason() {
+        assert!(
+            decode(b"{\"x\":1}")
+                .expect_err("foreign")
+                .contains("not a cangate.CanFrame")
+        );
+        let bad_len =
+            br#"{"t_ns":0,"id":1,"extended":false,"rtr":false,"fd":false,"len":3,"data":"AA=="}"#;
+        assert!(decode(bad_len).expect_err("bad len").contains("len is 3"));
+    }
+}

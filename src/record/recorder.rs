@@ -1,0 +1,202 @@
+//! The recorder: an MCAP writer on its own thread, fed through a bounded queue, so that the
+//! bus tasks never wait on the disk.
+//!
+//! Senders never block: when the queue is full the message is counted in
+//! [`Recorder::dropped`] and reported at the end (never lost silently). The writer closes a
+//! chunk every second, so a crash loses at most about a second of data.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use super::mcap_sink::McapSink;
+use crate::can::BusEvent;
+
+/// Messages for the writer thread.
+pub enum RecMsg {
+    Frame {
+        bus: Arc<str>,
+        event: BusEvent,
+        log_time_ns: u64,
+    },
+    Json {
+        topic: Arc<str>,
+        schema_name: &'static str,
+        schema: &'static str,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        json: Vec<u8>,
+    },
+}
+
+/// What the writer did.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RecordStats {
+    pub messages: u64,
+    pub frames: u64,
+    /// Messages refused because the queue was full.
+    pub dropped: u64,
+}
+
+/// A recording in progress.
+pub struct Recorder {
+    tx: Option<SyncSender<RecMsg>>,
+    dropped: Arc<AtomicU64>,
+    thread: Option<JoinHandle<Result<RecordStats, String>>>,
+    path: PathBuf,
+}
+
+/// A cheap handle for the tasks that feed the recorder.
+#[derive(Clone)]
+pub struct RecorderHandle {
+    tx: SyncSender<RecMsg>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl RecorderHandle {
+    /// Queues a message; never blocks. A full queue counts the message as dropped.
+    pub fn send(&self, msg: RecMsg) {
+        match self.tx.try_send(msg) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Queues a frame of `bus`.
+    pub fn frame(&self, bus: &Arc<str>, event: &BusEvent, log_time_ns: u64) {
+        self.send(RecMsg::Frame {
+            bus: bus.clone(),
+            event: *event,
+            log_time_ns,
+        });
+    }
+}
+
+/// A file to store inside the recording.
+pub struct AttachmentFile {
+    pub name: String,
+    pub media_type: String,
+    pub data: Vec<u8>,
+}
+
+impl Recorder {
+    /// Creates `path` and starts the writer thread. `queue` is the queue length in messages.
+    pub fn start(
+        path: &Path,
+        metadata: BTreeMap<String, String>,
+        attachments: Vec<AttachmentFile>,
+        queue: usize,
+        t0_ns: u64,
+    ) -> Result<Self, String> {
+        let file = File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut sink = McapSink::create(BufWriter::with_capacity(1 << 20, file), &metadata)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        for a in &attachments {
+            sink.attach(&a.name, &a.media_type, &a.data, t0_ns)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+        let (tx, rx) = sync_channel(queue.max(1));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let p = path.display().to_string();
+        let thread = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || write_loop(sink, rx).map_err(|e| format!("{p}: {e}")))
+            .map_err(|e| format!("starting the recorder thread: {e}"))?;
+        Ok(Recorder {
+            tx: Some(tx),
+            dropped,
+            thread: Some(thread),
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// A handle to feed the recorder from other tasks.
+    pub fn handle(&self) -> Option<RecorderHandle> {
+        self.tx.as_ref().map(|tx| RecorderHandle {
+            tx: tx.clone(),
+            dropped: self.dropped.clone(),
+        })
+    }
+
+    /// Messages dropped so far because the queue was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Stops taking messages, writes what is queued, the summary and the index.
+    /// Every handle must be dropped first, or this waits for them.
+    pub fn finish(mut self) -> Result<RecordStats, String> {
+        self.tx = None;
+        let t = self
+            .thread
+            .take()
+            .ok_or("the recorder was already finished")?;
+        let mut stats = t
+            .join()
+            .map_err(|_| "the recorder thread panicked".to_string())??;
+        stats.dropped = self.dropped();
+        Ok(stats)
+    }
+}
+
+fn write_loop(
+    mut sink: McapSink<BufWriter<File>>,
+    rx: Receiver<RecMsg>,
+) -> Result<RecordStats, String> {
+    let mut stats = RecordStats::default();
+    let mut last_flush = Instant::now();
+    loop {
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(RecMsg::Frame {
+                bus,
+                event,
+                log_time_ns,
+            }) => {
+                sink.write_frame(&bus, &event, log_time_ns)
+                    .map_err(|e| e.to_string())?;
+                stats.frames += 1;
+            }
+            Ok(RecMsg::Json {
+                topic,
+                schema_name,
+                schema,
+                log_time_ns,
+                publish_time_ns,
+                json,
+            }) => {
+                sink.write_json(
+                    &topic,
+                    schema_name,
+                    schema,
+                    log_time_ns,
+                    publish_time_ns,
+                    &json,
+                )
+                .map_err(|e| e.to_string())?;
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+        if last_flush.elapsed() >= Duration::from_secs(1) {
+            sink.flush().map_err(|e| e.to_string())?;
+            last_flush = Instant::now();
+        }
+    }
+    stats.messages = sink.messages();
+    let mut w = sink.finish().map_err(|e| e.to_string())?;
+    std::io::Write::flush(&mut w).map_err(|e| e.to_string())?;
+    Ok(stats)
+}

@@ -1,0 +1,230 @@
+//! MCAP recording and candump ↔ MCAP conversion: exact round trips, recovery of damaged
+//! files, foreign files refused with a reason, and nothing panics.
+
+use std::collections::BTreeMap;
+use std::io::Cursor;
+use std::path::PathBuf;
+
+use cangate::can::candump::{Timestamp, Writer};
+use cangate::can::{BusError, BusEvent, CanId, Frame};
+use cangate::cmd::convert::convert;
+use cangate::record::logfile::{read_frames, read_mcap};
+use cangate::record::mcap_sink::McapSink;
+use proptest::prelude::*;
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("cangate-it-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir.join(name)
+}
+
+fn sample_events(n: usize) -> Vec<(String, BusEvent)> {
+    (0..n)
+        .map(|i| {
+            let t = 1_700_000_000_000_000_000 + i as u64 * 1_000_000;
+            let bus = format!("can{}", i % 3);
+            let ev = match i % 5 {
+                0 => BusEvent::Frame(
+                    Frame::new(CanId::Standard((i % 0x800) as u16), &[i as u8; 8])
+                        .expect("ok")
+                        .with_timestamp(t),
+                ),
+                1 => BusEvent::Frame(
+                    Frame::new(CanId::Extended(i as u32 * 7919 % 0x1FFF_FFFF), &[1, 2, 3])
+                        .expect("ok")
+                        .with_timestamp(t),
+                ),
+                2 => BusEvent::Frame(
+                    Frame::new_fd(CanId::Standard(0x10), &[i as u8; 48], i % 2 == 0, false)
+                        .expect("ok")
+                        .with_timestamp(t),
+                ),
+                3 => BusEvent::Frame(
+                    Frame::new_remote(CanId::Standard(0x7FF), i % 9)
+                        .expect("ok")
+                        .with_timestamp(t),
+                ),
+                _ => BusEvent::Error(BusError::with_counters((i % 256) as u8, 3).with_timestamp(t)),
+            };
+            (bus, ev)
+        })
+        .collect()
+}
+
+#[test]
+fn candump_to_mcap_and_back_is_byte_exact() {
+    let log = tmp("roundtrip.log");
+    let mut w = Writer::new(Vec::new());
+    for (bus, ev) in sample_events(5000) {
+        w.write(&Timestamp::from_ns(ev.t_rx_ns()), &bus, &ev, None)
+            .expect("write");
+    }
+    let text = w.into_inner();
+    std::fs::write(&log, &text).expect("write log");
+    let mcap = tmp("roundtrip.mcap");
+    let back = tmp("roundtrip.back.log");
+    let r1 = convert(&log, &mcap, &mut |_, _| {}).expect("log → mcap");
+    let r2 = convert(&mcap, &back, &mut |_, _| {}).expect("mcap → log");
+    assert_eq!((r1.frames, r2.frames), (5000, 5000));
+    assert!(r1.damage.is_empty() && r2.damage.is_empty());
+    assert_eq!(std::fs::read(&back).expect("read back"), text);
+    // The file is indexed: the summary knows every message.
+    let buf = std::fs::read(&mcap).expect("read mcap");
+    let summary = mcap::Summary::read(&buf)
+        .expect("summary parses")
+        .expect("has a summary");
+    assert_eq!(summary.stats.expect("statistics").message_count, 5000);
+    let topics: Vec<String> = summary.channels.values().map(|c| c.topic.clone()).collect();
+    for bus in ["can0", "can1", "can2"] {
+        assert!(topics.contains(&format!("/can/{bus}/raw")), "{topics:?}");
+    }
+}
+
+#[test]
+fn a_crashed_recording_gives_back_its_complete_chunks() {
+    let events = sample_events(3000);
+    let mut sink = McapSink::create(Cursor::new(Vec::new()), &BTreeMap::new()).expect("create");
+    for (i, (bus, ev)) in events.iter().enumerate() {
+        sink.write_frame(bus, ev, ev.t_rx_ns()).expect("write");
+        if i % 500 == 499 {
+            sink.flush().expect("flush");
+        }
+    }
+    let full = sink.finish().expect("finish").into_inner();
+    // Cut the file at many places: never a panic, never more frames than were written, and
+    // every chunk that ended before the cut is recovered in order.
+    let mut last = 0;
+    for cut in (16..full.len()).step_by(full.len() / 37) {
+        let mut got = Vec::new();
+        let report = read_mcap(
+            &full[..cut],
+            "cut.mcap",
+            &mut |bus: &str, ev: &BusEvent, _t| {
+                got.push((bus.to_string(), *ev));
+                Ok(())
+            },
+            &mut |_, _| {},
+        )
+        .expect("a truncated file still opens");
+        assert!(got.len() <= events.len());
+        assert_eq!(
+            &got[..],
+            &events[..got.len()],
+            "recovered frames are a prefix, in order"
+        );
+        assert!(
+            got.len() >= last,
+            "a longer file never recovers fewer frames"
+        );
+        last = got.len();
+        assert_eq!(got.len() % 500, 0, "recovery happens chunk by chunk");
+        if cut < full.len() - 1 {
+            assert!(
+                !report.damage.is_empty(),
+                "a cut at {cut} of {} is reported",
+                full.len()
+            );
+        }
+    }
+    assert!(
+        last >= 2500,
+        "all chunks but the last are recovered before the summary is cut (got {last})"
+    );
+}
+
+#[test]
+fn foreign_and_broken_files_get_clear_errors() {
+    // An MCAP file with somebody else's channel.
+    let mut w = mcap::Writer::new(Cursor::new(Vec::new())).expect("writer");
+    let s = w
+        .add_schema("foo.Bar", "jsonschema", b"{}")
+        .expect("schema");
+    let c = w
+        .add_channel(s, "/foo", "json", &BTreeMap::new())
+        .expect("channel");
+    w.write_to_known_channel(
+        &mcap::records::MessageHeader {
+            channel_id: c,
+            sequence: 1,
+            log_time: 1,
+            publish_time: 1,
+        },
+        b"{}",
+    )
+    .expect("write");
+    w.finish().expect("finish");
+    let foreign = w.into_inner().into_inner();
+    let report = read_mcap(
+        &foreign,
+        "foreign.mcap",
+        &mut |_: &str, _: &BusEvent, _| Ok(()),
+        &mut |_, _| {},
+    )
+    .expect("opens");
+    assert_eq!(report.frames, 0);
+    assert_eq!(report.other_messages, 1);
+    assert!(
+        report.damage[0]
+            .what
+            .contains("no cangate.CanFrame channels"),
+        "{:?}",
+        report.damage
+    );
+
+    let not_mcap = read_mcap(
+        b"hello world, not mcap",
+        "x.mcap",
+        &mut |_: &str, _: &BusEvent, _| Ok(()),
+        &mut |_, _| {},
+    );
+    assert!(
+        not_mcap
+            .expect_err("refused")
+            .to_string()
+            .contains("x.mcap: not an MCAP file")
+    );
+
+    // A candump log with a bad line in the middle: the rest is still read, the line is named.
+    let log = tmp("damaged.log");
+    std::fs::write(
+        &log,
+        "(1.000000) can0 123#00\n(2.000000) can0 12#00\n(3.000000) can0 124#01\n",
+    )
+    .expect("write");
+    let mut n = 0;
+    let report = read_frames(&log, |_, _, _| {
+        n += 1;
+        Ok(())
+    })
+    .expect("reads");
+    assert_eq!(n, 2);
+    assert_eq!(report.damage.len(), 1);
+    assert_eq!(report.damage[0].location, "line 2");
+    assert!(
+        report.damage[0].what.contains("bad CAN ID '12'"),
+        "{}",
+        report.damage[0]
+    );
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    #[test]
+    fn random_bytes_after_the_magic_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..2000)) {
+        let mut buf = b"\x89MCAP0\r\n".to_vec();
+        buf.extend_from_slice(&tail);
+        let _ = read_mcap(&buf, "fuzz.mcap", &mut |_: &str, _: &BusEvent, _| Ok(()), &mut |_, _| {});
+    }
+
+    #[test]
+    fn flipped_bytes_in_a_real_file_never_panic(pos in 8usize..4000, val in any::<u8>()) {
+        let mut sink = McapSink::create(Cursor::new(Vec::new()), &BTreeMap::new()).expect("create");
+        for (bus, ev) in sample_events(40) {
+            sink.write_frame(&bus, &ev, 0).expect("write");
+        }
+        let mut buf = sink.finish().expect("finish").into_inner();
+        let p = pos % buf.len();
+        buf[p] ^= val | 1;
+        let _ = read_mcap(&buf, "flipped.mcap", &mut |_: &str, _: &BusEvent, _| Ok(()), &mut |_, _| {});
+    }
+}
