@@ -1,1 +1,3 @@
 //! Sensor fusion (pure): joint state from encoders, orientation from an IMU, wrenches, external torque.
+
+pub mod encoder;
