@@ -1,3 +1,4 @@
 //! Sensor fusion (pure): joint state from encoders, orientation from an IMU, wrenches, external torque.
 
 pub mod encoder;
+pub mod imu;
