@@ -204,9 +204,6 @@ fn default_bandwidth_hz() -> f64 {
 fn default_max_dt_s() -> f64 {
     0.1
 }
-fn default_decoding() -> Decoding {
-    Decoding::X4
-}
 
 /// Encoder configuration as read from the config file (TOML), before validation.
 ///
@@ -232,8 +229,8 @@ pub struct EncoderConfig {
     #[serde(default)]
     pub lines_per_rev: Option<u32>,
     /// Incremental only: edge decoding, default ×4.
-    #[serde(default = "default_decoding")]
-    pub decoding: Decoding,
+    #[serde(default)]
+    pub decoding: Option<Decoding>,
     /// Incremental only: width of the wrapping hardware counter, 8, 16 or 32.
     #[serde(default)]
     pub counter_bits: Option<u8>,
@@ -299,6 +296,13 @@ pub struct EncoderParams {
 impl EncoderConfig {
     /// Checks every field and precomputes the conversion. Errors name the field.
     pub fn validate(&self) -> Result<EncoderParams, EncoderConfigError> {
+        if !self.gear_ratio.is_finite() || self.gear_ratio == 0.0 {
+            return Err(cfg_err("gear_ratio", "must be finite and non-zero"));
+        }
+        // Keeps every angle finite: |counts| ≤ 2^63 times at most 2π·10^6 rad per count.
+        if !(1e-6..=1e6).contains(&self.gear_ratio.abs()) {
+            return Err(cfg_err("gear_ratio", "magnitude must be within 1e-6..=1e6"));
+        }
         let (sensor, counts_per_rev) = match self.kind {
             EncoderKind::Incremental => {
                 if self.bits.is_some() {
@@ -326,7 +330,7 @@ impl EncoderConfig {
                 }
                 (
                     Sensor::Incremental { counter_bits },
-                    u64::from(lines) * self.decoding.multiplier(),
+                    u64::from(lines) * self.decoding.unwrap_or(Decoding::X4).multiplier(),
                 )
             }
             EncoderKind::Absolute => {
@@ -335,6 +339,9 @@ impl EncoderConfig {
                 }
                 if self.counter_bits.is_some() {
                     return Err(cfg_err("counter_bits", "only for kind = \"incremental\""));
+                }
+                if self.decoding.is_some() {
+                    return Err(cfg_err("decoding", "only for kind = \"incremental\""));
                 }
                 let bits = self
                     .bits
@@ -359,9 +366,6 @@ impl EncoderConfig {
                 )
             }
         };
-        if !self.gear_ratio.is_finite() || self.gear_ratio == 0.0 {
-            return Err(cfg_err("gear_ratio", "must be finite and non-zero"));
-        }
         if !self.velocity_bandwidth_hz.is_finite() || self.velocity_bandwidth_hz <= 0.0 {
             return Err(cfg_err("velocity_bandwidth_hz", "must be finite and > 0"));
         }
@@ -658,7 +662,7 @@ mod tests {
         EncoderConfig {
             kind: EncoderKind::Incremental,
             lines_per_rev: Some(lines),
-            decoding: Decoding::X4,
+            decoding: Some(Decoding::X4),
             counter_bits: Some(bits),
             bits: None,
             gray: false,
@@ -676,6 +680,7 @@ mod tests {
             kind: EncoderKind::Absolute,
             lines_per_rev: None,
             counter_bits: None,
+            decoding: None,
             bits: Some(bits),
             gray,
             turns: Some(turns),
@@ -736,6 +741,33 @@ mod tests {
                 acc += counter_delta(prev, now, bits);
                 prev = now;
                 prop_assert_eq!(acc, truth);
+            }
+        }
+
+        /// A joint encoder on any counter width follows an arbitrary multi-turn walk: counts are
+        /// exact and q = counts·2π/(4·n_c·kr) with the configured sign.
+        #[test]
+        fn joint_encoder_tracks_walk_on_all_widths(
+            bits in prop::sample::select(vec![8u8, 16, 32]),
+            lines in 1u32..5000,
+            kr in prop::sample::select(vec![1.0, -1.0, 50.0, 160.0, 0.5]),
+            reversed in any::<bool>(),
+            steps in prop::collection::vec(-100_000i64..100_000, 1..100),
+        ) {
+            let mut cfg = incremental(lines, bits, kr);
+            if reversed { cfg.direction = Direction::Reversed; }
+            let mut enc = JointEncoder::new(&cfg).expect("valid");
+            let half = 1i64 << (bits - 1);
+            let mask = if bits == 32 { u32::MAX as u64 } else { (1u64 << bits) - 1 };
+            let mut truth: i64 = 0;
+            enc.update(0, 1e-3).expect("ok");
+            for s in steps {
+                truth += s % half;
+                let st = enc.update((truth as u64 & mask) as u32, 1e-3).expect("ok");
+                prop_assert_eq!(st.counts, truth);
+                let sign = if reversed { -1.0 } else { 1.0 };
+                let q = sign * truth as f64 * TAU / (4.0 * f64::from(lines) * kr);
+                prop_assert!((st.q_rad - q).abs() <= 1e-12 * q.abs().max(1.0));
             }
         }
 
@@ -902,6 +934,21 @@ mod tests {
             }),
             Some("gray")
         );
+        assert_eq!(field(incremental(10, 16, 1e-9)), Some("gear_ratio"));
+        assert_eq!(
+            field(EncoderConfig {
+                gear_ratio: f64::NAN,
+                ..absolute(12, false, Turns::Single)
+            }),
+            Some("gear_ratio")
+        );
+        assert_eq!(
+            field(EncoderConfig {
+                decoding: Some(Decoding::X2),
+                ..absolute(12, false, Turns::Counted)
+            }),
+            Some("decoding")
+        );
         assert!(incremental(10, 16, -3.0).validate().is_ok());
     }
 
@@ -911,7 +958,12 @@ mod tests {
             "kind = \"incremental\"\nlines_per_rev = 1000\ncounter_bits = 16\ngear_ratio = 100.0\ndirection = \"normal\"\n",
         )
         .expect("parses");
-        assert_eq!(ok.decoding, Decoding::X4);
+        assert_eq!(ok.decoding, None);
+        assert_eq!(
+            ok.validate().expect("valid").counts_per_rev(),
+            4000,
+            "×4 by default"
+        );
         assert!(ok.validate().is_ok());
         let bad = toml::from_str::<EncoderConfig>(
             "kind = \"absolute\"\nbits = 12\ngear_ratio = 1.0\ndirection = \"normal\"\nzero_ofset_counts = 3\n",
