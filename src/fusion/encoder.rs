@@ -1003,6 +1003,10 @@ mod tests {
             }
         }
         // Continuous type-2 loop, ζ = 1: velocity lag 2a/ω_n ≈ 0.0796 rad/s.
+        eprintln!(
+            "ramp velocity lag {max_lag_late:.4} rad/s, 2a/ω_n = {:.4}",
+            2.0 * a / omega_n
+        );
         assert!(max_lag_late < 1.2 * 2.0 * a / omega_n, "lag {max_lag_late}");
         assert!(max_lag_late > 0.8 * 2.0 * a / omega_n, "lag {max_lag_late}");
     }

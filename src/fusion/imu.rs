@@ -124,7 +124,9 @@ pub struct ImuConfig {
     pub mag_weight: f64,
     /// If set, the gyro bias is also learned while stationary: the accelerometer passes its gate
     /// and the bias-corrected |ω| is below this, rad/s (> 0). This also learns the heading
-    /// (z) bias that gravity alone cannot observe.
+    /// (z) bias that gravity alone cannot observe. Caveat: a rotation slower than this
+    /// threshold that also keeps |a| ≈ g is taken for bias (bounded by `max_bias_rad_s`), so keep
+    /// the threshold near the gyro noise level.
     #[serde(default)]
     pub stationary_gyro_rad_s: Option<f64>,
     /// Time constant of the stationary bias learning, s (> 0).
@@ -470,7 +472,15 @@ impl ImuFilter {
         }
         // Integral term: learns the bias along the observed directions.
         let max_b = self.cfg.max_bias_rad_s;
-        self.bias = (self.bias - self.cfg.ki * dt_s * err).map(|x| x.clamp(-max_b, max_b));
+        let clamp = |b: Vector3<f64>, old: Vector3<f64>| {
+            // Non-finite only with absurd gains (overflow); then keep the old estimate.
+            if b.iter().all(|x| x.is_finite()) {
+                b.map(|x| x.clamp(-max_b, max_b))
+            } else {
+                old
+            }
+        };
+        self.bias = clamp(self.bias - self.cfg.ki * dt_s * err, self.bias);
         // Stationary learning: low-pass the raw rate towards the bias.
         let mut stationary = false;
         if let Some(thr) = self.cfg.stationary_gyro_rad_s
@@ -478,7 +488,7 @@ impl ImuFilter {
             && (gyro - self.bias).norm() < thr
         {
             let k = (dt_s / self.cfg.bias_learn_time_s).min(1.0);
-            self.bias = (self.bias + k * (gyro - self.bias)).map(|x| x.clamp(-max_b, max_b));
+            self.bias = clamp(self.bias + k * (gyro - self.bias), self.bias);
             stationary = true;
         }
         let omega = gyro - self.bias + self.cfg.kp * err;
@@ -915,6 +925,9 @@ mod tests {
     }
 
     proptest! {
+        // 64 cases of up to 400 updates each: ~13 000 random updates (2.7 s at 256 in debug).
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
         /// The quaternion stays unit-norm over many random updates, and nothing panics.
         #[test]
         fn quaternion_stays_unit(
@@ -933,6 +946,29 @@ mod tests {
                 let o = f.update(&s, dt).expect("finite input");
                 prop_assert!((o.orientation.into_inner().norm() - 1.0).abs() < 1e-12);
                 prop_assert!(o.gyro_bias_rad_s.iter().all(|b| b.abs() <= 0.2));
+            }
+        }
+
+    }
+
+    proptest! {
+        /// Extreme but valid gains and intervals: no panic, unit norm, finite bias.
+        #[test]
+        fn extreme_gains_never_panic(
+            kp in 0.0f64..1e308, ki in 0.0f64..1e308, max_dt in 1e-300f64..1e308,
+            samples in prop::collection::vec(
+                (prop::array::uniform3(-1e6f64..1e6), prop::array::uniform3(-1e6f64..1e6), 1e-300f64..1e300),
+                1..50),
+        ) {
+            let mut f = ImuFilter::new(ImuConfig {
+                kp, ki, max_dt_s: max_dt, stationary_gyro_rad_s: Some(1e300), ..Default::default()
+            }).expect("cfg");
+            for (g, a, dt) in samples {
+                let s = ImuSample { gyro_rad_s: Vector3::from(g), accel_m_s2: Vector3::from(a), mag: None };
+                if let Ok(o) = f.update(&s, dt) {
+                    prop_assert!((o.orientation.into_inner().norm() - 1.0).abs() < 1e-12);
+                    prop_assert!(o.gyro_bias_rad_s.iter().all(|b| b.is_finite()));
+                }
             }
         }
 
