@@ -21,7 +21,10 @@ use cangate::record::recorder::Recorder;
 use cangate::record::replay::{Recording, ReplayOptions, ReplaySink, replay};
 
 fn secs(var: &str, default: f64) -> f64 {
-    std::env::var(var).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
+    std::env::var(var)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 struct Node(VirtualNode);
@@ -38,11 +41,18 @@ fn bench_replay() {
     for ms in 0..n {
         for k in 0..4u16 {
             let f = Frame::new(CanId::Standard(0x100 + k), &[k as u8; 8]).expect("valid");
-            rec.push("can0", &BusEvent::Frame(f), 1_000_000_000 + ms * 1_000_000 + u64::from(k) * 10_000);
+            rec.push(
+                "can0",
+                &BusEvent::Frame(f),
+                1_000_000_000 + ms * 1_000_000 + u64::from(k) * 10_000,
+            );
         }
     }
     let bus = VirtualBus::new("bench");
-    let rx = bus.node(NodeOptions { capacity: 1 << 20, ..NodeOptions::default() });
+    let rx = bus.node(NodeOptions {
+        capacity: 1 << 20,
+        ..NodeOptions::default()
+    });
     let done = Arc::new(AtomicBool::new(false));
     let d2 = done.clone();
     let drain = std::thread::spawn(move || {
@@ -64,16 +74,30 @@ fn bench_replay() {
     let got = drain.join().expect("drain thread");
     println!(
         "replay {:.0} s log, {} frames: timing error p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; end drift {:.1} µs; wall {:.3} s vs {:.3} s scheduled; received {}",
-        dur, s.sent, s.error_p50_us, s.error_p99_us, s.error_max_us, s.end_drift_us, s.wall_s, s.scheduled_s, got
+        dur,
+        s.sent,
+        s.error_p50_us,
+        s.error_p99_us,
+        s.error_max_us,
+        s.end_drift_us,
+        s.wall_s,
+        s.scheduled_s,
+        got
     );
 }
 
 fn bench_record() {
     let dur = secs("CANGATE_BENCH_RECORD_S", 10.0);
     const PER_BUS_FPS: u64 = 9009;
-    let path = std::env::temp_dir().join(format!("cangate-bench-record-{}.mcap", std::process::id()));
-    let recorder = Recorder::start(&path, BTreeMap::new(), Vec::new(), 1 << 16, 0).expect("recorder");
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().expect("runtime");
+    let path =
+        std::env::temp_dir().join(format!("cangate-bench-record-{}.mcap", std::process::id()));
+    let recorder =
+        Recorder::start(&path, BTreeMap::new(), Vec::new(), 1 << 16, 0).expect("recorder");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
     let mut senders = Vec::new();
     let mut listeners = Vec::new();
     let mut overflow = Vec::new();
@@ -85,7 +109,9 @@ fn bench_record() {
         let name: Arc<str> = Arc::from(format!("can{b}").as_str());
         listeners.push(rt.spawn(async move {
             let mut n = 0u64;
-            while let Ok(Ok(ev)) = tokio::time::timeout(Duration::from_millis(500), node.recv()).await {
+            while let Ok(Ok(ev)) =
+                tokio::time::timeout(Duration::from_millis(500), node.recv()).await
+            {
                 h.frame(&name, &ev, SystemClock.now_ns());
                 n += 1;
             }
@@ -99,7 +125,8 @@ fn bench_record() {
             while sent < total {
                 let due = ((start.elapsed().as_secs_f64() * PER_BUS_FPS as f64) as u64).min(total);
                 while sent < due {
-                    let f = Frame::new(CanId::Standard((sent % 0x7FF) as u16), &sent.to_le_bytes()).expect("valid");
+                    let f = Frame::new(CanId::Standard((sent % 0x7FF) as u16), &sent.to_le_bytes())
+                        .expect("valid");
                     tx.send_now(&f).expect("virtual send");
                     sent += 1;
                 }
@@ -109,7 +136,10 @@ fn bench_record() {
         }));
     }
     let sent: u64 = senders.into_iter().map(|t| t.join().expect("sender")).sum();
-    let heard: u64 = listeners.into_iter().map(|l| rt.block_on(l).expect("listener")).sum();
+    let heard: u64 = listeners
+        .into_iter()
+        .map(|l| rt.block_on(l).expect("listener"))
+        .sum();
     let stats = recorder.finish().expect("finish");
     let lost_in_bus: u64 = overflow.iter().map(|c| c.load(Ordering::Relaxed)).sum();
     println!(

@@ -5,12 +5,14 @@
 //! - [`bus`]: the async [`CanBus`] trait, [`BusEvent`] and [`BusIoError`].
 //! - [`virtual_bus`]: the in-process bus (ordered delivery, bounded queues, fault hooks).
 //! - [`socketcan`]: the Linux SocketCAN backend (real `canN` or `vcanN`).
+//! - [`load`]: worst-case frame times with bit stuffing, for bus-load budgets.
 //! - [`candump`]: the candump log format, read and write.
 
 pub mod bus;
 pub mod candump;
 pub mod error;
 pub mod frame;
+pub mod load;
 pub mod socketcan;
 pub mod virtual_bus;
 

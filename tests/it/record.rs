@@ -228,3 +228,79 @@ proptest! {
         let _ = read_mcap(&buf, "flipped.mcap", &mut |_: &str, _: &BusEvent, _| Ok(()), &mut |_, _| {});
     }
 }
+
+/// The independent check of our MCAP files: the Python `mcap` reader (the reference
+/// implementation's reader, which Foxglove's tooling shares) reads channels, schemas, message
+/// counts, attachments and metadata back.
+#[test]
+#[ignore = "needs python3 with the mcap package (pip install mcap): .ci/run runs it with --ignored python_"]
+fn python_mcap_reader_sees_our_channels_schemas_and_counts() {
+    use cangate::record::recorder::{AttachmentFile, Recorder};
+    use std::sync::Arc;
+    let path = tmp("python.mcap");
+    let mut meta = BTreeMap::new();
+    meta.insert("version".to_string(), "test".to_string());
+    let att = AttachmentFile {
+        name: "robot.dbc".into(),
+        media_type: "text/x-dbc".into(),
+        data: b"VERSION \"\"\n".to_vec(),
+    };
+    let rec = Recorder::start(&path, meta, vec![att], 1 << 16, 1).expect("recorder");
+    let h = rec.handle().expect("handle");
+    let events = sample_events(1234);
+    let buses: Vec<Arc<str>> = (0..3)
+        .map(|i| Arc::from(format!("can{i}").as_str()))
+        .collect();
+    for (bus, ev) in &events {
+        let b = buses.iter().find(|b| &***b == bus.as_str()).expect("bus");
+        h.frame(b, ev, ev.t_rx_ns() + 5);
+    }
+    drop(h);
+    let stats = rec.finish().expect("finish");
+    assert_eq!((stats.frames, stats.dropped), (1234, 0));
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    counts, schemas, first = {}, {}, {}
+    for schema, channel, message in r.iter_messages():
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        schemas[channel.topic] = [schema.name, schema.encoding, channel.message_encoding]
+        first.setdefault(channel.topic, json.loads(message.data))
+        assert message.log_time == message.publish_time + 5
+    s = r.get_summary()
+    atts = [a.name for a in r.iter_attachments()]
+    meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
+    print(json.dumps({"counts": counts, "schemas": schemas, "total": s.statistics.message_count,
+                      "chunks": s.statistics.chunk_count, "attachments": atts, "metadata": meta,
+                      "first": first}))
+"#;
+    let out = std::process::Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(&path)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "python mcap reader failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON from python");
+    for (i, bus) in ["can0", "can1", "can2"].iter().enumerate() {
+        let topic = format!("/can/{bus}/raw");
+        let want = events.iter().filter(|(b, _)| b == bus).count();
+        assert_eq!(v["counts"][&topic], want, "{topic}");
+        assert_eq!(
+            v["schemas"][&topic],
+            serde_json::json!(["cangate.CanFrame", "jsonschema", "json"])
+        );
+        let (_, first_ev) = events.iter().find(|(b, _)| b == bus).expect("one per bus");
+        assert_eq!(v["first"][&topic]["t_ns"], first_ev.t_rx_ns(), "bus {i}");
+    }
+    assert_eq!(v["total"], 1234);
+    assert!(v["chunks"].as_u64().expect("chunk count") >= 1);
+    assert_eq!(v["attachments"], serde_json::json!(["robot.dbc"]));
+    assert_eq!(v["metadata"]["cangate"]["version"], "test");
+}
