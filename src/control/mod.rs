@@ -12,6 +12,10 @@
 //! (`MAX_JOINTS` entries, `n` of them used) and `Copy`, so a control step never allocates;
 //! controllers preallocate whatever else they need at construction.
 
+// Index loops mirror the book's component formulas; `!(x > 0.0)` is deliberate: it also
+// rejects NaN.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::{Isometry3, Matrix6xX};
 
 use crate::model::{MAX_DOF, ModelError};
@@ -438,3 +442,6 @@ mod tests {
         assert!(Reference::zeros(20).is_err());
     }
 }
+
+#[cfg(test)]
+mod closed_loop_tests;

@@ -10,6 +10,10 @@
 //! Deviation from the first sketch of the trait: every method returns a `Result`, so a slice
 //! of the wrong length is reported as [`ModelError::Dimension`] instead of panicking.
 
+// Index loops mirror the book's component formulas; `!(x > 0.0)` is deliberate: it also
+// rejects NaN.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{DMatrix, Isometry3, Matrix6xX};
@@ -17,6 +21,9 @@ use serde::Deserialize;
 
 pub mod chain;
 pub mod two_link;
+
+#[cfg(test)]
+mod proptests;
 
 pub use chain::ChainModel;
 pub use two_link::{TwoLinkArm, TwoLinkParams};

@@ -518,7 +518,7 @@ mod tests {
         let a = TwoLinkArm::new(TwoLinkParams::book(2.0 * r1, 2.0 * r2, m1, m2, g)).expect("valid");
         let (t1, t2, d1, d2, a1, a2): (f64, f64, f64, f64, f64, f64) =
             (0.4, -1.1, 0.8, -1.7, 2.0, 0.3);
-        let (s2, c2) = (t2 as f64).sin_cos();
+        let (s2, c2) = t2.sin_cos();
         let m1_548 = a1
             * (m1 * r1 * r1 + m2 * r2 * r2 + 4.0 * m2 * r1 * r1 + 4.0 * m2 * r1 * r2 * c2)
             + a2 * (m2 * r2 * r2 + 2.0 * m2 * r1 * r2 * c2)
