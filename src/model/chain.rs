@@ -555,7 +555,10 @@ impl ChainModel {
         let body = match self.tool_body {
             Some(k) => {
                 let (r, p) = frames[k];
-                Isometry3::from_parts(Translation3::from(p), UnitQuaternion::from_matrix(&r))
+                Isometry3::from_parts(
+                    Translation3::from(p),
+                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+                )
             }
             None => Isometry3::identity(),
         };
