@@ -35,11 +35,23 @@ fn assert_close(what: &str, got: f64, want: f64, tol: f64) {
 /// Pinocchio (tests/fixtures/pinocchio/gen.py) and our chain agree on arm6.urdf.
 #[test]
 fn arm6_matches_pinocchio() {
-    let text = std::fs::read_to_string(fixture("pinocchio/arm6.json")).expect("fixture");
+    compare_with_pinocchio("arm6", "tool0", 6);
+}
+
+/// The same for the 7-joint arm.
+#[test]
+fn arm7_matches_pinocchio() {
+    compare_with_pinocchio("arm7", "flange", 7);
+}
+
+fn compare_with_pinocchio(name: &str, tool: &str, dof: usize) {
+    let text =
+        std::fs::read_to_string(fixture(&format!("pinocchio/{name}.json"))).expect("fixture");
     let doc: Value = serde_json::from_str(&text).expect("json");
-    let m = ChainModel::from_urdf_file(&fixture("urdf/arm6.urdf"), Some("tool0")).expect("urdf");
+    let m = ChainModel::from_urdf_file(&fixture(&format!("urdf/{name}.urdf")), Some(tool))
+        .expect("urdf");
     let n = m.dof();
-    assert_eq!(n, 6);
+    assert_eq!(n, dof);
     let states = doc["states"].as_array().expect("states");
     assert!(states.len() >= 3);
     let tol = 1e-9;
