@@ -367,3 +367,57 @@ fn wrong_sizes_and_nan_give_errors_and_zero_output() {
     big.step(&s, &r, DT_S, &mut out).expect("step");
     assert_eq!(out.tau(), &[1.5, -2.5]);
 }
+
+#[test]
+fn pd_with_velocity_reference_lags_less_than_high_damping_pd() {
+    // §10.1.1: variant B (10.4) has less damping on the move than variant A (10.2). Use the
+    // gravity-compensated form so that only the D term differs.
+    let plant = book_arm();
+    let traj =
+        SyncTrapezoid::new(&[0.0, 0.0], &[1.0, 0.5], &[1.0, 1.0], &[2.0, 2.0], None).expect("plan");
+    let reference = |t: f64| {
+        let mut r = Reference::zeros(2).expect("ref");
+        r.sample_from(&traj, t).expect("sample");
+        r
+    };
+    let mut lag = [0.0; 2];
+    for (k, vref) in [false, true].into_iter().enumerate() {
+        let mut c = PdGravityController::new(Arc::new(book_arm()), &pd_gains(vref)).expect("gains");
+        let (_, _, errs) = simulate(
+            &plant,
+            &mut c,
+            [0.0, 0.0],
+            traj.duration_s(),
+            &reference,
+            &no_contact,
+        );
+        // Error at mid-move (cruise phase) on joint 1.
+        lag[k] = errs[errs.len() / 2][0].abs();
+    }
+    assert!(lag[1] < 0.5 * lag[0], "lag A {} vs B {}", lag[0], lag[1]);
+}
+
+#[test]
+fn task_space_inverse_dynamics_without_force_axes_reaches_target() {
+    // With no force axes the force controller is §10.2.4's inverse-dynamics control in
+    // external coordinates (10.31–10.40).
+    let plant = book_arm();
+    let gains = ForceGains {
+        axes: [true, true, false, false, false, false],
+        force_axes: [false; 6],
+        kp_1_s2: [100.0, 100.0, 0.0, 0.0, 0.0, 0.0],
+        kd_1_s: [20.0, 20.0, 0.0, 0.0, 0.0, 0.0],
+        bc_kg: [1.0; 6],
+        fc_n_s_m: [0.0; 6],
+        min_pivot: 1e-3,
+        tau_max_nm: vec![500.0, 500.0],
+    };
+    let mut c = ForceController::new(Arc::new(book_arm()), gains).expect("gains");
+    let r = task_reference(0.8, 1.2);
+    let (q, _, _) = simulate(&plant, &mut c, [0.3, 1.2], 3.0, &|_| r, &no_contact);
+    let p = plant.fk(q);
+    assert!(
+        (p[0] - 0.8).abs() < 1e-6 && (p[1] - 1.2).abs() < 1e-6,
+        "{p:?}"
+    );
+}

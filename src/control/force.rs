@@ -8,6 +8,8 @@
 //! u = B̂ y + n̂ + Jᵀ f, with B̂ y + n̂ evaluated as the model's inverse dynamics at (q, q', y).
 //! J' q' is computed by a finite difference of the Jacobian along q' (buffers preallocated).
 //!
+//! With no force axes this is inverse-dynamics control in external coordinates (§10.2.4).
+//!
 //! Sign convention (10.41): f is the wrench the robot exerts **on** the environment, so
 //! pushing on a wall gives a positive force along the push direction.
 

@@ -886,6 +886,24 @@ mod tests {
     }
 
     #[test]
+    fn massless_chain_forward_dynamics_is_an_error_not_a_panic() {
+        let xml = r#"<robot name="m"><link name="a"/><link name="b"/><link name="c"/>
+          <joint name="j1" type="revolute"><axis xyz="0 0 1"/><parent link="a"/><child link="b"/></joint>
+          <joint name="j2" type="revolute"><origin xyz="1 0 0"/><axis xyz="0 0 1"/><parent link="b"/><child link="c"/></joint></robot>"#;
+        let m = ChainModel::from_urdf_str(xml, None).expect("valid");
+        let mut qdd = [0.0; 2];
+        assert!(matches!(
+            m.forward_dynamics(&[0.1, 0.2], &[0.0, 0.0], &[1.0, 1.0], &mut qdd),
+            Err(ModelError::SingularMassMatrix(_))
+        ));
+        assert!(matches!(
+            m.forward_dynamics(&[0.1], &[0.0, 0.0], &[1.0, 1.0], &mut qdd),
+            Err(ModelError::Dimension { what: "q", .. })
+        ));
+        assert!(m.forward_kinematics(&[f64::NAN, 0.0]).is_ok());
+    }
+
+    #[test]
     fn prismatic_and_friction_consistent() {
         // A revolute + prismatic chain with masses and friction: forward(inverse) is identity.
         let xml = r#"<robot name="rp">
