@@ -172,8 +172,13 @@ fn model_command_urdf_and_plain_output() {
     });
     assert_eq!(matf(&v["jacobian"])[0].len(), 6);
     assert_eq!(matf(&v["mass_matrix"]).len(), 6);
-    // run() on stdout works too.
-    assert_eq!(run(&ModelArgs { json: true, ..args }).expect("run"), 0);
+    // run() (stdout) reports usage errors the same way; a failing call prints nothing.
+    let e = run(&ModelArgs {
+        q: vec![0.0; 5],
+        ..args
+    })
+    .expect_err("wrong length");
+    assert!(e.to_string().contains("--q"));
 }
 
 #[test]
