@@ -17,6 +17,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Print a robot model's tool pose, Jacobian, gravity, mass matrix and inverse dynamics.
+    Model(crate::cmd::model::ModelArgs),
     /// Record SocketCAN buses into an MCAP file.
     Record(crate::cmd::record::RecordArgs),
     /// Send a recording (candump log or MCAP) onto buses at its recorded times.

@@ -37,6 +37,10 @@ fn main() -> ExitCode {
         .init();
 
     let result = match &cli.command {
+        // Every failure of `model` is about its input: a bad file, flag or vector.
+        Command::Model(a) => {
+            cmd::model::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
+        }
         Command::Record(a) => cmd::record::run(a),
         Command::Replay(a) => cmd::replay::run(a),
         Command::Convert(a) => cmd::convert::run(a),

@@ -5,6 +5,7 @@
 //! a runtime failure (exit 1).
 
 pub mod convert;
+pub mod model;
 pub mod record;
 pub mod replay;
 
