@@ -87,7 +87,7 @@ for j in range(1, JOINTS + 1):
                   sig(f"EncCrc_J{j}", 56, 8, "@1", "+", 1, 0, 0, 255, "")]))
 
 for j in range(1, JOINTS + 1):
-    msgs.append((f"JointTorque_J{j}", 0x220 + j, 8, 2, f"JTS{j}",
+    msgs.append((f"JointTorque_J{j}", 0x220 + j, 8, 10, f"JTS{j}",
                  f"Joint {j} torque sensor: signed 18-bit torque at a bit position that is not byte "
                  "aligned (start bit 3, little-endian), alive counter and CRC-8 as the encoders.",
                  [sig(f"Torque_J{j}", 3, 18, "@1", "-", 0.001, 0, -131.072, 131.071, "Nm"),
@@ -98,7 +98,7 @@ imu = [("ImuAccel", 0x300, "Acc", 0.002, "m/s^2", 65.534),
        ("ImuGyro", 0x301, "Gyro", 0.001, "rad/s", 32.767),
        ("ImuMag", 0x302, "Mag", 0.05, "uT", 1638.35)]
 for name, mid, p, f, unit, rng in imu:
-    msgs.append((name, mid, 8, 5, "IMU",
+    msgs.append((name, mid, 8, 10, "IMU",
                  f"IMU on link 2: {name[3:].lower()} x, y, z as scaled int16 (little-endian), an 8-bit alive "
                  "counter and a CRC-8 over the data ID and bytes 0-6.",
                  [sig(f"{p}X", 0, 16, "@1", "-", f, 0, -rng, rng, unit),
@@ -107,7 +107,7 @@ for name, mid, p, f, unit, rng in imu:
                   sig(f"{p}Alive", 48, 8, "@1", "+", 1, 0, 0, 255, ""),
                   sig(f"{p}Crc", 56, 8, "@1", "+", 1, 0, 0, 255, "")]))
 
-msgs.append(("FtForce", 0x310, 8, 2, "FT",
+msgs.append(("FtForce", 0x310, 8, 10, "FT",
              "6-axis force-torque sensor at the tool, first half of a sample (as ATI sensors split "
              "one sample over two frames): sample counter, then Fx, Fy, Fz as big-endian int16. A "
              "sample is whole only when FtForce and FtTorque carry the same counter.",
@@ -116,7 +116,7 @@ msgs.append(("FtForce", 0x310, 8, 2, "FT",
               sig("Fy", 31, 16, "@0", "-", 0.01, 0, -327.68, 327.67, "N"),
               sig("Fz", 47, 16, "@0", "-", 0.01, 0, -327.68, 327.67, "N"),
               sig("FtStatus", 63, 8, "@0", "+", 1, 0, 0, 255, "")]))
-msgs.append(("FtTorque", 0x311, 8, 2, "FT",
+msgs.append(("FtTorque", 0x311, 8, 10, "FT",
              "Second half of the force-torque sample: the same sample counter, then Tx, Ty, Tz.",
              [sig("FtSampleT", 7, 8, "@0", "+", 1, 0, 0, 255, ""),
               sig("Tx", 15, 16, "@0", "-", 0.001, 0, -32.768, 32.767, "Nm"),

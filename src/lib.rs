@@ -10,6 +10,7 @@
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
 //! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines.
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
+//! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the DBC.
 //! - [`cli`]: the clap definitions.
 //! - [`clock`]: the injected `Clock` (system wall clock, or manual for tests and resim).
 //! - [`exit`]: exit codes shared by the binary and the tests.
@@ -18,6 +19,7 @@ pub mod can;
 pub mod cli;
 pub mod clock;
 pub mod cmd;
+pub mod config;
 pub mod control;
 pub mod dbc;
 pub mod exit;

@@ -1,0 +1,1 @@
+//! Checks of a config against its DBC files, and the bus-load budget.
