@@ -1,1 +1,3 @@
 //! The single integration-test binary (one link, fast CI). One module per area.
+
+mod dbc;
