@@ -191,7 +191,7 @@ pub fn reference_extract(data: &[u8], start_bit: u64, len: u64, order: ByteOrder
             let mut pos = start_bit;
             for i in (0..len).rev() {
                 v |= bit(pos)? << i;
-                if pos % 8 == 0 {
+                if pos.is_multiple_of(8) {
                     pos += 15;
                 } else {
                     pos -= 1;

@@ -582,21 +582,21 @@ fn resolve_mux(
                 }
             }
         };
-        if let Some(c) = &cond {
-            if matches!(
+        if let Some(c) = &cond
+            && matches!(
                 signals[c.multiplexor].value_type,
                 ValueType::Float32 | ValueType::Float64
-            ) {
-                problems.add(
-                    loc,
-                    format!(
-                        "message {}: multiplexor {} is a float signal",
-                        m.name, signals[c.multiplexor].name
-                    ),
-                );
-                drop[i] = true;
-                continue;
-            }
+            )
+        {
+            problems.add(
+                loc,
+                format!(
+                    "message {}: multiplexor {} is a float signal",
+                    m.name, signals[c.multiplexor].name
+                ),
+            );
+            drop[i] = true;
+            continue;
         }
         signals[i].mux = cond;
     }
@@ -612,13 +612,12 @@ fn remove_signals(signals: &mut Vec<Signal>, drop: &[bool]) {
     loop {
         let mut changed = false;
         for i in 0..signals.len() {
-            if !drop[i] {
-                if let Some(c) = &signals[i].mux {
-                    if drop[c.multiplexor] {
-                        drop[i] = true;
-                        changed = true;
-                    }
-                }
+            if !drop[i]
+                && let Some(c) = &signals[i].mux
+                && drop[c.multiplexor]
+            {
+                drop[i] = true;
+                changed = true;
             }
         }
         if !changed {

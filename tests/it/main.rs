@@ -1,3 +1,4 @@
 //! The single integration-test binary (one link, fast CI). One module per area.
 
 mod dbc;
+mod decode_cli;

@@ -1,0 +1,413 @@
+//! `cangate decode`: a candump log → decoded signals, one output line per input frame, in
+//! input order.
+//!
+//! Plain text follows `cantools decode --single-line`: the frame in candump notation, then
+//! ` :: Message(Signal: value unit, ...)` (signals in DBC order; floats as Python prints them).
+//! Frames the DBC does not describe get ` :: Unknown frame id 291 (0x123)`.
+//!
+//! `--json` writes exactly one JSON object per input frame:
+//!
+//! ```text
+//! {"t":1700000000.123456,"bus":"can0","id":256,"ext":false,"name":"JointFeedback","signals":{"Position":-43.564,"Mode":0}}
+//! ```
+//!
+//! - `t` is the log's timestamp with its digits as written (leading zeros of the seconds
+//!   dropped, as JSON requires).
+//! - Unknown IDs: `"name": null, "signals": {}`. Multiplexed messages list only the present
+//!   signals. Integer values print as integers, floats in shortest round-trip form (`1.0`,
+//!   `1e-7`); a NaN or infinite float prints as `null`.
+//! - `--choices`: a signal whose raw value has a `VAL_` name prints the name as a string.
+//! - Error frames: `"name": null, "signals": {}, "error": "<BusError text>"`; `id` is the
+//!   error frame's ID as logged (with `CAN_ERR_FLAG`), `ext` is true.
+//! - A frame whose length is wrong for its message: its name, `"signals": {}` and
+//!   `"error": "<why>"`. Remote frames: their name, `"signals": {}` and `"remote": true`.
+//!
+//! Exit: [`run`] returns `Err` for a DBC that does not load (its message names file:line; the
+//! binary maps it to exit 2). A log that cannot be read or has a malformed line is reported on
+//! stderr as `LOG:LINE: what` and gives `Ok(exit::RUNTIME)`; the lines before it are printed.
+//! A closed stdout (`| head`) ends quietly with `Ok(exit::OK)`.
+
+use std::fs::File;
+use std::io::{self, BufRead, BufReader, BufWriter, Write};
+use std::path::PathBuf;
+
+use crate::can::BusEvent;
+use crate::can::candump::{self, CandumpError, Reader, Record};
+use crate::can::error::CAN_ERR_FLAG;
+use crate::dbc::{Database, Decoded, LoadOptions, Message, Value};
+use crate::exit;
+
+/// Arguments of `cangate decode`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DecodeArgs {
+    /// DBC file; repeat to merge several.
+    #[arg(long = "dbc", value_name = "F", required = true)]
+    pub dbc: Vec<PathBuf>,
+    /// candump log (`candump -l` format); `-` for stdin.
+    #[arg(value_name = "LOG", default_value = "-")]
+    pub log: String,
+    /// One JSON object per frame.
+    #[arg(long)]
+    pub json: bool,
+    /// Show value-table names instead of numbers.
+    #[arg(long)]
+    pub choices: bool,
+    /// Load the DBC even if it has semantic problems (they become warnings).
+    #[arg(long)]
+    pub lenient: bool,
+}
+
+/// Output options of [`decode_log`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Format {
+    pub json: bool,
+    pub choices: bool,
+}
+
+/// Runs `cangate decode` on stdin/stdout/stderr.
+pub fn run(args: &DecodeArgs) -> anyhow::Result<u8> {
+    let stdout = io::stdout();
+    let stderr = io::stderr();
+    run_to(args, &mut stdout.lock(), &mut stderr.lock())
+}
+
+/// Runs `cangate decode`, writing to `out` and diagnostics to `err`.
+pub fn run_to(args: &DecodeArgs, out: &mut impl Write, err: &mut impl Write) -> anyhow::Result<u8> {
+    let db = Database::load(
+        &args.dbc,
+        &LoadOptions {
+            lenient: args.lenient,
+        },
+    )?;
+    for w in db.warnings() {
+        let _ = writeln!(err, "warning: {w}");
+    }
+    let fmt = Format {
+        json: args.json,
+        choices: args.choices,
+    };
+    if args.log == "-" {
+        let stdin = io::stdin();
+        let lock = stdin.lock();
+        decode_log(&db, fmt, lock, "<stdin>", out, err)
+    } else {
+        match File::open(&args.log) {
+            Ok(f) => decode_log(
+                &db,
+                fmt,
+                BufReader::with_capacity(1 << 16, f),
+                &args.log,
+                out,
+                err,
+            ),
+            Err(e) => {
+                let _ = writeln!(err, "{}: {e}", args.log);
+                Ok(exit::RUNTIME)
+            }
+        }
+    }
+}
+
+/// Decodes a whole log from `input` to `out`. `log_name` names the log in error messages.
+/// Returns the exit code (see the module docs).
+pub fn decode_log(
+    db: &Database,
+    fmt: Format,
+    input: impl BufRead,
+    log_name: &str,
+    out: &mut impl Write,
+    err: &mut impl Write,
+) -> anyhow::Result<u8> {
+    let mut reader = Reader::new(input);
+    let mut w = BufWriter::with_capacity(1 << 16, out);
+    let mut line = Vec::with_capacity(512);
+    let mut decoded = db.new_decoded();
+    loop {
+        let rec = match reader.next_record() {
+            Ok(Some(r)) => r,
+            Ok(None) => break,
+            Err(e) => {
+                if flush_quietly(&mut w)? {
+                    return Ok(exit::OK);
+                }
+                let _ = match &e {
+                    CandumpError::Line { line, kind } => writeln!(err, "{log_name}:{line}: {kind}"),
+                    CandumpError::NotUtf8 { line } => {
+                        writeln!(err, "{log_name}:{line}: the line is not valid UTF-8")
+                    }
+                    CandumpError::Io(io) => writeln!(err, "{log_name}: {io}"),
+                };
+                return Ok(exit::RUNTIME);
+            }
+        };
+        line.clear();
+        if fmt.json {
+            format_json(db, &rec, fmt.choices, &mut decoded, &mut line);
+        } else {
+            format_text(db, &rec, fmt.choices, &mut decoded, &mut line);
+        }
+        if let Err(e) = w.write_all(&line) {
+            return broken_pipe_or(e);
+        }
+    }
+    if flush_quietly(&mut w)? {
+        return Ok(exit::OK);
+    }
+    Ok(exit::OK)
+}
+
+/// Flushes; `Ok(true)` when the reader went away (broken pipe).
+fn flush_quietly(w: &mut impl Write) -> anyhow::Result<bool> {
+    match w.flush() {
+        Ok(()) => Ok(false),
+        Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Ok(true),
+        Err(e) => Err(anyhow::Error::new(e).context("writing the output")),
+    }
+}
+
+fn broken_pipe_or(e: io::Error) -> anyhow::Result<u8> {
+    if e.kind() == io::ErrorKind::BrokenPipe {
+        Ok(exit::OK)
+    } else {
+        Err(anyhow::Error::new(e).context("writing the output"))
+    }
+}
+
+/// Appends `s` as a JSON string (with quotes).
+pub fn json_string(s: &str, out: &mut Vec<u8>) {
+    out.push(b'"');
+    let b = s.as_bytes();
+    let mut start = 0;
+    for (i, &c) in b.iter().enumerate() {
+        let esc: &[u8] = match c {
+            b'"' => b"\\\"",
+            b'\\' => b"\\\\",
+            b'\n' => b"\\n",
+            b'\r' => b"\\r",
+            b'\t' => b"\\t",
+            0..=0x1F => b"",
+            _ => continue,
+        };
+        out.extend_from_slice(&b[start..i]);
+        if esc.is_empty() {
+            let _ = write!(out, "\\u{c:04x}");
+        } else {
+            out.extend_from_slice(esc);
+        }
+        start = i + 1;
+    }
+    out.extend_from_slice(&b[start..]);
+    out.push(b'"');
+}
+
+/// Appends a value as a JSON number (`null` for NaN and infinities).
+fn json_value(v: Value, out: &mut Vec<u8>) {
+    match v {
+        Value::Int(i) => {
+            let _ = write!(out, "{i}");
+        }
+        Value::Float(x) if x.is_finite() => {
+            let _ = write!(out, "{x:?}");
+        }
+        Value::Float(_) => out.extend_from_slice(b"null"),
+    }
+}
+
+/// Appends a float as Python's `repr` writes it (`1e-07`, `1e+16`, `nan`, `inf`).
+pub fn python_float(x: f64, out: &mut Vec<u8>) {
+    if x.is_nan() {
+        out.extend_from_slice(b"nan");
+        return;
+    }
+    if x.is_infinite() {
+        out.extend_from_slice(if x > 0.0 { b"inf" } else { b"-inf" });
+        return;
+    }
+    let s = format!("{x:?}");
+    match s.split_once('e') {
+        None => out.extend_from_slice(s.as_bytes()),
+        Some((mant, exp)) => {
+            out.extend_from_slice(mant.as_bytes());
+            out.push(b'e');
+            let (sign, digits) = match exp.strip_prefix('-') {
+                Some(d) => (b'-', d),
+                None => (b'+', exp),
+            };
+            out.push(sign);
+            if digits.len() < 2 {
+                out.push(b'0');
+            }
+            out.extend_from_slice(digits.as_bytes());
+        }
+    }
+}
+
+fn timestamp_json(rec: &Record<'_>, out: &mut Vec<u8>) {
+    let t = &rec.timestamp;
+    let _ = write!(
+        out,
+        "{}.{:0w$}",
+        t.secs,
+        t.frac,
+        w = usize::from(t.frac_digits)
+    );
+}
+
+fn format_json(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, out: &mut Vec<u8>) {
+    out.extend_from_slice(b"{\"t\":");
+    timestamp_json(rec, out);
+    out.extend_from_slice(b",\"bus\":");
+    json_string(rec.iface, out);
+    match &rec.event {
+        BusEvent::Error(e) => {
+            let _ = write!(
+                out,
+                ",\"id\":{},\"ext\":true,\"name\":null,\"signals\":{{}},\"error\":",
+                e.class() | CAN_ERR_FLAG
+            );
+            json_string(&e.to_string(), out);
+        }
+        BusEvent::Frame(f) => {
+            let id = f.id();
+            let _ = write!(
+                out,
+                ",\"id\":{},\"ext\":{},\"name\":",
+                id.raw(),
+                id.is_extended()
+            );
+            match db.message_by_id(id) {
+                None => out.extend_from_slice(b"null,\"signals\":{}"),
+                Some(m) => {
+                    json_string(&m.name, out);
+                    out.extend_from_slice(b",\"signals\":{");
+                    if f.is_remote() {
+                        out.extend_from_slice(b"},\"remote\":true");
+                    } else {
+                        match m.decode(f.data(), d) {
+                            Ok(()) => {
+                                json_signals(m, d, choices, out);
+                                out.push(b'}');
+                            }
+                            Err(e) => {
+                                out.extend_from_slice(b"},\"error\":");
+                                json_string(&e.to_string(), out);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out.extend_from_slice(b"}\n");
+}
+
+fn json_signals(m: &Message, d: &Decoded, choices: bool, out: &mut Vec<u8>) {
+    let mut first = true;
+    for (s, v) in m.signals().iter().zip(d.values()) {
+        if !v.present {
+            continue;
+        }
+        if !first {
+            out.push(b',');
+        }
+        first = false;
+        json_string(&s.name, out);
+        out.push(b':');
+        match v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
+            Some(name) => json_string(name, out),
+            None => json_value(v.value, out),
+        }
+    }
+}
+
+fn format_text(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, out: &mut Vec<u8>) {
+    candump::format_line(&rec.timestamp, rec.iface, &rec.event, rec.direction, out);
+    out.pop(); // the newline
+    out.extend_from_slice(b" ::");
+    match &rec.event {
+        BusEvent::Error(e) => {
+            let _ = write!(out, " error frame: {e}");
+        }
+        BusEvent::Frame(f) => match db.message_by_id(f.id()) {
+            None => {
+                let raw = f.id().raw();
+                let _ = write!(out, " Unknown frame id {raw} (0x{raw:x})");
+            }
+            Some(m) if f.is_remote() => {
+                let _ = write!(out, " {}: remote frame", m.name);
+            }
+            Some(m) => match m.decode(f.data(), d) {
+                Err(e) => {
+                    let _ = write!(out, " {}: {e}", m.name);
+                }
+                Ok(()) => {
+                    let _ = write!(out, " {}(", m.name);
+                    let mut first = true;
+                    for (s, v) in m.signals().iter().zip(d.values()) {
+                        if !v.present {
+                            continue;
+                        }
+                        if !first {
+                            out.extend_from_slice(b", ");
+                        }
+                        first = false;
+                        out.extend_from_slice(s.name.as_bytes());
+                        out.extend_from_slice(b": ");
+                        if let Some(name) =
+                            v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices)
+                        {
+                            out.extend_from_slice(name.as_bytes());
+                            continue;
+                        }
+                        match v.value {
+                            Value::Int(i) => {
+                                let _ = write!(out, "{i}");
+                            }
+                            Value::Float(x) => python_float(x, out),
+                        }
+                        if !s.unit.is_empty() {
+                            out.push(b' ');
+                            out.extend_from_slice(s.unit.as_bytes());
+                        }
+                    }
+                    out.push(b')');
+                }
+            },
+        },
+    }
+    out.push(b'\n');
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn py(x: f64) -> String {
+        let mut v = Vec::new();
+        python_float(x, &mut v);
+        String::from_utf8(v).expect("utf8")
+    }
+
+    #[test]
+    fn floats_print_like_python() {
+        assert_eq!(py(1.0), "1.0");
+        assert_eq!(py(0.0001), "0.0001");
+        assert_eq!(py(0.00001), "1e-05");
+        assert_eq!(py(1e16), "1e+16");
+        assert_eq!(py(1.5e300), "1.5e+300");
+        assert_eq!(py(-2.5e-300), "-2.5e-300");
+        assert_eq!(py(123456789012345.6), "123456789012345.6");
+        assert_eq!(py(f64::NAN), "nan");
+        assert_eq!(py(f64::NEG_INFINITY), "-inf");
+    }
+
+    #[test]
+    fn json_strings_are_escaped() {
+        let mut v = Vec::new();
+        json_string("a\"b\\c\nd\u{1}é", &mut v);
+        assert_eq!(
+            String::from_utf8(v).expect("utf8"),
+            "\"a\\\"b\\\\c\\nd\\u0001é\""
+        );
+    }
+}

@@ -1,0 +1,264 @@
+//! `cangate decode` and `cangate encode` through their `run_to` functions.
+
+use std::path::PathBuf;
+
+use cangate::cmd::decode::{self, DecodeArgs};
+use cangate::cmd::encode::{self, EncodeArgs};
+use cangate::exit;
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name)
+}
+
+fn tmp(name: &str, text: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("cangate-decode-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let p = dir.join(name);
+    std::fs::write(&p, text).expect("write");
+    p
+}
+
+fn args(log: &std::path::Path, json: bool, choices: bool) -> DecodeArgs {
+    DecodeArgs {
+        dbc: vec![fixture("dbc/arm.dbc")],
+        log: log.display().to_string(),
+        json,
+        choices,
+        lenient: false,
+    }
+}
+
+fn run(a: &DecodeArgs) -> (anyhow::Result<u8>, String, String) {
+    let mut out = Vec::new();
+    let mut err = Vec::new();
+    let r = decode::run_to(a, &mut out, &mut err);
+    (
+        r,
+        String::from_utf8(out).expect("utf8"),
+        String::from_utf8(err).expect("utf8"),
+    )
+}
+
+/// A log of every golden case, and the cases.
+fn golden_log() -> (String, Vec<serde_json::Value>) {
+    let text = std::fs::read_to_string(fixture("golden/arm.json")).expect("golden");
+    let g: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let cases = g["cases"].as_array().expect("cases").clone();
+    let mut log = String::new();
+    for (i, c) in cases.iter().enumerate() {
+        let id = c["id"].as_u64().expect("id");
+        let ext = c["ext"].as_bool().expect("ext");
+        let data = c["data"].as_str().expect("data");
+        let idtxt = if ext {
+            format!("{id:08X}")
+        } else {
+            format!("{id:03X}")
+        };
+        let sep = if data.len() > 16 { "##1" } else { "#" };
+        log.push_str(&format!("(1700000000.{i:06}) can0 {idtxt}{sep}{data}\n"));
+    }
+    (log, cases)
+}
+
+#[test]
+fn json_output_matches_cantools_values_line_for_line() {
+    let (log, cases) = golden_log();
+    let p = tmp("golden.log", &log);
+    let (r, out, err) = run(&args(&p, true, false));
+    assert_eq!(r.expect("runs"), exit::OK, "{err}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), cases.len());
+    for (i, (line, c)) in lines.iter().zip(&cases).enumerate() {
+        let v: serde_json::Value = serde_json::from_str(line).expect("valid JSON");
+        assert_eq!(v["name"], c["message"], "{line}");
+        assert_eq!(v["id"], c["id"]);
+        assert_eq!(v["ext"], c["ext"]);
+        assert_eq!(v["bus"], "can0");
+        assert!(
+            line.starts_with(&format!("{{\"t\":1700000000.{i:06},")),
+            "{line}"
+        );
+        let got = v["signals"].as_object().expect("signals");
+        let want = c["signals"].as_object().expect("signals");
+        assert_eq!(got.len(), want.len(), "{line}");
+        for (k, w) in want {
+            let g = &got[k];
+            let text = w[1].as_str().expect("text");
+            if w[0] == "i" {
+                assert_eq!(g.to_string(), text, "{k} in {line}");
+            } else {
+                let want_f: f64 = text.parse().expect("float");
+                if want_f.is_finite() {
+                    let got_f = g.as_f64().expect("a number");
+                    assert!(
+                        (got_f - want_f).abs() <= want_f.abs() * 1e-15,
+                        "{k}: {got_f} vs {want_f}"
+                    );
+                    assert!(
+                        !g.is_i64() && !g.is_u64(),
+                        "float printed as int: {k} in {line}"
+                    );
+                } else {
+                    assert!(g.is_null(), "{k} in {line}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn choices_unknown_ids_error_frames_remote_and_wrong_lengths() {
+    let log = "\
+(1700000000.000001) can0 103#0F80
+(0000000002.500000) vcan1 7FF#0011
+(1700000000.000003) can0 20000040#0000000000000000
+(1700000000.000004) can0 103#R
+(1700000000.000005) can0 103#0F
+";
+    let p = tmp("misc.log", log);
+    let (r, out, _) = run(&args(&p, true, true));
+    assert_eq!(r.expect("runs"), exit::OK);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(
+        lines,
+        [
+            r#"{"t":1700000000.000001,"bus":"can0","id":259,"ext":false,"name":"Status","signals":{"State":"Fault","Error":0,"Signed":"Lowest"}}"#,
+            r#"{"t":2.500000,"bus":"vcan1","id":2047,"ext":false,"name":null,"signals":{}}"#,
+            r#"{"t":1700000000.000003,"bus":"can0","id":536870976,"ext":true,"name":null,"signals":{},"error":"bus-off"}"#,
+            r#"{"t":1700000000.000004,"bus":"can0","id":259,"ext":false,"name":"Status","signals":{},"remote":true}"#,
+            r#"{"t":1700000000.000005,"bus":"can0","id":259,"ext":false,"name":"Status","signals":{},"error":"frame has 1 bytes, but the DBC says 2"}"#,
+        ]
+    );
+    for l in &lines {
+        serde_json::from_str::<serde_json::Value>(l).expect("valid JSON");
+    }
+}
+
+#[test]
+fn text_output_is_like_cantools_single_line() {
+    let log = "\
+(1700000000.000001) can0 100#485A49E086E17897
+(1700000000.000002) can0 123#00
+(1700000000.000003) can0 103#0280
+";
+    let p = tmp("text.log", log);
+    let (r, out, _) = run(&args(&p, false, true));
+    assert_eq!(r.expect("runs"), exit::OK);
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(
+        lines,
+        [
+            "(1700000000.000001) can0 100#485A49E086E17897 :: JointFeedback(Position: -43.564 rad, \
+             Velocity: 26.664 rad/s, Mode: Off, Fault: 1, Temp: 72.5 degC, Count: 1, Torque: -3694 Nm)",
+            "(1700000000.000002) can0 123#00 :: Unknown frame id 291 (0x123)",
+            "(1700000000.000003) can0 103#0280 :: Status(State: Running, Error: 0, Signed: Lowest)",
+        ]
+    );
+}
+
+#[test]
+fn a_malformed_log_line_names_the_log_and_line_and_keeps_earlier_output() {
+    let p = tmp(
+        "bad.log",
+        "(1.0) can0 100#0011223344556677\n\n(2.0) can0 10#00\n",
+    );
+    let (r, out, err) = run(&args(&p, true, false));
+    assert_eq!(r.expect("no Err for log problems"), exit::RUNTIME);
+    assert_eq!(out.lines().count(), 1);
+    assert!(
+        err.starts_with(&format!("{}:3: bad CAN ID '10'", p.display())),
+        "{err}"
+    );
+    let (r, _, err) = run(&args(&PathBuf::from("/nonexistent/x.log"), true, false));
+    assert_eq!(r.expect("no Err"), exit::RUNTIME);
+    assert!(err.contains("/nonexistent/x.log"), "{err}");
+}
+
+#[test]
+fn a_bad_dbc_is_an_error_naming_file_and_line() {
+    let dbc = tmp(
+        "bad.dbc",
+        "VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: A\n\nBO_ 1 M: 1 A\n SG_ X : 4|8@1+ (1,0) [0|0] \"\" A\n",
+    );
+    let log = tmp("empty.log", "");
+    let mut a = args(&log, true, false);
+    a.dbc = vec![dbc.clone()];
+    let (r, _, _) = run(&a);
+    let e = r.expect_err("bad DBC");
+    assert!(
+        e.to_string().starts_with(&format!("{}:10:", dbc.display())),
+        "{e}"
+    );
+    a.lenient = true;
+    let (r, _, err) = run(&a);
+    assert_eq!(r.expect("lenient"), exit::OK);
+    assert!(err.starts_with("warning: "), "{err}");
+}
+
+fn enc(message: &str, values: &[&str]) -> anyhow::Result<String> {
+    let a = EncodeArgs {
+        dbc: vec![fixture("dbc/arm.dbc")],
+        message: message.to_string(),
+        values: values.iter().map(ToString::to_string).collect(),
+        bus: "vcan0".to_string(),
+        lenient: false,
+    };
+    let mut out = Vec::new();
+    let mut err = Vec::new();
+    encode::run_to(&a, 1_700_000_000_123_456_789, &mut out, &mut err)?;
+    Ok(String::from_utf8(out).expect("utf8"))
+}
+
+#[test]
+fn encode_prints_one_candump_line() {
+    assert_eq!(
+        enc(
+            "Command",
+            &["Enable=1", "Target=-1.5", "Gain=300", "Cmd=Home"]
+        )
+        .expect("encodes"),
+        "(1700000000.123456) vcan0 401#016AFF2C01030000\n"
+    );
+    assert_eq!(
+        enc("0x202", &["Outer=1", "Inner=4", "I_B=0x123456"]).expect("by id"),
+        "(1700000000.123456) vcan0 00000202#4112345600000000\n".replace("4112345600000000", &{
+            // Outer=1 | Inner=4<<4, then I_B Motorola from bit 15 (byte 1 bit 0) over 24 bits.
+            let mut d = [0u8; 8];
+            d[0] = 0x41;
+            let v: u32 = 0x123456;
+            for (i, bit) in (0..24).rev().enumerate() {
+                let pos = 15 + i; // big-endian linear position
+                if v >> bit & 1 == 1 {
+                    d[pos / 8] |= 0x80 >> (pos % 8);
+                }
+            }
+            d.iter().map(|b| format!("{b:02X}")).collect::<String>()
+        })
+    );
+    let fd = enc(
+        "FdFrame",
+        &[
+            "F_First=1",
+            "F_Mid=2",
+            "F_Moto=3",
+            "F_Last=-1",
+            "F_Double=0.5",
+            "F_Wide=-2",
+        ],
+    )
+    .expect("fd");
+    assert!(fd.starts_with("(1700000000.123456) vcan0 400##1"), "{fd}");
+    let e = enc("Command", &["Enable=1"]).expect_err("missing");
+    assert_eq!(
+        e.to_string(),
+        "message Command: missing signals: Target, Gain, Cmd"
+    );
+    let e = enc("Command", &["Enable=1", "Target=500", "Gain=1", "Cmd=0"]).expect_err("range");
+    assert!(e.to_string().contains("Target"), "{e}");
+    let e = enc("Nope", &[]).expect_err("no message");
+    assert!(e.to_string().contains("Nope"), "{e}");
+    let e = enc("Command", &["Enable"]).expect_err("bad arg");
+    assert!(e.to_string().contains("SIGNAL=VALUE"), "{e}");
+}
