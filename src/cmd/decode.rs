@@ -200,12 +200,33 @@ pub fn json_string(s: &str, out: &mut Vec<u8>) {
     out.push(b'"');
 }
 
+/// Appends the decimal digits of `n`.
+pub fn push_u64(mut n: u64, out: &mut Vec<u8>) {
+    let mut buf = [0u8; 20];
+    let mut i = buf.len();
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (n % 10) as u8;
+        n /= 10;
+        if n == 0 {
+            break;
+        }
+    }
+    out.extend_from_slice(&buf[i..]);
+}
+
+/// Appends `n` in decimal.
+pub fn push_i64(n: i64, out: &mut Vec<u8>) {
+    if n < 0 {
+        out.push(b'-');
+    }
+    push_u64(n.unsigned_abs(), out);
+}
+
 /// Appends a value as a JSON number (`null` for NaN and infinities).
 fn json_value(v: Value, out: &mut Vec<u8>) {
     match v {
-        Value::Int(i) => {
-            let _ = write!(out, "{i}");
-        }
+        Value::Int(i) => push_i64(i, out),
         Value::Float(x) if x.is_finite() => {
             let _ = write!(out, "{x:?}");
         }
@@ -223,21 +244,20 @@ pub fn python_float(x: f64, out: &mut Vec<u8>) {
         out.extend_from_slice(if x > 0.0 { b"inf" } else { b"-inf" });
         return;
     }
-    let s = format!("{x:?}");
-    match s.split_once('e') {
-        None => out.extend_from_slice(s.as_bytes()),
-        Some((mant, exp)) => {
-            out.extend_from_slice(mant.as_bytes());
-            out.push(b'e');
-            let (sign, digits) = match exp.strip_prefix('-') {
-                Some(d) => (b'-', d),
-                None => (b'+', exp),
-            };
-            out.push(sign);
-            if digits.len() < 2 {
-                out.push(b'0');
-            }
-            out.extend_from_slice(digits.as_bytes());
+    let at = out.len();
+    let _ = write!(out, "{x:?}");
+    // Rust writes `1e-7` and `1e16` where Python writes `1e-07` and `1e+16`.
+    if let Some(e) = out[at..].iter().position(|&c| c == b'e') {
+        let e = at + e + 1;
+        let negative = out.get(e) == Some(&b'-');
+        let digits_at = if negative { e + 1 } else { e };
+        let digits = out.len() - digits_at;
+        if !negative {
+            out.insert(e, b'+');
+        }
+        if digits < 2 {
+            let d = if negative { digits_at } else { digits_at + 1 };
+            out.insert(d, b'0');
         }
     }
 }
@@ -269,12 +289,13 @@ fn format_json(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, 
         }
         BusEvent::Frame(f) => {
             let id = f.id();
-            let _ = write!(
-                out,
-                ",\"id\":{},\"ext\":{},\"name\":",
-                id.raw(),
-                id.is_extended()
-            );
+            out.extend_from_slice(b",\"id\":");
+            push_u64(u64::from(id.raw()), out);
+            out.extend_from_slice(if id.is_extended() {
+                b",\"ext\":true,\"name\":"
+            } else {
+                b",\"ext\":false,\"name\":"
+            });
             match db.message_by_id(id) {
                 None => out.extend_from_slice(b"null,\"signals\":{}"),
                 Some(m) => {
@@ -360,9 +381,7 @@ fn format_text(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, 
                             continue;
                         }
                         match v.value {
-                            Value::Int(i) => {
-                                let _ = write!(out, "{i}");
-                            }
+                            Value::Int(i) => push_i64(i, out),
                             Value::Float(x) => python_float(x, out),
                         }
                         if !s.unit.is_empty() {
@@ -399,6 +418,16 @@ mod tests {
         assert_eq!(py(123456789012345.6), "123456789012345.6");
         assert_eq!(py(f64::NAN), "nan");
         assert_eq!(py(f64::NEG_INFINITY), "-inf");
+    }
+
+    #[test]
+    fn integers_print_in_decimal() {
+        let mut v = Vec::new();
+        for n in [0, 7, -7, 1234567890, i64::MIN, i64::MAX] {
+            v.clear();
+            push_i64(n, &mut v);
+            assert_eq!(String::from_utf8(v.clone()).expect("utf8"), n.to_string());
+        }
     }
 
     #[test]

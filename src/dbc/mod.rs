@@ -183,27 +183,27 @@ impl Signal {
     fn convert(&self, raw: u64) -> (Value, Option<i64>) {
         match self.value_type {
             ValueType::Unsigned | ValueType::Signed => {
-                let r: i128 = self.raw_as_i128(raw);
-                let key = i64::try_from(r).ok();
+                let ival = if self.value_type == ValueType::Signed {
+                    Some(sign_extend(raw, self.len))
+                } else {
+                    i64::try_from(raw).ok()
+                };
+                let Some(i) = ival else {
+                    return (self.convert_wide(i128::from(raw)), None);
+                };
                 let v = match self.conv {
-                    Conversion::Identity => match key {
-                        Some(i) => Value::Int(i),
-                        None => Value::Float(r as f64),
-                    },
+                    Conversion::Identity => Value::Int(i),
                     Conversion::Int { factor, offset } => {
-                        let p = r
-                            .checked_mul(i128::from(factor))
-                            .and_then(|p| p.checked_add(i128::from(offset)));
-                        match p.and_then(|p| i64::try_from(p).ok()) {
-                            Some(i) => Value::Int(i),
-                            None => Value::Float((r as f64) * factor as f64 + offset as f64),
+                        match i.checked_mul(factor).and_then(|p| p.checked_add(offset)) {
+                            Some(p) => Value::Int(p),
+                            None => self.convert_wide(i128::from(i)),
                         }
                     }
                     Conversion::Linear { factor, offset } => {
-                        Value::Float((r as f64) * factor + offset)
+                        Value::Float((i as f64) * factor + offset)
                     }
                 };
-                (v, key)
+                (v, Some(i))
             }
             ValueType::Float32 | ValueType::Float64 => {
                 let x = if self.value_type == ValueType::Float32 {
@@ -220,6 +220,28 @@ impl Signal {
                 let key = (x.is_finite() && x.abs() < 9.2e18).then(|| x.trunc() as i64);
                 (Value::Float(v), key)
             }
+        }
+    }
+
+    /// The slow path for integers beyond i64: unsigned 64-bit raw values above `i64::MAX`, or
+    /// scaled values that overflow i64.
+    #[cold]
+    fn convert_wide(&self, r: i128) -> Value {
+        match self.conv {
+            Conversion::Identity => match i64::try_from(r) {
+                Ok(i) => Value::Int(i),
+                Err(_) => Value::Float(r as f64),
+            },
+            Conversion::Int { factor, offset } => {
+                let p = r
+                    .checked_mul(i128::from(factor))
+                    .and_then(|p| p.checked_add(i128::from(offset)));
+                match p.and_then(|p| i64::try_from(p).ok()) {
+                    Some(i) => Value::Int(i),
+                    None => Value::Float((r as f64) * factor as f64 + offset as f64),
+                }
+            }
+            Conversion::Linear { factor, offset } => Value::Float((r as f64) * factor + offset),
         }
     }
 
@@ -346,15 +368,26 @@ impl Signal {
                     _ => {
                         // Python's round(): half to even, as cantools does.
                         let r = r.round_ties_even();
-                        let (lo, hi) = self.raw_bounds();
-                        // lo and hi + 1 are powers of two: exact as f64.
-                        if !(r >= lo as f64 && r < (hi + 1) as f64) {
+                        // The bounds are powers of two, exact as f64.
+                        let signed = self.value_type == ValueType::Signed;
+                        let top = pow2(if signed { self.len - 1 } else { self.len });
+                        let lo = if signed { -top } else { 0.0 };
+                        if !(r >= lo && r < top) {
                             return Err(out_of_range(v));
                         }
-                        self.int_raw_to_bits(r as i128, v)
+                        let bits = if signed { (r as i64) as u64 } else { r as u64 };
+                        Ok(bits & self.layout_mask())
                     }
                 }
             }
+        }
+    }
+
+    fn layout_mask(&self) -> u64 {
+        if self.len == 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.len) - 1
         }
     }
 
@@ -377,6 +410,11 @@ impl Signal {
         };
         Ok((raw as u64) & mask)
     }
+}
+
+/// 2^k as f64, exactly (k ≤ 64).
+fn pow2(k: u32) -> f64 {
+    f64::from_bits(u64::from(1023 + k) << 52)
 }
 
 /// The decoded state of one signal.
