@@ -420,6 +420,31 @@ mod tests {
         assert_eq!(py(f64::NEG_INFINITY), "-inf");
     }
 
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: DecodeArgs,
+    }
+
+    #[test]
+    fn arguments_parse() {
+        use clap::{CommandFactory, Parser};
+        Cli::command().debug_assert();
+        let c = Cli::try_parse_from([
+            "decode", "--dbc", "a.dbc", "--dbc", "b.dbc", "x.log", "--json",
+        ])
+        .expect("parses");
+        assert_eq!(c.args.dbc.len(), 2);
+        assert_eq!(c.args.log, "x.log");
+        assert!(c.args.json && !c.args.choices && !c.args.lenient);
+        let c = Cli::try_parse_from(["decode", "--dbc", "a.dbc"]).expect("stdin default");
+        assert_eq!(c.args.log, "-");
+        assert!(
+            Cli::try_parse_from(["decode", "x.log"]).is_err(),
+            "--dbc is required"
+        );
+    }
+
     #[test]
     fn integers_print_in_decimal() {
         let mut v = Vec::new();

@@ -127,6 +127,25 @@ pub fn run_to(
 mod tests {
     use super::*;
 
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: EncodeArgs,
+    }
+
+    #[test]
+    fn arguments_parse() {
+        use clap::{CommandFactory, Parser};
+        Cli::command().debug_assert();
+        let c = Cli::try_parse_from([
+            "encode", "--dbc", "a.dbc", "Command", "Enable=1", "Cmd=Home",
+        ])
+        .expect("parses");
+        assert_eq!(c.args.message, "Command");
+        assert_eq!(c.args.values, ["Enable=1", "Cmd=Home"]);
+        assert_eq!(c.args.bus, "can0");
+    }
+
     #[test]
     fn values_parse_as_int_number_or_choice() {
         assert_eq!(parse_value("12"), Input::Int(12));

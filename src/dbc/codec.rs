@@ -11,10 +11,10 @@
 //!   bit `7 - k % 8`) the signal is the contiguous range `msb .. msb + len`, where
 //!   `msb = (start / 8) * 8 + (7 - start % 8)`.
 //!
-//! Both cases reduce to one 128-bit window read from a zero-padded copy of the payload: Intel
-//! reads it little-endian, Motorola big-endian, and the signal is then a shift and a mask. A
-//! signal of at most 64 bits starting anywhere within a byte fits in 72 bits, so a 16-byte
-//! window always holds it.
+//! Both cases reduce to one window read from a zero-padded copy of the payload: Intel reads it
+//! little-endian, Motorola big-endian, and the signal is then a shift and a mask. The window is
+//! 64 bits when the signal fits in the 8 bytes from its first byte, else 128 bits (a signal of
+//! at most 64 bits starting anywhere within a byte fits in 72 bits).
 
 /// Payload bytes plus the padding that lets a 16-byte window start at any payload byte.
 pub const PADDED_LEN: usize = 64 + 16;
@@ -47,6 +47,9 @@ pub struct BitLayout {
     byte: u8,
     /// Right shift that brings the signal's LSB to bit 0 of the window value.
     shift: u8,
+    /// Whether the signal needs the 128-bit window (it reaches past the 8th window byte);
+    /// otherwise a 64-bit window is used and `shift` is relative to it.
+    wide: bool,
     /// Length in bits (1..=64).
     len: u8,
     order: ByteOrder,
@@ -82,11 +85,13 @@ impl BitLayout {
         let byte = (first / 8) as u8;
         let in_byte = (first % 8) as u8;
         let len8 = len as u8;
+        let wide = u32::from(in_byte) + len as u32 > 64;
+        let width: u8 = if wide { 128 } else { 64 };
         let shift = match order {
             ByteOrder::LittleEndian => in_byte,
             // The window's MSB is big-endian position byte*8; the signal's LSB is at
-            // in_byte + len - 1 from there, i.e. bit 127 - (in_byte + len - 1) of the window.
-            ByteOrder::BigEndian => 128 - in_byte - len8,
+            // in_byte + len - 1 from there, i.e. bit width-1 - (in_byte + len - 1) of the window.
+            ByteOrder::BigEndian => width - in_byte - len8,
         };
         let mask = if len == 64 {
             u64::MAX
@@ -96,6 +101,7 @@ impl BitLayout {
         Ok(BitLayout {
             byte,
             shift,
+            wide,
             len: len8,
             order,
             mask,
@@ -136,15 +142,45 @@ impl BitLayout {
         buf[b..b + 16].copy_from_slice(&bytes);
     }
 
+    fn window64(&self, buf: &[u8; PADDED_LEN]) -> u64 {
+        let b = usize::from(self.byte);
+        let mut w = [0u8; 8];
+        w.copy_from_slice(&buf[b..b + 8]);
+        match self.order {
+            ByteOrder::LittleEndian => u64::from_le_bytes(w),
+            ByteOrder::BigEndian => u64::from_be_bytes(w),
+        }
+    }
+
+    fn store_window64(&self, buf: &mut [u8; PADDED_LEN], v: u64) {
+        let b = usize::from(self.byte);
+        let bytes = match self.order {
+            ByteOrder::LittleEndian => v.to_le_bytes(),
+            ByteOrder::BigEndian => v.to_be_bytes(),
+        };
+        buf[b..b + 8].copy_from_slice(&bytes);
+    }
+
     /// The signal's raw bits (zero-extended) from a padded payload.
     #[inline]
     pub fn extract(&self, buf: &[u8; PADDED_LEN]) -> u64 {
-        ((self.window(buf) >> self.shift) as u64) & self.mask
+        if self.wide {
+            ((self.window(buf) >> self.shift) as u64) & self.mask
+        } else {
+            (self.window64(buf) >> self.shift) & self.mask
+        }
     }
 
     /// Writes the low `len` bits of `raw` into a padded payload, leaving every other bit as it was.
     #[inline]
     pub fn insert(&self, buf: &mut [u8; PADDED_LEN], raw: u64) {
+        if !self.wide {
+            let m = self.mask << self.shift;
+            let w = self.window64(buf);
+            let v = (w & !m) | ((raw & self.mask) << self.shift);
+            self.store_window64(buf, v);
+            return;
+        }
         let m = u128::from(self.mask) << self.shift;
         let w = self.window(buf);
         let v = (w & !m) | ((u128::from(raw & self.mask) << self.shift) & m);

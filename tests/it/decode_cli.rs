@@ -262,3 +262,22 @@ fn encode_prints_one_candump_line() {
     let e = enc("Command", &["Enable"]).expect_err("bad arg");
     assert!(e.to_string().contains("SIGNAL=VALUE"), "{e}");
 }
+
+#[test]
+fn text_output_equals_cantools_decode_single_line() {
+    let a = DecodeArgs {
+        dbc: vec![fixture("dbc/bench.dbc")],
+        log: fixture("golden/text.log").display().to_string(),
+        json: false,
+        choices: true,
+        lenient: false,
+    };
+    let (r, out, err) = run(&a);
+    assert_eq!(r.expect("runs"), exit::OK, "{err}");
+    let want =
+        std::fs::read_to_string(fixture("golden/text.cantools.txt")).expect("cantools output");
+    assert_eq!(out.lines().count(), 400);
+    for (i, (ours, theirs)) in out.lines().zip(want.lines()).enumerate() {
+        assert_eq!(ours, theirs, "line {}", i + 1);
+    }
+}
