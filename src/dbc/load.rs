@@ -259,7 +259,6 @@ pub(super) fn compile(text: &str, file: &str, opts: &LoadOptions) -> Result<Part
             bo_ord,
             &ix,
             &mut problems,
-            file,
         ) {
             messages.push(msg);
             lines.push(bo_loc.map(|l| l.0));
@@ -313,7 +312,6 @@ fn compile_message(
     bo_ord: Option<usize>,
     ix: &LineIndex,
     problems: &mut Problems<'_>,
-    file: &str,
 ) -> Option<Message> {
     // can-dbc truncates standard IDs to 16 bits; check the number as written.
     let raw = written_id.unwrap_or_else(|| dbc_raw(m.id));
@@ -481,7 +479,6 @@ fn compile_message(
     resolve_mux(dbc, m, &kept, &mut signals, problems, &sig_loc, ix);
     let order = mux_order(&signals, &m.name, problems, &sig_loc);
     check_overlaps(&signals, &m.name, problems, &sig_loc);
-    let _ = file;
     Some(Message {
         name: m.name.clone(),
         id,
