@@ -577,6 +577,13 @@ fn files_merge_and_duplicate_ids_across_files_are_errors() {
     let lenient = Database::load(&[&a, &c], &LoadOptions { lenient: true }).expect("lenient");
     assert_eq!(lenient.messages().len(), 1);
     assert_eq!(lenient.warnings().len(), 1);
+    // Windows-1252 text (Vector tools write it) loads: 0xB0 is the degree sign.
+    let w = dir.join("w.dbc");
+    let mut bytes = format!("{HEAD}BO_ 5 W: 1 A\n SG_ T : 0|8@1+ (1,0) [0|0] \"").into_bytes();
+    bytes.extend_from_slice(b"\xB0C\" A\n");
+    std::fs::write(&w, bytes).expect("write");
+    let db = Database::load(&[&w], &LoadOptions::default()).expect("cp1252 loads");
+    assert_eq!(db.messages()[0].signals()[0].unit, "\u{b0}C");
     let missing = Database::load(&[dir.join("nope.dbc")], &LoadOptions::default()).expect_err("io");
     assert!(missing.to_string().contains("nope.dbc"), "{missing}");
     let _ = std::fs::remove_dir_all(&dir);
