@@ -119,7 +119,9 @@ impl BusConfig {
         }
         let num = i.strip_prefix("vcan").or_else(|| i.strip_prefix("can"));
         match num {
-            Some(n) if !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) => Ok(Interface::SocketCan(i.to_string())),
+            Some(n) if !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) => {
+                Ok(Interface::SocketCan(i.to_string()))
+            }
             _ => Err(format!("'{i}' is not sim, vcanN or canN")),
         }
     }
@@ -444,15 +446,22 @@ impl Loaded {
 
     /// A DBC path, resolved.
     pub fn resolve(&self, p: &Path) -> PathBuf {
-        if p.is_absolute() { p.to_path_buf() } else { self.base_dir().join(p) }
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir().join(p)
+        }
     }
 }
 
 /// Reads and parses `path`. Syntax errors and unknown keys come with line and column.
 pub fn load(path: &Path) -> Result<Loaded, ConfigError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| ConfigError { file: file.clone(), key: "(file)".into(), what: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+        file: file.clone(),
+        key: "(file)".into(),
+        what: e.to_string(),
+    })?;
     parse(&text, path)
 }
 
@@ -467,9 +476,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Loaded, ConfigError> {
             }
             None => "(file)".into(),
         };
-        ConfigError { file: file.clone(), key, what: e.message().to_string() }
+        ConfigError {
+            file: file.clone(),
+            key,
+            what: e.message().to_string(),
+        }
     })?;
-    Ok(Loaded { path: path.to_path_buf(), file: parsed, text: text.to_string() })
+    Ok(Loaded {
+        path: path.to_path_buf(),
+        file: parsed,
+        text: text.to_string(),
+    })
 }
 
 /// Collects problems while validating.
@@ -480,11 +497,18 @@ pub struct Problems {
 
 impl Problems {
     pub fn new(file: &str) -> Self {
-        Problems { file: file.to_string(), list: Vec::new() }
+        Problems {
+            file: file.to_string(),
+            list: Vec::new(),
+        }
     }
 
     pub fn add(&mut self, key: impl Into<String>, what: impl Into<String>) {
-        self.list.push(ConfigError { file: self.file.clone(), key: key.into(), what: what.into() });
+        self.list.push(ConfigError {
+            file: self.file.clone(),
+            key: key.into(),
+            what: what.into(),
+        });
     }
 
     /// Records a problem unless `ok`.
@@ -503,34 +527,71 @@ impl ConfigFile {
     /// Checks that do not need the DBC. Every problem is collected, not just the first.
     pub fn validate(&self, p: &mut Problems) {
         let g = &self.gateway;
-        p.require(positive(g.control_rate_hz) && g.control_rate_hz <= 10_000.0, "gateway.control_rate_hz", format!("must be in (0, 10000] Hz, not {}", g.control_rate_hz));
-        p.require(!g.dbc.is_empty(), "gateway.dbc", "at least one DBC file is needed");
+        p.require(
+            positive(g.control_rate_hz) && g.control_rate_hz <= 10_000.0,
+            "gateway.control_rate_hz",
+            format!("must be in (0, 10000] Hz, not {}", g.control_rate_hz),
+        );
+        p.require(
+            !g.dbc.is_empty(),
+            "gateway.dbc",
+            "at least one DBC file is needed",
+        );
         if let Some(hb) = &g.heartbeat {
             if let Some(ms) = hb.period_ms {
-                p.require(positive(ms), "gateway.heartbeat.period_ms", format!("must be finite and > 0, not {ms}"));
+                p.require(
+                    positive(ms),
+                    "gateway.heartbeat.period_ms",
+                    format!("must be finite and > 0, not {ms}"),
+                );
             }
             self.check_bus_ref(p, "gateway.heartbeat.bus", &hb.bus);
         }
 
-        p.require(!self.buses.is_empty(), "bus", "at least one [[bus]] is needed");
+        p.require(
+            !self.buses.is_empty(),
+            "bus",
+            "at least one [[bus]] is needed",
+        );
         for (i, b) in self.buses.iter().enumerate() {
             let k = format!("bus[{i}]");
             if let Err(e) = b.interface() {
                 p.add(format!("{k}.interface"), e);
             }
-            p.require(b.bitrate >= 10_000 && b.bitrate <= 1_000_000, format!("{k}.bitrate"), format!("a nominal CAN bit rate is 10 kbit/s to 1 Mbit/s, not {}", b.bitrate));
+            p.require(
+                b.bitrate >= 10_000 && b.bitrate <= 1_000_000,
+                format!("{k}.bitrate"),
+                format!(
+                    "a nominal CAN bit rate is 10 kbit/s to 1 Mbit/s, not {}",
+                    b.bitrate
+                ),
+            );
             match (b.fd, b.data_bitrate) {
-                (false, Some(_)) => p.add(format!("{k}.data_bitrate"), "only an FD bus (fd = true) has a data bit rate"),
-                (true, Some(d)) => p.require(d >= b.bitrate && d <= 12_000_000, format!("{k}.data_bitrate"), format!("must be between the nominal rate and 12 Mbit/s, not {d}")),
+                (false, Some(_)) => p.add(
+                    format!("{k}.data_bitrate"),
+                    "only an FD bus (fd = true) has a data bit rate",
+                ),
+                (true, Some(d)) => p.require(
+                    d >= b.bitrate && d <= 12_000_000,
+                    format!("{k}.data_bitrate"),
+                    format!("must be between the nominal rate and 12 Mbit/s, not {d}"),
+                ),
                 _ => {}
             }
             if self.buses.iter().filter(|o| o.name == b.name).count() > 1 {
-                p.add(format!("{k}.name"), format!("bus '{}' is defined twice", b.name));
+                p.add(
+                    format!("{k}.name"),
+                    format!("bus '{}' is defined twice", b.name),
+                );
             }
         }
 
         let n = self.joints.len();
-        p.require((1..=crate::model::MAX_DOF).contains(&n), "joint", format!("1 to {} joints, not {n}", crate::model::MAX_DOF));
+        p.require(
+            (1..=crate::model::MAX_DOF).contains(&n),
+            "joint",
+            format!("1 to {} joints, not {n}", crate::model::MAX_DOF),
+        );
         for (i, j) in self.joints.iter().enumerate() {
             let k = format!("joint[{i}] ({})", j.name);
             self.check_bus_ref(p, &format!("{k}.bus"), &j.bus);
@@ -538,32 +599,85 @@ impl ConfigFile {
                 p.add(format!("{k}.encoder"), e.to_string());
             }
             check_rate(p, &format!("{k}.encoder.rate_hz"), j.encoder.rate_hz);
-            check_rate(p, &format!("{k}.drive.status.rate_hz"), j.drive.status.rate_hz);
+            check_rate(
+                p,
+                &format!("{k}.drive.status.rate_hz"),
+                j.drive.status.rate_hz,
+            );
             let d = &j.drive;
-            p.require(positive(d.torque_limit_nm), format!("{k}.drive.torque_limit_nm"), format!("must be finite and > 0, not {}", d.torque_limit_nm));
-            p.require(positive(d.watchdog_ms), format!("{k}.drive.watchdog_ms"), format!("a watchdog must be finite and > 0 ms, not {}", d.watchdog_ms));
-            p.require(positive(d.torque_constant_nm_a), format!("{k}.drive.torque_constant_nm_a"), format!("must be finite and > 0, not {}", d.torque_constant_nm_a));
-            p.require(d.gear_ratio.is_finite() && d.gear_ratio != 0.0, format!("{k}.drive.gear_ratio"), format!("must be finite and non-zero, not {}", d.gear_ratio));
+            p.require(
+                positive(d.torque_limit_nm),
+                format!("{k}.drive.torque_limit_nm"),
+                format!("must be finite and > 0, not {}", d.torque_limit_nm),
+            );
+            p.require(
+                positive(d.watchdog_ms),
+                format!("{k}.drive.watchdog_ms"),
+                format!(
+                    "a watchdog must be finite and > 0 ms, not {}",
+                    d.watchdog_ms
+                ),
+            );
+            p.require(
+                positive(d.torque_constant_nm_a),
+                format!("{k}.drive.torque_constant_nm_a"),
+                format!("must be finite and > 0, not {}", d.torque_constant_nm_a),
+            );
+            p.require(
+                d.gear_ratio.is_finite() && d.gear_ratio != 0.0,
+                format!("{k}.drive.gear_ratio"),
+                format!("must be finite and non-zero, not {}", d.gear_ratio),
+            );
             if let Some(ts) = &j.torque_sensor {
                 check_rate(p, &format!("{k}.torque_sensor.rate_hz"), ts.rate_hz);
             }
             let l = &j.limits;
             let [lo, hi] = l.position_rad;
             let [slo, shi] = l.soft_position_rad;
-            p.require(lo.is_finite() && hi.is_finite() && lo < hi, format!("{k}.limits.position_rad"), format!("needs min < max, got [{lo}, {hi}]"));
-            p.require(slo.is_finite() && shi.is_finite() && lo <= slo && slo < shi && shi <= hi, format!("{k}.limits.soft_position_rad"), format!("[{slo}, {shi}] must lie inside the hard limits [{lo}, {hi}]"));
-            for (name, v) in [("velocity_rad_s", l.velocity_rad_s), ("acceleration_rad_s2", l.acceleration_rad_s2), ("torque_nm", l.torque_nm)] {
-                p.require(positive(v), format!("{k}.limits.{name}"), format!("must be finite and > 0, not {v}"));
+            p.require(
+                lo.is_finite() && hi.is_finite() && lo < hi,
+                format!("{k}.limits.position_rad"),
+                format!("needs min < max, got [{lo}, {hi}]"),
+            );
+            p.require(
+                slo.is_finite() && shi.is_finite() && lo <= slo && slo < shi && shi <= hi,
+                format!("{k}.limits.soft_position_rad"),
+                format!("[{slo}, {shi}] must lie inside the hard limits [{lo}, {hi}]"),
+            );
+            for (name, v) in [
+                ("velocity_rad_s", l.velocity_rad_s),
+                ("acceleration_rad_s2", l.acceleration_rad_s2),
+                ("torque_nm", l.torque_nm),
+            ] {
+                p.require(
+                    positive(v),
+                    format!("{k}.limits.{name}"),
+                    format!("must be finite and > 0, not {v}"),
+                );
             }
-            p.require(l.torque_nm <= d.torque_limit_nm, format!("{k}.limits.torque_nm"), format!("{} N·m is above the drive's own limit of {} N·m", l.torque_nm, d.torque_limit_nm));
+            p.require(
+                l.torque_nm <= d.torque_limit_nm,
+                format!("{k}.limits.torque_nm"),
+                format!(
+                    "{} N·m is above the drive's own limit of {} N·m",
+                    l.torque_nm, d.torque_limit_nm
+                ),
+            );
             if self.joints.iter().filter(|o| o.name == j.name).count() > 1 {
-                p.add(format!("{k}.name"), format!("joint '{}' is defined twice", j.name));
+                p.add(
+                    format!("{k}.name"),
+                    format!("joint '{}' is defined twice", j.name),
+                );
             }
         }
 
         if let Some(imu) = &self.imu {
             self.check_bus_ref(p, "imu.bus", &imu.bus);
-            p.require((1..=n.max(1)).contains(&imu.link), "imu.link", format!("must name a link 1..={n}, not {}", imu.link));
+            p.require(
+                (1..=n.max(1)).contains(&imu.link),
+                "imu.link",
+                format!("must name a link 1..={n}, not {}", imu.link),
+            );
             check_rate(p, "imu.accel.rate_hz", imu.accel.rate_hz);
             check_rate(p, "imu.gyro.rate_hz", imu.gyro.rate_hz);
             if let Some(f) = &imu.filter {
@@ -574,8 +688,16 @@ impl ConfigFile {
         }
         if let Some(ft) = &self.ft {
             self.check_bus_ref(p, "ft.bus", &ft.bus);
-            p.require(positive(ft.force_limit_n), "ft.force_limit_n", format!("must be finite and > 0, not {}", ft.force_limit_n));
-            p.require(ft.tool_mass_kg.is_finite() && ft.tool_mass_kg >= 0.0, "ft.tool_mass_kg", format!("must be finite and ≥ 0, not {}", ft.tool_mass_kg));
+            p.require(
+                positive(ft.force_limit_n),
+                "ft.force_limit_n",
+                format!("must be finite and > 0, not {}", ft.force_limit_n),
+            );
+            p.require(
+                ft.tool_mass_kg.is_finite() && ft.tool_mass_kg >= 0.0,
+                "ft.tool_mass_kg",
+                format!("must be finite and ≥ 0, not {}", ft.tool_mass_kg),
+            );
             check_rate(p, "ft.force.rate_hz", ft.force.rate_hz);
             check_rate(p, "ft.torque.rate_hz", ft.torque.rate_hz);
         }
@@ -590,16 +712,38 @@ impl ConfigFile {
         for (i, h) in self.heartbeats.iter().enumerate() {
             self.check_bus_ref(p, &format!("heartbeat[{i}].bus"), &h.bus);
             if let Some(t) = h.timeout_ms {
-                p.require(positive(t), format!("heartbeat[{i}].timeout_ms"), format!("a timeout must be finite and > 0 ms, not {t}"));
+                p.require(
+                    positive(t),
+                    format!("heartbeat[{i}].timeout_ms"),
+                    format!("a timeout must be finite and > 0 ms, not {t}"),
+                );
             }
         }
 
         let c = &self.controller;
-        p.require(["pd", "pd_gravity", "inverse_dynamics"].contains(&c.kind.as_str()), "controller.kind", format!("'{}' is not pd, pd_gravity or inverse_dynamics", c.kind));
-        for (name, v) in [("kp", Some(&c.kp)), ("kd", Some(&c.kd)), ("tau_max_nm", c.tau_max_nm.as_ref()), ("drive_kp", c.drive_kp.as_ref()), ("drive_kd", c.drive_kd.as_ref())] {
+        p.require(
+            ["pd", "pd_gravity", "inverse_dynamics"].contains(&c.kind.as_str()),
+            "controller.kind",
+            format!("'{}' is not pd, pd_gravity or inverse_dynamics", c.kind),
+        );
+        for (name, v) in [
+            ("kp", Some(&c.kp)),
+            ("kd", Some(&c.kd)),
+            ("tau_max_nm", c.tau_max_nm.as_ref()),
+            ("drive_kp", c.drive_kp.as_ref()),
+            ("drive_kd", c.drive_kd.as_ref()),
+        ] {
             if let Some(v) = v {
-                p.require(v.len() == n, format!("controller.{name}"), format!("needs one value per joint ({n}), got {}", v.len()));
-                p.require(v.iter().all(|x| x.is_finite() && *x >= 0.0), format!("controller.{name}"), "values must be finite and ≥ 0");
+                p.require(
+                    v.len() == n,
+                    format!("controller.{name}"),
+                    format!("needs one value per joint ({n}), got {}", v.len()),
+                );
+                p.require(
+                    v.iter().all(|x| x.is_finite() && *x >= 0.0),
+                    format!("controller.{name}"),
+                    "values must be finite and ≥ 0",
+                );
             }
         }
 
@@ -609,47 +753,114 @@ impl ConfigFile {
             "trapezoid" | "via_points" => {
                 let pts = &t.points_rad;
                 let need = if t.kind == "trapezoid" { 2 } else { 2 };
-                p.require(pts.len() >= need, "trajectory.points_rad", format!("needs at least {need} points"));
-                p.require(t.times_s.len() == pts.len(), "trajectory.times_s", format!("needs one time per point ({}), got {}", pts.len(), t.times_s.len()));
-                p.require(t.times_s.windows(2).all(|w| w[1] > w[0]) && t.times_s.first().is_none_or(|&t0| t0 == 0.0), "trajectory.times_s", "must start at 0 and increase");
+                p.require(
+                    pts.len() >= need,
+                    "trajectory.points_rad",
+                    format!("needs at least {need} points"),
+                );
+                p.require(
+                    t.times_s.len() == pts.len(),
+                    "trajectory.times_s",
+                    format!(
+                        "needs one time per point ({}), got {}",
+                        pts.len(),
+                        t.times_s.len()
+                    ),
+                );
+                p.require(
+                    t.times_s.windows(2).all(|w| w[1] > w[0])
+                        && t.times_s.first().is_none_or(|&t0| t0 == 0.0),
+                    "trajectory.times_s",
+                    "must start at 0 and increase",
+                );
                 for (i, pt) in pts.iter().enumerate() {
-                    p.require(pt.len() == n, format!("trajectory.points_rad[{i}]"), format!("needs one value per joint ({n}), got {}", pt.len()));
+                    p.require(
+                        pt.len() == n,
+                        format!("trajectory.points_rad[{i}]"),
+                        format!("needs one value per joint ({n}), got {}", pt.len()),
+                    );
                     for (jn, (q, j)) in pt.iter().zip(&self.joints).enumerate() {
                         let [slo, shi] = j.limits.soft_position_rad;
-                        p.require(q.is_finite() && *q >= slo && *q <= shi, format!("trajectory.points_rad[{i}][{jn}]"), format!("{q} rad is outside joint '{}''s soft limits [{slo}, {shi}]", j.name));
+                        p.require(
+                            q.is_finite() && *q >= slo && *q <= shi,
+                            format!("trajectory.points_rad[{i}][{jn}]"),
+                            format!(
+                                "{q} rad is outside joint '{}''s soft limits [{slo}, {shi}]",
+                                j.name
+                            ),
+                        );
                     }
                 }
                 if t.kind == "via_points" {
-                    p.require(t.blend_acceleration_rad_s2.len() == n, "trajectory.blend_acceleration_rad_s2", format!("needs one value per joint ({n})"));
+                    p.require(
+                        t.blend_acceleration_rad_s2.len() == n,
+                        "trajectory.blend_acceleration_rad_s2",
+                        format!("needs one value per joint ({n})"),
+                    );
                     for (a, j) in t.blend_acceleration_rad_s2.iter().zip(&self.joints) {
-                        p.require(positive(*a) && *a <= j.limits.acceleration_rad_s2, "trajectory.blend_acceleration_rad_s2", format!("{a} rad/s² must be > 0 and within joint '{}''s limit {}", j.name, j.limits.acceleration_rad_s2));
+                        p.require(
+                            positive(*a) && *a <= j.limits.acceleration_rad_s2,
+                            "trajectory.blend_acceleration_rad_s2",
+                            format!(
+                                "{a} rad/s² must be > 0 and within joint '{}''s limit {}",
+                                j.name, j.limits.acceleration_rad_s2
+                            ),
+                        );
                     }
                 }
             }
-            other => p.add("trajectory.kind", format!("'{other}' is not hold, trapezoid or via_points")),
+            other => p.add(
+                "trajectory.kind",
+                format!("'{other}' is not hold, trapezoid or via_points"),
+            ),
         }
         p.require(t.repeat >= 1, "trajectory.repeat", "must be at least 1");
 
         let s = &self.safety;
-        p.require(s.freshness_factor.is_finite() && s.freshness_factor >= 1.0, "safety.freshness_factor", format!("must be finite and ≥ 1, not {}", s.freshness_factor));
-        for (name, v) in [("freshness_floor_ms", s.freshness_floor_ms), ("stop_ramp_ms", s.stop_ramp_ms), ("healthy_interval_ms", s.healthy_interval_ms), ("reduced_speed_m_s", s.reduced_speed_m_s)] {
-            p.require(positive(v), format!("safety.{name}"), format!("must be finite and > 0, not {v}"));
+        p.require(
+            s.freshness_factor.is_finite() && s.freshness_factor >= 1.0,
+            "safety.freshness_factor",
+            format!("must be finite and ≥ 1, not {}", s.freshness_factor),
+        );
+        for (name, v) in [
+            ("freshness_floor_ms", s.freshness_floor_ms),
+            ("stop_ramp_ms", s.stop_ramp_ms),
+            ("healthy_interval_ms", s.healthy_interval_ms),
+            ("reduced_speed_m_s", s.reduced_speed_m_s),
+        ] {
+            p.require(
+                positive(v),
+                format!("safety.{name}"),
+                format!("must be finite and > 0, not {v}"),
+            );
         }
         if !s.collision_threshold_nm.is_empty() {
-            p.require(s.collision_threshold_nm.len() == n && s.collision_threshold_nm.iter().all(|x| positive(*x)), "safety.collision_threshold_nm", format!("needs one finite value > 0 per joint ({n})"));
+            p.require(
+                s.collision_threshold_nm.len() == n
+                    && s.collision_threshold_nm.iter().all(|x| positive(*x)),
+                "safety.collision_threshold_nm",
+                format!("needs one finite value > 0 per joint ({n})"),
+            );
         }
     }
 
     fn check_bus_ref(&self, p: &mut Problems, key: &str, bus: &str) {
         if !self.buses.iter().any(|b| b.name == bus) {
             let names: Vec<&str> = self.buses.iter().map(|b| b.name.as_str()).collect();
-            p.add(key, format!("no [[bus]] named '{bus}' (buses: {})", names.join(", ")));
+            p.add(
+                key,
+                format!("no [[bus]] named '{bus}' (buses: {})", names.join(", ")),
+            );
         }
     }
 }
 
 fn check_rate(p: &mut Problems, key: &str, rate: Option<f64>) {
     if let Some(r) = rate {
-        p.require(positive(r) && r <= 100_000.0, key, format!("must be in (0, 100000] Hz, not {r}"));
+        p.require(
+            positive(r) && r <= 100_000.0,
+            key,
+            format!("must be in (0, 100000] Hz, not {r}"),
+        );
     }
 }

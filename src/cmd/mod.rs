@@ -5,6 +5,8 @@
 //! a runtime failure (exit 1).
 
 pub mod convert;
+pub mod decode;
+pub mod encode;
 pub mod model;
 pub mod record;
 pub mod replay;
