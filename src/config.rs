@@ -864,3 +864,64 @@ fn check_rate(p: &mut Problems, key: &str, rate: Option<f64>) {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped(name: &str) -> Loaded {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name);
+        load(&path).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn the_default_config_is_valid() {
+        let cfg = shipped("gateway.toml");
+        let mut p = Problems::new("gateway.toml");
+        cfg.file.validate(&mut p);
+        assert!(p.list.is_empty(), "{:#?}", p.list);
+        assert_eq!(cfg.file.joints.len(), 2);
+        assert_eq!(cfg.file.buses[0].interface(), Ok(Interface::Sim));
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_named() {
+        let cfg = shipped("gateway.toml");
+        let bad = cfg
+            .text
+            .replace("watchdog_ms = 50.0", "watchdog_ms = nan")
+            .replace("freshness_factor = 3.0", "freshness_factor = 0.5");
+        let l = parse(&bad, Path::new("bad.toml")).expect("parses");
+        let mut p = Problems::new("bad.toml");
+        l.file.validate(&mut p);
+        let text: Vec<String> = p.list.iter().map(ToString::to_string).collect();
+        assert!(
+            text.iter().any(|t| t.starts_with(
+                "bad.toml: joint[0] (shoulder).drive.watchdog_ms: a watchdog must be finite"
+            )),
+            "{text:#?}"
+        );
+        assert!(
+            text.iter().any(|t| t.contains("safety.freshness_factor")),
+            "{text:#?}"
+        );
+        let typo = cfg.text.replace(
+            "torque_limit_nm = 50.0\nwatchdog",
+            "torque_limt_nm = 50.0\nwatchdog",
+        );
+        let err = parse(&typo, Path::new("typo.toml")).expect_err("unknown key");
+        assert!(err.to_string().starts_with("typo.toml: line "), "{err}");
+        assert!(err.to_string().contains("torque_limt_nm"), "{err}");
+        let zero = cfg.text.replace("watchdog_ms = 50.0", "watchdog_ms = 0.0");
+        let l = parse(&zero, Path::new("zero.toml")).expect("parses");
+        let mut p = Problems::new("zero.toml");
+        l.file.validate(&mut p);
+        assert!(
+            p.list.iter().any(|e| e.key.ends_with("watchdog_ms")),
+            "{:#?}",
+            p.list
+        );
+    }
+}

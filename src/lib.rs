@@ -5,6 +5,8 @@
 //! - [`can`]: the `Frame` type, bus errors, the async `CanBus` trait with its SocketCAN and
 //!   in-process virtual backends, and the candump log format.
 //! - [`dbc`]: DBC files (parsed by can-dbc) compiled into an allocation-free codec.
+//! - [`devices`]: DBC messages ↔ typed samples and commands; freshness; E2E; multi-frame assembly.
+//! - [`sim`]: the simulated robot: dynamics, emulated drives and sensors, fault injection.
 //! - [`model`]: the `RobotModel` trait, the book's two-link arm, serial chains from URDF.
 //! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
@@ -22,7 +24,9 @@ pub mod cmd;
 pub mod config;
 pub mod control;
 pub mod dbc;
+pub mod devices;
 pub mod exit;
 pub mod fusion;
 pub mod model;
 pub mod record;
+pub mod sim;

@@ -1,0 +1,1 @@
+//! The simulated robot: dynamics, emulated drives and sensors, fault injection.
