@@ -22,6 +22,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Validate a config and its DBC files together, and print the worst-case bus load.
+    Check(crate::cmd::check::CheckArgs),
     /// Decode a candump log with DBC files (like `cantools decode`).
     Decode(crate::cmd::decode::DecodeArgs),
     /// Encode one message from signal values into a candump line.

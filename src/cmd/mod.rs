@@ -4,6 +4,7 @@
 //! means the user's input was wrong (exit 2, nothing was sent to any bus), any other error is
 //! a runtime failure (exit 1).
 
+pub mod check;
 pub mod convert;
 pub mod decode;
 pub mod encode;
