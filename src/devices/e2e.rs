@@ -49,6 +49,14 @@ mod tests {
     }
 
     #[test]
+    fn agrees_with_the_independent_python_generator() {
+        // dbc/gen_sample_log.py computes the same CRC in Python; these are frames of
+        // dbc/robot-sample.log: Encoder_J1 at rest, and the first EStop frame.
+        assert_eq!(frame_crc(0x201, &[0; 8], 7), 0xB6);
+        assert_eq!(frame_crc(0x005, &[0x02, 0, 0, 0, 0, 0, 0, 0], 7), 0x6D);
+    }
+
+    #[test]
     fn the_data_id_and_every_other_byte_count() {
         let p = [1, 2, 3, 4, 5, 6, 7, 0];
         let c = frame_crc(0x201, &p, 7);
