@@ -11,6 +11,7 @@
 //! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
 //! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines.
+//! - [`runtime`]: the control thread on absolute deadlines, metrics, and (to come) task wiring.
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
 //! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the DBC.
 //! - [`cli`]: the clap definitions.
@@ -29,4 +30,5 @@ pub mod exit;
 pub mod fusion;
 pub mod model;
 pub mod record;
+pub mod runtime;
 pub mod sim;
