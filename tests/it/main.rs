@@ -1,1 +1,2 @@
 //! The single integration-test binary (one link, fast CI). One module per area.
+mod vcan;
