@@ -7,7 +7,8 @@
 //!
 //! - `vcan0`: classic CAN (MTU 16);
 //! - `vcan1`: CAN FD (MTU 72);
-//! - `vcan2`: classic, behind a tiny `tbf` qdisc, so that a burst fills its TX queue (ENOBUFS).
+//! - `vcan2`: classic, behind a tiny `tbf` qdisc, so that a burst fills its TX queue (ENOBUFS);
+//! - `vcan3`: classic, for tests that take the link down and up (`ip`, as root).
 //!
 //! vcan is one broadcast medium per interface, so the tests take a process-wide lock
 //! ([`serial`]) and never see each other's frames. The can-utils tools (`candump`, `cansend`,
@@ -826,6 +827,87 @@ async fn vcan_full_tx_queue_is_tx_queue_full_never_a_silent_drop() {
         .await
         .expect("send after drain");
     assert_eq!(wire(&recv_frame(&mut rx).await), data(sid(0x601), &[1]));
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_missing_interface_is_no_such_interface() {
+    let _g = serial().await;
+    // Only a kernel with CAN can tell "no such interface" from "no CAN at all".
+    assert!(cangate::can::socketcan::kernel_has_socketcan());
+    let err = SocketCanBus::open("vcan99", &opts()).expect_err("there is no vcan99");
+    assert!(
+        matches!(err, BusIoError::NoSuchInterface(ref i) if i == "vcan99"),
+        "{err:?}"
+    );
+    assert!(
+        err.to_string().contains("ip link add dev vcan99 type vcan"),
+        "{err}"
+    );
+}
+
+/// Runs `ip link set dev IFACE up|down`.
+fn link(iface: &str, state: &str) {
+    let st = Command::new("ip")
+        .args(["link", "set", "dev", iface, state])
+        .status()
+        .expect("run ip");
+    assert!(st.success(), "ip link set dev {iface} {state}: {st}");
+}
+
+/// Brings the interface back up however the test ends.
+struct LinkUp(&'static str);
+
+impl Drop for LinkUp {
+    fn drop(&mut self) {
+        let _ = Command::new("ip")
+            .args(["link", "set", "dev", self.0, "up"])
+            .status();
+    }
+}
+
+fn is_enetdown(e: &BusIoError) -> bool {
+    matches!(e, BusIoError::Io { source, .. } if source.raw_os_error() == Some(libc::ENETDOWN))
+}
+
+/// The kernel reports a link going down to every socket bound to it, once, as ENETDOWN (on the
+/// socket's next send or receive), and refuses sends while it is down.
+///
+/// Not checked here, because the backend does not do it yet: waking a reader that is already
+/// waiting when the link goes down (the kernel signals EPOLLERR only, and the tokio socket of
+/// socketcan 4 waits for readability only, so `recv` keeps waiting until the next frame).
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_link_down_is_reported_and_refuses_sends() {
+    let _g = serial().await;
+    let _up = LinkUp("vcan3");
+    let mut tx = open("vcan3", &opts());
+    let mut rx = open("vcan3", &opts());
+    tx.send(&data(sid(0x700), &[1])).await.expect("send");
+    assert_eq!(wire(&recv_frame(&mut rx).await), data(sid(0x700), &[1]));
+
+    link("vcan3", "down");
+    // Sending on a down link fails plainly: not a full queue, not a silent drop.
+    for _ in 0..2 {
+        let err = tx
+            .send(&data(sid(0x701), &[2]))
+            .await
+            .expect_err("vcan3 is down");
+        assert!(is_enetdown(&err), "{err:?}");
+        assert!(err.to_string().contains("vcan3"), "{err}");
+    }
+
+    link("vcan3", "up");
+    tx.send(&data(sid(0x702), &[3]))
+        .await
+        .expect("send after up");
+    // The reader hears of the outage once, then gets frames again.
+    match tokio::time::timeout(WAIT, rx.recv()).await {
+        Ok(Err(e)) => assert!(is_enetdown(&e), "{e:?}"),
+        other => panic!("expected ENETDOWN for the outage, got {other:?}"),
+    }
+    assert_eq!(wire(&recv_frame(&mut rx).await), data(sid(0x702), &[3]));
+    assert!(drain(&mut rx).await.is_empty());
 }
 
 // ---------------------------------------------------------------------------------------------
