@@ -16,6 +16,7 @@
 //!
 //! [`peer`] is a small reusable helper for tests that need a second process on the bus: it
 //! re-executes this test binary to run one named role (today: answer each frame with ID + 1).
+//! [`cli`] (`vcan_cli.rs`) runs the `cangate` binary itself on vcan.
 
 use std::io::{BufRead, BufReader, Cursor};
 use std::process::{Child, Command, Stdio};
@@ -25,6 +26,9 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use cangate::can::candump::{Reader, Timestamp, Writer};
 use cangate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use cangate::can::{BusError, BusEvent, BusIoError, CanBus, CanId, ErrorState, Filter, Frame};
+
+#[path = "vcan_cli.rs"]
+mod cli;
 
 /// How long any single expected event may take (TCG is slow, but not this slow).
 const WAIT: Duration = Duration::from_secs(5);

@@ -1,0 +1,214 @@
+//! The vcan tier, part two: the `cangate` binary on real SocketCAN, checked with can-utils.
+//! (A submodule of `vcan`: it shares its helpers and its lock.)
+
+use std::path::{Path, PathBuf};
+
+use super::*;
+
+const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
+
+/// Runs `cangate ARGS`; a non-zero exit is a failure. Returns stdout and stderr.
+fn cangate(args: &[&str]) -> (String, String) {
+    let out = Command::new(CANGATE)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {CANGATE}: {e}"));
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(
+        out.status.success(),
+        "cangate {args:?} failed ({}):\n{stdout}\n{stderr}",
+        out.status
+    );
+    (stdout, stderr)
+}
+
+fn temp_path(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("cangate-vcan-{}-{name}", std::process::id()))
+}
+
+fn path_str(p: &Path) -> &str {
+    p.to_str().expect("a UTF-8 temp path")
+}
+
+/// Removes a file however the test ends.
+struct TempFile(PathBuf);
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// A log of frames on vcan0 (classic, extended, remote) and vcan1 (FD), 2 ms apart.
+fn mixed_log() -> (Vec<(&'static str, Frame)>, String) {
+    let frames: Vec<(&str, Frame)> = vec![
+        ("vcan0", data(sid(0x121), &[1, 2, 3])),
+        ("vcan1", fd(sid(0x122), &[0x22; 24], true, false)),
+        ("vcan0", data(eid(0x1234_5678), &[0xFF; 8])),
+        ("vcan0", remote(sid(0x123), 2)),
+        (
+            "vcan1",
+            fd(eid(0x0000_0124), &(0..64).collect::<Vec<u8>>(), false, true),
+        ),
+        ("vcan0", data(sid(0x125), &[])),
+        ("vcan1", data(sid(0x126), &[6])),
+        ("vcan0", data(sid(0x7FF), &[7, 7])),
+    ];
+    let mut w = Writer::new(Vec::new());
+    let t0 = 1_700_000_000_000_000_000u64;
+    for (i, (iface, f)) in frames.iter().enumerate() {
+        let ev = BusEvent::Frame(f.with_timestamp(t0 + i as u64 * 2_000_000));
+        w.write_event(iface, &ev).expect("write");
+    }
+    (frames, String::from_utf8(w.into_inner()).expect("utf-8"))
+}
+
+fn without_times(records: Vec<(String, Frame, Timestamp)>) -> Vec<(String, Frame)> {
+    by_time(records)
+        .into_iter()
+        .map(|(i, f, _)| (i, f))
+        .collect()
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_cli_replay_sends_exactly_the_log() {
+    let _g = serial().await;
+    let (frames, text) = mixed_log();
+    let log = TempFile(temp_path("replay.log"));
+    std::fs::write(&log.0, &text).expect("write the log");
+
+    let cap = Candump::start(&["vcan0", "vcan1"]).await;
+    let (stdout, _) = cangate(&["replay", path_str(&log.0)]);
+    let seen = cap.finish().await;
+    let want: Vec<(String, Frame)> = frames.iter().map(|(i, f)| (i.to_string(), *f)).collect();
+    assert_eq!(
+        without_times(read_log(&seen)),
+        want,
+        "our log:\n{text}\ncandump saw:\n{seen}"
+    );
+    assert!(
+        stdout.contains(&format!("replayed {} frames", frames.len())),
+        "{stdout}"
+    );
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_cli_replay_map_and_filter_route_frames() {
+    let _g = serial().await;
+    let (frames, text) = mixed_log();
+    let log = TempFile(temp_path("map.log"));
+    std::fs::write(&log.0, &text).expect("write the log");
+
+    // vcan0's frames go to vcan3 and vcan1's nowhere; the filter keeps IDs 0x120..0x12F
+    // (standard only).
+    let cap = Candump::start(&["vcan0", "vcan1", "vcan3"]).await;
+    cangate(&[
+        "replay",
+        path_str(&log.0),
+        "--map",
+        "vcan0=vcan3",
+        "--filter",
+        "120:7F0",
+        "--rate",
+        "0",
+    ]);
+    let seen = cap.finish().await;
+    let want: Vec<(String, Frame)> = frames
+        .iter()
+        .filter(|(i, f)| *i == "vcan0" && matches!(f.id(), CanId::Standard(0x120..=0x12F)))
+        .map(|(_, f)| ("vcan3".to_string(), *f))
+        .collect();
+    assert_eq!(want.len(), 3, "the case tests something");
+    assert_eq!(without_times(read_log(&seen)), want, "candump saw:\n{seen}");
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_cli_record_keeps_what_candump_sees() {
+    let _g = serial().await;
+    let mcap = TempFile(temp_path("record.mcap"));
+    let back = TempFile(temp_path("record.log"));
+    let started = Instant::now();
+    let mut rec = Command::new(CANGATE)
+        .args([
+            "record",
+            "--bus",
+            "vcan0",
+            "--bus",
+            "vcan1",
+            "-o",
+            path_str(&mcap.0),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn cangate record");
+    let cap = Candump::start(&["vcan0", "vcan1"]).await;
+    // `record` prints nothing when it is listening: give it time to open its sockets.
+    let settle = Duration::from_secs(2);
+    tokio::time::sleep(settle.saturating_sub(started.elapsed())).await;
+    assert!(
+        rec.try_wait().expect("poll record").is_none(),
+        "record exited early"
+    );
+
+    let mut tx0 = open("vcan0", &opts());
+    let mut tx1 = open("vcan1", &fd_opts());
+    for f in [
+        data(sid(0x131), &[1]),
+        data(eid(0x0131_0000), &[2, 2]),
+        remote(sid(0x132), 5),
+    ] {
+        tx0.send(&f).await.expect("send");
+    }
+    for f in [
+        fd(sid(0x133), &[3; 12], true, false),
+        fd(eid(0x0133_0000), &[4; 64], true, true),
+        data(sid(0x134), &[]),
+    ] {
+        tx1.send(&f).await.expect("send");
+    }
+    run_tool("cangen", &["vcan0", "-n", "30", "-g", "1", "-e"]);
+    run_tool("cangen", &["vcan1", "-n", "30", "-g", "1", "-m"]);
+    let seen = cap.finish().await;
+
+    // SIGTERM stops `record` cleanly (the MCAP file gets its summary and index).
+    let st = Command::new("kill")
+        .args(["-TERM", &rec.id().to_string()])
+        .status()
+        .expect("run kill");
+    assert!(st.success());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(s) = rec.try_wait().expect("wait for record") {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "record did not stop on SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = rec.wait_with_output().expect("record output");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(status.success(), "record failed ({status}): {stderr}");
+
+    cangate(&["convert", path_str(&mcap.0), path_str(&back.0)]);
+    let recorded = std::fs::read_to_string(&back.0).expect("read the converted log");
+    let marker = eid(MARKER_ID);
+    let ours: Vec<(String, Frame, u64)> = by_time(read_log(&recorded))
+        .into_iter()
+        .filter(|(_, f, _)| f.id() != marker)
+        .map(|(i, f, t)| (i, f, t.as_ns() / 1000))
+        .collect();
+    let theirs: Vec<(String, Frame, u64)> = by_time(read_log(&seen))
+        .into_iter()
+        .map(|(i, f, t)| (i, f, t.as_ns() / 1000))
+        .collect();
+    assert_eq!(theirs.len(), 66, "candump saw:\n{seen}");
+    // The same frames on the same buses, with the same kernel receive times (to the µs).
+    assert_eq!(
+        ours, theirs,
+        "record → convert:\n{recorded}\ncandump:\n{seen}"
+    );
+}
