@@ -147,20 +147,33 @@ fn run_tool(tool: &str, args: &[&str]) {
     );
 }
 
-/// The frames of a candump log, with their interface names, read by our [`Reader`].
-fn read_log(text: &str) -> Vec<(String, Frame, Timestamp)> {
+/// The events of a candump log (timestamps in the third field only), with their interface
+/// names, read by our [`Reader`].
+fn read_events(text: &str) -> Vec<(String, BusEvent, Timestamp)> {
     let mut reader = Reader::new(Cursor::new(text.as_bytes()));
     let mut out = Vec::new();
     while let Some(r) = reader
         .next_record()
         .unwrap_or_else(|e| panic!("our reader rejects candump's output: {e}\n{text}"))
     {
-        match r.event {
-            BusEvent::Frame(f) => out.push((r.iface.to_string(), wire(&f), r.timestamp)),
-            BusEvent::Error(e) => panic!("unexpected error frame {e:?} in\n{text}"),
-        }
+        let ev = match r.event {
+            BusEvent::Frame(f) => BusEvent::Frame(wire(&f)),
+            BusEvent::Error(e) => BusEvent::Error(e.with_timestamp(0)),
+        };
+        out.push((r.iface.to_string(), ev, r.timestamp));
     }
     out
+}
+
+/// The frames of a candump log, with their interface names (an error frame is a failure).
+fn read_log(text: &str) -> Vec<(String, Frame, Timestamp)> {
+    read_events(text)
+        .into_iter()
+        .map(|(i, ev, t)| match ev {
+            BusEvent::Frame(f) => (i, f, t),
+            BusEvent::Error(e) => panic!("unexpected error frame {e:?} in\n{text}"),
+        })
+        .collect()
 }
 
 /// Log records in the order of their (kernel) timestamps. candump reads one frame per socket
@@ -228,8 +241,10 @@ const MARKER_ID: u32 = 0x1ABC_DEF0;
 const MARKER_TEXT: &str = "1ABCDEF0#";
 
 impl Candump {
+    /// `ifaces` are candump's interface arguments, filters allowed (`vcan0,#1FFFFFFF`).
     async fn start(ifaces: &[&str]) -> Candump {
         let last = ifaces.last().expect("at least one interface");
+        let last = last.split(',').next().unwrap_or(last);
         let marker_bus = open(last, &opts());
         let mut child = Command::new("candump")
             .arg("-L")
@@ -1081,6 +1096,42 @@ async fn vcan_candump_log_of_cangen_matches_our_bus() {
             );
         }
     }
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_candump_logs_injected_error_frames_as_we_read_them() {
+    let _g = serial().await;
+    let injector = open("vcan0", &opts());
+    let errors = [
+        BusError::bus_off(),
+        BusError::with_counters(130, 20),
+        BusError::with_counters(100, 5),
+        BusError::from_raw(0x0008 | 0x0080, &[0, 0, 0x04 | 0x80, 0x0A, 0, 0, 0, 0]),
+        BusError::from_raw(0x0100, &[0; 8]),
+    ];
+    // `#1FFFFFFF`: candump's error mask, all classes.
+    let cap = Candump::start(&["vcan0,#1FFFFFFF"]).await;
+    for e in &errors {
+        injector.send_error_frame(e).expect("inject");
+    }
+    injector.try_send(&data(sid(0x501), &[1])).expect("send");
+    let log = cap.finish().await;
+    let got: Vec<BusEvent> = read_events(&log).into_iter().map(|(_, ev, _)| ev).collect();
+    let mut want: Vec<BusEvent> = errors.iter().map(|e| BusEvent::Error(*e)).collect();
+    want.push(BusEvent::Frame(data(sid(0x501), &[1])));
+    assert_eq!(got, want, "candump -L printed:\n{log}");
+    let BusEvent::Error(passive) = got[1] else {
+        unreachable!()
+    };
+    assert_eq!(passive.state(), Some(ErrorState::Passive));
+    assert_eq!(passive.counters(), Some((130, 20)));
+    // And our writer prints them as candump does.
+    let mut w = Writer::new(Vec::new());
+    for (iface, ev, t) in read_events(&log) {
+        w.write(&t, &iface, &ev, None).expect("write");
+    }
+    assert_eq!(String::from_utf8(w.into_inner()).expect("utf-8"), log);
 }
 
 #[tokio::test]

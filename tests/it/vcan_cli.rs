@@ -146,7 +146,7 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn cangate record");
-    let cap = Candump::start(&["vcan0", "vcan1"]).await;
+    let cap = Candump::start(&["vcan0,#1FFFFFFF", "vcan1"]).await;
     // `record` prints nothing when it is listening: give it time to open its sockets.
     let settle = Duration::from_secs(2);
     tokio::time::sleep(settle.saturating_sub(started.elapsed())).await;
@@ -171,6 +171,10 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
     ] {
         tx1.send(&f).await.expect("send");
     }
+    // Error frames are recorded too.
+    tx0.send_error_frame(&BusError::with_counters(130, 7))
+        .expect("inject");
+    tx0.send_error_frame(&BusError::bus_off()).expect("inject");
     run_tool("cangen", &["vcan0", "-n", "30", "-g", "1", "-e"]);
     run_tool("cangen", &["vcan1", "-n", "30", "-g", "1", "-m"]);
     let seen = cap.finish().await;
@@ -196,16 +200,25 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
     cangate(&["convert", path_str(&mcap.0), path_str(&back.0)]);
     let recorded = std::fs::read_to_string(&back.0).expect("read the converted log");
     let marker = eid(MARKER_ID);
-    let ours: Vec<(String, Frame, u64)> = by_time(read_log(&recorded))
-        .into_iter()
-        .filter(|(_, f, _)| f.id() != marker)
-        .map(|(i, f, t)| (i, f, t.as_ns() / 1000))
-        .collect();
-    let theirs: Vec<(String, Frame, u64)> = by_time(read_log(&seen))
-        .into_iter()
-        .map(|(i, f, t)| (i, f, t.as_ns() / 1000))
-        .collect();
-    assert_eq!(theirs.len(), 66, "candump saw:\n{seen}");
+    let events = |text: &str| -> Vec<(String, BusEvent, u64)> {
+        let mut v: Vec<(String, BusEvent, u64)> = read_events(text)
+            .into_iter()
+            .filter(|(_, ev, _)| !matches!(ev, BusEvent::Frame(f) if f.id() == marker))
+            .map(|(i, ev, t)| (i, ev, t.as_ns() / 1000))
+            .collect();
+        v.sort_by_key(|(_, _, t)| *t);
+        v
+    };
+    let ours = events(&recorded);
+    let theirs = events(&seen);
+    assert_eq!(theirs.len(), 68, "candump saw:\n{seen}");
+    assert_eq!(
+        theirs
+            .iter()
+            .filter(|(_, ev, _)| matches!(ev, BusEvent::Error(_)))
+            .count(),
+        2
+    );
     // The same frames on the same buses, with the same kernel receive times (to the µs).
     assert_eq!(
         ours, theirs,
