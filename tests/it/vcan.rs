@@ -211,6 +211,37 @@ async fn recv_non_marker(bus: &mut SocketCanBus) -> Frame {
     }
 }
 
+/// How many CAN_RAW sockets listen for data frames on `iface` (from the kernel's receive lists
+/// in /proc/net/can). Lets a test wait until another process has opened its sockets.
+pub fn raw_listeners(iface: &str) -> usize {
+    ["rcvlist_all", "rcvlist_fil"]
+        .iter()
+        .map(|f| {
+            let path = format!("/proc/net/can/{f}");
+            let text = std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("read {path}: {e} (the can module makes it)"));
+            text.lines()
+                .filter(|l| {
+                    let mut w = l.split_whitespace();
+                    w.next() == Some(iface) && w.next_back() == Some("raw")
+                })
+                .count()
+        })
+        .sum()
+}
+
+/// Waits until `iface` has more than `before` raw listeners.
+pub fn wait_for_listener(iface: &str, before: usize, within: Duration) {
+    let deadline = Instant::now() + within;
+    while raw_listeners(iface) <= before {
+        assert!(
+            Instant::now() < deadline,
+            "no new listener on {iface} within {within:?}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 /// Lines of a child's stdout, forwarded by a thread (so reads can time out).
 fn line_channel(child: &mut Child) -> mpsc::Receiver<String> {
     let stdout = child.stdout.take().expect("piped stdout");

@@ -131,7 +131,8 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
     let _g = serial().await;
     let mcap = TempFile(temp_path("record.mcap"));
     let back = TempFile(temp_path("record.log"));
-    let started = Instant::now();
+    let cap = Candump::start(&["vcan0,#1FFFFFFF", "vcan1"]).await;
+    let before = (raw_listeners("vcan0"), raw_listeners("vcan1"));
     let mut rec = Command::new(CANGATE)
         .args([
             "record",
@@ -146,10 +147,11 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn cangate record");
-    let cap = Candump::start(&["vcan0,#1FFFFFFF", "vcan1"]).await;
-    // `record` prints nothing when it is listening: give it time to open its sockets.
-    let settle = Duration::from_secs(2);
-    tokio::time::sleep(settle.saturating_sub(started.elapsed())).await;
+    // `record` says nothing when it is listening; the kernel's receive lists do. It opens its
+    // buses in order (vcan0 after a first try with FD, which MTU 16 refuses), so once vcan1
+    // has its listener, vcan0 has its final one.
+    wait_for_listener("vcan1", before.1, Duration::from_secs(30));
+    wait_for_listener("vcan0", before.0, Duration::from_secs(1));
     assert!(
         rec.try_wait().expect("poll record").is_none(),
         "record exited early"
