@@ -8,8 +8,13 @@ use clap::{Parser, Subcommand};
 #[command(name = "cangate", version, about, long_about = None)]
 pub struct Cli {
     /// Log filter (tracing EnvFilter syntax), e.g. `info` or `cangate=debug`. Also RUST_LOG.
-    #[arg(long, global = true, default_value = "warn")]
-    pub log: String,
+    #[arg(
+        long = "log-level",
+        global = true,
+        default_value = "warn",
+        value_name = "FILTER"
+    )]
+    pub log_level: String,
 
     #[command(subcommand)]
     pub command: Command,
@@ -17,6 +22,12 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Decode a candump log with DBC files (like `cantools decode`).
+    Decode(crate::cmd::decode::DecodeArgs),
+    /// Encode one message from signal values into a candump line.
+    Encode(crate::cmd::encode::EncodeArgs),
+    /// Print a robot model's tool pose, Jacobian, gravity, mass matrix and inverse dynamics.
+    Model(crate::cmd::model::ModelArgs),
     /// Record SocketCAN buses into an MCAP file.
     Record(crate::cmd::record::RecordArgs),
     /// Send a recording (candump log or MCAP) onto buses at its recorded times.

@@ -5,11 +5,14 @@
 //! - [`can`]: the `Frame` type, bus errors, the async `CanBus` trait with its SocketCAN and
 //!   in-process virtual backends, and the candump log format.
 //! - [`dbc`]: DBC files (parsed by can-dbc) compiled into an allocation-free codec.
+//! - [`devices`]: DBC messages ↔ typed samples and commands; freshness; E2E; multi-frame assembly.
+//! - [`sim`]: the simulated robot: dynamics, emulated drives and sensors, fault injection.
 //! - [`model`]: the `RobotModel` trait, the book's two-link arm, serial chains from URDF.
 //! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
 //! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines.
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
+//! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the DBC.
 //! - [`cli`]: the clap definitions.
 //! - [`clock`]: the injected `Clock` (system wall clock, or manual for tests and resim).
 //! - [`exit`]: exit codes shared by the binary and the tests.
@@ -18,9 +21,12 @@ pub mod can;
 pub mod cli;
 pub mod clock;
 pub mod cmd;
+pub mod config;
 pub mod control;
 pub mod dbc;
+pub mod devices;
 pub mod exit;
 pub mod fusion;
 pub mod model;
 pub mod record;
+pub mod sim;

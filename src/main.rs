@@ -23,11 +23,11 @@ fn main() -> ExitCode {
             });
         }
     };
-    let filter = EnvFilter::try_from_default_env().or_else(|_| EnvFilter::try_new(&cli.log));
+    let filter = EnvFilter::try_from_default_env().or_else(|_| EnvFilter::try_new(&cli.log_level));
     let filter = match filter {
         Ok(f) => f,
         Err(e) => {
-            eprintln!("error: --log '{}': {e}", cli.log);
+            eprintln!("error: --log-level '{}': {e}", cli.log_level);
             return ExitCode::from(exit::USAGE);
         }
     };
@@ -37,6 +37,18 @@ fn main() -> ExitCode {
         .init();
 
     let result = match &cli.command {
+        // decode and encode return Err only for their input (DBC, flags, values); a bad log
+        // line is reported by decode itself with exit code 1.
+        Command::Decode(a) => {
+            cmd::decode::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
+        }
+        Command::Encode(a) => {
+            cmd::encode::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
+        }
+        // Every failure of `model` is about its input: a bad file, flag or vector.
+        Command::Model(a) => {
+            cmd::model::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
+        }
         Command::Record(a) => cmd::record::run(a),
         Command::Replay(a) => cmd::replay::run(a),
         Command::Convert(a) => cmd::convert::run(a),
