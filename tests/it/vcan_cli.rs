@@ -227,3 +227,148 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
         "record → convert:\n{recorded}\ncandump:\n{seen}"
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// decode / encode against can-utils
+// ---------------------------------------------------------------------------------------------
+
+/// A small DBC of our own: an Intel message with a value table, a Motorola extended one.
+const TEST_DBC: &str = r#"VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: GW DRV
+
+BO_ 291 Status: 4 DRV
+ SG_ Speed : 0|16@1+ (0.5,0) [0|32767.5] "rpm" GW
+ SG_ Temp : 16|8@1- (1,0) [-128|127] "degC" GW
+ SG_ Mode : 24|4@1+ (1,0) [0|15] "" GW
+
+BO_ 2147484672 Wrench: 8 DRV
+ SG_ Fx : 7|16@0- (0.5,0) [-16384|16383.5] "N" GW
+ SG_ Fy : 23|16@0- (0.5,0) [-16384|16383.5] "N" GW
+
+VAL_ 291 Mode 0 "Idle" 1 "Run" 2 "Fault" ;
+"#;
+
+fn test_dbc() -> TempFile {
+    let f = TempFile(temp_path("test.dbc"));
+    std::fs::write(&f.0, TEST_DBC).expect("write the DBC");
+    f
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_cli_encode_line_replayed_by_canplayer_is_seen_by_candump() {
+    let _g = serial().await;
+    let dbc = test_dbc();
+    let dbc_path = path_str(&dbc.0).to_string();
+    let cases: [(&[&str], Frame); 3] = [
+        (
+            &["Status", "Speed=617.5", "Temp=-5", "Mode=2"],
+            data(sid(0x123), &[0xD3, 0x04, 0xFB, 0x02]),
+        ),
+        (
+            &["Status", "Speed=0", "Temp=127", "Mode=Run"],
+            data(sid(0x123), &[0x00, 0x00, 0x7F, 0x01]),
+        ),
+        (
+            &["Wrench", "Fx=-1.5", "Fy=100"],
+            data(eid(0x400), &[0xFF, 0xFD, 0x00, 0xC8, 0, 0, 0, 0]),
+        ),
+    ];
+    let mut lines = String::new();
+    for (args, want) in &cases {
+        let mut a = vec!["encode", "--dbc", &dbc_path, "--bus", "vcan0"];
+        a.extend_from_slice(args);
+        let (stdout, _) = cangate(&a);
+        assert_eq!(stdout.lines().count(), 1, "one candump line: {stdout}");
+        let got = read_log(&stdout);
+        assert_eq!(got.len(), 1, "{stdout}");
+        assert_eq!(
+            (got[0].0.as_str(), got[0].1),
+            ("vcan0", *want),
+            "encode {args:?}"
+        );
+        lines.push_str(&stdout);
+    }
+    let log = TempFile(temp_path("encoded.log"));
+    std::fs::write(&log.0, &lines).expect("write");
+    let cap = Candump::start(&["vcan0"]).await;
+    // -t: the lines carry the time of encoding; send them at once.
+    run_tool("canplayer", &["-t", "-I", path_str(&log.0)]);
+    let seen = cap.finish().await;
+    let want: Vec<(String, Frame)> = cases
+        .iter()
+        .map(|(_, f)| ("vcan0".to_string(), *f))
+        .collect();
+    assert_eq!(without_times(read_log(&seen)), want, "candump saw:\n{seen}");
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_cli_decode_json_of_a_candump_log() {
+    let _g = serial().await;
+    let dbc = test_dbc();
+    let cap = Candump::start(&["vcan0"]).await;
+    for frame in ["123#D304FB02", "00000400#FFFD00C800000000", "7AB#0102"] {
+        run_tool("cansend", &["vcan0", frame]);
+    }
+    let seen = cap.finish().await;
+    let log = TempFile(temp_path("decode.log"));
+    std::fs::write(&log.0, &seen).expect("write");
+    let times: Vec<f64> = read_log(&seen)
+        .iter()
+        .map(|(_, _, t)| t.as_secs_f64())
+        .collect();
+    assert_eq!(times.len(), 3, "{seen}");
+
+    for choices in [false, true] {
+        let mut args = vec!["decode", "--dbc", path_str(&dbc.0), "--json"];
+        if choices {
+            args.push("--choices");
+        }
+        args.push(path_str(&log.0));
+        let (stdout, _) = cangate(&args);
+        let objs: Vec<serde_json::Value> = stdout
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
+            .collect();
+        assert_eq!(objs.len(), 3, "one object per frame:\n{stdout}");
+        let mode = if choices {
+            serde_json::json!("Fault")
+        } else {
+            serde_json::json!(2)
+        };
+        let want = [
+            serde_json::json!({"bus": "vcan0", "id": 0x123, "ext": false, "name": "Status",
+                "signals": {"Speed": 617.5, "Temp": -5, "Mode": mode}}),
+            serde_json::json!({"bus": "vcan0", "id": 0x400, "ext": true, "name": "Wrench",
+                "signals": {"Fx": -1.5, "Fy": 100.0}}),
+            serde_json::json!({"bus": "vcan0", "id": 0x7AB, "ext": false, "name": null,
+                "signals": {}}),
+        ];
+        for ((obj, want), t) in objs.iter().zip(&want).zip(&times) {
+            let got_t = obj["t"].as_f64().unwrap_or_else(|| panic!("no t in {obj}"));
+            assert!((got_t - t).abs() < 1e-5, "t {got_t} vs candump's {t}");
+            for key in ["bus", "id", "ext", "name"] {
+                assert_eq!(obj[key], want[key], "{key} in {obj}");
+            }
+            let (got_s, want_s) = (&obj["signals"], &want["signals"]);
+            let names: Vec<&String> = want_s.as_object().expect("object").keys().collect();
+            assert_eq!(
+                got_s.as_object().map(|o| o.len()),
+                Some(names.len()),
+                "signals of {obj}"
+            );
+            for n in names {
+                match (got_s[n].as_f64(), want_s[n].as_f64()) {
+                    (Some(g), Some(w)) => assert!((g - w).abs() < 1e-9, "{n}: {g} vs {w} in {obj}"),
+                    _ => assert_eq!(got_s[n], want_s[n], "{n} in {obj}"),
+                }
+            }
+        }
+    }
+}
