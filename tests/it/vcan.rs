@@ -16,9 +16,11 @@
 //!
 //! [`peer`] is a small reusable helper for tests that need a second process on the bus: it
 //! re-executes this test binary to run one named role (today: answer each frame with ID + 1).
-//! [`cli`] (`vcan_cli.rs`) runs the `cangate` binary itself on vcan.
+//! [`Background`] runs any other process beside a test (SIGTERM and collect its output at the
+//! end, killed on drop), and [`wait_for_listener`] waits until such a process has its CAN
+//! sockets open. [`cli`] (`vcan_cli.rs`) runs the `cangate` binary itself on vcan.
 
-use std::io::{BufRead, BufReader, Cursor};
+use std::io::{BufRead, BufReader, Cursor, Read};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -239,6 +241,81 @@ pub fn wait_for_listener(iface: &str, before: usize, within: Duration) {
             "no new listener on {iface} within {within:?}"
         );
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A process running beside a test (a `cangate` command, a tool): its output is collected by
+/// threads (so it never blocks on a full pipe), and it is killed if the test ends first.
+pub struct Background {
+    child: Child,
+    what: String,
+    out: Option<std::thread::JoinHandle<String>>,
+    err: Option<std::thread::JoinHandle<String>>,
+}
+
+impl Background {
+    pub fn spawn(cmd: &mut Command) -> Background {
+        let what = format!("{cmd:?}");
+        let mut child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {what}: {e}"));
+        let collect = |r: Box<dyn std::io::Read + Send>| {
+            std::thread::spawn(move || {
+                let mut s = String::new();
+                let _ = BufReader::new(r).read_to_string(&mut s);
+                s
+            })
+        };
+        let out = child.stdout.take().map(|o| collect(Box::new(o)));
+        let err = child.stderr.take().map(|e| collect(Box::new(e)));
+        Background {
+            child,
+            what,
+            out,
+            err,
+        }
+    }
+
+    pub fn is_running(&mut self) -> bool {
+        self.child.try_wait().expect("poll the process").is_none()
+    }
+
+    /// Sends SIGTERM and waits (at most `within`) for the process to end: its status, stdout
+    /// and stderr.
+    pub fn terminate(mut self, within: Duration) -> (std::process::ExitStatus, String, String) {
+        let st = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .expect("run kill");
+        assert!(st.success(), "kill -TERM {}", self.what);
+        let deadline = Instant::now() + within;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().expect("wait for the process") {
+                break s;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{} did not stop within {within:?} of SIGTERM",
+                self.what
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let take = |h: &mut Option<std::thread::JoinHandle<String>>| {
+            h.take()
+                .map(|h| h.join().unwrap_or_default())
+                .unwrap_or_default()
+        };
+        let (out, err) = (take(&mut self.out), take(&mut self.err));
+        (status, out, err)
+    }
+}
+
+impl Drop for Background {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
     }
 }
 

@@ -133,29 +133,21 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
     let back = TempFile(temp_path("record.log"));
     let cap = Candump::start(&["vcan0,#1FFFFFFF", "vcan1"]).await;
     let before = (raw_listeners("vcan0"), raw_listeners("vcan1"));
-    let mut rec = Command::new(CANGATE)
-        .args([
-            "record",
-            "--bus",
-            "vcan0",
-            "--bus",
-            "vcan1",
-            "-o",
-            path_str(&mcap.0),
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn cangate record");
+    let mut rec = Background::spawn(Command::new(CANGATE).args([
+        "record",
+        "--bus",
+        "vcan0",
+        "--bus",
+        "vcan1",
+        "-o",
+        path_str(&mcap.0),
+    ]));
     // `record` says nothing when it is listening; the kernel's receive lists do. It opens its
     // buses in order (vcan0 after a first try with FD, which MTU 16 refuses), so once vcan1
     // has its listener, vcan0 has its final one.
     wait_for_listener("vcan1", before.1, Duration::from_secs(30));
     wait_for_listener("vcan0", before.0, Duration::from_secs(1));
-    assert!(
-        rec.try_wait().expect("poll record").is_none(),
-        "record exited early"
-    );
+    assert!(rec.is_running(), "record exited early");
 
     let mut tx0 = open("vcan0", &opts());
     let mut tx1 = open("vcan1", &fd_opts());
@@ -182,21 +174,7 @@ async fn vcan_cli_record_keeps_what_candump_sees() {
     let seen = cap.finish().await;
 
     // SIGTERM stops `record` cleanly (the MCAP file gets its summary and index).
-    let st = Command::new("kill")
-        .args(["-TERM", &rec.id().to_string()])
-        .status()
-        .expect("run kill");
-    assert!(st.success());
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let status = loop {
-        if let Some(s) = rec.try_wait().expect("wait for record") {
-            break s;
-        }
-        assert!(Instant::now() < deadline, "record did not stop on SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let out = rec.wait_with_output().expect("record output");
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let (status, _, stderr) = rec.terminate(Duration::from_secs(20));
     assert!(status.success(), "record failed ({status}): {stderr}");
 
     cangate(&["convert", path_str(&mcap.0), path_str(&back.0)]);
