@@ -853,6 +853,17 @@ async fn vcan_injected_error_frames_are_decoded() {
         ..opts()
     };
     let mut deaf = open("vcan0", &no_errors);
+    // Data filters do not hide error frames.
+    let only_0x123 = SocketCanOptions {
+        filters: vec![Filter {
+            id: 0x123,
+            mask: 0x7FF,
+            extended: false,
+            inverted: false,
+        }],
+        ..opts()
+    };
+    let mut filtered = open("vcan0", &only_0x123);
 
     let passive = BusError::with_counters(130, 20);
     let warning = BusError::with_counters(100, 5);
@@ -900,6 +911,22 @@ async fn vcan_injected_error_frames_are_decoded() {
     assert_eq!(wire(&recv_frame(&mut rx).await), data(sid(0x500), &[5]));
     let heard = drain(&mut deaf).await;
     assert_eq!(frames_only(&heard), vec![data(sid(0x500), &[5])]);
+    let heard: Vec<BusEvent> = drain(&mut filtered)
+        .await
+        .into_iter()
+        .map(|ev| match ev {
+            BusEvent::Error(e) => BusEvent::Error(e.with_timestamp(0)),
+            other => panic!("the filter admits no data frame here: {other:?}"),
+        })
+        .collect();
+    let want: Vec<BusEvent> = [BusError::bus_off(), passive, warning, protocol]
+        .into_iter()
+        .map(BusEvent::Error)
+        .collect();
+    assert_eq!(
+        heard, want,
+        "a filtered socket still gets every error frame"
+    );
 }
 
 #[tokio::test]
