@@ -41,6 +41,9 @@ pub enum BusIoError {
         "the TX queue of '{0}' is full (ENOBUFS): the frame was not sent; raise txqueuelen or check that the bus ACKs"
     )]
     TxQueueFull(String),
+    /// The interface went down or away (ENETDOWN, ENODEV): nothing is sent or received on it.
+    #[error("CAN interface '{0}' is down (ENETDOWN/ENODEV): nothing can be sent or received on it")]
+    LinkDown(String),
     /// The socket's send buffer is full (EAGAIN): nothing was sent; try again shortly.
     #[error("the socket send buffer of '{0}' is full: the frame was not sent")]
     WouldBlock(String),

@@ -4,13 +4,14 @@
 //! (1700000000.123456) can0 123#DEADBEEF        classic data frame, 11-bit ID
 //! (1700000000.123457) can0 12345678#01         classic data frame, 29-bit ID (8 hex digits)
 //! (1700000000.123458) can0 123#R               remote frame (optionally R0..R8: requested length)
-//! (1700000000.123459) can0 123##3DEADBEEF      CAN FD frame; the digit is the flags (1 BRS, 2 ESI)
+//! (1700000000.123459) can0 123##7DEADBEEF      CAN FD frame; the digit is the flags (1 BRS, 2 ESI, 4 FDF)
 //! (1700000000.123460) can0 20000040#0000000000000000   error frame (CAN_ERR_FLAG in the ID)
 //! ```
 //!
 //! A line may end in ` R` or ` T` (receive/transmit, `candump -x`). Data bytes may be separated
 //! by dots (`11.22.33`), as `cansend` accepts. Lines in the canonical form that candump writes
-//! (upper-case hex, no dots) read and write back byte for byte.
+//! (upper-case hex, no dots, FD flags with FDF as Linux ≥ 5.14 reports them) read and write back
+//! byte for byte.
 //!
 //! The reader does not allocate per line: [`Reader::next_record`] lends a [`Record`] that borrows
 //! the interface name from its line buffer.
@@ -381,6 +382,13 @@ impl<R: BufRead> Reader<R> {
 
 const HEX: &[u8; 16] = b"0123456789ABCDEF";
 
+/// The flags nibble candump writes after `##`: BRS (1), ESI (2) and FDF (4). Linux ≥ 5.14
+/// sets FDF on every received FD frame and candump prints it, so we write it too; a line
+/// without it (older candump) reads the same and writes back with it.
+pub fn fd_flags(f: &Frame) -> u8 {
+    u8::from(f.brs()) | (u8::from(f.esi()) << 1) | 4
+}
+
 /// Appends the candump notation of `event` (without timestamp and interface) to `out`.
 pub fn format_event(event: &BusEvent, out: &mut Vec<u8>) {
     let push_hex = |out: &mut Vec<u8>, data: &[u8]| {
@@ -420,7 +428,7 @@ pub fn format_event(event: &BusEvent, out: &mut Vec<u8>) {
             } else {
                 if f.is_fd() {
                     out.push(b'#');
-                    out.push(HEX[usize::from(u8::from(f.brs()) | (u8::from(f.esi()) << 1))]);
+                    out.push(HEX[usize::from(fd_flags(f))]);
                 }
                 push_hex(out, f.data());
             }
@@ -550,8 +558,8 @@ mod tests {
             "(1700000000.000000) can0 000#",
             "(1700000000.000000) can0 123#R",
             "(1700000000.000000) can0 123#R8",
-            "(1700000000.000000) can0 00000001##0",
-            "(1700000000.000000) can0 001##1000102030405060708090A0B0C0D0E0F",
+            "(1700000000.000000) can0 00000001##4",
+            "(1700000000.000000) can0 001##5000102030405060708090A0B0C0D0E0F",
             "(1700000000.000000) can0 20000004#0004000000000000",
             "(1700000000.000000) can0 123#11 T",
             "(1700000000.123456789) can0 123#11 R",

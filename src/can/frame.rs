@@ -234,7 +234,8 @@ impl fmt::Debug for Frame {
 }
 
 impl fmt::Display for Frame {
-    /// The candump notation of the frame: `123#DEADBEEF`, `123#R4`, `123##1DEAD`.
+    /// The candump notation of the frame: `123#DEADBEEF`, `123#R4`, `123##5DEAD` (FD flags
+    /// BRS 1, ESI 2, FDF 4, as candump prints them).
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}", self.id)?;
         match self.kind {
@@ -247,7 +248,7 @@ impl fmt::Display for Frame {
             }
             FrameKind::Data => f.write_str("#")?,
             FrameKind::Fd { brs, esi } => {
-                write!(f, "##{:X}", u8::from(brs) | (u8::from(esi) << 1))?;
+                write!(f, "##{:X}", u8::from(brs) | (u8::from(esi) << 1) | 4)?;
             }
         }
         for b in self.data() {
@@ -348,6 +349,6 @@ mod tests {
         let e = Frame::new(CanId::Extended(0x123), &[]).expect("valid");
         assert_eq!(e.to_string(), "00000123#");
         let fd = Frame::new_fd(std_id(0x10), &[1, 2], true, false).expect("valid");
-        assert_eq!(fd.to_string(), "010##10102");
+        assert_eq!(fd.to_string(), "010##50102");
     }
 }

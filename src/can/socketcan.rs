@@ -3,10 +3,15 @@
 //! One `CAN_RAW` socket with FD frames enabled (it also carries classic frames), error frames
 //! on, kernel receive timestamps (`SO_TIMESTAMP`, wall clock), ID/mask filters (inverted ones
 //! too), and optional echo of our own frames. `ENOBUFS` (a full TX queue) is reported as
-//! [`BusIoError::TxQueueFull`], never swallowed.
+//! [`BusIoError::TxQueueFull`], never swallowed. A link that goes down wakes a waiting `recv`
+//! with [`BusIoError::LinkDown`]: the socket is registered for error readiness as well, because
+//! the kernel signals a link going down only as a socket error (EPOLLERR), not as readability.
 
 use std::io;
 use std::time::UNIX_EPOCH;
+
+use tokio::io::Interest;
+use tokio::io::unix::AsyncFd;
 
 use socketcan::id::FdFlags;
 use socketcan::{
@@ -50,7 +55,7 @@ impl Default for SocketCanOptions {
 
 /// An open SocketCAN interface.
 pub struct SocketCanBus {
-    sock: socketcan::tokio::CanFdSocket,
+    sock: AsyncFd<socketcan::CanFdSocket>,
     name: String,
     fd: bool,
     timestamps: bool,
@@ -108,7 +113,7 @@ fn mtu_of(iface: &str) -> Option<u32> {
 impl SocketCanBus {
     /// Opens `iface` with `opts`.
     pub fn open(iface: &str, opts: &SocketCanOptions) -> Result<Self, BusIoError> {
-        let sock = match socketcan::tokio::CanFdSocket::open(iface) {
+        let sock = match socketcan::CanFdSocket::open(iface) {
             Ok(s) => s,
             Err(e) if e.raw_os_error() == Some(libc::EAFNOSUPPORT) => {
                 return Err(BusIoError::NoKernelSupport);
@@ -150,6 +155,13 @@ impl SocketCanBus {
             sock.set_recv_timestamp(true)
                 .map_err(|e| io_err(iface, "enabling receive timestamps", e))?;
         }
+        sock.set_nonblocking(true)
+            .map_err(|e| io_err(iface, "making the socket non-blocking", e))?;
+        let interest = Interest::READABLE
+            .add(Interest::WRITABLE)
+            .add(Interest::ERROR);
+        let sock = register(sock, interest)
+            .map_err(|e| io_err(iface, "registering the socket with tokio", e))?;
         Ok(SocketCanBus {
             sock,
             name: iface.to_string(),
@@ -205,6 +217,8 @@ impl SocketCanBus {
     fn map_send_err(&self, e: io::Error) -> BusIoError {
         if e.raw_os_error() == Some(libc::ENOBUFS) {
             BusIoError::TxQueueFull(self.name.clone())
+        } else if is_link_down(&e) {
+            BusIoError::LinkDown(self.name.clone())
         } else if e.kind() == io::ErrorKind::WouldBlock {
             BusIoError::WouldBlock(self.name.clone())
         } else {
@@ -217,7 +231,8 @@ impl SocketCanBus {
     pub fn try_send(&self, frame: &Frame) -> Result<(), BusIoError> {
         let any = self.to_any(frame)?;
         self.sock
-            .try_write_frame(&any)
+            .get_ref()
+            .write_frame(&any)
             .map_err(|e| self.map_send_err(e))
     }
 
@@ -231,7 +246,8 @@ impl SocketCanBus {
             )
         })?;
         self.sock
-            .try_write_frame(&CanAnyFrame::Error(f))
+            .get_ref()
+            .write_frame(&CanAnyFrame::Error(f))
             .map_err(|e| self.map_send_err(e))
     }
 
@@ -239,6 +255,26 @@ impl SocketCanBus {
     pub fn is_fd(&self) -> bool {
         self.fd
     }
+}
+
+/// Registers the socket with tokio's reactor for `interest`.
+#[allow(unsafe_code)]
+fn register(
+    sock: socketcan::CanFdSocket,
+    interest: Interest,
+) -> io::Result<AsyncFd<socketcan::CanFdSocket>> {
+    // SAFETY: `register_with_interest` requires that the value owns a valid file descriptor
+    // that is not closed or replaced while the `AsyncFd` holds it. `CanFdSocket` owns its
+    // socket (a `socket2::Socket`) and is moved into the `AsyncFd`; nothing here takes it out
+    // again (no `into_inner`), so the descriptor lives exactly as long as the registration.
+    unsafe { AsyncFd::register_with_interest(sock, interest) }.map_err(|e| e.into_parts().1)
+}
+
+fn is_link_down(e: &io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::ENETDOWN | libc::ENODEV | libc::ENXIO)
+    )
 }
 
 fn convert_id(id: Id) -> CanId {
@@ -271,33 +307,49 @@ impl CanBus for SocketCanBus {
     }
 
     async fn recv(&mut self) -> Result<BusEvent, BusIoError> {
-        let (any, t_ns) = if self.timestamps {
-            let (any, t) = self
+        loop {
+            let mut guard = self
                 .sock
-                .read_frame_with_timestamp()
+                .ready(Interest::READABLE.add(Interest::ERROR))
                 .await
-                .map_err(|e| io_err(&self.name, "receiving", e))?;
-            (
-                any,
-                t.duration_since(UNIX_EPOCH)
-                    .map_or(0, |d| d.as_nanos() as u64),
-            )
-        } else {
-            let any = self
-                .sock
-                .read_frame()
-                .await
-                .map_err(|e| io_err(&self.name, "receiving", e))?;
-            (any, crate::clock::Clock::now_ns(&crate::clock::SystemClock))
-        };
-        convert(any, t_ns)
-            .map_err(|m| io_err(&self.name, "decoding a received frame", io::Error::other(m)))
+                .map_err(|e| io_err(&self.name, "waiting for the socket", e))?;
+            let timestamps = self.timestamps;
+            let read = guard.try_io(|inner| {
+                if timestamps {
+                    inner.get_ref().read_frame_with_timestamp().map(|(any, t)| {
+                        (
+                            any,
+                            t.duration_since(UNIX_EPOCH)
+                                .map_or(0, |d| d.as_nanos() as u64),
+                        )
+                    })
+                } else {
+                    inner
+                        .get_ref()
+                        .read_frame()
+                        .map(|any| (any, crate::clock::Clock::now_ns(&crate::clock::SystemClock)))
+                }
+            });
+            match read {
+                Ok(Ok((any, t_ns))) => {
+                    return convert(any, t_ns).map_err(|m| {
+                        io_err(&self.name, "decoding a received frame", io::Error::other(m))
+                    });
+                }
+                Ok(Err(e)) if is_link_down(&e) => {
+                    return Err(BusIoError::LinkDown(self.name.clone()));
+                }
+                Ok(Err(e)) => return Err(io_err(&self.name, "receiving", e)),
+                // Spurious readiness: wait again.
+                Err(_would_block) => continue,
+            }
+        }
     }
 
     async fn send(&mut self, frame: &Frame) -> Result<(), BusIoError> {
         let any = self.to_any(frame)?;
         self.sock
-            .write_frame(&any)
+            .async_io(Interest::WRITABLE, |inner| inner.write_frame(&any))
             .await
             .map_err(|e| self.map_send_err(e))
     }

@@ -249,7 +249,7 @@ fn encode_prints_one_candump_line() {
         ],
     )
     .expect("fd");
-    assert!(fd.starts_with("(1700000000.123456) vcan0 400##1"), "{fd}");
+    assert!(fd.starts_with("(1700000000.123456) vcan0 400##5"), "{fd}");
     let e = enc("Command", &["Enable=1"]).expect_err("missing");
     assert_eq!(
         e.to_string(),

@@ -185,24 +185,6 @@ fn by_time(mut records: Vec<(String, Frame, Timestamp)>) -> Vec<(String, Frame, 
     records
 }
 
-/// A candump log with the CANFD_FDF bit (0x04) cleared in the FD flags digit (`##4` → `##0`).
-fn without_fdf_flag(log: &str) -> String {
-    let mut out = String::with_capacity(log.len());
-    for line in log.split_inclusive('\n') {
-        match line.find("##") {
-            Some(i) => {
-                let digit = &line[i + 2..i + 3];
-                let flags = u8::from_str_radix(digit, 16).expect("an FD flags digit");
-                out.push_str(&line[..i + 2]);
-                out.push_str(&format!("{:X}", flags & !0x04));
-                out.push_str(&line[i + 3..]);
-            }
-            None => out.push_str(line),
-        }
-    }
-    out
-}
-
 /// The next frame that is not a [`Candump`] marker.
 async fn recv_non_marker(bus: &mut SocketCanBus) -> Frame {
     loop {
@@ -1020,19 +1002,16 @@ impl Drop for LinkUp {
     }
 }
 
-fn is_enetdown(e: &BusIoError) -> bool {
-    matches!(e, BusIoError::Io { source, .. } if source.raw_os_error() == Some(libc::ENETDOWN))
+fn is_link_down(e: &BusIoError) -> bool {
+    matches!(e, BusIoError::LinkDown(name) if name == "vcan3")
 }
 
-/// The kernel reports a link going down to every socket bound to it, once, as ENETDOWN (on the
-/// socket's next send or receive), and refuses sends while it is down.
-///
-/// Not checked here, because the backend does not do it yet: waking a reader that is already
-/// waiting when the link goes down (the kernel signals EPOLLERR only, and the tokio socket of
-/// socketcan 4 waits for readability only, so `recv` keeps waiting until the next frame).
+/// A link going down wakes a reader that is already waiting, with `LinkDown` (the kernel
+/// signals it as a socket error, once); sends fail with `LinkDown` while it is down, never as
+/// a full queue or a silent drop; after the link comes back, frames flow again.
 #[tokio::test]
 #[ignore = "needs vcan0/vcan1: run tests/vm/run"]
-async fn vcan_link_down_is_reported_and_refuses_sends() {
+async fn vcan_link_down_wakes_readers_and_refuses_sends() {
     let _g = serial().await;
     let _up = LinkUp("vcan3");
     let mut tx = open("vcan3", &opts());
@@ -1040,14 +1019,24 @@ async fn vcan_link_down_is_reported_and_refuses_sends() {
     tx.send(&data(sid(0x700), &[1])).await.expect("send");
     assert_eq!(wire(&recv_frame(&mut rx).await), data(sid(0x700), &[1]));
 
+    // The reader waits first; the link goes down while it waits.
+    let waiting = tokio::spawn(async move {
+        let r = tokio::time::timeout(WAIT, rx.recv()).await;
+        (r, rx)
+    });
+    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
     link("vcan3", "down");
-    // Sending on a down link fails plainly: not a full queue, not a silent drop.
+    let (woke, mut rx) = waiting.await.expect("reader task");
+    match woke {
+        Ok(Err(e)) => assert!(is_link_down(&e), "{e:?}"),
+        other => panic!("a waiting reader must wake with LinkDown, got {other:?}"),
+    }
     for _ in 0..2 {
         let err = tx
             .send(&data(sid(0x701), &[2]))
             .await
             .expect_err("vcan3 is down");
-        assert!(is_enetdown(&err), "{err:?}");
+        assert!(is_link_down(&err), "{err:?}");
         assert!(err.to_string().contains("vcan3"), "{err}");
     }
 
@@ -1055,11 +1044,6 @@ async fn vcan_link_down_is_reported_and_refuses_sends() {
     tx.send(&data(sid(0x702), &[3]))
         .await
         .expect("send after up");
-    // The reader hears of the outage once, then gets frames again.
-    match tokio::time::timeout(WAIT, rx.recv()).await {
-        Ok(Err(e)) => assert!(is_enetdown(&e), "{e:?}"),
-        other => panic!("expected ENETDOWN for the outage, got {other:?}"),
-    }
     assert_eq!(wire(&recv_frame(&mut rx).await), data(sid(0x702), &[3]));
     assert!(drain(&mut rx).await.is_empty());
 }
@@ -1177,18 +1161,14 @@ async fn vcan_candump_log_of_cansend_reads_back_exactly() {
             "timestamp {t}"
         );
     }
-    // Our writer gives back candump's lines byte for byte, but for one bit: this kernel sets
-    // CANFD_FDF (0x04) in the flags of every FD frame and candump prints the flags raw
-    // (`321##4`), while a Frame keeps only BRS and ESI (`321##0`).
+    // Our writer gives back candump's lines byte for byte, FD flags included: this kernel sets
+    // CANFD_FDF (0x04) on every FD frame and candump prints it (`321##4`); so do we.
     let mut w = Writer::new(Vec::new());
     for (iface, f, t) in &got {
         w.write(t, iface, &BusEvent::Frame(*f), None)
             .expect("write");
     }
-    assert_eq!(
-        String::from_utf8(w.into_inner()).expect("utf-8"),
-        without_fdf_flag(&log)
-    );
+    assert_eq!(String::from_utf8(w.into_inner()).expect("utf-8"), log);
 }
 
 #[tokio::test]
