@@ -10,6 +10,7 @@ pub mod encode;
 pub mod model;
 pub mod record;
 pub mod replay;
+pub mod sim;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 

@@ -691,6 +691,28 @@ impl RobotModel for ChainModel {
         self.crba(q, &mut h);
         cholesky_solve_in_place(&mut h[..n * n], n, qdd)
     }
+
+    /// Link k is the frame of moving body k (at its joint); fixed links are merged into it.
+    fn link_pose(&self, q: &[f64], link: usize) -> Result<Isometry3<f64>, ModelError> {
+        self.check_q("q", q)?;
+        if link == 0 {
+            return Ok(Isometry3::identity());
+        }
+        if link > self.bodies.len() {
+            return Err(ModelError::Dimension {
+                what: "link",
+                expected: self.bodies.len(),
+                got: link,
+            });
+        }
+        let mut frames = [(Matrix3::identity(), Vector3::zeros()); MAX_DOF];
+        self.frames(q, &mut frames);
+        let (r, p) = frames[link - 1];
+        Ok(Isometry3::from_parts(
+            Translation3::from(p),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        ))
+    }
 }
 
 #[cfg(test)]
@@ -715,6 +737,22 @@ mod tests {
         p.i1_kg_m2 = 0.05;
         p.i2_kg_m2 = 0.03;
         (chain, TwoLinkArm::new(p).expect("valid"))
+    }
+
+    #[test]
+    fn link_poses_match_the_two_link_arm() {
+        let (chain, arm) = two_link_pair();
+        let q = [0.4, -1.1];
+        for link in 0..=2 {
+            let a = chain.link_pose(&q, link).expect("chain");
+            let b = arm.link_pose(&q, link).expect("arm");
+            assert!(
+                (a.translation.vector - b.translation.vector).norm() < 1e-9,
+                "{link}"
+            );
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-9, "{link}");
+        }
+        assert!(chain.link_pose(&q, 3).is_err());
     }
 
     #[test]

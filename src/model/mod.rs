@@ -219,6 +219,16 @@ pub trait RobotModel: Send + Sync {
         tau: &[f64],
         qdd: &mut [f64],
     ) -> Result<(), ModelError>;
+    /// Pose of link `link` in the base frame (translation in m): 0 is the base, k the body moved
+    /// by joint k (its frame at that joint). For sensors mounted on a link (the simulated IMU).
+    /// Default: [`ModelError::InvalidParam`], for models without per-link kinematics.
+    fn link_pose(&self, q: &[f64], link: usize) -> Result<Isometry3<f64>, ModelError> {
+        let _ = q;
+        Err(ModelError::InvalidParam {
+            field: format!("link {link}"),
+            reason: "this model has no per-link kinematics".into(),
+        })
+    }
 }
 
 /// Solve `a x = rhs` in place for a symmetric positive-definite `n x n` matrix stored

@@ -391,6 +391,29 @@ impl RobotModel for TwoLinkArm {
         qdd[1] = (-b[(1, 0)] * r0 + b[(0, 0)] * r1) / det;
         Ok(())
     }
+
+    /// Link 1 has its origin at joint 1 and x along segment 1; link 2 its origin at joint 2
+    /// and x along segment 2.
+    fn link_pose(&self, q: &[f64], link: usize) -> Result<Isometry3<f64>, ModelError> {
+        let q = arr2("q", q)?;
+        let z = Vector3::z_axis();
+        match link {
+            0 => Ok(Isometry3::identity()),
+            1 => Ok(Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&z, q[0]),
+            )),
+            2 => Ok(Isometry3::from_parts(
+                Translation3::new(self.p.l1_m * q[0].cos(), self.p.l1_m * q[0].sin(), 0.0),
+                UnitQuaternion::from_axis_angle(&z, q[0] + q[1]),
+            )),
+            _ => Err(ModelError::Dimension {
+                what: "link",
+                expected: 2,
+                got: link,
+            }),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -405,6 +428,20 @@ mod tests {
 
     fn close(a: f64, b: f64, tol: f64) -> bool {
         (a - b).abs() <= tol
+    }
+
+    #[test]
+    fn link_poses_end_where_the_tool_starts() {
+        let a = book_arm();
+        let q = [0.3, -0.7];
+        let l2 = a.link_pose(&q, 2).expect("link 2");
+        let tool = a.forward_kinematics(&q).expect("fk");
+        let end = l2 * nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!((end.coords - tool.translation.vector).norm() < 1e-12);
+        assert!(l2.rotation.angle_to(&tool.rotation) < 1e-12);
+        let l1 = a.link_pose(&q, 1).expect("link 1");
+        assert!((l1.rotation.angle() - 0.3).abs() < 1e-12);
+        assert!(a.link_pose(&q, 3).is_err() && a.link_pose(&[0.0], 1).is_err());
     }
 
     #[test]

@@ -1,0 +1,202 @@
+//! `cangate sim`: the simulated robot, device side, in real time on a bus until Ctrl-C,
+//! SIGTERM or `--duration`. A thin shell: files and signals here, the robot in [`crate::sim`].
+//!
+//! The bus is `--bus IFACE` (a SocketCAN interface), else the config's bus of the first joint.
+//! When that is the in-process `sim` bus, the robot runs on a private in-process bus with
+//! nobody else on it (useful as a smoke test; `cangate run` puts its gateway on the same
+//! in-process bus through [`run_on_virtual`]).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::Context;
+
+use super::usage;
+use crate::can::virtual_bus::VirtualBus;
+use crate::clock::{Clock, SystemClock};
+use crate::config::{self, Interface, Problems};
+use crate::dbc::{Database, LoadOptions};
+use crate::exit;
+use crate::sim::SimRobot;
+use crate::sim::runner::{RunStats, SocketCanPort, VirtualPort, run_realtime};
+
+/// Arguments of `cangate sim`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct SimArgs {
+    /// The config file (the robot's joints, sensors, DBC files and bus).
+    #[arg(long, value_name = "F", default_value = "config/gateway.toml")]
+    pub config: PathBuf,
+    /// Run on this SocketCAN interface (vcanN, canN) instead of the config's bus.
+    #[arg(long, value_name = "IFACE")]
+    pub bus: Option<String>,
+    /// A fault to inject: KIND[:TARGET[:ARG]][@START_S[+DURATION_S]], e.g. drop:imu@2,
+    /// freeze:encoder1@1.5+0.5, busoff@2, estop@4, human:0.4@2 (repeatable).
+    #[arg(long, value_name = "SPEC")]
+    pub fault: Vec<String>,
+    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Seed of the sensor noise and biases.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// Builds the robot of a config file with its faults. Errors are usage errors (exit 2).
+pub fn build_robot(
+    config_path: &Path,
+    faults: &[String],
+    seed: u64,
+) -> anyhow::Result<(SimRobot, config::Loaded)> {
+    let loaded = config::load(config_path).map_err(|e| usage(e.to_string()))?;
+    let file_name = config_path.display().to_string();
+    let mut p = Problems::new(&file_name);
+    loaded.file.validate(&mut p);
+    if let Some(first) = p.list.first() {
+        let more = p.list.len() - 1;
+        return Err(usage(if more > 0 {
+            format!("{first} (and {more} more problems)")
+        } else {
+            first.to_string()
+        }));
+    }
+    let paths: Vec<PathBuf> = loaded
+        .file
+        .gateway
+        .dbc
+        .iter()
+        .map(|d| loaded.resolve(d))
+        .collect();
+    let db = Database::load(
+        &paths,
+        &LoadOptions {
+            lenient: loaded.file.gateway.lenient_dbc,
+        },
+    )
+    .map_err(|e| usage(format!("{file_name}: gateway.dbc: {e}")))?;
+    let model = loaded
+        .file
+        .model
+        .build(loaded.base_dir())
+        .map_err(|e| usage(format!("{file_name}: model: {e}")))?;
+    let mut sim = SimRobot::new(&loaded.file, model, &db, seed)
+        .map_err(|e| usage(format!("{file_name}: {e}")))?;
+    for f in faults {
+        sim.add_fault_spec(f)
+            .map_err(|e| usage(format!("--fault {e}")))?;
+    }
+    Ok((sim, loaded))
+}
+
+/// Runs `sim` in real time as a node of the in-process `bus` until `stop` or `duration_s`.
+pub fn run_on_virtual(
+    sim: &mut SimRobot,
+    bus: &VirtualBus,
+    clock: &dyn Clock,
+    stop: &AtomicBool,
+    duration_s: Option<f64>,
+) -> anyhow::Result<RunStats> {
+    let mut port = VirtualPort::attach(bus);
+    let d = duration_s.map(|s| (s * 1e9) as u64);
+    Ok(run_realtime(sim, &mut port, clock, stop, d)?)
+}
+
+/// `cangate sim`.
+pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
+    if let Some(d) = args.duration
+        && !(d.is_finite() && d >= 0.0)
+    {
+        return Err(usage(format!(
+            "--duration {d}: must be a number of seconds ≥ 0"
+        )));
+    }
+    let (mut sim, loaded) = build_robot(&args.config, &args.fault, args.seed)?;
+    let iface = match &args.bus {
+        Some(b) => Interface::SocketCan(b.clone()),
+        None => {
+            let name = loaded
+                .file
+                .joints
+                .first()
+                .map(|j| j.bus.as_str())
+                .unwrap_or("");
+            let b = loaded
+                .file
+                .buses
+                .iter()
+                .find(|b| b.name == name)
+                .ok_or_else(|| usage(format!("no [[bus]] named '{name}'")))?;
+            b.interface().map_err(usage)?
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal runtime")?;
+    let s = stop.clone();
+    let signals = std::thread::spawn(move || {
+        rt.block_on(async {
+            let term = async {
+                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                    Ok(mut t) => {
+                        t.recv().await;
+                    }
+                    Err(_) => std::future::pending::<()>().await,
+                }
+            };
+            let poll = async {
+                while !s.load(Ordering::Relaxed) {
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            };
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                () = term => {}
+                () = poll => {}
+            }
+            s.store(true, Ordering::Relaxed);
+        });
+    });
+    let clock = SystemClock;
+    let d = args.duration.map(|s| (s * 1e9) as u64);
+    let result = match &iface {
+        Interface::Sim => {
+            eprintln!(
+                "sim: the config's bus is the in-process one; running on a private in-process bus (give --bus vcan0 to reach other programs)"
+            );
+            let bus = VirtualBus::new("sim");
+            run_on_virtual(&mut sim, &bus, &clock, &stop, args.duration)
+        }
+        Interface::SocketCan(name) => {
+            let ids: Vec<_> = sim.rx_ids().collect();
+            match SocketCanPort::open(name, &ids) {
+                Ok(mut port) => {
+                    run_realtime(&mut sim, &mut port, &clock, &stop, d).map_err(anyhow::Error::from)
+                }
+                Err(e) => Err(anyhow::Error::from(e)),
+            }
+        }
+    };
+    stop.store(true, Ordering::Relaxed);
+    let _ = signals.join();
+    let st = sim.stats();
+    match result {
+        Ok(r) => {
+            eprintln!(
+                "sim: {} physics steps, {} frames and {} bus errors sent ({} refused by a full queue), {} commands received, longest iteration {} µs",
+                st.steps,
+                r.sent,
+                st.bus_errors,
+                r.send_failures,
+                st.commands,
+                r.max_pump_ns / 1000
+            );
+            Ok(exit::OK)
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            Ok(exit::RUNTIME)
+        }
+    }
+}

@@ -1,0 +1,417 @@
+//! Fault injection: the `--fault SPEC` grammar and the typed [`Fault`] that tests build directly.
+//!
+//! A SPEC is `KIND[:TARGET[:ARG]][@START_S[+DURATION_S]]` (DESIGN.md, "Command line"), times in
+//! seconds from the start of the simulation; without `+DURATION_S` the fault lasts to the end.
+//!
+//! | SPEC | effect |
+//! | --- | --- |
+//! | `drop:STREAM` | the stream sends nothing |
+//! | `delay:STREAM:MS` | every frame of the stream reaches the bus MS milliseconds late |
+//! | `freeze:STREAM` | stuck values; alive counter and CRC stay good |
+//! | `nan:STREAM` | the stream's values carry the invalid raw pattern (robot.dbc has no float signals): the most negative raw value of a signed signal, all ones of an unsigned one |
+//! | `range:STREAM` | the values are beyond the DBC's `[min\|max]` (clamped to the bit width) |
+//! | `counter:STREAM` | the alive counter jumps by 2 instead of 1 |
+//! | `crc:STREAM` | the CRC byte is wrong (XOR 0x5A) |
+//! | `errors` | bus error frames (form errors, error counters at warning level) every 10 ms |
+//! | `passive` | an error-passive report (TX error counter 128); error-active again at the end |
+//! | `busoff` | a bus-off report; the robot sends nothing until the end, then "restarted" |
+//! | `drivefault:jointN[:CODE]` | drive N faults with CODE (a number or a `Fault_Jn` choice name; default OverCurrent) and stays faulted while active |
+//! | `estop` | the E-stop button is pressed (Pressed = 1, PressedInv = 0) |
+//! | `human:DIST_M` | a person walks (1.6 m/s) from far away to DIST_M metres, and away again at the end |
+//! | `contact:FORCE_N` | a force of FORCE_N newtons pushes on the tool along the base frame's −x |
+//!
+//! STREAM is `encoderN`, `torqueN`, `statusN`, `heartbeatN` (N from 1: the joint, or for
+//! heartbeats the `[[heartbeat]]` entry), `imu` (accelerometer and gyro frames), `ft` (both
+//! halves), `estop` or `distance`.
+
+use std::fmt;
+
+/// A frame stream of the simulated robot, as fault targets name it. Indices are 0-based here
+/// and 1-based in text.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StreamId {
+    Encoder(usize),
+    Torque(usize),
+    Status(usize),
+    Heartbeat(usize),
+    Imu,
+    Ft,
+    EStop,
+    Distance,
+}
+
+impl fmt::Display for StreamId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            StreamId::Encoder(i) => write!(f, "encoder{}", i + 1),
+            StreamId::Torque(i) => write!(f, "torque{}", i + 1),
+            StreamId::Status(i) => write!(f, "status{}", i + 1),
+            StreamId::Heartbeat(i) => write!(f, "heartbeat{}", i + 1),
+            StreamId::Imu => f.write_str("imu"),
+            StreamId::Ft => f.write_str("ft"),
+            StreamId::EStop => f.write_str("estop"),
+            StreamId::Distance => f.write_str("distance"),
+        }
+    }
+}
+
+impl std::str::FromStr for StreamId {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "imu" => return Ok(StreamId::Imu),
+            "ft" => return Ok(StreamId::Ft),
+            "estop" => return Ok(StreamId::EStop),
+            "distance" => return Ok(StreamId::Distance),
+            _ => {}
+        }
+        let split = s.find(|c: char| c.is_ascii_digit()).unwrap_or(s.len());
+        let (name, num) = s.split_at(split);
+        let mk: fn(usize) -> StreamId = match name {
+            "encoder" => StreamId::Encoder,
+            "torque" => StreamId::Torque,
+            "status" => StreamId::Status,
+            "heartbeat" => StreamId::Heartbeat,
+            _ => {
+                return Err(format!(
+                    "stream '{s}' is not one of encoderN, torqueN, statusN, heartbeatN, imu, ft, estop, distance"
+                ));
+            }
+        };
+        match num.parse::<usize>() {
+            Ok(n) if n >= 1 => Ok(mk(n - 1)),
+            _ => Err(format!("stream '{s}': needs a number from 1, e.g. {name}1")),
+        }
+    }
+}
+
+/// What goes wrong.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FaultKind {
+    /// The stream stops.
+    Drop(StreamId),
+    /// The stream's frames are late by this many ns.
+    Delay(StreamId, u64),
+    /// Stuck values, counter and CRC still good.
+    Freeze(StreamId),
+    /// The invalid raw pattern in the values.
+    Nan(StreamId),
+    /// Values beyond the DBC range.
+    Range(StreamId),
+    /// A wrong alive counter.
+    Counter(StreamId),
+    /// A wrong CRC.
+    Crc(StreamId),
+    /// Bus error frames at warning level.
+    BusErrors,
+    /// An error-passive report.
+    ErrorPassive,
+    /// Bus-off: the robot goes silent.
+    BusOff,
+    /// A drive fault on joint `joint` (0-based) with this fault code.
+    DriveFault { joint: usize, code: u8 },
+    /// The E-stop button is pressed.
+    EStop,
+    /// A person comes to this distance, m.
+    Human { distance_m: f64 },
+    /// A contact force on the tool, N (along the base frame's −x).
+    Contact { force_n: f64 },
+}
+
+/// A fault and when it is active, relative to the start of the simulation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fault {
+    pub kind: FaultKind,
+    /// Start, ns after the simulation's first step.
+    pub start_ns: u64,
+    /// How long, ns; `None`: until the end.
+    pub duration_ns: Option<u64>,
+}
+
+impl Fault {
+    /// A fault active from the start to the end.
+    pub fn always(kind: FaultKind) -> Self {
+        Fault {
+            kind,
+            start_ns: 0,
+            duration_ns: None,
+        }
+    }
+
+    /// A fault active from `start_s` on, for `duration_s` if given (seconds).
+    pub fn at(kind: FaultKind, start_s: f64, duration_s: Option<f64>) -> Self {
+        Fault {
+            kind,
+            start_ns: secs_to_ns(start_s),
+            duration_ns: duration_s.map(secs_to_ns),
+        }
+    }
+
+    /// Whether it is active `t_rel_ns` after the start.
+    pub fn active(&self, t_rel_ns: u64) -> bool {
+        t_rel_ns >= self.start_ns
+            && self
+                .duration_ns
+                .is_none_or(|d| t_rel_ns < self.start_ns.saturating_add(d))
+    }
+
+    /// The stream it targets, if any.
+    pub fn stream(&self) -> Option<StreamId> {
+        match self.kind {
+            FaultKind::Drop(s)
+            | FaultKind::Delay(s, _)
+            | FaultKind::Freeze(s)
+            | FaultKind::Nan(s)
+            | FaultKind::Range(s)
+            | FaultKind::Counter(s)
+            | FaultKind::Crc(s) => Some(s),
+            _ => None,
+        }
+    }
+}
+
+fn secs_to_ns(s: f64) -> u64 {
+    // Parsing guarantees finite and ≥ 0; the cast saturates anyway.
+    (s * 1e9).round() as u64
+}
+
+/// A SPEC that does not parse: the whole spec, the bad part and what is wrong with it.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("fault '{spec}': {part}: {what}")]
+pub struct FaultSpecError {
+    pub spec: String,
+    pub part: String,
+    pub what: String,
+}
+
+/// Fault codes of the drive status frame (robot.dbc `Fault_Jn`), for `drivefault:jointN:NAME`.
+pub const DRIVE_FAULT_NAMES: [(&str, u8); 6] = [
+    ("OverCurrent", 1),
+    ("OverTemperature", 2),
+    ("CommandTimeout", 3),
+    ("EncoderFault", 4),
+    ("UnderVoltage", 5),
+    ("TorqueLimit", 6),
+];
+
+/// Parses one SPEC (grammar in the module docs).
+pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
+    let err = |part: &str, what: String| FaultSpecError {
+        spec: spec.to_string(),
+        part: part.to_string(),
+        what,
+    };
+    let (head, time) = match spec.split_once('@') {
+        Some((h, t)) => (h, Some(t)),
+        None => (spec, None),
+    };
+    let (start_s, duration_s) = match time {
+        None => (0.0, None),
+        Some(t) => {
+            let (st, du) = match t.split_once('+') {
+                Some((a, b)) => (a, Some(b)),
+                None => (t, None),
+            };
+            let secs = |x: &str, what: &str| -> Result<f64, FaultSpecError> {
+                match x.parse::<f64>() {
+                    Ok(v) if (0.0..1e9).contains(&v) => Ok(v),
+                    _ => Err(err(
+                        x,
+                        format!("{what} must be a number of seconds ≥ 0, e.g. @2 or @1.5+0.5"),
+                    )),
+                }
+            };
+            let s = secs(st, "the start")?;
+            let d = du.map(|d| secs(d, "the duration")).transpose()?;
+            (s, d)
+        }
+    };
+    let mut parts = head.split(':');
+    let kind_s = parts.next().unwrap_or("");
+    let target = parts.next();
+    let arg = parts.next();
+    if let Some(extra) = parts.next() {
+        return Err(err(extra, "too many ':' parts".into()));
+    }
+    let need_stream = |t: Option<&str>| -> Result<StreamId, FaultSpecError> {
+        let t =
+            t.ok_or_else(|| err(kind_s, format!("{kind_s} needs a stream: {kind_s}:STREAM")))?;
+        t.parse::<StreamId>().map_err(|e| err(t, e))
+    };
+    let no_arg = |a: Option<&str>| match a {
+        Some(a) => Err(err(a, format!("{kind_s} takes no argument here"))),
+        None => Ok(()),
+    };
+    let no_target = |t: Option<&str>| match t {
+        Some(t) => Err(err(t, format!("{kind_s} takes no target"))),
+        None => Ok(()),
+    };
+    let number = |t: Option<&str>, what: &str| -> Result<f64, FaultSpecError> {
+        let t = t.ok_or_else(|| err(kind_s, format!("{kind_s} needs {what}")))?;
+        match t.parse::<f64>() {
+            Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+            _ => Err(err(t, format!("{what} must be a finite number ≥ 0"))),
+        }
+    };
+    let kind = match kind_s {
+        "drop" | "freeze" | "nan" | "range" | "counter" | "crc" => {
+            let s = need_stream(target)?;
+            no_arg(arg)?;
+            match kind_s {
+                "drop" => FaultKind::Drop(s),
+                "freeze" => FaultKind::Freeze(s),
+                "nan" => FaultKind::Nan(s),
+                "range" => FaultKind::Range(s),
+                "counter" => FaultKind::Counter(s),
+                _ => FaultKind::Crc(s),
+            }
+        }
+        "delay" => {
+            let s = need_stream(target)?;
+            let ms = number(arg, "a delay in ms (delay:STREAM:MS)")?;
+            if ms > 60_000.0 {
+                return Err(err(arg.unwrap_or(""), "a delay of at most 60000 ms".into()));
+            }
+            FaultKind::Delay(s, (ms * 1e6).round() as u64)
+        }
+        "errors" | "passive" | "busoff" | "estop" => {
+            no_target(target)?;
+            match kind_s {
+                "errors" => FaultKind::BusErrors,
+                "passive" => FaultKind::ErrorPassive,
+                "busoff" => FaultKind::BusOff,
+                _ => FaultKind::EStop,
+            }
+        }
+        "drivefault" => {
+            let t = target
+                .ok_or_else(|| err(kind_s, "drivefault needs a joint: drivefault:joint1".into()))?;
+            let joint = match t.strip_prefix("joint").map(str::parse::<usize>) {
+                Some(Ok(n)) if n >= 1 => n - 1,
+                _ => return Err(err(t, "the target must be jointN, N from 1".into())),
+            };
+            let code = match arg {
+                None => 1,
+                Some(a) => match a.parse::<u8>() {
+                    Ok(c) if c >= 1 => c,
+                    _ => DRIVE_FAULT_NAMES
+                        .iter()
+                        .find(|(n, _)| n.eq_ignore_ascii_case(a))
+                        .map(|&(_, c)| c)
+                        .ok_or_else(|| {
+                            err(
+                                a,
+                                "the fault code must be 1..=255 or one of OverCurrent, OverTemperature, CommandTimeout, EncoderFault, UnderVoltage, TorqueLimit".into(),
+                            )
+                        })?,
+                },
+            };
+            FaultKind::DriveFault { joint, code }
+        }
+        "human" => {
+            no_arg(arg)?;
+            FaultKind::Human {
+                distance_m: number(target, "a distance in m (human:0.4)")?,
+            }
+        }
+        "contact" => {
+            no_arg(arg)?;
+            FaultKind::Contact {
+                force_n: number(target, "a force in N (contact:50)")?,
+            }
+        }
+        other => {
+            return Err(err(
+                other,
+                "unknown kind; one of drop, delay, freeze, nan, range, counter, crc, errors, passive, busoff, drivefault, estop, human, contact".into(),
+            ));
+        }
+    };
+    Ok(Fault::at(kind, start_s, duration_s))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn design_examples_parse() {
+        assert_eq!(
+            parse("drop:imu@2"),
+            Ok(Fault::at(FaultKind::Drop(StreamId::Imu), 2.0, None))
+        );
+        let f = parse("freeze:encoder1@1.5+0.5").expect("valid");
+        assert_eq!(f.kind, FaultKind::Freeze(StreamId::Encoder(0)));
+        assert_eq!(
+            (f.start_ns, f.duration_ns),
+            (1_500_000_000, Some(500_000_000))
+        );
+        assert!(f.active(1_500_000_000) && f.active(1_999_999_999) && !f.active(2_000_000_000));
+        assert!(!f.active(1_000_000_000));
+        assert_eq!(
+            parse("nan:ft@3").map(|f| f.kind),
+            Ok(FaultKind::Nan(StreamId::Ft))
+        );
+        assert_eq!(parse("busoff@2").map(|f| f.kind), Ok(FaultKind::BusOff));
+        assert_eq!(parse("estop@4").map(|f| f.kind), Ok(FaultKind::EStop));
+        assert_eq!(
+            parse("human:0.4@2").map(|f| f.kind),
+            Ok(FaultKind::Human { distance_m: 0.4 })
+        );
+        assert_eq!(
+            parse("delay:status2:30").map(|f| f.kind),
+            Ok(FaultKind::Delay(StreamId::Status(1), 30_000_000))
+        );
+        assert_eq!(
+            parse("drivefault:joint2:overtemperature").map(|f| f.kind),
+            Ok(FaultKind::DriveFault { joint: 1, code: 2 })
+        );
+        assert_eq!(
+            parse("drivefault:joint1").map(|f| f.kind),
+            Ok(FaultKind::DriveFault { joint: 0, code: 1 })
+        );
+        assert_eq!(
+            parse("contact:50@1").map(|f| f.kind),
+            Ok(FaultKind::Contact { force_n: 50.0 })
+        );
+        assert_eq!(
+            parse("counter:heartbeat2").map(|f| f.kind),
+            Ok(FaultKind::Counter(StreamId::Heartbeat(1)))
+        );
+    }
+
+    #[test]
+    fn errors_name_the_bad_part() {
+        let e = |s: &str| parse(s).expect_err(s);
+        assert_eq!(e("drop:imux@2").part, "imux");
+        assert_eq!(e("drop:encoder0").part, "encoder0");
+        assert_eq!(e("drop").part, "drop");
+        assert_eq!(e("melt:imu").part, "melt");
+        assert_eq!(e("drop:imu@x").part, "x");
+        assert_eq!(e("drop:imu@1+-2").part, "-2");
+        assert_eq!(e("busoff:imu").part, "imu");
+        assert_eq!(e("delay:imu").part, "delay");
+        assert_eq!(e("human:near").part, "near");
+        assert_eq!(e("drivefault:arm1").part, "arm1");
+        assert_eq!(e("drivefault:joint1:Melted").part, "Melted");
+        assert_eq!(e("drop:imu:3:4").part, "4");
+        let msg = e("drop:imux@2").to_string();
+        assert!(
+            msg.starts_with("fault 'drop:imux@2': imux: stream 'imux' is not one of"),
+            "{msg}"
+        );
+        for s in [
+            "",
+            "@",
+            ":",
+            "drop:@",
+            "nan:ft@nan",
+            "human:inf",
+            "delay:imu:1e300",
+        ] {
+            assert!(parse(s).is_err(), "{s}");
+        }
+        assert_eq!(StreamId::Torque(2).to_string(), "torque3");
+    }
+}

@@ -1,0 +1,245 @@
+//! The thin real-time shell around [`SimRobot`]: it reads commands from a bus, steps the robot
+//! to the clock's time and sends what is due, until told to stop.
+//!
+//! [`pump`] is one iteration (usable from tests with a `ManualClock`); [`run_realtime`]
+//! repeats it on a plain thread, sleeping until the next frame is due but never longer than
+//! [`POLL_NS`], so commands are seen within a quarter of a millisecond.
+//!
+//! Ports: [`VirtualPort`] (a node of the in-process bus; error frames go on the wire with
+//! [`VirtualBus::inject`]) and [`SocketCanPort`] (a SocketCAN interface; error frames with
+//! [`SocketCanBus::send_error_frame`]).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use super::SimRobot;
+use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
+use crate::can::virtual_bus::{VirtualBus, VirtualNode};
+use crate::can::{BusError, BusEvent, BusIoError, CanBus, CanId, Filter, Frame};
+use crate::clock::Clock;
+
+/// The longest the real-time loop sleeps between looks at the bus, ns.
+pub const POLL_NS: u64 = 250_000;
+
+/// What the runner needs from a bus: non-blocking receive, send, and error frames.
+pub trait SimPort {
+    /// The next received event, if any (never waits).
+    fn try_recv(&mut self) -> Result<Option<BusEvent>, BusIoError>;
+    /// Sends a frame.
+    fn send(&mut self, frame: &Frame) -> Result<(), BusIoError>;
+    /// Puts an error frame on the bus.
+    fn send_error(&mut self, err: &BusError) -> Result<(), BusIoError>;
+}
+
+/// The robot as a node of the in-process bus.
+#[derive(Debug)]
+pub struct VirtualPort {
+    pub bus: VirtualBus,
+    pub node: VirtualNode,
+}
+
+impl VirtualPort {
+    /// Attaches a new node (default options) to `bus`.
+    pub fn attach(bus: &VirtualBus) -> Self {
+        VirtualPort {
+            node: bus.node(Default::default()),
+            bus: bus.clone(),
+        }
+    }
+}
+
+impl SimPort for VirtualPort {
+    fn try_recv(&mut self) -> Result<Option<BusEvent>, BusIoError> {
+        Ok(self.node.try_recv())
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<(), BusIoError> {
+        self.node.send_now(frame)
+    }
+
+    fn send_error(&mut self, err: &BusError) -> Result<(), BusIoError> {
+        self.bus.inject(BusEvent::Error(*err));
+        Ok(())
+    }
+}
+
+/// The robot on a SocketCAN interface: one socket filtered to the robot's command IDs, read
+/// by a task of its own small tokio runtime, and one for sending (so the robot never reads
+/// back its own frames).
+pub struct SocketCanPort {
+    rt: tokio::runtime::Runtime,
+    tx: SocketCanBus,
+    rx: mpsc::Receiver<Result<BusEvent, String>>,
+}
+
+impl std::fmt::Debug for SocketCanPort {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "SocketCanPort({:?})", self.tx)
+    }
+}
+
+impl SocketCanPort {
+    /// Opens `iface`, receiving only `rx_ids`.
+    pub fn open(iface: &str, rx_ids: &[CanId]) -> Result<Self, BusIoError> {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .map_err(|source| BusIoError::Io {
+                iface: iface.to_string(),
+                what: "starting the receive runtime",
+                source,
+            })?;
+        let filters: Vec<Filter> = rx_ids
+            .iter()
+            .map(|id| Filter {
+                id: id.raw(),
+                mask: if id.is_extended() { 0x1FFF_FFFF } else { 0x7FF },
+                extended: id.is_extended(),
+                inverted: false,
+            })
+            .collect();
+        let rx_opts = SocketCanOptions {
+            filters,
+            error_frames: false,
+            ..Default::default()
+        };
+        let tx_opts = SocketCanOptions {
+            // A filter that admits nothing: this socket only sends.
+            filters: vec![Filter {
+                id: 0,
+                mask: 0,
+                extended: false,
+                inverted: true,
+            }],
+            error_frames: false,
+            ..Default::default()
+        };
+        let (mut rx_bus, tx) = rt.block_on(async {
+            Ok::<_, BusIoError>((
+                SocketCanBus::open(iface, &rx_opts)?,
+                SocketCanBus::open(iface, &tx_opts)?,
+            ))
+        })?;
+        let (send, rx) = mpsc::channel();
+        rt.spawn(async move {
+            loop {
+                let ev = rx_bus.recv().await.map_err(|e| e.to_string());
+                let end = ev.is_err();
+                if send.send(ev).is_err() || end {
+                    break;
+                }
+            }
+        });
+        Ok(SocketCanPort { rt, tx, rx })
+    }
+}
+
+impl SimPort for SocketCanPort {
+    fn try_recv(&mut self) -> Result<Option<BusEvent>, BusIoError> {
+        match self.rx.try_recv() {
+            Ok(Ok(ev)) => Ok(Some(ev)),
+            Ok(Err(e)) => Err(BusIoError::Io {
+                iface: self.tx.name().to_string(),
+                what: "receiving",
+                source: std::io::Error::other(e),
+            }),
+            Err(mpsc::TryRecvError::Empty) => Ok(None),
+            Err(mpsc::TryRecvError::Disconnected) => {
+                Err(BusIoError::Closed(self.tx.name().to_string()))
+            }
+        }
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<(), BusIoError> {
+        let _g = self.rt.enter();
+        self.tx.try_send(frame)
+    }
+
+    fn send_error(&mut self, err: &BusError) -> Result<(), BusIoError> {
+        let _g = self.rt.enter();
+        self.tx.send_error_frame(err)
+    }
+}
+
+/// What a run did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RunStats {
+    /// Loop iterations.
+    pub iterations: u64,
+    /// Frames handed to the bus.
+    pub sent: u64,
+    /// Frames the bus refused (full TX queue or socket buffer): lost, as on a real bus.
+    pub send_failures: u64,
+    /// Frames received (all IDs the port delivers).
+    pub received: u64,
+    /// The longest single [`pump`], ns.
+    pub max_pump_ns: u64,
+}
+
+/// One iteration: every received frame goes to the robot, then the robot steps to `now_ns`
+/// and what is due is sent. A full TX queue is counted, not fatal; a closed bus is an error.
+pub fn pump(
+    sim: &mut SimRobot,
+    port: &mut impl SimPort,
+    now_ns: u64,
+    stats: &mut RunStats,
+) -> Result<(), BusIoError> {
+    while let Some(ev) = port.try_recv()? {
+        if let BusEvent::Frame(f) = ev {
+            stats.received += 1;
+            sim.on_frame(&f, now_ns);
+        }
+    }
+    let mut fatal = None;
+    sim.step_events(now_ns, &mut |ev| {
+        let r = match &ev {
+            BusEvent::Frame(f) => port.send(f),
+            BusEvent::Error(e) => port.send_error(e),
+        };
+        match r {
+            Ok(()) => stats.sent += 1,
+            Err(BusIoError::TxQueueFull(_) | BusIoError::WouldBlock(_)) => {
+                stats.send_failures += 1;
+            }
+            Err(e) => {
+                if fatal.is_none() {
+                    fatal = Some(e);
+                }
+            }
+        }
+    });
+    stats.iterations += 1;
+    match fatal {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// Runs the robot in real time on `port` until `stop` is set or `duration_ns` has passed
+/// (by `clock`). Sleeps with `std::thread::sleep`; meant for a thread of its own.
+pub fn run_realtime(
+    sim: &mut SimRobot,
+    port: &mut impl SimPort,
+    clock: &dyn Clock,
+    stop: &AtomicBool,
+    duration_ns: Option<u64>,
+) -> Result<RunStats, BusIoError> {
+    let mut stats = RunStats::default();
+    let t0 = clock.now_ns();
+    loop {
+        let now = clock.now_ns();
+        if stop.load(Ordering::Relaxed) || duration_ns.is_some_and(|d| now.saturating_sub(t0) >= d)
+        {
+            return Ok(stats);
+        }
+        pump(sim, port, now, &mut stats)?;
+        let after = clock.now_ns();
+        stats.max_pump_ns = stats.max_pump_ns.max(after.saturating_sub(now));
+        let wake = sim.next_due_ns().min(after.saturating_add(POLL_NS));
+        if wake > after {
+            std::thread::sleep(Duration::from_nanos(wake - after));
+        }
+    }
+}
