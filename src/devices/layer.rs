@@ -1,0 +1,541 @@
+//! The gateway side of the device layer: frames → typed samples, freshness, E2E, commands.
+
+use crate::can::{CanId, Frame};
+use crate::config::ConfigFile;
+use crate::dbc::{Database, Decoded};
+
+use super::e2e::frame_crc;
+use super::resolve::{Role, Spec, StreamSpec, encode_with};
+use super::{
+    DeviceError, DeviceEvent, DeviceFault, Distance, DriveCtrl, DriveFaultCode, DriveStatus,
+    E2eCounts, EStop, EncoderSample, FaultKind, Heartbeat, ImuSample, JointTorqueSample, NmtState,
+    Staleness, StreamId, StreamInfo, StreamKind, WrenchSample,
+};
+
+#[derive(Clone, Copy, Debug, Default)]
+struct StreamState {
+    /// Time of the last frame that passed every check, ns.
+    last_good_ns: Option<u64>,
+    /// The alive counter reference.
+    last_alive: Option<u64>,
+    counts: E2eCounts,
+    /// The last good vector (IMU parts).
+    vec: [f64; 3],
+}
+
+/// The F/T force half waiting for its torque half.
+#[derive(Clone, Copy, Debug)]
+struct PendingForce {
+    counter: u64,
+    force_n: [f64; 3],
+}
+
+/// The gateway side: see the [module docs](super) for every check and rule.
+///
+/// Built once by [`DeviceLayer::new`]; [`DeviceLayer::on_frame`] and the command methods do not
+/// allocate and do not panic on any input.
+#[derive(Clone, Debug)]
+pub struct DeviceLayer {
+    spec: Spec,
+    /// (bus, id) per stream, for the lookup.
+    keys: Vec<(usize, CanId)>,
+    state: Vec<StreamState>,
+    decoded: Decoded,
+    scratch: Vec<f64>,
+    ignored: u64,
+    ft_pending: Option<PendingForce>,
+    ft_seen_force: bool,
+    imu_accel: Option<StreamId>,
+    imu_mag: Option<StreamId>,
+    /// Next control counter per joint.
+    ctrl_counter: Vec<u64>,
+    hb_counter: u64,
+    allowlist: Vec<CanId>,
+}
+
+impl DeviceLayer {
+    /// Resolves every role of `cfg` against `db`: each message and signal index is looked up
+    /// once. A missing message or signal, an unknown bus, a CRC signal that is not one whole
+    /// byte, a stream with no rate and no cycle time, or two roles on one message is an error
+    /// naming the config key.
+    pub fn new(cfg: &ConfigFile, db: &Database) -> Result<DeviceLayer, DeviceError> {
+        let spec = Spec::new(cfg, db)?;
+        let keys = spec.streams.iter().map(|s| (s.bus, s.msg.id)).collect();
+        let state = vec![StreamState::default(); spec.streams.len()];
+        let find = |k: StreamKind| {
+            spec.streams
+                .iter()
+                .position(|s| s.kind == k)
+                .map(|i| StreamId(i as u16))
+        };
+        let imu_accel = find(StreamKind::ImuAccel);
+        let imu_mag = find(StreamKind::ImuMag);
+        let mut allowlist: Vec<CanId> = spec
+            .drives
+            .iter()
+            .flat_map(|d| [d.cmd.id, d.ctrl.id])
+            .chain(spec.heartbeat.iter().map(|h| h.msg.id))
+            .collect();
+        allowlist.sort_unstable();
+        allowlist.dedup();
+        Ok(DeviceLayer {
+            decoded: Decoded::with_capacity(spec.max_signals),
+            scratch: vec![0.0; spec.max_signals],
+            ctrl_counter: vec![0; spec.drives.len()],
+            keys,
+            state,
+            ignored: 0,
+            ft_pending: None,
+            ft_seen_force: false,
+            imu_accel,
+            imu_mag,
+            hb_counter: 0,
+            allowlist,
+            spec,
+        })
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Streams
+    // -----------------------------------------------------------------------------------------
+
+    /// Every stream, in id order.
+    pub fn streams(&self) -> impl Iterator<Item = StreamId> + '_ {
+        (0..self.spec.streams.len()).map(|i| StreamId(i as u16))
+    }
+
+    /// The stream of `kind`, if configured.
+    pub fn stream(&self, kind: StreamKind) -> Option<StreamId> {
+        self.spec
+            .streams
+            .iter()
+            .position(|s| s.kind == kind)
+            .map(|i| StreamId(i as u16))
+    }
+
+    /// What a stream is.
+    pub fn stream_info(&self, id: StreamId) -> Option<StreamInfo<'_>> {
+        self.spec.streams.get(usize::from(id.0)).map(info)
+    }
+
+    /// The name of signal `signal` (an index as in [`FaultKind::OutOfRange`]) of a stream.
+    pub fn signal_name(&self, id: StreamId, signal: usize) -> Option<&str> {
+        let s = self.spec.streams.get(usize::from(id.0))?;
+        s.msg.signals().get(signal).map(|s| s.name.as_str())
+    }
+
+    /// Frames ignored: no stream on their bus and ID, or remote frames.
+    pub fn ignored(&self) -> u64 {
+        self.ignored
+    }
+
+    /// The per-stream counts (all zero for an unknown stream).
+    pub fn e2e_counts(&self, id: StreamId) -> E2eCounts {
+        self.state
+            .get(usize::from(id.0))
+            .map(|s| s.counts)
+            .unwrap_or_default()
+    }
+
+    /// The freshness bound of a stream, ns.
+    pub fn freshness_bound_ns(&self, id: StreamId) -> Option<u64> {
+        self.spec.streams.get(usize::from(id.0)).map(|s| s.bound_ns)
+    }
+
+    /// Whether a stream is fresh at `now_ns` (`None`), or why not. An unknown id is
+    /// `NeverReceived`.
+    pub fn staleness(&self, id: StreamId, now_ns: u64) -> Option<Staleness> {
+        let i = usize::from(id.0);
+        let (Some(spec), Some(st)) = (self.spec.streams.get(i), self.state.get(i)) else {
+            return Some(Staleness::NeverReceived);
+        };
+        staleness(spec, st, now_ns)
+    }
+
+    /// Every stream that is not fresh at `now_ns`, with why. Allocates nothing.
+    pub fn stale(&self, now_ns: u64) -> impl Iterator<Item = (StreamId, Staleness)> + '_ {
+        self.spec
+            .streams
+            .iter()
+            .zip(&self.state)
+            .enumerate()
+            .filter_map(move |(i, (spec, st))| {
+                staleness(spec, st, now_ns).map(|s| (StreamId(i as u16), s))
+            })
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Receive
+    // -----------------------------------------------------------------------------------------
+
+    /// One received frame on bus `bus` (an index into `cfg.buses`) at `now_ns`: a sample, a
+    /// fault, or nothing (an ignored frame, or a frame that only feeds an assembly).
+    pub fn on_frame(&mut self, bus: usize, frame: &Frame, now_ns: u64) -> Option<DeviceEvent> {
+        let id = frame.id();
+        let Some(i) = self.keys.iter().position(|&k| k == (bus, id)) else {
+            self.ignored = self.ignored.saturating_add(1);
+            return None;
+        };
+        if frame.is_remote() {
+            self.ignored = self.ignored.saturating_add(1);
+            return None;
+        }
+        let sid = StreamId(i as u16);
+        match self.check_and_build(i, frame, now_ns) {
+            Ok(ev) => ev,
+            Err(kind) => {
+                if let Some(st) = self.state.get_mut(i) {
+                    st.counts.count(kind);
+                }
+                Some(DeviceEvent::Fault(DeviceFault {
+                    stream: sid,
+                    kind,
+                    t_ns: now_ns,
+                }))
+            }
+        }
+    }
+
+    fn check_and_build(
+        &mut self,
+        i: usize,
+        frame: &Frame,
+        now_ns: u64,
+    ) -> Result<Option<DeviceEvent>, FaultKind> {
+        let (Some(spec), Some(st)) = (self.spec.streams.get(i), self.state.get(i)) else {
+            return Ok(None);
+        };
+        let data = frame.data();
+        let msg = &spec.msg;
+        let wrong_length = FaultKind::WrongLength {
+            expected: u8::try_from(msg.frame_len).unwrap_or(u8::MAX),
+            got: u8::try_from(data.len()).unwrap_or(u8::MAX),
+        };
+        if data.len() != msg.len && data.len() != msg.frame_len {
+            return Err(wrong_length);
+        }
+        if let Some(c) = spec.crc {
+            let got = data.get(c.byte).copied();
+            if got != Some(frame_crc(msg.id.raw(), data, c.byte)) {
+                return Err(FaultKind::Corrupted);
+            }
+        }
+        if msg.decode(data, &mut self.decoded).is_err() {
+            return Err(wrong_length);
+        }
+        let d = &self.decoded;
+        // Alive counter.
+        let mut new_alive = st.last_alive;
+        if let Some(a) = spec.alive {
+            let raw = d.get(a.index).map_or(0, |v| v.raw) & a.mask();
+            if let Some(prev) = st.last_alive {
+                let delta = raw.wrapping_sub(prev) & a.mask();
+                let half = 1u64 << a.bits.saturating_sub(1).min(63);
+                match delta {
+                    0 => return Err(FaultKind::Repeated),
+                    1 => {}
+                    _ => {
+                        let gap = staleness(spec, st, now_ns).is_some();
+                        if delta <= half || gap {
+                            self.state[i].last_alive = Some(raw);
+                            return Err(FaultKind::Skipped);
+                        }
+                        return Err(FaultKind::Reordered);
+                    }
+                }
+            }
+            new_alive = Some(raw);
+        }
+        // The sequence is good from here on: the reference follows this frame even if its
+        // values are refused below.
+        self.state[i].last_alive = new_alive;
+        for &s in &spec.used {
+            match d.get(s) {
+                Some(v) if v.present && !v.out_of_range && v.value.as_f64().is_finite() => {}
+                _ => return Err(FaultKind::OutOfRange { signal: s }),
+            }
+        }
+        let f = |s: usize| d.get(s).map_or(0.0, |v| v.value.as_f64());
+        let raw = |s: usize| d.get(s).map_or(0, |v| v.raw);
+        let t_ns = now_ns;
+        let ev = match (&spec.role, spec.kind) {
+            (Role::Encoder { counts }, StreamKind::Encoder { joint }) => {
+                Some(DeviceEvent::Encoder(EncoderSample {
+                    joint,
+                    counts: raw(*counts) as u32,
+                    t_ns,
+                }))
+            }
+            (Role::JointTorque { torque }, StreamKind::JointTorque { joint }) => {
+                Some(DeviceEvent::JointTorque(JointTorqueSample {
+                    joint,
+                    torque_nm: f(*torque),
+                    t_ns,
+                }))
+            }
+            (
+                Role::DriveStatus {
+                    state,
+                    fault,
+                    position,
+                    velocity,
+                    current,
+                    temperature,
+                    states,
+                    faults,
+                },
+                StreamKind::DriveStatus { joint },
+            ) => {
+                let sraw = raw(*state);
+                let Some(&(_, st_v)) = states.iter().find(|(r, _)| *r == sraw) else {
+                    return Err(FaultKind::InvalidValue { signal: *state });
+                };
+                let fraw = raw(*fault);
+                let fault_v = faults.iter().find(|(r, _)| *r == fraw).map_or(
+                    DriveFaultCode::Unknown(u32::try_from(fraw).unwrap_or(u32::MAX)),
+                    |x| x.1,
+                );
+                Some(DeviceEvent::DriveStatus(DriveStatus {
+                    joint,
+                    state: st_v,
+                    fault: fault_v,
+                    position_rad: f(*position),
+                    velocity_rad_s: f(*velocity),
+                    current_a: f(*current),
+                    temperature_c: temperature.map(f),
+                    t_ns,
+                }))
+            }
+            (Role::Vector { xyz }, kind) => {
+                let v = [f(xyz[0]), f(xyz[1]), f(xyz[2])];
+                self.state[i].vec = v;
+                if kind == StreamKind::ImuGyro {
+                    let fresh_vec = |id: Option<StreamId>| {
+                        let j = usize::from(id?.0);
+                        let (sp, st) = (self.spec.streams.get(j)?, self.state.get(j)?);
+                        staleness(sp, st, now_ns).is_none().then_some(st.vec)
+                    };
+                    fresh_vec(self.imu_accel).map(|accel| {
+                        DeviceEvent::Imu(ImuSample {
+                            accel_m_s2: accel,
+                            gyro_rad_s: v,
+                            mag_ut: fresh_vec(self.imu_mag),
+                            t_ns,
+                        })
+                    })
+                } else {
+                    None
+                }
+            }
+            (Role::FtPart { counter, xyz }, kind) => {
+                let v = [f(xyz[0]), f(xyz[1]), f(xyz[2])];
+                let c = raw(*counter);
+                if kind == StreamKind::FtForce {
+                    let had = self.ft_pending.replace(PendingForce {
+                        counter: c,
+                        force_n: v,
+                    });
+                    self.ft_seen_force = true;
+                    // The new force half is good and pending: the stream is fresh.
+                    self.mark_good(i, now_ns);
+                    return match had {
+                        Some(_) => Err(FaultKind::Incomplete),
+                        None => Ok(None),
+                    };
+                }
+                match self.ft_pending.take() {
+                    Some(p) if p.counter == c => Some(DeviceEvent::Wrench(WrenchSample {
+                        force_n: p.force_n,
+                        torque_nm: v,
+                        sample: c as u8,
+                        t_ns,
+                    })),
+                    Some(_) => return Err(FaultKind::Incomplete),
+                    None if self.ft_seen_force => return Err(FaultKind::Incomplete),
+                    None => return Ok(None),
+                }
+            }
+            (
+                Role::EStop {
+                    pressed,
+                    pressed_inv,
+                },
+                _,
+            ) => {
+                let p = raw(*pressed) != 0;
+                if let Some(inv) = pressed_inv
+                    && (raw(*inv) != 0) == p
+                {
+                    return Err(FaultKind::EStopChannelsDisagree);
+                }
+                Some(DeviceEvent::EStop(EStop { pressed: p, t_ns }))
+            }
+            (
+                Role::Distance {
+                    distance,
+                    approach_speed,
+                    valid,
+                },
+                _,
+            ) => Some(DeviceEvent::Distance(Distance {
+                distance_m: f(*distance),
+                approach_speed_m_s: approach_speed.map(f),
+                valid: valid.is_none_or(|v| raw(v) != 0),
+                t_ns,
+            })),
+            (Role::Heartbeat { state }, StreamKind::Heartbeat { node }) => {
+                Some(DeviceEvent::Heartbeat(Heartbeat {
+                    node,
+                    state: NmtState::from_raw(u8::try_from(raw(*state)).unwrap_or(u8::MAX)),
+                    counter: spec.alive.map(|a| raw(a.index) as u32),
+                    t_ns,
+                }))
+            }
+            // Role and kind always agree (built together in resolve.rs).
+            _ => None,
+        };
+        self.mark_good(i, now_ns);
+        Ok(ev)
+    }
+
+    fn mark_good(&mut self, i: usize, now_ns: u64) {
+        if let Some(st) = self.state.get_mut(i) {
+            st.last_good_ns = Some(now_ns);
+            st.counts.ok = st.counts.ok.saturating_add(1);
+        }
+    }
+
+    // -----------------------------------------------------------------------------------------
+    // Transmit
+    // -----------------------------------------------------------------------------------------
+
+    /// Every ID the gateway may send (drive commands, drive controls, its heartbeat), sorted.
+    pub fn tx_allowlist(&self) -> &[CanId] {
+        &self.allowlist
+    }
+
+    /// The bus (index into `cfg.buses`) of a joint's drive.
+    pub fn drive_bus(&self, joint: usize) -> Option<usize> {
+        self.spec.drives.get(joint).map(|d| d.bus)
+    }
+
+    /// The bus of the gateway heartbeat, if configured.
+    pub fn heartbeat_bus(&self) -> Option<usize> {
+        self.spec.heartbeat.as_ref().map(|h| h.bus)
+    }
+
+    /// The MIT-style motion command of joint `joint` (index into `cfg.joints`): position (rad),
+    /// velocity (rad/s), gains kp (N·m/rad) and kd (N·m·s/rad), feed-forward torque (N·m).
+    ///
+    /// A value that is not finite or lies outside its signal's DBC range is **refused**
+    /// ([`DeviceError::NotFinite`], [`DeviceError::CommandOutOfRange`]), never clamped: a
+    /// silently different command would hide a controller fault, and limiting commands to the
+    /// joint's limits is the safety supervisor's job. A refused command means the caller must
+    /// send a stop instead.
+    pub fn drive_command(
+        &mut self,
+        joint: usize,
+        pos_rad: f64,
+        vel_rad_s: f64,
+        kp: f64,
+        kd: f64,
+        torque_nm: f64,
+    ) -> Result<Frame, DeviceError> {
+        let d = self
+            .spec
+            .drives
+            .get(joint)
+            .ok_or(DeviceError::NoSuchJoint(joint))?;
+        let fields = ["position", "velocity", "kp", "kd", "torque"];
+        let values = [pos_rad, vel_rad_s, kp, kd, torque_nm];
+        let mut set = [(0usize, 0.0f64); 5];
+        for k in 0..5 {
+            let (field, value, idx) = (fields[k], values[k], d.cmd_sig[k]);
+            if !value.is_finite() {
+                return Err(DeviceError::NotFinite { field, value });
+            }
+            if let Some(s) = d.cmd.signals().get(idx) {
+                let (lo, hi) = super::resolve::bit_range(s);
+                let min = s.min.unwrap_or(lo);
+                let max = s.max.unwrap_or(hi);
+                if !(value >= min && value <= max) {
+                    return Err(DeviceError::CommandOutOfRange {
+                        joint,
+                        field,
+                        value,
+                        min,
+                        max,
+                    });
+                }
+            }
+            set[k] = (idx, value);
+        }
+        Ok(encode_with(&d.cmd, &mut self.scratch, &set)?.to_frame()?)
+    }
+
+    /// The control frame of joint `joint`: enable, disable or clear a fault. Its counter (when
+    /// the role names one) starts at 0 and advances by one per frame built.
+    pub fn drive_control(&mut self, joint: usize, ctrl: DriveCtrl) -> Result<Frame, DeviceError> {
+        let d = self
+            .spec
+            .drives
+            .get(joint)
+            .ok_or(DeviceError::NoSuchJoint(joint))?;
+        let k = match ctrl {
+            DriveCtrl::Enable => 0,
+            DriveCtrl::Disable => 1,
+            DriveCtrl::ClearFault => 2,
+        };
+        let mut set = [(d.ctrl_cmd, d.ctrl_values[k] as f64), (usize::MAX, 0.0)];
+        let next = self.ctrl_counter.get(joint).copied().unwrap_or(0);
+        if let Some(c) = d.ctrl_counter {
+            set[1] = (c.index, (next & c.mask()) as f64);
+        }
+        let frame = encode_with(&d.ctrl, &mut self.scratch, &set)?.to_frame()?;
+        if let (Some(c), Some(slot)) = (d.ctrl_counter, self.ctrl_counter.get_mut(joint)) {
+            *slot = next.wrapping_add(1) & c.mask();
+        }
+        Ok(frame)
+    }
+
+    /// The gateway's heartbeat frame with NMT state `state`; its counter starts at 0 and
+    /// advances by one per frame built. [`DeviceError::NoHeartbeat`] when the config has none.
+    pub fn gateway_heartbeat(&mut self, state: NmtState) -> Result<Frame, DeviceError> {
+        let h = self
+            .spec
+            .heartbeat
+            .as_ref()
+            .ok_or(DeviceError::NoHeartbeat)?;
+        let c = self.hb_counter & h.counter.mask();
+        let set = [
+            (h.state, f64::from(state.raw())),
+            (h.counter.index, c as f64),
+        ];
+        let frame = encode_with(&h.msg, &mut self.scratch, &set)?.to_frame()?;
+        self.hb_counter = c.wrapping_add(1) & h.counter.mask();
+        Ok(frame)
+    }
+}
+
+pub(crate) fn info(s: &StreamSpec) -> StreamInfo<'_> {
+    StreamInfo {
+        kind: s.kind,
+        key: &s.key,
+        bus: s.bus,
+        id: s.msg.id,
+        message: &s.msg.name,
+        bound_ns: s.bound_ns,
+        alive: s.alive.map(|a| (a.index, a.bits)),
+        crc: s.crc.map(|c| (c.index, c.byte)),
+    }
+}
+
+fn staleness(spec: &StreamSpec, st: &StreamState, now_ns: u64) -> Option<Staleness> {
+    match st.last_good_ns {
+        None => Some(Staleness::NeverReceived),
+        Some(t) => {
+            let age_ns = now_ns.saturating_sub(t);
+            (age_ns > spec.bound_ns).then_some(Staleness::Stale { age_ns })
+        }
+    }
+}

@@ -1,0 +1,744 @@
+//! Config roles + DBC → resolved streams and transmit messages (message clones and signal
+//! indices), shared by the gateway side and the simulated side so their stream ids agree.
+
+use crate::config::{ConfigFile, SafetyConfig};
+use crate::dbc::{Database, Encoded, Input, Message, Signal};
+
+use super::{DeviceError, DriveCtrl, DriveFaultCode, DriveState, StreamKind};
+
+/// An alive counter: signal index and width.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Alive {
+    pub index: usize,
+    pub bits: u32,
+}
+
+impl Alive {
+    pub fn mask(self) -> u64 {
+        if self.bits >= 64 {
+            u64::MAX
+        } else {
+            (1u64 << self.bits) - 1
+        }
+    }
+}
+
+/// A CRC signal: index and payload byte.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Crc {
+    pub index: usize,
+    pub byte: usize,
+}
+
+/// The signals of a role, by meaning.
+#[derive(Clone, Debug)]
+pub(crate) enum Role {
+    Encoder {
+        counts: usize,
+    },
+    JointTorque {
+        torque: usize,
+    },
+    DriveStatus {
+        state: usize,
+        fault: usize,
+        position: usize,
+        velocity: usize,
+        current: usize,
+        temperature: Option<usize>,
+        /// Raw value → state.
+        states: Vec<(u64, DriveState)>,
+        /// Raw value → fault code (others are `Unknown`).
+        faults: Vec<(u64, DriveFaultCode)>,
+    },
+    Vector {
+        xyz: [usize; 3],
+    },
+    FtPart {
+        counter: usize,
+        xyz: [usize; 3],
+    },
+    EStop {
+        pressed: usize,
+        pressed_inv: Option<usize>,
+    },
+    Distance {
+        distance: usize,
+        approach_speed: Option<usize>,
+        valid: Option<usize>,
+    },
+    Heartbeat {
+        state: usize,
+    },
+}
+
+/// One received stream.
+#[derive(Clone, Debug)]
+pub(crate) struct StreamSpec {
+    pub kind: StreamKind,
+    pub key: String,
+    pub bus: usize,
+    pub msg: Message,
+    pub role: Role,
+    pub alive: Option<Alive>,
+    pub crc: Option<Crc>,
+    /// Signals whose values are used (range-checked on every frame).
+    pub used: Vec<usize>,
+    pub bound_ns: u64,
+}
+
+/// A drive's transmit side.
+#[derive(Clone, Debug)]
+pub(crate) struct DriveTx {
+    pub bus: usize,
+    pub cmd: Message,
+    /// position, velocity, kp, kd, torque.
+    pub cmd_sig: [usize; 5],
+    pub ctrl: Message,
+    pub ctrl_cmd: usize,
+    pub ctrl_counter: Option<Alive>,
+    /// Raw values of Enable, Disable, ClearFault.
+    pub ctrl_values: [u64; 3],
+}
+
+/// The gateway heartbeat's transmit side.
+#[derive(Clone, Debug)]
+pub(crate) struct HeartbeatTx {
+    pub bus: usize,
+    pub msg: Message,
+    pub state: usize,
+    pub counter: Alive,
+}
+
+/// Everything resolved.
+#[derive(Clone, Debug)]
+pub(crate) struct Spec {
+    pub streams: Vec<StreamSpec>,
+    pub drives: Vec<DriveTx>,
+    pub heartbeat: Option<HeartbeatTx>,
+    pub max_signals: usize,
+}
+
+pub(crate) const DRIVE_CTRL_ORDER: [DriveCtrl; 3] =
+    [DriveCtrl::Enable, DriveCtrl::Disable, DriveCtrl::ClearFault];
+
+struct Ctx<'a> {
+    cfg: &'a ConfigFile,
+    db: &'a Database,
+}
+
+impl Ctx<'_> {
+    fn bus(&self, key: &str, name: &str) -> Result<usize, DeviceError> {
+        self.cfg
+            .buses
+            .iter()
+            .position(|b| b.name == name)
+            .ok_or_else(|| DeviceError::UnknownBus {
+                key: format!("{key}.bus"),
+                bus: name.to_string(),
+            })
+    }
+
+    fn message(&self, key: &str, name: &str) -> Result<Message, DeviceError> {
+        self.db
+            .message_by_name(name)
+            .cloned()
+            .ok_or_else(|| DeviceError::MissingMessage {
+                key: format!("{key}.message"),
+                message: name.to_string(),
+            })
+    }
+}
+
+fn sig(msg: &Message, key: &str, field: &str, name: &str) -> Result<usize, DeviceError> {
+    msg.signal_index(name)
+        .ok_or_else(|| DeviceError::MissingSignal {
+            key: format!("{key}.{field}"),
+            message: msg.name.clone(),
+            signal: name.to_string(),
+        })
+}
+
+fn opt_sig(
+    msg: &Message,
+    key: &str,
+    field: &str,
+    name: Option<&String>,
+) -> Result<Option<usize>, DeviceError> {
+    name.map(|n| sig(msg, key, field, n)).transpose()
+}
+
+fn alive(
+    msg: &Message,
+    key: &str,
+    field: &str,
+    name: Option<&String>,
+) -> Result<Option<Alive>, DeviceError> {
+    let Some(i) = opt_sig(msg, key, field, name)? else {
+        return Ok(None);
+    };
+    let s = &msg.signals()[i];
+    if s.len > 32 {
+        return Err(DeviceError::BadSignal {
+            key: format!("{key}.{field}"),
+            signal: s.name.clone(),
+            what: format!("a counter of {} bits is wider than 32", s.len),
+        });
+    }
+    Ok(Some(Alive {
+        index: i,
+        bits: s.len,
+    }))
+}
+
+fn crc(msg: &Message, key: &str, name: Option<&String>) -> Result<Option<Crc>, DeviceError> {
+    let Some(i) = opt_sig(msg, key, "crc", name)? else {
+        return Ok(None);
+    };
+    let s = &msg.signals()[i];
+    let lsb_aligned = match s.byte_order {
+        crate::dbc::ByteOrder::LittleEndian => s.start_bit.is_multiple_of(8),
+        crate::dbc::ByteOrder::BigEndian => s.start_bit % 8 == 7,
+    };
+    let byte = (s.start_bit / 8) as usize;
+    if s.len != 8 || !lsb_aligned || byte >= msg.len || s.mux.is_some() {
+        return Err(DeviceError::BadSignal {
+            key: format!("{key}.crc"),
+            signal: s.name.clone(),
+            what: "a CRC-8 must be one whole, unmultiplexed payload byte".into(),
+        });
+    }
+    Ok(Some(Crc { index: i, byte }))
+}
+
+fn bound_ns(
+    key: &str,
+    msg: &Message,
+    safety: &SafetyConfig,
+    rate_hz: Option<f64>,
+    timeout_ms: Option<f64>,
+) -> Result<u64, DeviceError> {
+    let bad = |what: String| DeviceError::BadFreshness {
+        key: key.to_string(),
+        what,
+    };
+    let ms = match timeout_ms {
+        Some(t) => t,
+        None => {
+            let cycle_ms = match rate_hz {
+                Some(r) if r.is_finite() && r > 0.0 => 1000.0 / r,
+                Some(r) => return Err(bad(format!("rate_hz {r} must be finite and > 0"))),
+                None => match msg.cycle_time_ms {
+                    Some(c) => f64::from(c),
+                    None => {
+                        return Err(DeviceError::NoCycle {
+                            key: key.to_string(),
+                            message: msg.name.clone(),
+                        });
+                    }
+                },
+            };
+            let (f, floor) = (safety.freshness_factor, safety.freshness_floor_ms);
+            if !(f.is_finite() && f > 0.0 && floor.is_finite() && floor > 0.0) {
+                return Err(bad(format!(
+                    "safety.freshness_factor ({f}) and freshness_floor_ms ({floor}) must be finite and > 0"
+                )));
+            }
+            (cycle_ms * f).max(floor)
+        }
+    };
+    // At most about 11 days; beyond that something is wrong with the config.
+    if !(ms.is_finite() && ms > 0.0 && ms < 1e9) {
+        return Err(bad(format!("a freshness bound of {ms} ms is not usable")));
+    }
+    Ok((ms * 1e6).round() as u64)
+}
+
+/// Raw value → variant, from the signal's `VAL_` names, or `defaults` when it has none.
+fn choice_map<T: Copy>(s: &Signal, named: &[(&str, T)], defaults: &[(u64, T)]) -> Vec<(u64, T)> {
+    if s.choices.is_empty() {
+        return defaults.to_vec();
+    }
+    let mut out = Vec::new();
+    for c in &s.choices {
+        if let Some((_, v)) = named.iter().find(|(n, _)| *n == c.name)
+            && let Ok(raw) = u64::try_from(c.value)
+        {
+            out.push((raw, *v));
+        }
+    }
+    out
+}
+
+const STATE_NAMES: [(&str, DriveState); 3] = [
+    ("Disabled", DriveState::Disabled),
+    ("Enabled", DriveState::Enabled),
+    ("Fault", DriveState::Fault),
+];
+
+const FAULT_NAMES: [(&str, DriveFaultCode); 7] = [
+    ("None", DriveFaultCode::None),
+    ("OverCurrent", DriveFaultCode::OverCurrent),
+    ("OverTemperature", DriveFaultCode::OverTemperature),
+    ("CommandTimeout", DriveFaultCode::CommandTimeout),
+    ("EncoderFault", DriveFaultCode::EncoderFault),
+    ("UnderVoltage", DriveFaultCode::UnderVoltage),
+    ("TorqueLimit", DriveFaultCode::TorqueLimit),
+];
+
+#[allow(clippy::too_many_arguments)]
+fn push(
+    out: &mut Vec<StreamSpec>,
+    ctx: &Ctx<'_>,
+    kind: StreamKind,
+    key: String,
+    bus: usize,
+    msg: Message,
+    role: Role,
+    alive: Option<Alive>,
+    crc: Option<Crc>,
+    rate_hz: Option<f64>,
+    timeout_ms: Option<f64>,
+) -> Result<(), DeviceError> {
+    if let Some(other) = out.iter().find(|s| s.bus == bus && s.msg.id == msg.id) {
+        return Err(DeviceError::DuplicateStream {
+            key,
+            other: other.key.clone(),
+            message: msg.name.clone(),
+            bus: ctx
+                .cfg
+                .buses
+                .get(bus)
+                .map(|b| b.name.clone())
+                .unwrap_or_default(),
+        });
+    }
+    let bound_ns = bound_ns(&key, &msg, &ctx.cfg.safety, rate_hz, timeout_ms)?;
+    let mut used: Vec<usize> = match &role {
+        Role::Encoder { counts } => vec![*counts],
+        Role::JointTorque { torque } => vec![*torque],
+        Role::DriveStatus {
+            state,
+            fault,
+            position,
+            velocity,
+            current,
+            temperature,
+            ..
+        } => {
+            let mut v = vec![*state, *fault, *position, *velocity, *current];
+            v.extend(temperature);
+            v
+        }
+        Role::Vector { xyz } => xyz.to_vec(),
+        Role::FtPart { counter, xyz } => {
+            let mut v = vec![*counter];
+            v.extend(xyz);
+            v
+        }
+        Role::EStop {
+            pressed,
+            pressed_inv,
+        } => {
+            let mut v = vec![*pressed];
+            v.extend(pressed_inv);
+            v
+        }
+        Role::Distance {
+            distance,
+            approach_speed,
+            valid,
+        } => {
+            let mut v = vec![*distance];
+            v.extend(approach_speed);
+            v.extend(valid);
+            v
+        }
+        Role::Heartbeat { state } => vec![*state],
+    };
+    used.extend(alive.map(|a| a.index));
+    used.sort_unstable();
+    used.dedup();
+    out.push(StreamSpec {
+        kind,
+        key,
+        bus,
+        msg,
+        role,
+        alive,
+        crc,
+        used,
+        bound_ns,
+    });
+    Ok(())
+}
+
+impl Spec {
+    pub fn new(cfg: &ConfigFile, db: &Database) -> Result<Spec, DeviceError> {
+        let ctx = Ctx { cfg, db };
+        let mut streams = Vec::new();
+        let mut drives = Vec::new();
+        for (j, jc) in cfg.joints.iter().enumerate() {
+            let jkey = format!("joint[{j}]");
+            let bus = ctx.bus(&jkey, &jc.bus)?;
+
+            let key = format!("{jkey}.encoder");
+            let e = &jc.encoder;
+            let msg = ctx.message(&key, &e.message)?;
+            let role = Role::Encoder {
+                counts: sig(&msg, &key, "counts", &e.counts)?,
+            };
+            let a = alive(&msg, &key, "alive", e.alive.as_ref())?;
+            let c = crc(&msg, &key, e.crc.as_ref())?;
+            push(
+                &mut streams,
+                &ctx,
+                StreamKind::Encoder { joint: j },
+                key,
+                bus,
+                msg,
+                role,
+                a,
+                c,
+                e.rate_hz,
+                None,
+            )?;
+
+            let key = format!("{jkey}.drive.status");
+            let s = &jc.drive.status;
+            let msg = ctx.message(&key, &s.message)?;
+            let state = sig(&msg, &key, "state", &s.state)?;
+            let fault = sig(&msg, &key, "fault", &s.fault)?;
+            let role = Role::DriveStatus {
+                state,
+                fault,
+                position: sig(&msg, &key, "position", &s.position)?,
+                velocity: sig(&msg, &key, "velocity", &s.velocity)?,
+                current: sig(&msg, &key, "current", &s.current)?,
+                temperature: opt_sig(&msg, &key, "temperature", s.temperature.as_ref())?,
+                states: choice_map(
+                    &msg.signals()[state],
+                    &STATE_NAMES,
+                    &[
+                        (0, DriveState::Disabled),
+                        (1, DriveState::Enabled),
+                        (2, DriveState::Fault),
+                    ],
+                ),
+                faults: choice_map(
+                    &msg.signals()[fault],
+                    &FAULT_NAMES,
+                    &[(0, DriveFaultCode::None)],
+                ),
+            };
+            push(
+                &mut streams,
+                &ctx,
+                StreamKind::DriveStatus { joint: j },
+                key,
+                bus,
+                msg,
+                role,
+                None,
+                None,
+                s.rate_hz,
+                None,
+            )?;
+
+            if let Some(t) = &jc.torque_sensor {
+                let key = format!("{jkey}.torque_sensor");
+                let msg = ctx.message(&key, &t.message)?;
+                let role = Role::JointTorque {
+                    torque: sig(&msg, &key, "torque", &t.torque)?,
+                };
+                let a = alive(&msg, &key, "alive", t.alive.as_ref())?;
+                let c = crc(&msg, &key, t.crc.as_ref())?;
+                push(
+                    &mut streams,
+                    &ctx,
+                    StreamKind::JointTorque { joint: j },
+                    key,
+                    bus,
+                    msg,
+                    role,
+                    a,
+                    c,
+                    t.rate_hz,
+                    None,
+                )?;
+            }
+
+            // Transmit side.
+            let key = format!("{jkey}.drive.command");
+            let dc = &jc.drive.command;
+            let cmd = ctx.message(&key, &dc.message)?;
+            let cmd_sig = [
+                sig(&cmd, &key, "position", &dc.position)?,
+                sig(&cmd, &key, "velocity", &dc.velocity)?,
+                sig(&cmd, &key, "kp", &dc.kp)?,
+                sig(&cmd, &key, "kd", &dc.kd)?,
+                sig(&cmd, &key, "torque", &dc.torque)?,
+            ];
+            let key = format!("{jkey}.drive.control");
+            let cc = &jc.drive.control;
+            let ctrl = ctx.message(&key, &cc.message)?;
+            let ctrl_cmd = sig(&ctrl, &key, "command", &cc.command)?;
+            let ctrl_counter = alive(&ctrl, &key, "counter", cc.counter.as_ref())?;
+            let cs = &ctrl.signals()[ctrl_cmd];
+            let mut ctrl_values = [1u64, 2, 3];
+            if !cs.choices.is_empty() {
+                for (slot, name) in ctrl_values
+                    .iter_mut()
+                    .zip(["Enable", "Disable", "ClearFault"])
+                {
+                    let c = cs
+                        .choices
+                        .iter()
+                        .find(|c| c.name == name)
+                        .and_then(|c| u64::try_from(c.value).ok())
+                        .ok_or_else(|| DeviceError::MissingChoice {
+                            key: format!("{key}.command"),
+                            signal: cs.name.clone(),
+                            choice: name.to_string(),
+                        })?;
+                    *slot = c;
+                }
+            }
+            drives.push(DriveTx {
+                bus,
+                cmd,
+                cmd_sig,
+                ctrl,
+                ctrl_cmd,
+                ctrl_counter,
+                ctrl_values,
+            });
+        }
+
+        if let Some(imu) = &cfg.imu {
+            let bus = ctx.bus("imu", &imu.bus)?;
+            let parts = [
+                ("imu.accel", Some(&imu.accel), StreamKind::ImuAccel),
+                ("imu.gyro", Some(&imu.gyro), StreamKind::ImuGyro),
+                ("imu.mag", imu.mag.as_ref(), StreamKind::ImuMag),
+            ];
+            for (key, part, kind) in parts {
+                let Some(v) = part else { continue };
+                let msg = ctx.message(key, &v.message)?;
+                let role = Role::Vector {
+                    xyz: [
+                        sig(&msg, key, "x", &v.x)?,
+                        sig(&msg, key, "y", &v.y)?,
+                        sig(&msg, key, "z", &v.z)?,
+                    ],
+                };
+                let a = alive(&msg, key, "alive", v.alive.as_ref())?;
+                let c = crc(&msg, key, v.crc.as_ref())?;
+                push(
+                    &mut streams,
+                    &ctx,
+                    kind,
+                    key.to_string(),
+                    bus,
+                    msg,
+                    role,
+                    a,
+                    c,
+                    v.rate_hz,
+                    None,
+                )?;
+            }
+        }
+
+        if let Some(ft) = &cfg.ft {
+            let bus = ctx.bus("ft", &ft.bus)?;
+            for (key, part, kind) in [
+                ("ft.force", &ft.force, StreamKind::FtForce),
+                ("ft.torque", &ft.torque, StreamKind::FtTorque),
+            ] {
+                let msg = ctx.message(key, &part.message)?;
+                let role = Role::FtPart {
+                    counter: sig(&msg, key, "counter", &part.counter)?,
+                    xyz: [
+                        sig(&msg, key, "x", &part.x)?,
+                        sig(&msg, key, "y", &part.y)?,
+                        sig(&msg, key, "z", &part.z)?,
+                    ],
+                };
+                push(
+                    &mut streams,
+                    &ctx,
+                    kind,
+                    key.to_string(),
+                    bus,
+                    msg,
+                    role,
+                    None,
+                    None,
+                    part.rate_hz,
+                    None,
+                )?;
+            }
+        }
+
+        if let Some(e) = &cfg.estop {
+            let key = "estop";
+            let bus = ctx.bus(key, &e.bus)?;
+            let msg = ctx.message(key, &e.message)?;
+            let role = Role::EStop {
+                pressed: sig(&msg, key, "pressed", &e.pressed)?,
+                pressed_inv: opt_sig(&msg, key, "pressed_inv", e.pressed_inv.as_ref())?,
+            };
+            let a = alive(&msg, key, "alive", e.alive.as_ref())?;
+            let c = crc(&msg, key, e.crc.as_ref())?;
+            push(
+                &mut streams,
+                &ctx,
+                StreamKind::EStop,
+                key.to_string(),
+                bus,
+                msg,
+                role,
+                a,
+                c,
+                e.rate_hz,
+                None,
+            )?;
+        }
+
+        if let Some(d) = &cfg.distance {
+            let key = "distance";
+            let bus = ctx.bus(key, &d.bus)?;
+            let msg = ctx.message(key, &d.message)?;
+            let role = Role::Distance {
+                distance: sig(&msg, key, "distance", &d.distance)?,
+                approach_speed: opt_sig(&msg, key, "approach_speed", d.approach_speed.as_ref())?,
+                valid: opt_sig(&msg, key, "valid", d.valid.as_ref())?,
+            };
+            let a = alive(&msg, key, "alive", d.alive.as_ref())?;
+            let c = crc(&msg, key, d.crc.as_ref())?;
+            push(
+                &mut streams,
+                &ctx,
+                StreamKind::Distance,
+                key.to_string(),
+                bus,
+                msg,
+                role,
+                a,
+                c,
+                d.rate_hz,
+                None,
+            )?;
+        }
+
+        for (n, h) in cfg.heartbeats.iter().enumerate() {
+            let key = format!("heartbeat[{n}]");
+            let bus = ctx.bus(&key, &h.bus)?;
+            let msg = ctx.message(&key, &h.message)?;
+            let role = Role::Heartbeat {
+                state: sig(&msg, &key, "state", &h.state)?,
+            };
+            let a = alive(&msg, &key, "counter", h.counter.as_ref())?;
+            push(
+                &mut streams,
+                &ctx,
+                StreamKind::Heartbeat { node: n },
+                key,
+                bus,
+                msg,
+                role,
+                a,
+                None,
+                None,
+                h.timeout_ms,
+            )?;
+        }
+
+        let heartbeat = match &cfg.gateway.heartbeat {
+            None => None,
+            Some(h) => {
+                let key = "gateway.heartbeat";
+                let bus = ctx.bus(key, &h.bus)?;
+                let msg = ctx.message(key, &h.message)?;
+                let state = sig(&msg, key, "state", &h.state)?;
+                let counter = alive(&msg, key, "counter", Some(&h.counter))?.ok_or_else(|| {
+                    DeviceError::MissingSignal {
+                        key: format!("{key}.counter"),
+                        message: msg.name.clone(),
+                        signal: h.counter.clone(),
+                    }
+                })?;
+                Some(HeartbeatTx {
+                    bus,
+                    msg,
+                    state,
+                    counter,
+                })
+            }
+        };
+
+        let max_signals = streams
+            .iter()
+            .map(|s| s.msg.signals().len())
+            .chain(
+                drives
+                    .iter()
+                    .flat_map(|d| [d.cmd.signals().len(), d.ctrl.signals().len()]),
+            )
+            .chain(heartbeat.iter().map(|h| h.msg.signals().len()))
+            .max()
+            .unwrap_or(0);
+        if streams.len() > usize::from(u16::MAX) {
+            return Err(DeviceError::BadFreshness {
+                key: "(config)".into(),
+                what: "too many streams".into(),
+            });
+        }
+        Ok(Spec {
+            streams,
+            drives,
+            heartbeat,
+            max_signals,
+        })
+    }
+}
+
+/// Encodes `msg` with every signal at raw 0 (its offset) except `set` (index, physical value),
+/// using `scratch` (at least the message's signal count; never grown here) — no allocation on
+/// success.
+pub(crate) fn encode_with(
+    msg: &Message,
+    scratch: &mut [f64],
+    set: &[(usize, f64)],
+) -> Result<Encoded, DeviceError> {
+    let n = msg.signals().len().min(scratch.len());
+    for (v, s) in scratch[..n].iter_mut().zip(msg.signals()) {
+        *v = s.offset;
+    }
+    for &(i, v) in set {
+        if let Some(slot) = scratch.get_mut(i) {
+            *slot = v;
+        }
+    }
+    Ok(msg.encode(
+        scratch[..n]
+            .iter()
+            .enumerate()
+            .map(|(i, v)| (i, Input::Physical(*v))),
+    )?)
+}
+
+/// The physical range a signal's bits can carry, [lo, hi].
+pub(crate) fn bit_range(s: &Signal) -> (f64, f64) {
+    let n = s.len.clamp(1, 64);
+    let (lo, hi) = match s.value_type {
+        crate::dbc::ValueType::Signed => {
+            (-(2f64.powi(n as i32 - 1)), 2f64.powi(n as i32 - 1) - 1.0)
+        }
+        crate::dbc::ValueType::Unsigned => (0.0, 2f64.powi(n as i32) - 1.0),
+        _ => (f64::MIN, f64::MAX),
+    };
+    let (a, b) = (lo * s.factor + s.offset, hi * s.factor + s.offset);
+    if a <= b { (a, b) } else { (b, a) }
+}
