@@ -3,5 +3,6 @@
 mod candump;
 mod dbc;
 mod decode_cli;
+mod devices;
 mod model;
 mod record;
