@@ -3,6 +3,7 @@
 mod candump;
 mod dbc;
 mod decode_cli;
+mod devices;
 mod model;
 mod record;
 mod sim;
