@@ -3,6 +3,8 @@
 mod candump;
 mod dbc;
 mod decode_cli;
+mod devices;
 mod model;
 mod record;
+mod sim;
 mod vcan;
