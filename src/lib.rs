@@ -10,6 +10,7 @@
 //! - [`model`]: the `RobotModel` trait, the book's two-link arm, serial chains from URDF.
 //! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
+//! - [`safety`]: the safety supervisor: stop categories, limits, SSM and PFL (ch. 11-12), latch.
 //! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines.
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
 //! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the DBC.
@@ -29,4 +30,5 @@ pub mod exit;
 pub mod fusion;
 pub mod model;
 pub mod record;
+pub mod safety;
 pub mod sim;

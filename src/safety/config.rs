@@ -1,0 +1,471 @@
+//! [`SafetyParams`]: the supervisor's stop categories, thresholds and times (serde, unknown
+//! keys refused), and their validation. Errors name the offending key.
+//!
+//! The defaults are a starting point for a risk assessment, not its result; each is
+//! documented with the reason it was chosen. Category numbers follow IEC 60204-1
+//! (reference/safety-and-can-reliability.md §1.1): 0 = remove drive power now, 1 = controlled
+//! ramp to standstill then remove power, 2 = controlled stop and hold under power.
+
+// `!(x > 0.0)` is deliberate: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use serde::Deserialize;
+
+use crate::config::JointLimits;
+use crate::control::MAX_JOINTS;
+
+use super::StopCategory;
+
+/// A safety configuration or construction argument that cannot be accepted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SafetyError {
+    /// A parameter is out of its range; `key` is its TOML path.
+    #[error("invalid safety parameter `{key}`: {reason}")]
+    Invalid {
+        /// The key, e.g. `categories.estop` or `joint[2].acceleration_rad_s2`.
+        key: String,
+        /// Why it was refused.
+        reason: String,
+    },
+}
+
+fn invalid(key: impl Into<String>, reason: impl Into<String>) -> SafetyError {
+    SafetyError::Invalid {
+        key: key.into(),
+        reason: reason.into(),
+    }
+}
+
+/// The stop category (0, 1 or 2) of each fault class. Defaults and their reasons:
+///
+/// * `hard_position_limit` = 0: the restricted space (book §12.1, digest §4.1, S10) must not
+///   be exceeded; a joint already past its hard limit is not trusted to ramp.
+/// * `soft_position_limit`, `velocity_limit`, `acceleration_limit`, `torque_limit` = 1: the
+///   drives still work, so a controlled ramp (SS1) stops sooner and with less stress than
+///   coasting (an STO stop "can be slow", reliability §1.1), then power is removed.
+/// * `reduced_speed` = 1 (not 2): a person is near (book §11.1, 250 mm/s); this gateway is not
+///   a safety-rated controller (DESIGN.md "Safety model"), so we do not rely on holding under
+///   our own monitoring next to a person; after the ramp the drives' STO holds the arm safe.
+/// * `separation` = 1: same reasoning for the SSM protective stop (book §12.3.3).
+/// * `contact_force`, `pfl`, `collision` = 1: after a contact a cat 0 stop lets the arm coast
+///   or sag into the person, a cat 2 hold keeps pressing a clamped body part; a ramp and then
+///   power off lets the trapped part be freed by hand (book §12.3.4).
+/// * `stale`, `frozen`, `non_finite`, `out_of_range`, `e2e`, `bus_error_passive`,
+///   `tx_queue_full`, `loop_overrun` = 1: the command path still works, so ramp (reliability
+///   §5 goal 6: stale input → cat 1 or 2); if standstill cannot be confirmed within the ramp
+///   bound the stop escalates to 0.
+/// * `never_received` = 0: the drives were never enabled on that data (fail-safe start).
+/// * `drive_fault`, `heartbeat` = 0: a faulted or silent drive cannot be trusted to follow
+///   a ramp (ODrive disarms on such errors, reliability §3.3).
+/// * `bus_off` = 0: no ramp frame can be sent; the drive watchdogs take over.
+/// * `estop` = 1 (0 or 1 only; 2 is refused): IEC 60204-1 allows 0 or 1 by risk assessment;
+///   a bounded SS1 ramp stops sooner than coasting and escalates to 0 if it overruns.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Categories {
+    /// Joint beyond its hard position limit.
+    pub hard_position_limit: u8,
+    /// Joint beyond its soft position limit.
+    pub soft_position_limit: u8,
+    /// Joint speed above its limit.
+    pub velocity_limit: u8,
+    /// Joint acceleration above its limit.
+    pub acceleration_limit: u8,
+    /// Measured joint torque above its limit.
+    pub torque_limit: u8,
+    /// Tool speed above the reduced speed while a person is near.
+    pub reduced_speed: u8,
+    /// F/T contact force above `contact_force_limit_n`.
+    pub contact_force: u8,
+    /// Contact force or pressure above the body-region limit (Table 12.3).
+    pub pfl: u8,
+    /// Separation below the protective separation distance (SSM).
+    pub separation: u8,
+    /// External torque above the collision threshold.
+    pub collision: u8,
+    /// A stream older than its bound.
+    pub stale: u8,
+    /// A stream never received.
+    pub never_received: u8,
+    /// An encoder frozen while motion is commanded.
+    pub frozen: u8,
+    /// NaN or infinite data.
+    pub non_finite: u8,
+    /// Physically implausible data.
+    pub out_of_range: u8,
+    /// E2E check failed (CRC, alive counter, data ID).
+    pub e2e: u8,
+    /// A drive reported a fault.
+    pub drive_fault: u8,
+    /// A heartbeat is missing.
+    pub heartbeat: u8,
+    /// A bus went error-passive.
+    pub bus_error_passive: u8,
+    /// A bus went bus-off.
+    pub bus_off: u8,
+    /// The TX queue is full.
+    pub tx_queue_full: u8,
+    /// The E-stop button (0 or 1 only).
+    pub estop: u8,
+    /// `overrun_count` consecutive control-loop overruns.
+    pub loop_overrun: u8,
+}
+
+impl Default for Categories {
+    fn default() -> Self {
+        Self {
+            hard_position_limit: 0,
+            soft_position_limit: 1,
+            velocity_limit: 1,
+            acceleration_limit: 1,
+            torque_limit: 1,
+            reduced_speed: 1,
+            contact_force: 1,
+            pfl: 1,
+            separation: 1,
+            collision: 1,
+            stale: 1,
+            never_received: 0,
+            frozen: 1,
+            non_finite: 1,
+            out_of_range: 1,
+            e2e: 1,
+            drive_fault: 0,
+            heartbeat: 0,
+            bus_error_passive: 1,
+            bus_off: 0,
+            tx_queue_full: 1,
+            estop: 1,
+            loop_overrun: 1,
+        }
+    }
+}
+
+/// Speed and separation monitoring terms of book eq. 12.1 (§12.3.3) in the constant-speed
+/// form of ISO/TS 15066 §5.5.4 (digest §4.3):
+/// `S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z_d + Z_r`.
+///
+/// The defaults are the digest's illustrative test vector (S_p = 1.06 m at v_r = 1 m/s); the
+/// book prints no SSM numbers (digest §9.2). Replace them with measured values: T_r must
+/// include sensing, gateway, bus and drive reaction (reliability §5 goal 20).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SsmParams {
+    /// T_r: robot reaction time, ms.
+    pub reaction_time_ms: f64,
+    /// T_s: robot stopping time, ms.
+    pub stopping_time_ms: f64,
+    /// S_s: robot stopping distance, m.
+    pub stopping_distance_m: f64,
+    /// C: intrusion distance (ISO 13855), m.
+    pub intrusion_m: f64,
+    /// Z_d: human position uncertainty of the sensing system, m.
+    pub human_uncertainty_m: f64,
+    /// Z_r: robot position uncertainty, m.
+    pub robot_uncertainty_m: f64,
+    /// v_h when the person's speed is not measured, m/s (ISO 13855: 1.6 m/s).
+    pub human_speed_m_s: f64,
+}
+
+impl Default for SsmParams {
+    fn default() -> Self {
+        Self {
+            reaction_time_ms: 100.0,
+            stopping_time_ms: 300.0,
+            stopping_distance_m: 0.15,
+            intrusion_m: 0.05,
+            human_uncertainty_m: 0.10,
+            robot_uncertainty_m: 0.02,
+            human_speed_m_s: 1.6,
+        }
+    }
+}
+
+/// The safety supervisor's parameters (a `[safety.supervisor]` table; every key optional).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyParams {
+    /// Stop category per fault class.
+    pub categories: Categories,
+    /// SSM terms.
+    pub ssm: SsmParams,
+    /// Reduced tool speed while a person is within `near_distance_m`, m/s
+    /// (book §11.1: 0.25 m/s; ISO 10218-1 reduced speed 250 mm/s).
+    pub reduced_speed_m_s: f64,
+    /// A person closer than this makes the reduced speed apply, m. Default 2.0 m: about twice
+    /// the SSM distance of the default terms at 1 m/s; site-specific.
+    pub near_distance_m: f64,
+    /// F/T contact-force limit, N. Default 130 N: the lowest quasi-static force of Table 12.3
+    /// (shin, calf), safe for any region when the contacted region is unknown.
+    pub contact_force_limit_n: f64,
+    /// Collision threshold on the external-torque estimate per joint, N·m. Empty: 20 % of each
+    /// joint's torque limit (the book gives no threshold, digest §4.2).
+    pub collision_threshold_nm: Vec<f64>,
+    /// Standstill: every |qd| at or below this, rad/s (or m/s).
+    pub standstill_velocity_rad_s: f64,
+    /// Category 2 hold: leaving |q − q_hold| ≤ this escalates to 0, rad (default 0.02 rad ≈
+    /// 1.1°, well inside UR's 5° joint-position accuracy, reliability §1.2).
+    pub standstill_position_rad: f64,
+    /// Velocity fault above `limit × (1 + this)` (measurement noise allowance).
+    pub velocity_tolerance: f64,
+    /// Acceleration fault above `limit × (1 + this)` (differentiated signals are noisy).
+    pub acceleration_tolerance: f64,
+    /// |qd| above `limit × this` is implausible data (out of range), not a real speed.
+    pub plausible_velocity_factor: f64,
+    /// A separation above this is implausible, m.
+    pub max_separation_m: f64,
+    /// An encoder whose value is bit-identical for more than this many ticks while its
+    /// reference speed exceeds `frozen_min_speed_rad_s` is frozen.
+    pub frozen_cycles: u32,
+    /// Reference speed above which a joint is "commanded to move", rad/s.
+    pub frozen_min_speed_rad_s: f64,
+    /// This many consecutive control-loop overruns make a fault (reliability §5 goal 6:
+    /// 3 periods is the freshness bound).
+    pub overrun_count: u32,
+}
+
+impl Default for SafetyParams {
+    fn default() -> Self {
+        Self {
+            categories: Categories::default(),
+            ssm: SsmParams::default(),
+            reduced_speed_m_s: 0.25,
+            near_distance_m: 2.0,
+            contact_force_limit_n: 130.0,
+            collision_threshold_nm: Vec::new(),
+            standstill_velocity_rad_s: 0.01,
+            standstill_position_rad: 0.02,
+            velocity_tolerance: 0.05,
+            acceleration_tolerance: 0.25,
+            plausible_velocity_factor: 4.0,
+            max_separation_m: 100.0,
+            frozen_cycles: 20,
+            frozen_min_speed_rad_s: 0.05,
+            overrun_count: 3,
+        }
+    }
+}
+
+fn category(key: &str, v: u8) -> Result<StopCategory, SafetyError> {
+    match v {
+        0 => Ok(StopCategory::Cat0),
+        1 => Ok(StopCategory::Cat1),
+        2 => Ok(StopCategory::Cat2),
+        _ => Err(invalid(
+            format!("categories.{key}"),
+            format!("{v} is not a stop category (0, 1 or 2)"),
+        )),
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), SafetyError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, format!("{v} must be finite and > 0")))
+    }
+}
+
+fn non_negative(key: &str, v: f64) -> Result<(), SafetyError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, format!("{v} must be finite and ≥ 0")))
+    }
+}
+
+impl Categories {
+    /// The categories as [`StopCategory`] in [`super::FaultClass`] order; refuses numbers
+    /// other than 0, 1, 2 and an E-stop of category 2.
+    pub(crate) fn resolve(&self) -> Result<[StopCategory; super::FaultClass::COUNT], SafetyError> {
+        use super::FaultClass as F;
+        let mut out = [StopCategory::Cat0; F::COUNT];
+        let pairs: [(F, &str, u8); 23] = [
+            (
+                F::HardPositionLimit,
+                "hard_position_limit",
+                self.hard_position_limit,
+            ),
+            (
+                F::SoftPositionLimit,
+                "soft_position_limit",
+                self.soft_position_limit,
+            ),
+            (F::VelocityLimit, "velocity_limit", self.velocity_limit),
+            (
+                F::AccelerationLimit,
+                "acceleration_limit",
+                self.acceleration_limit,
+            ),
+            (F::TorqueLimit, "torque_limit", self.torque_limit),
+            (F::ReducedSpeed, "reduced_speed", self.reduced_speed),
+            (F::ContactForce, "contact_force", self.contact_force),
+            (F::Pfl, "pfl", self.pfl),
+            (F::Separation, "separation", self.separation),
+            (F::Collision, "collision", self.collision),
+            (F::Stale, "stale", self.stale),
+            (F::NeverReceived, "never_received", self.never_received),
+            (F::Frozen, "frozen", self.frozen),
+            (F::NonFinite, "non_finite", self.non_finite),
+            (F::OutOfRange, "out_of_range", self.out_of_range),
+            (F::E2e, "e2e", self.e2e),
+            (F::DriveFault, "drive_fault", self.drive_fault),
+            (F::Heartbeat, "heartbeat", self.heartbeat),
+            (
+                F::BusErrorPassive,
+                "bus_error_passive",
+                self.bus_error_passive,
+            ),
+            (F::BusOff, "bus_off", self.bus_off),
+            (F::TxQueueFull, "tx_queue_full", self.tx_queue_full),
+            (F::EStop, "estop", self.estop),
+            (F::LoopOverrun, "loop_overrun", self.loop_overrun),
+        ];
+        for (class, key, v) in pairs {
+            out[class as usize] = category(key, v)?;
+        }
+        if out[F::EStop as usize] == StopCategory::Cat2 {
+            return Err(invalid(
+                "categories.estop",
+                "an emergency stop must be category 0 or 1, never 2 (IEC 60204-1)",
+            ));
+        }
+        // The escalations are fixed at 0 (a stop that failed cannot be retried softly).
+        out[F::StopTimeout as usize] = StopCategory::Cat0;
+        out[F::StandstillLost as usize] = StopCategory::Cat0;
+        Ok(out)
+    }
+}
+
+impl SafetyParams {
+    /// Checks every number (and the categories), naming the first bad key.
+    pub fn validate(&self) -> Result<(), SafetyError> {
+        self.categories.resolve()?;
+        let s = &self.ssm;
+        non_negative("ssm.reaction_time_ms", s.reaction_time_ms)?;
+        non_negative("ssm.stopping_time_ms", s.stopping_time_ms)?;
+        non_negative("ssm.stopping_distance_m", s.stopping_distance_m)?;
+        non_negative("ssm.intrusion_m", s.intrusion_m)?;
+        non_negative("ssm.human_uncertainty_m", s.human_uncertainty_m)?;
+        non_negative("ssm.robot_uncertainty_m", s.robot_uncertainty_m)?;
+        positive("ssm.human_speed_m_s", s.human_speed_m_s)?;
+        positive("reduced_speed_m_s", self.reduced_speed_m_s)?;
+        non_negative("near_distance_m", self.near_distance_m)?;
+        positive("contact_force_limit_n", self.contact_force_limit_n)?;
+        for (i, &t) in self.collision_threshold_nm.iter().enumerate() {
+            positive(&format!("collision_threshold_nm[{i}]"), t)?;
+        }
+        positive("standstill_velocity_rad_s", self.standstill_velocity_rad_s)?;
+        positive("standstill_position_rad", self.standstill_position_rad)?;
+        non_negative("velocity_tolerance", self.velocity_tolerance)?;
+        non_negative("acceleration_tolerance", self.acceleration_tolerance)?;
+        if !(self.plausible_velocity_factor >= 1.0) || !self.plausible_velocity_factor.is_finite() {
+            return Err(invalid(
+                "plausible_velocity_factor",
+                format!("{} must be finite and ≥ 1", self.plausible_velocity_factor),
+            ));
+        }
+        positive("max_separation_m", self.max_separation_m)?;
+        if self.frozen_cycles == 0 {
+            return Err(invalid("frozen_cycles", "must be ≥ 1"));
+        }
+        positive("frozen_min_speed_rad_s", self.frozen_min_speed_rad_s)?;
+        if self.overrun_count == 0 {
+            return Err(invalid("overrun_count", "must be ≥ 1"));
+        }
+        Ok(())
+    }
+}
+
+/// Checks the joint limits the supervisor is built with (1 to `MAX_JOINTS` joints; finite;
+/// min < max; soft inside hard; positive speed, acceleration and torque).
+pub(crate) fn validate_limits(limits: &[JointLimits]) -> Result<(), SafetyError> {
+    if limits.is_empty() || limits.len() > MAX_JOINTS {
+        return Err(invalid(
+            "joint",
+            format!("{} joints; expected 1 to {MAX_JOINTS}", limits.len()),
+        ));
+    }
+    for (i, l) in limits.iter().enumerate() {
+        let [lo, hi] = l.position_rad;
+        let [slo, shi] = l.soft_position_rad;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(invalid(
+                format!("joint[{i}].limits.position_rad"),
+                format!("[{lo}, {hi}] must be finite with min < max"),
+            ));
+        }
+        if !(slo.is_finite() && shi.is_finite() && lo <= slo && slo < shi && shi <= hi) {
+            return Err(invalid(
+                format!("joint[{i}].limits.soft_position_rad"),
+                format!("[{slo}, {shi}] must lie inside [{lo}, {hi}] with min < max"),
+            ));
+        }
+        positive(
+            &format!("joint[{i}].limits.velocity_rad_s"),
+            l.velocity_rad_s,
+        )?;
+        positive(
+            &format!("joint[{i}].limits.acceleration_rad_s2"),
+            l.acceleration_rad_s2,
+        )?;
+        positive(&format!("joint[{i}].limits.torque_nm"), l.torque_nm)?;
+    }
+    Ok(())
+}
+
+/// Checks the two times and that a category 1 ramp from full speed at each joint's
+/// acceleration limit fits in `stop_ramp_ms` (otherwise every fast stop would escalate).
+pub(crate) fn validate_times(
+    limits: &[JointLimits],
+    stop_ramp_ms: f64,
+    healthy_interval_ms: f64,
+) -> Result<(), SafetyError> {
+    positive("stop_ramp_ms", stop_ramp_ms)?;
+    positive("healthy_interval_ms", healthy_interval_ms)?;
+    if stop_ramp_ms > 3.6e6 {
+        return Err(invalid("stop_ramp_ms", "must be at most one hour"));
+    }
+    if healthy_interval_ms > 3.6e6 {
+        return Err(invalid("healthy_interval_ms", "must be at most one hour"));
+    }
+    for (i, l) in limits.iter().enumerate() {
+        let need_ms = l.velocity_rad_s / l.acceleration_rad_s2 * 1e3;
+        if need_ms > stop_ramp_ms {
+            return Err(invalid(
+                "stop_ramp_ms",
+                format!(
+                    "{stop_ramp_ms} ms is shorter than joint {i}'s ramp from full speed \
+                     ({need_ms:.1} ms = velocity / acceleration limit)"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_estop_is_not_2() {
+        assert_eq!(SafetyParams::default().validate(), Ok(()));
+        let p: SafetyParams = toml::from_str("[categories]\nestop = 2\n").expect("parses");
+        match p.validate() {
+            Err(SafetyError::Invalid { key, .. }) => assert_eq!(key, "categories.estop"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_numbers_are_refused_by_name() {
+        assert!(toml::from_str::<SafetyParams>("nope = 1\n").is_err());
+        let p: SafetyParams = toml::from_str("[categories]\nfrozen = 3\n").expect("parses");
+        let e = p.validate().expect_err("3 refused").to_string();
+        assert!(e.contains("categories.frozen"), "{e}");
+        let p: SafetyParams = toml::from_str("[ssm]\nreaction_time_ms = -1.0\n").expect("parses");
+        let e = p.validate().expect_err("refused").to_string();
+        assert!(e.contains("ssm.reaction_time_ms"), "{e}");
+    }
+}

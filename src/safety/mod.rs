@@ -1,0 +1,526 @@
+//! The safety supervisor (issue 6): a pure, latched state machine run on every received
+//! frame ([`Supervisor::on_frame_event`]) and every control tick ([`Supervisor::on_tick`]).
+//!
+//! * [`config`]: [`SafetyParams`] (stop category per fault class, thresholds, SSM terms).
+//! * [`ssm`]: protective separation distance, book eq. 12.1 (§12.3.3).
+//! * [`pfl`]: body-region limits, book Table 12.3 and eq. 12.2 (§12.3.4).
+//! * [`supervisor`]: the state machine, the reactions, the command gate and the stop log.
+//!
+//! Stop categories follow IEC 60204-1 (reference/safety-and-can-reliability.md §1.1):
+//! 0 = disable the drives now; 1 = ramp to standstill within `stop_ramp_ms`, then disable
+//! (escalating to 0 if standstill is late); 2 = ramp, then hold position under power with
+//! standstill monitored (leaving it escalates to 0). A stop latches until [`Supervisor::reset`]
+//! and then `healthy_interval_ms` with no active fault. The supervisor starts stopped
+//! (fail-safe start, DESIGN.md "Safety model").
+//!
+//! Nothing here allocates, locks, reads a clock or panics after construction; time comes in
+//! as ns on a monotonic clock.
+
+use std::fmt;
+
+use crate::can::error::{BusError, ErrorState};
+use crate::control::MAX_JOINTS;
+
+pub mod config;
+pub mod pfl;
+pub mod ssm;
+pub mod supervisor;
+
+pub use config::{Categories, SafetyError, SafetyParams, SsmParams};
+pub use pfl::BodyRegion;
+pub use supervisor::{CommandKind, ResetRefused, Supervisor};
+
+/// Streams a tick can report on (encoders, sensors, heartbeats).
+pub const MAX_STREAMS: usize = 32;
+/// Buses a frame event can name.
+pub const MAX_BUSES: usize = 8;
+/// Stop records kept; when full the oldest is dropped (and counted).
+pub const STOP_LOG_LEN: usize = 64;
+
+/// IEC 60204-1 stop category.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum StopCategory {
+    /// Remove drive power now.
+    Cat0,
+    /// Controlled ramp to standstill, then remove power.
+    Cat1,
+    /// Controlled stop, then hold under power with standstill monitored.
+    Cat2,
+}
+
+impl StopCategory {
+    /// 0, 1 or 2.
+    pub fn number(self) -> u8 {
+        match self {
+            StopCategory::Cat0 => 0,
+            StopCategory::Cat1 => 1,
+            StopCategory::Cat2 => 2,
+        }
+    }
+}
+
+/// What caused a stop (fixed set; the stop category of each is configured, except the two
+/// escalations, which are always 0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[allow(missing_docs)]
+pub enum FaultClass {
+    HardPositionLimit,
+    SoftPositionLimit,
+    VelocityLimit,
+    AccelerationLimit,
+    TorqueLimit,
+    /// Tool speed above the reduced speed with a person near (book §11.1).
+    ReducedSpeed,
+    /// F/T contact force above its limit.
+    ContactForce,
+    /// Body-region force or pressure limit (book Table 12.3).
+    Pfl,
+    /// Separation below S_p (book eq. 12.1).
+    Separation,
+    /// External torque above the collision threshold (book §12.2).
+    Collision,
+    Stale,
+    NeverReceived,
+    Frozen,
+    NonFinite,
+    OutOfRange,
+    E2e,
+    DriveFault,
+    Heartbeat,
+    BusErrorPassive,
+    BusOff,
+    TxQueueFull,
+    EStop,
+    LoopOverrun,
+    /// A category 1 or 2 ramp did not reach standstill within `stop_ramp_ms` (→ 0).
+    StopTimeout,
+    /// A category 2 hold moved beyond `standstill_position_rad` (→ 0).
+    StandstillLost,
+}
+
+impl FaultClass {
+    /// Number of classes.
+    pub const COUNT: usize = 25;
+
+    /// A short stable name (the config key for configurable classes).
+    pub fn name(self) -> &'static str {
+        use FaultClass as F;
+        match self {
+            F::HardPositionLimit => "hard_position_limit",
+            F::SoftPositionLimit => "soft_position_limit",
+            F::VelocityLimit => "velocity_limit",
+            F::AccelerationLimit => "acceleration_limit",
+            F::TorqueLimit => "torque_limit",
+            F::ReducedSpeed => "reduced_speed",
+            F::ContactForce => "contact_force",
+            F::Pfl => "pfl",
+            F::Separation => "separation",
+            F::Collision => "collision",
+            F::Stale => "stale",
+            F::NeverReceived => "never_received",
+            F::Frozen => "frozen",
+            F::NonFinite => "non_finite",
+            F::OutOfRange => "out_of_range",
+            F::E2e => "e2e",
+            F::DriveFault => "drive_fault",
+            F::Heartbeat => "heartbeat",
+            F::BusErrorPassive => "bus_error_passive",
+            F::BusOff => "bus_off",
+            F::TxQueueFull => "tx_queue_full",
+            F::EStop => "estop",
+            F::LoopOverrun => "loop_overrun",
+            F::StopTimeout => "stop_timeout",
+            F::StandstillLost => "standstill_lost",
+        }
+    }
+
+    pub(crate) fn bit(self) -> u32 {
+        1 << (self as u32)
+    }
+}
+
+/// Which E2E check failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum E2eKind {
+    /// CRC mismatch.
+    Crc,
+    /// Alive counter repeated, skipped or out of order.
+    Counter,
+    /// Wrong data ID (masquerade).
+    DataId,
+}
+
+/// The details of a fault, as fixed data (formatting happens outside the hot path).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultDetail {
+    /// No detail.
+    None,
+    /// A joint quantity against its limit (SI units of the class: rad, rad/s, rad/s², N·m).
+    Joint {
+        /// Joint index.
+        joint: u8,
+        /// Measured value.
+        value: f64,
+        /// The limit it violated.
+        limit: f64,
+    },
+    /// A scalar against its limit (m/s, N, m, N/cm², count).
+    Value {
+        /// Measured value.
+        value: f64,
+        /// The limit it violated.
+        limit: f64,
+    },
+    /// A body-region contact (Table 12.3); `pressure` says which limit tripped.
+    Region {
+        /// The region.
+        region: BodyRegion,
+        /// Force (N) or pressure (N/cm²).
+        value: f64,
+        /// Its limit (0 for a region with no allowance).
+        limit: f64,
+        /// The value is a pressure.
+        pressure: bool,
+    },
+    /// A stream (index as in [`TickInput::streams`]) and its age, ns (`u64::MAX`: never).
+    Stream {
+        /// Stream index.
+        stream: u8,
+        /// Age at the decision, ns.
+        age_ns: u64,
+    },
+    /// An E2E failure on a stream.
+    E2e {
+        /// Stream index (the runtime's numbering).
+        stream: u8,
+        /// Which check.
+        kind: E2eKind,
+    },
+    /// A drive's fault code.
+    Drive {
+        /// Joint index.
+        joint: u8,
+        /// Vendor fault code.
+        code: u32,
+    },
+    /// A bus.
+    Bus {
+        /// Bus index.
+        bus: u8,
+    },
+}
+
+/// Fault class plus detail.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cause {
+    /// The class.
+    pub class: FaultClass,
+    /// The detail.
+    pub detail: FaultDetail,
+}
+
+impl fmt::Display for Cause {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.class.name())?;
+        match self.detail {
+            FaultDetail::None => Ok(()),
+            FaultDetail::Joint {
+                joint,
+                value,
+                limit,
+            } => write!(f, ": joint {joint} at {value} (limit {limit})"),
+            FaultDetail::Value { value, limit } => write!(f, ": {value} (limit {limit})"),
+            FaultDetail::Region {
+                region,
+                value,
+                limit,
+                pressure,
+            } => {
+                let unit = if pressure { "N/cm²" } else { "N" };
+                write!(f, ": {region:?} {value} {unit} (limit {limit} {unit})")
+            }
+            FaultDetail::Stream { stream, age_ns } if age_ns == u64::MAX => {
+                write!(f, ": stream {stream} never received")
+            }
+            FaultDetail::Stream { stream, age_ns } => {
+                write!(f, ": stream {stream} age {:.3} ms", age_ns as f64 * 1e-6)
+            }
+            FaultDetail::E2e { stream, kind } => write!(f, ": stream {stream} {kind:?}"),
+            FaultDetail::Drive { joint, code } => write!(f, ": joint {joint} code 0x{code:X}"),
+            FaultDetail::Bus { bus } => write!(f, ": bus {bus}"),
+        }
+    }
+}
+
+/// The robot state when a stop was decided.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Snapshot {
+    /// Joints in use.
+    pub n: usize,
+    /// Last known joint positions, rad.
+    pub q_rad: [f64; MAX_JOINTS],
+    /// Last known joint velocities, rad/s.
+    pub qd_rad_s: [f64; MAX_JOINTS],
+    /// Last known tool speed, m/s.
+    pub tool_speed_m_s: Option<f64>,
+    /// Last known human separation, m.
+    pub separation_m: Option<f64>,
+}
+
+/// One stop decision (a new stop or an escalation of one).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopRecord {
+    /// When the supervisor decided, ns.
+    pub t_ns: u64,
+    /// Why.
+    pub cause: Cause,
+    /// The category it started (or escalated to).
+    pub category: StopCategory,
+    /// From the violating frame's receive timestamp (or the deadline a stream missed) to the
+    /// decision, ns; the runtime adds the frame hand-off time.
+    pub latency_ns: u64,
+    /// The state at the decision.
+    pub snapshot: Snapshot,
+}
+
+/// The supervisor's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SupervisorState {
+    /// Motion allowed.
+    Running,
+    /// Ramping to standstill (category 1 or 2).
+    Stopping {
+        /// Cat1 or Cat2.
+        category: StopCategory,
+    },
+    /// Drives disabled (after a category 0 stop, or a category 1 stop at standstill; also the
+    /// fail-safe start state, as category 0).
+    Stopped {
+        /// The stop that brought it here.
+        category: StopCategory,
+    },
+    /// Category 2 at standstill: holding under power, standstill monitored.
+    Holding,
+    /// A reset was accepted; waiting out the healthy interval (still disabled or holding).
+    ResetPending,
+}
+
+/// What the runtime must do this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Normal operation: pass motion commands through [`Supervisor::gate`].
+    Run,
+    /// Track this velocity ramp (and its integrated positions) toward standstill.
+    Ramp {
+        /// Joints in use.
+        n: usize,
+        /// Position reference, rad.
+        q_ref_rad: [f64; MAX_JOINTS],
+        /// Velocity reference, rad/s (ramped to 0 at the acceleration limits).
+        qd_ref_rad_s: [f64; MAX_JOINTS],
+    },
+    /// Hold these positions under power (zero-velocity hold).
+    Hold {
+        /// Joints in use.
+        n: usize,
+        /// Position to hold, rad.
+        q_hold_rad: [f64; MAX_JOINTS],
+    },
+    /// Send the disable / STO command to every drive.
+    Disable,
+}
+
+/// Per-frame input, decided as its frame arrives. Timestamps are receive times, ns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SafetyInput {
+    /// An encoder (or fused) joint sample.
+    Joint {
+        /// Joint index.
+        joint: usize,
+        /// Position, rad.
+        q_rad: f64,
+        /// Velocity, rad/s.
+        qd_rad_s: f64,
+        /// Receive time, ns.
+        t_rx_ns: u64,
+    },
+    /// A measured joint torque.
+    JointTorque {
+        /// Joint index.
+        joint: usize,
+        /// Torque, N·m.
+        tau_nm: f64,
+        /// Receive time, ns.
+        t_rx_ns: u64,
+    },
+    /// An assembled F/T force (tool frame or base, only the magnitude is used), N.
+    Wrench {
+        /// Force [Fx, Fy, Fz], N.
+        force_n: [f64; 3],
+        /// Receive time, ns.
+        t_rx_ns: u64,
+    },
+    /// The E-stop input.
+    EStop {
+        /// The button is pressed (or its circuit open).
+        pressed: bool,
+        /// Receive time, ns.
+        t_rx_ns: u64,
+    },
+    /// A drive's status; `fault_code: Some` while the drive reports a fault.
+    DriveStatus {
+        /// Joint index.
+        joint: usize,
+        /// Fault code, if faulted.
+        fault_code: Option<u32>,
+        /// Receive time, ns.
+        t_rx_ns: u64,
+    },
+    /// An E2E check failed on a frame.
+    E2eFault {
+        /// Stream index.
+        stream: u8,
+        /// Which check.
+        kind: E2eKind,
+        /// Receive time, ns.
+        t_rx_ns: u64,
+    },
+    /// A bus's fault-confinement state changed.
+    Bus {
+        /// Bus index (< [`MAX_BUSES`]).
+        bus: u8,
+        /// The new state.
+        state: ErrorState,
+        /// Receive time of the error frame, ns.
+        t_rx_ns: u64,
+    },
+    /// The TX queue of a bus refused a frame (ENOBUFS).
+    TxQueueFull {
+        /// Bus index.
+        bus: u8,
+        /// When it was seen, ns.
+        t_ns: u64,
+    },
+}
+
+impl SafetyInput {
+    /// The bus-state event an error frame tells of, if any.
+    pub fn from_bus_error(bus: u8, e: &BusError) -> Option<Self> {
+        e.state().map(|state| SafetyInput::Bus {
+            bus,
+            state,
+            t_rx_ns: e.t_rx_ns(),
+        })
+    }
+}
+
+/// What a stream is, for the fault class its staleness maps to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamKind {
+    /// A sensor or encoder stream (stale → [`FaultClass::Stale`]).
+    Sensor,
+    /// A node heartbeat (missing → [`FaultClass::Heartbeat`]).
+    Heartbeat,
+}
+
+/// Freshness of one stream, filled by the device layer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamStatus {
+    /// What it is.
+    pub kind: StreamKind,
+    /// Receive time of its newest good frame, ns; `None`: never received.
+    pub last_rx_ns: Option<u64>,
+    /// Maximum age, ns (cycle × freshness factor).
+    pub max_age_ns: u64,
+}
+
+impl StreamStatus {
+    /// An unused slot.
+    pub const UNUSED: Self = Self {
+        kind: StreamKind::Sensor,
+        last_rx_ns: None,
+        max_age_ns: 0,
+    };
+}
+
+/// A person seen by the separation sensor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HumanInput {
+    /// Separation from the nearest hazardous robot part, m.
+    pub distance_m: f64,
+    /// The person's speed toward the robot, m/s; `None`: not measured (ISO 13855 value).
+    pub speed_m_s: Option<f64>,
+    /// The robot's speed toward the person, m/s; `None`: the tool speed is used.
+    pub robot_speed_toward_m_s: Option<f64>,
+}
+
+/// A classified contact on a body region (PFL).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactInput {
+    /// The region touched.
+    pub region: BodyRegion,
+    /// Contact force, N.
+    pub force_n: f64,
+    /// Contact pressure if the area is known, N/cm².
+    pub pressure_n_cm2: Option<f64>,
+    /// Transient (< 50 ms, no clamping) rather than quasi-static.
+    pub transient: bool,
+}
+
+/// Per-tick input: the fused state and the health the runtime knows. Plain data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickInput {
+    /// Joints in use (must equal the supervisor's).
+    pub n: usize,
+    /// Joint positions, rad.
+    pub q_rad: [f64; MAX_JOINTS],
+    /// Joint velocities, rad/s.
+    pub qd_rad_s: [f64; MAX_JOINTS],
+    /// Joint accelerations, rad/s², if estimated.
+    pub qdd_rad_s2: Option<[f64; MAX_JOINTS]>,
+    /// Measured joint torques, N·m.
+    pub tau_measured_nm: Option<[f64; MAX_JOINTS]>,
+    /// External torque estimate (fusion), N·m.
+    pub tau_ext_nm: Option<[f64; MAX_JOINTS]>,
+    /// The velocity the controller is commanding, rad/s (frozen-encoder detection).
+    pub qd_cmd_rad_s: [f64; MAX_JOINTS],
+    /// Receive time of the newest frame the state was built from, ns (for latency).
+    pub t_sample_ns: u64,
+    /// Tool (TCP) speed, m/s.
+    pub tool_speed_m_s: Option<f64>,
+    /// The nearest person, if one is seen.
+    pub human: Option<HumanInput>,
+    /// A contact, if one is classified.
+    pub contact: Option<ContactInput>,
+    /// Freshness of the streams in use (`n_streams` of them).
+    pub streams: [StreamStatus; MAX_STREAMS],
+    /// Streams in use.
+    pub n_streams: usize,
+    /// The previous control cycle missed its deadline.
+    pub overrun: bool,
+}
+
+impl TickInput {
+    /// `n` joints at rest at `q_rad`, no optional data, no streams.
+    pub fn at_rest(q_rad: &[f64]) -> Self {
+        let n = q_rad.len().min(MAX_JOINTS);
+        let mut q = [0.0; MAX_JOINTS];
+        q[..n].copy_from_slice(&q_rad[..n]);
+        Self {
+            n,
+            q_rad: q,
+            qd_rad_s: [0.0; MAX_JOINTS],
+            qdd_rad_s2: None,
+            tau_measured_nm: None,
+            tau_ext_nm: None,
+            qd_cmd_rad_s: [0.0; MAX_JOINTS],
+            t_sample_ns: 0,
+            tool_speed_m_s: None,
+            human: None,
+            contact: None,
+            streams: [StreamStatus::UNUSED; MAX_STREAMS],
+            n_streams: 0,
+            overrun: false,
+        }
+    }
+}
