@@ -10,6 +10,7 @@
 //! - [`model`]: the `RobotModel` trait, the book's two-link arm, serial chains from URDF.
 //! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
+//! - [`safety`]: the safety supervisor: stop categories, limits, SSM and PFL (ch. 11-12), latch.
 //! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines.
 //! - [`runtime`]: the control thread on absolute deadlines, metrics, and (to come) task wiring.
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
@@ -31,4 +32,5 @@ pub mod fusion;
 pub mod model;
 pub mod record;
 pub mod runtime;
+pub mod safety;
 pub mod sim;
