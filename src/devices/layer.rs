@@ -424,6 +424,12 @@ impl DeviceLayer {
         self.spec.heartbeat.as_ref().map(|h| h.bus)
     }
 
+    /// How often to send the gateway heartbeat, ns: the config's `period_ms`, else the
+    /// message's DBC cycle time; `None` when neither is set or no heartbeat is configured.
+    pub fn heartbeat_period_ns(&self) -> Option<u64> {
+        self.spec.heartbeat.as_ref().and_then(|h| h.period_ns)
+    }
+
     /// The MIT-style motion command of joint `joint` (index into `cfg.joints`): position (rad),
     /// velocity (rad/s), gains kp (N·m/rad) and kd (N·m·s/rad), feed-forward torque (N·m).
     ///

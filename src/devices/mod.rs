@@ -197,7 +197,7 @@ pub struct DriveStatus {
     pub joint: usize,
     pub state: DriveState,
     pub fault: DriveFaultCode,
-    /// Motor-side position as the drive reports it, rad.
+    /// Position as the drive reports it, rad.
     pub position_rad: f64,
     /// Velocity, rad/s.
     pub velocity_rad_s: f64,
@@ -331,6 +331,10 @@ pub enum DeviceEvent {
 }
 
 /// Counts per stream: frames accepted, and each kind of fault.
+///
+/// `incomplete` counts assembly faults, which may be reported on a frame that was itself good
+/// (a second F/T force frame is good and pending, the one before it is incomplete): such a
+/// frame is counted in `ok` too.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct E2eCounts {
     /// Frames that passed every check.

@@ -108,6 +108,8 @@ pub(crate) struct HeartbeatTx {
     pub msg: Message,
     pub state: usize,
     pub counter: Alive,
+    /// The send period, ns: `period_ms` of the config, else the DBC cycle time.
+    pub period_ns: Option<u64>,
 }
 
 /// Everything resolved.
@@ -669,11 +671,16 @@ impl Spec {
                         signal: h.counter.clone(),
                     }
                 })?;
+                let period_ms = h
+                    .period_ms
+                    .or(msg.cycle_time_ms.map(f64::from))
+                    .filter(|p| p.is_finite() && *p > 0.0 && *p < 1e9);
                 Some(HeartbeatTx {
                     bus,
                     msg,
                     state,
                     counter,
+                    period_ns: period_ms.map(|p| (p * 1e6).round() as u64),
                 })
             }
         };

@@ -21,8 +21,7 @@ use super::e2e::frame_crc;
 use super::layer::info;
 use super::resolve::{DRIVE_CTRL_ORDER, Role, Spec, bit_range, encode_with};
 use super::{
-    DeviceError, DriveCtrl, DriveFaultCode, DriveState, DriveStatus, NmtState, StreamId,
-    StreamInfo, StreamKind,
+    DeviceError, DriveCtrl, DriveFaultCode, DriveStatus, NmtState, StreamId, StreamInfo, StreamKind,
 };
 
 /// Builds the frames of sensors and drive status as the devices send them.
@@ -159,34 +158,51 @@ impl SensorEncoder {
             temperature,
             states,
             faults,
-        } = self.role(kind)?.clone()
+        } = self.role(kind)?
         else {
             return Err(DeviceError::WrongStream);
+        };
+        let (state, fault, position, velocity, current, temperature) =
+            (*state, *fault, *position, *velocity, *current, *temperature);
+        let spec = &self.spec;
+        let missing = |signal: usize, what: String| {
+            let st = spec.streams.iter().find(|x| x.kind == kind);
+            DeviceError::MissingChoice {
+                key: st.map(|x| x.key.clone()).unwrap_or_default(),
+                signal: st
+                    .and_then(|x| x.msg.signals().get(signal))
+                    .map(|x| x.name.clone())
+                    .unwrap_or_default(),
+                choice: what,
+            }
         };
         let sraw = states
             .iter()
             .find(|(_, v)| *v == s.state)
             .map(|x| x.0)
-            .unwrap_or(match s.state {
-                DriveState::Disabled => 0,
-                DriveState::Enabled => 1,
-                DriveState::Fault => 2,
-            });
+            .ok_or_else(|| missing(state, format!("{:?}", s.state)))?;
         let fraw = match s.fault {
             DriveFaultCode::Unknown(n) => u64::from(n),
-            code => faults.iter().find(|(_, v)| *v == code).map_or(0, |x| x.0),
+            code => faults
+                .iter()
+                .find(|(_, v)| *v == code)
+                .map(|x| x.0)
+                .ok_or_else(|| missing(fault, format!("{code:?}")))?,
         };
-        let mut v = vec![
+        let mut v = [
             (state, sraw as f64),
             (fault, fraw as f64),
             (position, s.position_rad),
             (velocity, s.velocity_rad_s),
             (current, s.current_a),
+            (usize::MAX, 0.0),
         ];
+        let mut n = 5;
         if let (Some(t), Some(c)) = (temperature, s.temperature_c) {
-            v.push((t, c));
+            v[5] = (t, c);
+            n = 6;
         }
-        self.build(kind, &v)
+        self.build(kind, &v[..n])
     }
 
     fn vector(&mut self, kind: StreamKind, xyz_v: [f64; 3]) -> Result<Frame, DeviceError> {

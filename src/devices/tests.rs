@@ -518,3 +518,71 @@ fn commands_encode_to_the_dbc_bytes() {
 fn se_frame() -> Frame {
     Frame::new(CanId::Standard(0x201), &[0; 8]).expect("f")
 }
+
+#[test]
+fn unknown_drive_state_is_invalid_and_heartbeat_period() {
+    let (cfg, db) = shipped();
+    let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
+    assert_eq!(dl.heartbeat_period_ns(), Some(100 * MS));
+    let m = db.message_by_name("DriveStatus_J2").expect("m");
+    let e = m
+        .encode([
+            ("State_J2", 3.0),
+            ("Fault_J2", 0.0),
+            ("Pos_J2", 0.0),
+            ("Vel_J2", 0.0),
+            ("Current_J2", 0.0),
+            ("Temp_J2", 20.0),
+        ])
+        .expect("enc");
+    let f = e.to_frame().expect("frame");
+    let sid = dl.stream(StreamKind::DriveStatus { joint: 1 }).expect("s");
+    let k = fault(dl.on_frame(0, &f, 0));
+    let FaultKind::InvalidValue { signal } = k else {
+        panic!("{k:?}")
+    };
+    assert_eq!(dl.signal_name(sid, signal), Some("State_J2"));
+    assert_eq!(dl.e2e_counts(sid).invalid_value, 1);
+}
+
+#[test]
+fn imu_with_a_magnetometer() {
+    let (mut cfg, db) = shipped();
+    if let Some(imu) = cfg.imu.as_mut() {
+        imu.mag = Some(crate::config::Vector3Signals {
+            message: "ImuMag".into(),
+            x: "MagX".into(),
+            y: "MagY".into(),
+            z: "MagZ".into(),
+            alive: Some("MagAlive".into()),
+            crc: Some("MagCrc".into()),
+            rate_hz: None,
+        });
+    }
+    let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
+    let mut se = SensorEncoder::new(&cfg, &db).expect("encoder");
+    let a = se.imu_accel([1.0, 2.0, 3.0]).expect("f");
+    let m = se.imu_mag([20.0, -5.0, 40.0]).expect("f");
+    let g = se.imu_gyro([0.0; 3]).expect("f");
+    assert_eq!(dl.on_frame(0, &a, 0), None);
+    assert_eq!(dl.on_frame(0, &m, 0), None);
+    let Some(DeviceEvent::Imu(s)) = dl.on_frame(0, &g, MS) else {
+        panic!("no imu")
+    };
+    let mag = s.mag_ut.expect("mag");
+    assert!((mag[0] - 20.0).abs() < 0.05 && (mag[2] - 40.0).abs() < 0.05);
+}
+
+#[test]
+fn two_roles_on_one_message_is_an_error() {
+    let (mut cfg, db) = shipped();
+    cfg.joints[1].encoder.message = "Encoder_J1".into();
+    cfg.joints[1].encoder.counts = "Counts_J1".into();
+    cfg.joints[1].encoder.alive = None;
+    cfg.joints[1].encoder.crc = None;
+    let err = DeviceLayer::new(&cfg, &db).expect_err("duplicate");
+    assert_eq!(
+        err.to_string(),
+        "joint[1].encoder: message Encoder_J1 on bus robot is already used by joint[0].encoder"
+    );
+}
