@@ -251,6 +251,48 @@ impl SocketCanBus {
             .map_err(|e| self.map_send_err(e))
     }
 
+    /// Waits for the next frame or error frame through a shared reference (one task receives
+    /// while another thread sends with [`SocketCanBus::try_send`]).
+    pub async fn recv_shared(&self) -> Result<BusEvent, BusIoError> {
+        loop {
+            let mut guard = self
+                .sock
+                .ready(Interest::READABLE.add(Interest::ERROR))
+                .await
+                .map_err(|e| io_err(&self.name, "waiting for the socket", e))?;
+            let timestamps = self.timestamps;
+            let read = guard.try_io(|inner| {
+                if timestamps {
+                    inner.get_ref().read_frame_with_timestamp().map(|(any, t)| {
+                        (
+                            any,
+                            t.duration_since(UNIX_EPOCH)
+                                .map_or(0, |d| d.as_nanos() as u64),
+                        )
+                    })
+                } else {
+                    inner
+                        .get_ref()
+                        .read_frame()
+                        .map(|any| (any, crate::clock::Clock::now_ns(&crate::clock::SystemClock)))
+                }
+            });
+            match read {
+                Ok(Ok((any, t_ns))) => {
+                    return convert(any, t_ns).map_err(|m| {
+                        io_err(&self.name, "decoding a received frame", io::Error::other(m))
+                    });
+                }
+                Ok(Err(e)) if is_link_down(&e) => {
+                    return Err(BusIoError::LinkDown(self.name.clone()));
+                }
+                Ok(Err(e)) => return Err(io_err(&self.name, "receiving", e)),
+                // Spurious readiness: wait again.
+                Err(_would_block) => continue,
+            }
+        }
+    }
+
     /// Whether the socket was opened for CAN FD.
     pub fn is_fd(&self) -> bool {
         self.fd
@@ -307,43 +349,7 @@ impl CanBus for SocketCanBus {
     }
 
     async fn recv(&mut self) -> Result<BusEvent, BusIoError> {
-        loop {
-            let mut guard = self
-                .sock
-                .ready(Interest::READABLE.add(Interest::ERROR))
-                .await
-                .map_err(|e| io_err(&self.name, "waiting for the socket", e))?;
-            let timestamps = self.timestamps;
-            let read = guard.try_io(|inner| {
-                if timestamps {
-                    inner.get_ref().read_frame_with_timestamp().map(|(any, t)| {
-                        (
-                            any,
-                            t.duration_since(UNIX_EPOCH)
-                                .map_or(0, |d| d.as_nanos() as u64),
-                        )
-                    })
-                } else {
-                    inner
-                        .get_ref()
-                        .read_frame()
-                        .map(|any| (any, crate::clock::Clock::now_ns(&crate::clock::SystemClock)))
-                }
-            });
-            match read {
-                Ok(Ok((any, t_ns))) => {
-                    return convert(any, t_ns).map_err(|m| {
-                        io_err(&self.name, "decoding a received frame", io::Error::other(m))
-                    });
-                }
-                Ok(Err(e)) if is_link_down(&e) => {
-                    return Err(BusIoError::LinkDown(self.name.clone()));
-                }
-                Ok(Err(e)) => return Err(io_err(&self.name, "receiving", e)),
-                // Spurious readiness: wait again.
-                Err(_would_block) => continue,
-            }
-        }
+        self.recv_shared().await
     }
 
     async fn send(&mut self, frame: &Frame) -> Result<(), BusIoError> {

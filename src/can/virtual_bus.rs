@@ -260,6 +260,19 @@ impl VirtualNode {
             .and_then(|s| s.queue.pop_front())
     }
 
+    /// Waits for the next event through a shared reference (one task receives while another
+    /// thread sends on the same node).
+    pub async fn recv_shared(&self) -> Result<BusEvent, BusIoError> {
+        loop {
+            if let Some(ev) = self.try_recv() {
+                return Ok(ev);
+            }
+            // `notify_one` leaves a permit when nobody waits, so a frame queued between
+            // `try_recv` and here still wakes us.
+            self.notify.notified().await;
+        }
+    }
+
     /// Sends a frame; it is stamped with the bus clock and goes through the fault hook.
     pub fn send_now(&self, frame: &Frame) -> Result<(), BusIoError> {
         let now = self.shared.clock.now_ns();
@@ -316,14 +329,7 @@ impl CanBus for VirtualNode {
     }
 
     async fn recv(&mut self) -> Result<BusEvent, BusIoError> {
-        loop {
-            if let Some(ev) = self.try_recv() {
-                return Ok(ev);
-            }
-            // `notify_one` leaves a permit when nobody waits, so a frame queued between
-            // `try_recv` and here still wakes us.
-            self.notify.notified().await;
-        }
+        self.recv_shared().await
     }
 
     async fn send(&mut self, frame: &Frame) -> Result<(), BusIoError> {
