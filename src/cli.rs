@@ -22,6 +22,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Run the gateway (default config: the built-in simulated arm through its demo).
+    Run(crate::cmd::run::RunArgs),
     /// Validate a config and its DBC files together, and print the worst-case bus load.
     Check(crate::cmd::check::CheckArgs),
     /// Decode a candump log with DBC files (like `cantools decode`).

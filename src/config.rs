@@ -423,6 +423,10 @@ pub struct SafetyConfig {
     /// Collision detection threshold on external torque, per joint, N·m.
     #[serde(default)]
     pub collision_threshold_nm: Vec<f64>,
+    /// The supervisor's stop categories, thresholds and SSM terms (`[safety.supervisor]`;
+    /// every key has a default a safety engineer would choose: see `safety::config`).
+    #[serde(default)]
+    pub supervisor: crate::safety::config::SafetyParams,
 }
 
 fn reduced_speed() -> f64 {

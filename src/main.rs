@@ -37,6 +37,7 @@ fn main() -> ExitCode {
         .init();
 
     let result = match &cli.command {
+        Command::Run(a) => cmd::run::run(a),
         Command::Check(a) => cmd::check::run(a),
         // decode and encode return Err only for their input (DBC, flags, values); a bad log
         // line is reported by decode itself with exit code 1.

@@ -48,6 +48,16 @@ impl Periodic {
                 .saturating_mul(u32::try_from(k).unwrap_or(u32::MAX))
     }
 
+    /// The next deadline `wait` will wait for (past deadlines more than a period old skipped).
+    pub fn next_deadline(&self) -> Instant {
+        let now = Instant::now();
+        let mut k = self.k + 1;
+        while self.deadline(k) + self.period <= now {
+            k += 1;
+        }
+        self.deadline(k)
+    }
+
     /// Waits for the next deadline and returns what it saw.
     pub fn wait(&mut self) -> Tick {
         let mut k = self.k + 1;

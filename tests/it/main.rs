@@ -4,6 +4,7 @@ mod candump;
 mod dbc;
 mod decode_cli;
 mod devices;
+mod gateway;
 mod model;
 mod record;
 mod sim;

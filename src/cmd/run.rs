@@ -1,0 +1,100 @@
+//! `cangate run [--config F] [--duration S] [--fault SPEC]... [--record F.mcap]
+//! [--summary-json F]`: the gateway. With the default config it drives the simulated arm
+//! through its demo trajectory and prints how well it did.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::usage;
+use crate::runtime::run::{RunOptions, print_summary, run as run_gateway};
+
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// The config file.
+    #[arg(long, default_value = "config/gateway.toml")]
+    pub config: PathBuf,
+    /// Stop (controlled) after this many seconds; default: when the trajectory is done.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// A fault for the built-in simulated robot, e.g. `estop@4`, `drop:imu@2`, `busoff@2`.
+    #[arg(long = "fault", value_name = "SPEC")]
+    pub faults: Vec<String>,
+    /// Record every frame into this MCAP file.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Write the summary as JSON to this file.
+    #[arg(long)]
+    pub summary_json: Option<PathBuf>,
+    /// Seed of the simulated robot's noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// Sets `flag` on Ctrl-C or SIGTERM (a controlled stop follows).
+fn watch_signals(flag: Arc<AtomicBool>) {
+    let _ = std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+            else {
+                return;
+            };
+            rt.block_on(async {
+                let term = async {
+                    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+                    {
+                        Ok(mut s) => {
+                            s.recv().await;
+                        }
+                        Err(_) => std::future::pending::<()>().await,
+                    }
+                };
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    () = term => {}
+                }
+                flag.store(true, Ordering::Relaxed);
+            });
+        });
+}
+
+pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
+    if let Some(d) = args.duration {
+        if !d.is_finite() || d <= 0.0 {
+            return Err(usage(format!(
+                "--duration must be a positive number of seconds, not {d}"
+            )));
+        }
+    }
+    let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    let report = crate::config::check::check(&loaded);
+    if !report.ok() {
+        let list: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
+        return Err(usage(format!(
+            "the config has problems (see `cangate check`):\n  {}",
+            list.join("\n  ")
+        )));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    watch_signals(stop.clone());
+    let opts = RunOptions {
+        duration_s: args.duration,
+        faults: args.faults.clone(),
+        record: args.record.clone(),
+        seed: args.seed,
+        status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        ..RunOptions::default()
+    };
+    let summary = run_gateway(&loaded, &opts, stop)?;
+    let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
+    print_summary(&summary, &names);
+    if let Some(p) = &args.summary_json {
+        let json = serde_json::to_string_pretty(&summary)?;
+        std::fs::write(p, json + "\n")
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?;
+    }
+    Ok(summary.exit_code())
+}
