@@ -5,3 +5,4 @@ mod dbc;
 mod decode_cli;
 mod model;
 mod record;
+mod safety;
