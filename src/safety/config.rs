@@ -181,7 +181,9 @@ impl Default for SsmParams {
     }
 }
 
-/// The safety supervisor's parameters (a `[safety.supervisor]` table; every key optional).
+/// The safety supervisor's parameters; every key optional (defaults below). Not yet part of
+/// the TOML schema in `config.rs`: the runtime wires it in. `reduced_speed_m_s` and
+/// `collision_threshold_nm` mirror the keys of the same name in `[safety]`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyParams {

@@ -307,8 +307,7 @@ impl Supervisor {
     /// follows the [`Action`] instead). Non-finite entries or a joint count mismatch refuse
     /// the whole command.
     pub fn gate(&self, cmd: &JointCommand, kind: CommandKind) -> Option<JointCommand> {
-        let holding = matches!(self.state, SupervisorState::Holding)
-            || (self.state == SupervisorState::ResetPending && self.latched == Latched::Holding);
+        let holding = self.is_holding();
         let allowed = match kind {
             CommandKind::Motion => self.state == SupervisorState::Running,
             CommandKind::StopTracking => {
@@ -350,6 +349,18 @@ impl Supervisor {
                     self.last.qd_rad_s[joint] = qd_rad_s;
                 }
                 self.check_joint(joint, q_rad, qd_rad_s, lat, t_ns, false);
+                // A category 2 hold is monitored on every frame too, not only per tick.
+                if self.is_holding() {
+                    let dev = (q_rad - self.q_hold[joint]).abs();
+                    if dev.is_nan() || dev > self.standstill_position {
+                        let d = FaultDetail::Joint {
+                            joint: joint as u8,
+                            value: q_rad,
+                            limit: self.standstill_position,
+                        };
+                        self.fault(FaultClass::StandstillLost, d, lat, t_ns, false);
+                    }
+                }
             }
             SafetyInput::JointTorque {
                 joint,
@@ -482,6 +493,12 @@ impl Supervisor {
             SupervisorState::ResetPending if self.latched == Latched::Holding => self.hold(),
             SupervisorState::Stopped { .. } | SupervisorState::ResetPending => Action::Disable,
         }
+    }
+
+    /// Holding under power (category 2 at standstill), with or without a pending reset.
+    fn is_holding(&self) -> bool {
+        self.state == SupervisorState::Holding
+            || (self.state == SupervisorState::ResetPending && self.latched == Latched::Holding)
     }
 
     fn hold(&self) -> Action {
@@ -929,9 +946,7 @@ impl Supervisor {
             }
             return;
         }
-        let holding = self.state == S::Holding
-            || (self.state == S::ResetPending && self.latched == Latched::Holding);
-        if holding {
+        if self.is_holding() {
             for i in 0..self.n {
                 let q = if state_ok { tick.q_rad[i] } else { f64::NAN };
                 let dev = (q - self.q_hold[i]).abs();

@@ -456,6 +456,24 @@ fn category_2_holds_and_escalates_when_standstill_is_lost() {
     let last = s.stops().last().expect("escalation");
     assert_eq!(last.cause.class, FaultClass::StandstillLost);
     assert_eq!(last.category, StopCategory::Cat0);
+
+    // The hold is also monitored per frame: a joint frame off the hold position escalates
+    // before the next tick.
+    let mut s = running(&cat2_params());
+    inject(&mut s, FaultClass::E2e);
+    s.on_tick(&rest(), T0 + MS);
+    assert_eq!(s.state(), SupervisorState::Holding);
+    let ev = SafetyInput::Joint {
+        joint: 5,
+        q_rad: 0.05,
+        qd_rad_s: 0.0,
+        t_rx_ns: T0 + 2 * MS,
+    };
+    s.on_frame_event(&ev, T0 + 2 * MS + 20_000);
+    assert_eq!(s.action(T0 + 2 * MS + 20_000), Action::Disable);
+    let last = s.stops().last().expect("escalation");
+    assert_eq!(last.cause.class, FaultClass::StandstillLost);
+    assert_eq!(last.latency_ns, 20_000);
 }
 
 #[test]
@@ -558,6 +576,37 @@ fn latch_reset_and_healthy_interval() {
     assert_eq!(s.on_tick(&rest(), t + 399 * MS), Action::Disable);
     assert_eq!(s.on_tick(&rest(), t + 400 * MS), Action::Run);
     assert_eq!(s.reset(t + 401 * MS), Err(ResetRefused::NotStopped));
+}
+
+#[test]
+fn frozen_after_more_than_n_cycles_while_commanded_and_overrun_count() {
+    let p: SafetyParams = toml::from_str("frozen_cycles = 5\noverrun_count = 3\n").expect("parses");
+    let frozen = |commanded: f64, ticks: u64| {
+        let mut s = running(&p);
+        let mut t = rest();
+        t.q_rad = [0.5; MAX_JOINTS];
+        t.qd_cmd_rad_s = [commanded; MAX_JOINTS];
+        for k in 0..ticks {
+            s.on_tick(&t, T0 + k * MS);
+        }
+        s.stops().first().map(|r| r.cause.class)
+    };
+    // The first tick sets the value; then 5 identical ticks are allowed, the 6th trips.
+    assert_eq!(frozen(1.0, 6), None);
+    assert_eq!(frozen(1.0, 7), Some(FaultClass::Frozen));
+    assert_eq!(frozen(0.0, 100), None, "not commanded to move");
+
+    let overrun = |pattern: &[bool]| {
+        let mut s = running(&p);
+        for (k, &o) in pattern.iter().enumerate() {
+            let mut t = rest();
+            t.overrun = o;
+            s.on_tick(&t, T0 + k as u64 * MS);
+        }
+        s.stops().first().map(|r| r.cause.class)
+    };
+    assert_eq!(overrun(&[true, true, false, true, true, false]), None);
+    assert_eq!(overrun(&[true, true, true]), Some(FaultClass::LoopOverrun));
 }
 
 #[test]
