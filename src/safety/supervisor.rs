@@ -9,7 +9,9 @@
 //! Running ──cat 1/2─► Stopping{c}                    (Action::Ramp)
 //! Stopping{c} ──ramp done, standstill──► c=1: Stopped{1} · c=2: Holding (Action::Hold)
 //! Stopping{c} ──not at standstill after stop_ramp_ms──► Stopped{0}      (stop_timeout)
-//! Holding ──|q − q_hold| > standstill_position_rad──► Stopped{0}        (standstill_lost)
+//! Stopping{c} ──ramp done, data stale/implausible──► c=1: Stopped{1} · c=2: Stopped{0}
+//! Holding ──|q − q_hold| > standstill_position_rad, or data stale/implausible──► Stopped{0}
+//!                                                                       (standstill_lost)
 //! Stopped/Holding ──reset() with no active fault──► ResetPending (same action as before)
 //! ResetPending ──healthy_interval_ms with no fault──► Running
 //! ResetPending ──any fault──► back to the latched state (and escalate if more severe)
@@ -920,9 +922,11 @@ impl Supervisor {
     fn progress(&mut self, tick: &TickInput, t_ns: u64) {
         use SupervisorState as S;
         let state_ok = tick.n == self.n;
+        // Standstill cannot be confirmed (or monitored) on stale or implausible data.
+        let blind = !state_ok || (self.tick_mask | self.frame_mask) & BLIND_MASK != 0;
         if let S::Stopping { category } = self.state {
             let (_, _, ramp_done) = self.ramp_ref(t_ns);
-            let standstill = state_ok
+            let standstill = !blind
                 && (0..self.n).all(|i| {
                     let v = tick.qd_rad_s[i];
                     v.is_finite() && v.abs() <= self.standstill_velocity
@@ -937,6 +941,15 @@ impl Supervisor {
                         category: StopCategory::Cat1,
                     };
                 }
+            } else if ramp_done && blind && category == StopCategory::Cat1 {
+                // Category 1 ends disabled anyway: do it at the end of the ramp rather than
+                // wait out the bound on data that cannot show standstill.
+                self.state = S::Stopped {
+                    category: StopCategory::Cat1,
+                };
+            } else if ramp_done && blind {
+                // Category 2 cannot hold without monitoring its standstill.
+                self.fault(FaultClass::StandstillLost, FaultDetail::None, 0, t_ns, true);
             } else if elapsed > self.stop_ramp_ns {
                 let d = FaultDetail::Value {
                     value: elapsed as f64 * 1e-6,
@@ -947,6 +960,9 @@ impl Supervisor {
             return;
         }
         if self.is_holding() {
+            if blind {
+                self.fault(FaultClass::StandstillLost, FaultDetail::None, 0, t_ns, true);
+            }
             for i in 0..self.n {
                 let q = if state_ok { tick.q_rad[i] } else { f64::NAN };
                 let dev = (q - self.q_hold[i]).abs();
@@ -974,6 +990,13 @@ impl Supervisor {
         }
     }
 }
+
+/// Data faults under which standstill cannot be confirmed or monitored.
+const BLIND_MASK: u32 = (1 << FaultClass::Stale as u32)
+    | (1 << FaultClass::NeverReceived as u32)
+    | (1 << FaultClass::Frozen as u32)
+    | (1 << FaultClass::NonFinite as u32)
+    | (1 << FaultClass::OutOfRange as u32);
 
 const ALL_CLASSES: [FaultClass; FaultClass::COUNT] = {
     use FaultClass as F;

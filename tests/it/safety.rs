@@ -287,13 +287,22 @@ fn every_fault_class_reaches_its_configured_category() {
                     ),
                     "{class:?}: {state:?}"
                 ),
+                // ... and a category 2 stop on stale data cannot hold: it escalates to 0.
                 StopCategory::Cat2 => assert!(
                     matches!(
                         state,
                         SupervisorState::Stopping {
                             category: StopCategory::Cat2
                         } | SupervisorState::Holding
-                    ),
+                    ) || matches!(
+                        class,
+                        FaultClass::Stale
+                            | FaultClass::NeverReceived
+                            | FaultClass::Frozen
+                            | FaultClass::NonFinite
+                            | FaultClass::OutOfRange
+                    ) && s.stops().last().map(|r| r.cause.class)
+                        == Some(FaultClass::StandstillLost),
                     "{class:?}: {state:?}"
                 ),
             }
@@ -474,6 +483,48 @@ fn category_2_holds_and_escalates_when_standstill_is_lost() {
     let last = s.stops().last().expect("escalation");
     assert_eq!(last.cause.class, FaultClass::StandstillLost);
     assert_eq!(last.latency_ns, 20_000);
+}
+
+#[test]
+fn standstill_is_not_confirmed_on_stale_data() {
+    // All stop categories 2 (E-stop 1): a stale stream during a hold escalates to 0.
+    let p = all_categories(2);
+    let mut s = running(&p);
+    inject(&mut s, FaultClass::E2e);
+    s.on_tick(&rest(), T0 + MS);
+    assert_eq!(s.state(), SupervisorState::Holding);
+    s.on_tick(&with_stream(StreamKind::Sensor, Some(T0)), T0 + 10 * MS);
+    let last = s.stops().last().expect("escalation");
+    assert_eq!(last.cause.class, FaultClass::StandstillLost);
+    assert_eq!(s.action(T0 + 10 * MS), Action::Disable);
+    // Category 2 ramp ending on stale data: no hold, category 0.
+    let mut s = running(&p);
+    s.on_tick(&moving(0.1), T0);
+    inject(&mut s, FaultClass::E2e);
+    s.on_tick(
+        &with_stream(StreamKind::Sensor, Some(T0 - 10 * MS)),
+        T0 + 50 * MS,
+    );
+    assert_eq!(
+        s.state(),
+        SupervisorState::Stopped {
+            category: StopCategory::Cat0
+        }
+    );
+    // Category 1 ramp ending on stale data: disabled at the end of the ramp.
+    let mut s = running(&SafetyParams::default());
+    s.on_tick(&moving(0.1), T0);
+    inject(&mut s, FaultClass::E2e);
+    s.on_tick(
+        &with_stream(StreamKind::Sensor, Some(T0 - 10 * MS)),
+        T0 + 50 * MS,
+    );
+    assert_eq!(
+        s.state(),
+        SupervisorState::Stopped {
+            category: StopCategory::Cat1
+        }
+    );
 }
 
 #[test]
