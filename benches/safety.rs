@@ -99,3 +99,22 @@ fn on_tick_6_joints_running(b: divan::Bencher) {
         panic!("the bench left the running state: {:?}", s.stops());
     }
 }
+
+#[divan::bench]
+fn on_frame_event_joint_sample(b: divan::Bencher) {
+    let mut s = supervisor();
+    let mut now = 200 * MS;
+    b.bench_local(|| {
+        now += 1000;
+        let ev = cangate::safety::SafetyInput::Joint {
+            joint: 3,
+            q_rad: 0.5,
+            qd_rad_s: 0.2,
+            t_rx_ns: now - 20_000,
+        };
+        s.on_frame_event(black_box(&ev), now);
+    });
+    if s.state() != cangate::safety::SupervisorState::Running {
+        panic!("the bench left the running state");
+    }
+}

@@ -906,7 +906,7 @@ proptest! {
                 }
                 Op::Frame(k, x) => {
                     let ev = match k {
-                        0 => SafetyInput::Joint { joint: (x.abs() * 2.0) as usize, q_rad: x, qd_rad_s: x, t_rx_ns: t },
+                        0 => SafetyInput::Joint { joint: ((x * 1000.0).abs() as usize) % (N + 1), q_rad: x, qd_rad_s: x / 4.0, t_rx_ns: t },
                         1 => SafetyInput::EStop { pressed: x > 0.0, t_rx_ns: t },
                         2 => SafetyInput::Bus { bus: 0, state: if x > 0.0 { ErrorState::BusOff } else { ErrorState::Active }, t_rx_ns: t },
                         3 => SafetyInput::DriveStatus { joint: 0, fault_code: (x > 2.0).then_some(7), t_rx_ns: t },
@@ -916,6 +916,14 @@ proptest! {
                         _ => SafetyInput::TxQueueFull { bus: 0, t_ns: t },
                     };
                     s.on_frame_event(&ev, t);
+                    // A hard-limit frame is a category 0 stop on the frame itself.
+                    if let SafetyInput::Joint { joint, q_rad, .. } = ev
+                        && joint < N
+                        && q_rad.abs() > 3.0
+                    {
+                        let cat0 = SupervisorState::Stopped { category: StopCategory::Cat0 };
+                        prop_assert_eq!(s.state(), cat0);
+                    }
                 }
                 Op::Reset => {
                     let ok = s.reset(t).is_ok();
