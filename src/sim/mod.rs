@@ -101,6 +101,9 @@ impl Default for SimOptions {
     }
 }
 
+/// Deceleration of a joint's holding brake, rad/s².
+pub const BRAKE_DECEL_RAD_S2: f64 = 40.0;
+
 /// Walking speed of the simulated person, m/s (ISO 13855's 1.6 m/s).
 pub const HUMAN_SPEED_M_S: f64 = 1.6;
 
@@ -974,6 +977,22 @@ impl SimRobot {
         }
     }
 
+    /// The holding brakes: every joint whose drive is not enabled is braked, decelerating at
+    /// [`BRAKE_DECEL_RAD_S2`] to standstill and held there, as a robot's spring-applied brakes
+    /// do when power is off (safe brake control; without brakes a disabled arm would fall).
+    /// The braked joint's motion replaces the free motion the integrator gave it.
+    fn apply_brakes(&self, q0: &[f64; MAX_DOF], v0: &[f64; MAX_DOF], nq: &mut [f64; MAX_DOF], nv: &mut [f64; MAX_DOF], dt: f64) {
+        for j in 0..self.n {
+            if self.drives[j].state == DriveState::Enabled {
+                continue;
+            }
+            let v = v0[j];
+            let slowed = v.signum() * (v.abs() - BRAKE_DECEL_RAD_S2 * dt).max(0.0);
+            nv[j] = slowed;
+            nq[j] = q0[j] + 0.5 * (v + slowed) * dt;
+        }
+    }
+
     fn physics(&mut self, t: u64, rel: u64) {
         let n = self.n;
         // Drives: MIT law on the state at the start of the step, watchdog.
@@ -1101,6 +1120,7 @@ impl SimRobot {
                 nv[j] += dt / 6.0 * (k_v[0][j] + 2.0 * k_v[1][j] + 2.0 * k_v[2][j] + k_v[3][j]);
             }
             if nq[..n].iter().chain(&nv[..n]).all(|x| x.is_finite()) {
+                self.apply_brakes(&q0, &v0, &mut nq, &mut nv, dt);
                 self.q = nq;
                 self.qd = nv;
                 return;

@@ -7,5 +7,6 @@ mod devices;
 mod gateway;
 mod model;
 mod record;
+mod safety;
 mod sim;
 mod vcan;
