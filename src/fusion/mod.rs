@@ -18,9 +18,12 @@
 //! - [`external_torque`](mod@external_torque): τ_ext = τ_meas − τ_model, motor current → joint torque
 //!   (τ = kr·k_t·i), and a per-joint threshold collision detector with low-pass and debounce
 //!   (§7.3.4).
+//! - [`momentum`]: τ_ext by a generalized-momentum observer, which needs no accelerations
+//!   (used by the gateway's collision detection).
 
 pub mod encoder;
 pub mod external_torque;
+pub mod momentum;
 pub mod imu;
 pub mod wrench;
 

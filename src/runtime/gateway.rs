@@ -27,6 +27,7 @@ use crate::devices::{
     StreamKind,
 };
 use crate::fusion::encoder::JointEncoder;
+use crate::fusion::momentum::MomentumObserver;
 use crate::model::RobotModel;
 use crate::runtime::histogram::Histogram;
 use crate::safety::config::SafetyParams;
@@ -134,12 +135,15 @@ pub struct Gateway {
     streams: Vec<(StreamId, SafetyStreamKind)>,
     phase: Phase,
     last_disable_ns: Option<u64>,
+    disabling: bool,
+    powered_since_ns: Option<u64>,
     last_enable_ns: Option<u64>,
     last_hb_ns: Option<u64>,
     hb_period_ns: Option<u64>,
     reference: Reference,
     cmd: JointCommand,
     jac: nalgebra::Matrix6xX<f64>,
+    momentum: MomentumObserver,
     stops_seen: usize,
     shutdown: bool,
     overrun: bool,
@@ -150,6 +154,10 @@ pub struct Gateway {
 const FINISH_HOLD_NS: u64 = 300_000_000;
 /// Disable frames are repeated this often while the drives should be off, ns.
 const DISABLE_REPEAT_NS: u64 = 100_000_000;
+/// The external-torque estimate starts this long after every drive is enabled, ns.
+const TORQUE_SETTLE_NS: u64 = 100_000_000;
+/// Bandwidth of the external-torque (momentum) observer, 1/s.
+const MOMENTUM_GAIN_1_S: f64 = 30.0;
 /// Enable frames are repeated this often until the drive reports Enabled, ns.
 const ENABLE_REPEAT_NS: u64 = 20_000_000;
 
@@ -301,12 +309,15 @@ impl Gateway {
             streams,
             phase: Phase::WaitStreams,
             last_disable_ns: None,
+            disabling: false,
+            powered_since_ns: None,
             last_enable_ns: None,
             last_hb_ns: None,
             hb_period_ns,
             reference: Reference::zeros(n).map_err(cfg_err)?,
             cmd: JointCommand::zeros(n),
             jac: nalgebra::Matrix6xX::zeros(n),
+            momentum: MomentumObserver::new(n, MOMENTUM_GAIN_1_S),
             stops_seen: 0,
             shutdown: false,
             overrun: false,
@@ -605,12 +616,13 @@ impl Gateway {
                 self.track(CommandKind::StopTracking, now_ns, tx);
             }
             Action::Hold { n, q_hold_rad } => {
+                self.disabling = false;
                 self.reference.q[..n].copy_from_slice(&q_hold_rad[..n]);
                 self.reference.qd = [0.0; MAX_JOINTS];
                 self.reference.qdd = [0.0; MAX_JOINTS];
                 self.track(CommandKind::StopTracking, now_ns, tx);
             }
-            Action::Run => {}
+            Action::Run => self.disabling = false,
         }
     }
 
@@ -653,26 +665,27 @@ impl Gateway {
     fn tick_input(&mut self, now_ns: u64) -> TickInput {
         let mut t = TickInput::at_rest(&self.q[..self.n]);
         t.qd_rad_s[..self.n].copy_from_slice(&self.qd[..self.n]);
-        if self.have_tau[..self.n].iter().all(|&h| h) {
+        // The external torque estimate means something only while every drive carries its
+        // joint: with a drive off, its brake (not the drive) holds the link.
+        // Torque samples lag (they come at their own rate), so the estimate starts a settling
+        // time after the drives took the load.
+        let powered = self.drive[..self.n].iter().all(|d| *d == DriveState::Enabled);
+        if !powered {
+            self.powered_since_ns = None;
+        } else if self.powered_since_ns.is_none() {
+            self.powered_since_ns = Some(now_ns);
+        }
+        let settled = self.powered_since_ns.is_some_and(|t| now_ns.saturating_sub(t) >= TORQUE_SETTLE_NS);
+        if settled && self.have_tau[..self.n].iter().all(|&h| h) {
             t.tau_measured_nm = Some(self.tau_meas);
-            // External torque: measured minus the model's τ(q, q̇, q̈_ref) (fusion §8).
-            let mut tau_model = [0.0; MAX_JOINTS];
-            if self
-                .model
-                .inverse_dynamics(
-                    &self.q[..self.n],
-                    &self.qd[..self.n],
-                    &self.reference.qdd[..self.n],
-                    &mut tau_model[..self.n],
-                )
-                .is_ok()
-            {
+            let (q, qd, tau) = (self.q, self.qd, self.tau_meas);
+            if let Some(r) = self.momentum.update(self.model.as_ref(), &q[..self.n], &qd[..self.n], &tau[..self.n], self.period_s) {
                 let mut ext = [0.0; MAX_JOINTS];
-                for j in 0..self.n {
-                    ext[j] = self.tau_meas[j] - tau_model[j];
-                }
+                ext[..self.n].copy_from_slice(r);
                 t.tau_ext_nm = Some(ext);
             }
+        } else {
+            self.momentum.reset();
         }
         t.qd_cmd_rad_s[..self.n].copy_from_slice(&self.reference.qd[..self.n]);
         t.t_sample_ns = self.t_sample_ns;

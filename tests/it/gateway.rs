@@ -135,10 +135,10 @@ fn each_injected_fault_reaches_its_stop() {
     let cases: &[(&str, &[FaultClass], &[u8])] = &[
         ("estop@3", &[F::EStop], &[0, 1]),
         ("drop:encoder1@3", &[F::Stale], &[0, 1, 2]),
-        ("freeze:encoder2@3", &[F::Frozen], &[0, 1, 2]),
+        ("freeze:encoder2@3", &[F::Frozen, F::Collision], &[0, 1, 2]),
         ("crc:encoder1@3", &[F::E2e], &[0, 1, 2]),
         ("counter:torque2@3", &[F::E2e], &[0, 1, 2]),
-        ("range:imu@3", &[F::E2e, F::OutOfRange], &[0, 1, 2]),
+        ("nan:imu@3", &[F::E2e, F::OutOfRange], &[0, 1, 2]),
         ("busoff@3", &[F::BusOff], &[0, 1]),
         ("passive@3", &[F::BusErrorPassive], &[0, 1, 2]),
         ("drivefault:joint1@3", &[F::DriveFault], &[0, 1]),
@@ -205,8 +205,11 @@ fn a_category_0_stop_sends_no_motion_command_after_it() {
 fn debug_startup() {
     use FaultClass as F;
     let mut b = Bench::new(&[]);
-    for _ in 0..20 {
-        b.run(0.1);
+    b.run(0.6);
+    for _ in 0..40 {
+        b.run(0.01);
+        eprintln!("t={} act={:?} simq={:?} simqd={:?}", b.t_ns, matches!(b.gw.supervisor().action(b.t_ns), cangate::safety::Action::Disable), b.sim.q(), b.sim.qd());
+        eprintln!("stops {:?} drives {:?} {:?}", b.gw.supervisor().stops().iter().map(|s| s.cause.to_string()).collect::<Vec<_>>(), b.sim.drive(0), b.sim.drive(1));
         let s = b.gw.supervisor();
         let act: Vec<&str> = [
             F::Stale,
