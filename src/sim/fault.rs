@@ -8,8 +8,8 @@
 //! | `drop:STREAM` | the stream sends nothing |
 //! | `delay:STREAM:MS` | every frame of the stream reaches the bus MS milliseconds late |
 //! | `freeze:STREAM` | stuck values; alive counter and CRC stay good |
-//! | `nan:STREAM` | the stream's values carry the invalid raw pattern (robot.dbc has no float signals): the most negative raw value of a signed signal, all ones of an unsigned one |
-//! | `range:STREAM` | the values are beyond the DBC's `[min\|max]` (clamped to the bit width) |
+//! | `nan:STREAM` | the stream's values carry the invalid raw pattern (robot.dbc has no float signals): the most negative raw value of a signed signal, all ones of an unsigned one; out of the DBC range only where the range leaves that value out (in robot.dbc: the IMU's signals) |
+//! | `range:STREAM` | the values are beyond the DBC's `[min\|max]` where the bit width allows it; where the DBC range spans the whole width (most robot.dbc measurements) they are stuck at the width's maximum, a saturated sensor |
 //! | `counter:STREAM` | the alive counter jumps by 2 instead of 1 |
 //! | `crc:STREAM` | the CRC byte is wrong (XOR 0x5A) |
 //! | `errors` | bus error frames (form errors, error counters at warning level) every 10 ms |

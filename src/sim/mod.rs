@@ -330,6 +330,13 @@ fn width_bounds(s: &Signal) -> (f64, f64) {
     if a <= b { (a, b) } else { (b, a) }
 }
 
+/// The signal's DBC `[min|max]` within what its width carries.
+fn dbc_bounds(s: &Signal) -> (f64, f64) {
+    let (lo, hi) = width_bounds(s);
+    let (a, b) = (s.min.unwrap_or(lo).max(lo), s.max.unwrap_or(hi).min(hi));
+    if a <= b { (a, b) } else { (lo, hi) }
+}
+
 /// The "NaN" of an integer signal: the most negative raw value if signed, all ones if not.
 fn invalid_value(s: &Signal) -> f64 {
     let n = s.len.min(64) as i32;
@@ -1315,9 +1322,12 @@ impl SimRobot {
             Source::Heartbeat { state } => set[0] = (state, 5.0),
         }
         let st = &mut self.streams[si];
+        let sigs = st.msg.signals();
         for (i, v) in set {
-            if let Some(slot) = st.vals.get_mut(i) {
-                *slot = v;
+            if let (Some(slot), Some(s)) = (st.vals.get_mut(i), sigs.get(i)) {
+                // A sensor saturates at the end of its range.
+                let (lo, hi) = dbc_bounds(s);
+                *slot = if v.is_nan() { 0.0 } else { v.clamp(lo, hi) };
             }
         }
     }

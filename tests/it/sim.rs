@@ -566,3 +566,118 @@ fn the_sim_command_runs_for_its_duration_and_refuses_bad_faults() {
     );
     assert!(e.to_string().contains("imux"), "{e}");
 }
+
+/// The robot's frames through the gateway's device layer: a healthy run has no faults, and
+/// each injected fault comes out as the device fault it should be.
+#[test]
+fn the_device_layer_reports_each_fault_kind() {
+    use cangate::devices::{
+        DeviceEvent, DeviceLayer, DriveFaultCode, FaultKind as Dk, Staleness, StreamKind,
+    };
+    let run = |faults: &[&str], ms: u64| {
+        let (cfg, db, model) = load();
+        let mut sim = SimRobot::new(&cfg, model, &db, 5).expect("sim");
+        for f in faults {
+            sim.add_fault_spec(f).expect(f);
+        }
+        let mut dl = DeviceLayer::new(&cfg, &db).expect("device layer");
+        let mut events = Vec::new();
+        sim.step(0, &mut |_| {});
+        for k in 1..=ms {
+            let t = k * MS;
+            let mut out = Vec::new();
+            sim.step(t, &mut |f| out.push(f));
+            for f in out {
+                if let Some(ev) = dl.on_frame(0, &f, f.t_rx_ns()) {
+                    events.push(ev);
+                }
+            }
+        }
+        (dl, events)
+    };
+    let faults_of = |events: &[DeviceEvent]| -> Vec<(u16, Dk)> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                DeviceEvent::Fault(f) => Some((f.stream.0, f.kind)),
+                _ => None,
+            })
+            .collect()
+    };
+
+    // Healthy: no fault, every stream fresh at the end.
+    let (dl, ev) = run(&[], 300);
+    assert!(faults_of(&ev).is_empty(), "{:?}", faults_of(&ev));
+    let stale: Vec<_> = dl.stale(300 * MS).collect();
+    assert!(stale.is_empty(), "{stale:?}");
+
+    let (dl, ev) = run(
+        &[
+            "counter:encoder2@0.05",
+            "crc:torque1@0.05",
+            "nan:imu@0.05",
+            "range:heartbeat1",
+            "drop:distance@0.1",
+            "freeze:encoder1@0.05",
+        ],
+        300,
+    );
+    let f = faults_of(&ev);
+    let id = |k: StreamKind| dl.stream(k).expect("stream").0;
+    let has = |s: u16, pred: fn(&Dk) -> bool| f.iter().any(|(x, k)| *x == s && pred(k));
+    assert!(has(id(StreamKind::Encoder { joint: 1 }), |k| *k == Dk::Skipped));
+    assert!(has(id(StreamKind::JointTorque { joint: 0 }), |k| *k
+        == Dk::Corrupted));
+    assert!(has(id(StreamKind::ImuAccel), |k| matches!(
+        k,
+        Dk::OutOfRange { .. }
+    )));
+    assert!(has(id(StreamKind::ImuGyro), |k| matches!(
+        k,
+        Dk::OutOfRange { .. }
+    )));
+    assert!(has(id(StreamKind::Heartbeat { node: 0 }), |k| matches!(
+        k,
+        Dk::OutOfRange { .. } | Dk::InvalidValue { .. }
+    )));
+    // A frozen stream is well-formed: no device fault (the supervisor has to judge it).
+    assert!(
+        !f.iter()
+            .any(|(s, _)| *s == id(StreamKind::Encoder { joint: 0 }))
+    );
+    assert!(matches!(
+        dl.staleness(dl.stream(StreamKind::Distance).expect("d"), 300 * MS),
+        Some(Staleness::Stale { .. })
+    ));
+
+    let (_, ev) = run(
+        &[
+            "estop@0.05",
+            "human:0.4@0.01",
+            "drivefault:joint1:UnderVoltage",
+        ],
+        3100,
+    );
+    assert!(faults_of(&ev).is_empty(), "{:?}", faults_of(&ev));
+    let estops: Vec<bool> = ev
+        .iter()
+        .filter_map(|e| match e {
+            DeviceEvent::EStop(s) => Some(s.pressed),
+            _ => None,
+        })
+        .collect();
+    assert!(!estops[0] && *estops.last().expect("estop"));
+    let last_d = ev
+        .iter()
+        .filter_map(|e| match e {
+            DeviceEvent::Distance(d) => Some(d.distance_m),
+            _ => None,
+        })
+        .next_back()
+        .expect("distance");
+    assert!((last_d - 0.4).abs() < 0.01, "{last_d}");
+    assert!(ev.iter().any(|e| matches!(
+        e,
+        DeviceEvent::DriveStatus(s) if s.joint == 0 && s.fault == DriveFaultCode::UnderVoltage
+    )));
+}
