@@ -4,7 +4,10 @@
 //! reads. [`SimRobot::on_frame`] takes the frames the gateway sends (drive commands and control
 //! frames); [`SimRobot::step_events`] (or [`SimRobot::step`] for frames only) advances the
 //! physics to a given time and emits every frame and bus error due by then. [`runner`] drives
-//! it in real time from a bus with a [`crate::clock::Clock`].
+//! it in real time from a bus with a [`crate::clock::Clock`]. The gateway's frames are decoded
+//! by the device layer's [`crate::devices::sim_side::CommandDecoder`]; sensor frames are
+//! encoded here (Database::encode, then the CRC), because fault injection works on each
+//! signal's raw value (invalid raw patterns, stuck values, saturation).
 //!
 //! - **Dynamics**: the configured [`RobotModel`] integrated with classic RK4 at
 //!   [`SimOptions::physics_hz`] (default 4 kHz), the drive torques (and any contact force) held
@@ -48,8 +51,10 @@ use nalgebra::{Isometry3, Matrix6xX, Point3, Unit, UnitQuaternion, Vector3};
 use crate::can::error::{class, ctrl, prot};
 use crate::can::{BusError, BusEvent, CanId, Frame};
 use crate::config::ConfigFile;
-use crate::dbc::{Database, Decoded, Input, Message, Signal, ValueType};
+use crate::dbc::{Database, Input, Message, Signal, ValueType};
+use crate::devices::DriveCtrl;
 use crate::devices::e2e::frame_crc;
+use crate::devices::sim_side::{Command as DevCommand, CommandDecoder};
 use crate::fusion::encoder::EncoderKind;
 use crate::model::{MAX_DOF, ModelConfig, ModelError, RobotModel};
 
@@ -177,21 +182,6 @@ struct Drive {
 }
 
 #[derive(Clone, Debug)]
-enum RxKind {
-    /// Signal indices of p, v, kp, kd, τff.
-    Command([usize; 5]),
-    Control(usize),
-}
-
-#[derive(Clone, Debug)]
-struct Rx {
-    id: CanId,
-    joint: usize,
-    kind: RxKind,
-    msg: Message,
-}
-
-#[derive(Clone, Debug)]
 enum Source {
     Encoder {
         j: usize,
@@ -272,7 +262,11 @@ pub struct SimRobot {
     tau_total: [f64; MAX_DOF],
     gravity: Vector3<f64>,
     drives: Vec<Drive>,
-    rx: Vec<Rx>,
+    /// The gateway's frames, decoded by the device layer's sim-side decoder.
+    commands: CommandDecoder,
+    /// Index into `cfg.buses` of the bus the robot is on (its first joint's).
+    bus: usize,
+    rx_ids: Vec<CanId>,
     streams: Vec<Stream>,
     faults: Vec<Fault>,
     was_active: Vec<bool>,
@@ -289,7 +283,6 @@ pub struct SimRobot {
     human_m: f64,
     human_speed: f64,
     delayed: Vec<(u64, Frame)>,
-    decoded: Decoded,
     stats: SimStats,
 }
 
@@ -448,7 +441,7 @@ impl SimRobot {
         let noise = opts.noise;
         let mut bias = |a: f64| if noise { rng.symmetric(a) } else { 0.0 };
         let mut drives = Vec::with_capacity(n);
-        let mut rx = Vec::new();
+        let mut rx_ids = Vec::new();
         let mut streams = Vec::new();
         for (j, jc) in cfg.joints.iter().enumerate() {
             let k = format!("joint[{j}] ({})", jc.name);
@@ -471,29 +464,12 @@ impl SimRobot {
                 nm_per_a: d.torque_constant_nm_a * d.gear_ratio,
                 tau_nm: 0.0,
             });
-            let ck = format!("{k}.drive.command");
-            let m = msg(db, &ck, &d.command.message)?;
-            let c = &d.command;
-            rx.push(Rx {
-                id: m.id,
-                joint: j,
-                kind: RxKind::Command([
-                    sig(m, &ck, &c.position)?,
-                    sig(m, &ck, &c.velocity)?,
-                    sig(m, &ck, &c.kp)?,
-                    sig(m, &ck, &c.kd)?,
-                    sig(m, &ck, &c.torque)?,
-                ]),
-                msg: m.clone(),
-            });
-            let ck = format!("{k}.drive.control");
-            let m = msg(db, &ck, &d.control.message)?;
-            rx.push(Rx {
-                id: m.id,
-                joint: j,
-                kind: RxKind::Control(sig(m, &ck, &d.control.command)?),
-                msg: m.clone(),
-            });
+            for (ck, name) in [
+                (format!("{k}.drive.command"), &d.command.message),
+                (format!("{k}.drive.control"), &d.control.message),
+            ] {
+                rx_ids.push(msg(db, &ck, name)?.id);
+            }
             // Encoder.
             let e = &jc.encoder;
             let ek = format!("{k}.encoder");
@@ -688,6 +664,14 @@ impl SimRobot {
         for (i, s) in streams.iter_mut().enumerate() {
             s.next_ns = (i as u64 * dt_ns) % s.period_ns.max(1);
         }
+        let commands =
+            CommandDecoder::new(cfg, db).map_err(|e| cfg_err("joint.drive", e.to_string()))?;
+        let bus_name = cfg.joints.first().map(|j| j.bus.as_str()).unwrap_or("");
+        let bus = cfg
+            .buses
+            .iter()
+            .position(|b| b.name == bus_name)
+            .ok_or_else(|| cfg_err("joint[0].bus", format!("no [[bus]] named '{bus_name}'")))?;
         let gravity = match &cfg.model {
             ModelConfig::TwoLink(p) => Vector3::new(0.0, -p.gravity_m_s2, 0.0),
             ModelConfig::Urdf(u) => {
@@ -710,7 +694,9 @@ impl SimRobot {
             tau_total: [0.0; MAX_DOF],
             gravity,
             drives,
-            rx,
+            commands,
+            bus,
+            rx_ids,
             streams,
             faults: Vec::new(),
             was_active: Vec::new(),
@@ -726,7 +712,6 @@ impl SimRobot {
             human_m: far,
             human_speed: 0.0,
             delayed: Vec::with_capacity(256),
-            decoded: db.new_decoded(),
             stats: SimStats::default(),
             model,
         })
@@ -827,7 +812,7 @@ impl SimRobot {
 
     /// The CAN IDs the robot listens to (drive commands and control frames).
     pub fn rx_ids(&self) -> impl Iterator<Item = CanId> + '_ {
-        self.rx.iter().map(|r| r.id)
+        self.rx_ids.iter().copied()
     }
 
     /// When the next frame is due, ns (for a runner's sleep).
@@ -853,55 +838,68 @@ impl SimRobot {
         }
     }
 
-    /// Takes a frame the gateway sent, received at `now_ns`. Frames of other IDs are ignored.
+    /// Takes a frame the gateway sent, received at `now_ns` (on the robot's bus). Frames of
+    /// other IDs, and the gateway's heartbeat, are ignored.
     pub fn on_frame(&mut self, frame: &Frame, now_ns: u64) {
         self.start(now_ns);
-        let id = frame.id();
-        for r in &self.rx {
-            if r.id != id {
-                continue;
-            }
-            if frame.is_remote() || r.msg.decode(frame.data(), &mut self.decoded).is_err() {
+        let cmd = match self.commands.decode(self.bus, frame) {
+            None => return,
+            Some(Err(_)) => {
                 self.stats.rx_errors += 1;
                 return;
             }
-            let v = |i: usize| self.decoded.get(i).map_or(0.0, |s| s.value.as_f64());
-            let Some(d) = self.drives.get_mut(r.joint) else {
-                return;
-            };
-            self.stats.commands += 1;
-            match &r.kind {
-                RxKind::Command(ix) => {
-                    let c = Command {
-                        p_rad: v(ix[0]),
-                        v_rad_s: v(ix[1]),
-                        kp: v(ix[2]),
-                        kd: v(ix[3]),
-                        tff_nm: v(ix[4]),
-                    };
-                    if [c.p_rad, c.v_rad_s, c.kp, c.kd, c.tff_nm]
-                        .iter()
-                        .all(|x| x.is_finite())
-                    {
-                        d.cmd = c;
-                        d.last_cmd_ns = now_ns;
-                    }
+            Some(Ok(c)) => c,
+        };
+        match cmd {
+            DevCommand::Drive {
+                joint,
+                pos_rad,
+                vel_rad_s,
+                kp,
+                kd,
+                torque_nm,
+            } => {
+                let Some(d) = self.drives.get_mut(joint) else {
+                    return;
+                };
+                self.stats.commands += 1;
+                let c = Command {
+                    p_rad: pos_rad,
+                    v_rad_s: vel_rad_s,
+                    kp,
+                    kd,
+                    tff_nm: torque_nm,
+                };
+                if [c.p_rad, c.v_rad_s, c.kp, c.kd, c.tff_nm]
+                    .iter()
+                    .all(|x| x.is_finite())
+                {
+                    d.cmd = c;
+                    d.last_cmd_ns = now_ns;
                 }
-                RxKind::Control(i) => match v(*i) as i64 {
-                    1 if d.state == DriveState::Disabled => {
+            }
+            DevCommand::Control { joint, ctrl, .. } => {
+                let Some(d) = self.drives.get_mut(joint) else {
+                    return;
+                };
+                self.stats.commands += 1;
+                match ctrl {
+                    Some(DriveCtrl::Enable) if d.state == DriveState::Disabled => {
                         d.state = DriveState::Enabled;
                         d.cmd = Command::default();
                         d.last_cmd_ns = now_ns;
                     }
-                    2 if d.state == DriveState::Enabled => d.state = DriveState::Disabled,
-                    3 if d.state == DriveState::Fault => {
+                    Some(DriveCtrl::Disable) if d.state == DriveState::Enabled => {
+                        d.state = DriveState::Disabled;
+                    }
+                    Some(DriveCtrl::ClearFault) if d.state == DriveState::Fault => {
                         d.state = DriveState::Disabled;
                         d.fault = drive_fault::NONE;
                     }
                     _ => {}
-                },
+                }
             }
-            return;
+            DevCommand::GatewayHeartbeat { .. } => {}
         }
     }
 
