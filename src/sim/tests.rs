@@ -143,3 +143,43 @@ fn stream_values_saturate_instead_of_failing() {
     assert_eq!(sim.stats().encode_errors, 0);
     assert!(sim.q().iter().all(|x| x.is_finite()) || sim.stats().model_errors > 0);
 }
+
+#[test]
+fn config_problems_name_the_key() {
+    let cfg_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let loaded = config::load(&cfg_path).expect("config");
+    let paths: Vec<_> = loaded
+        .file
+        .gateway
+        .dbc
+        .iter()
+        .map(|d| loaded.resolve(d))
+        .collect();
+    let db = Database::load(&paths, &Default::default()).expect("dbc");
+    let build = |f: &ConfigFile| {
+        let model = f.model.build(loaded.base_dir()).expect("model");
+        SimRobot::new(f, model, &db, 1)
+    };
+    let mut f = loaded.file.clone();
+    f.joints[1].encoder.counts = "Count_J2".into();
+    let e = build(&f).expect_err("no such signal").to_string();
+    assert!(
+        e.starts_with("joint[1] (elbow).encoder: message Encoder_J2 has no signal 'Count_J2'"),
+        "{e}"
+    );
+    let mut f = loaded.file.clone();
+    if let Some(imu) = f.imu.as_mut() {
+        imu.accel.message = "ImuAcc".into();
+    }
+    let e = build(&f).expect_err("no such message").to_string();
+    assert!(e.contains("imu.accel") && e.contains("ImuAcc"), "{e}");
+    let mut f = loaded.file.clone();
+    f.joints.pop();
+    assert!(build(&f).is_err(), "two-joint model, one-joint config");
+    let opts = SimOptions {
+        physics_hz: 10.0,
+        ..Default::default()
+    };
+    let model = loaded.file.model.build(loaded.base_dir()).expect("model");
+    assert!(SimRobot::with_options(&loaded.file, model, &db, 1, opts).is_err());
+}
