@@ -681,3 +681,72 @@ fn the_device_layer_reports_each_fault_kind() {
         DeviceEvent::DriveStatus(s) if s.joint == 0 && s.fault == DriveFaultCode::UnderVoltage
     )));
 }
+
+/// The real-time runner as `cangate run` will use it: the robot on a thread of its own, a
+/// "gateway" node on the same in-process bus enabling a drive and commanding it every ms.
+#[test]
+fn the_realtime_runner_keeps_up_on_the_virtual_bus() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let (cfg, db, model) = load();
+    let mut sim = SimRobot::new(&cfg, model, &db, 2).expect("sim");
+    let bus = VirtualBus::new("sim");
+    let gw = bus.node(Default::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let (b2, s2) = (bus.clone(), stop.clone());
+    let robot = std::thread::spawn(move || {
+        let clock = cangate::clock::SystemClock;
+        cangate::cmd::sim::run_on_virtual(&mut sim, &b2, &clock, &s2, Some(5.0))
+            .map(|r| (r, sim.drive(0), sim.stats()))
+    });
+    let mk = |name: &str, vals: &[(&str, f64)]| {
+        db.message_by_name(name)
+            .expect("msg")
+            .encode(vals.iter().map(|&(k, v)| (k, Input::Physical(v))))
+            .expect("encode")
+            .to_frame()
+            .expect("frame")
+    };
+    // Let the robot attach and start.
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let enable = mk(
+        "DriveCtrl_J1",
+        &[("Command_J1", 1.0), ("CtrlCounter_J1", 0.0)],
+    );
+    let cmd = mk(
+        "DriveCmd_J1",
+        &[
+            ("PosCmd_J1", 0.0),
+            ("VelCmd_J1", 0.0),
+            ("Kp_J1", 100.0),
+            ("Kd_J1", 2.0),
+            ("TorqueFf_J1", 19.6),
+        ],
+    );
+    gw.send_now(&enable).expect("send");
+    let t0 = std::time::Instant::now();
+    let mut encoder = 0usize;
+    let enc_id = db.message_by_name("Encoder_J1").expect("msg").id;
+    while t0.elapsed() < std::time::Duration::from_millis(300) {
+        gw.send_now(&cmd).expect("send");
+        std::thread::sleep(std::time::Duration::from_millis(1));
+        while let Some(ev) = gw.try_recv() {
+            if matches!(ev, BusEvent::Frame(f) if f.id() == enc_id) {
+                encoder += 1;
+            }
+        }
+    }
+    let elapsed_ms = t0.elapsed().as_secs_f64() * 1e3;
+    stop.store(true, Ordering::Relaxed);
+    let (run, drive, stats) = robot.join().expect("thread").expect("runs");
+    // 1 kHz encoder frames; the bound is loose (a loaded machine), speed is measured in benches/sim.rs.
+    assert!(
+        encoder as f64 > 0.5 * elapsed_ms,
+        "{encoder} encoder frames in {elapsed_ms} ms"
+    );
+    assert_eq!(drive.map(|d| d.0), Some(cangate::sim::DriveState::Enabled));
+    assert!(
+        stats.commands > 100 && run.send_failures == 0,
+        "{stats:?} {run:?}"
+    );
+}
