@@ -29,7 +29,8 @@
 //!   force Rᵀ (a_p − g) of the mount point, i.e. gravity plus centripetal and tangential
 //!   acceleration, book §7.2.6 (7.9)–(7.11), reading +g upwards at rest; bias ≤ 0.05 m/s²,
 //!   σ 0.02 m/s²; gyro: the link's angular velocity Rᵀ ω in the link frame, bias ≤ 5 mrad/s,
-//!   σ 2 mrad/s), the F/T sensor at the tool (the force the environment exerts on the tool,
+//!   σ 2 mrad/s; magnetometer, when configured: [`EARTH_FIELD_UT`] in the link frame, σ 0.3 µT),
+//!   the F/T sensor at the tool (the force the environment exerts on the tool,
 //!   in the tool frame, plus the tool's weight; σ 0.05 N, 2 mN·m), drive heartbeats
 //!   (Operational), the E-stop node (released) and the human-distance sensor (5 m).
 //! - **Environment**: an optional spring wall ([`Wall`], [`SimRobot::set_wall`]) and the
@@ -105,6 +106,9 @@ impl Default for SimOptions {
         }
     }
 }
+
+/// The Earth's magnetic field the magnetometer sees, base frame, µT (a mid-latitude field).
+pub const EARTH_FIELD_UT: Vector3<f64> = Vector3::new(20.0, 0.0, -44.0);
 
 /// Walking speed of the simulated person, m/s (ISO 13855's 1.6 m/s).
 pub const HUMAN_SPEED_M_S: f64 = 1.6;
@@ -207,6 +211,7 @@ enum Source {
     },
     Accel([usize; 3]),
     Gyro([usize; 3]),
+    Mag([usize; 3]),
     FtForce([usize; 3]),
     FtTorque([usize; 3]),
     EStop {
@@ -560,10 +565,12 @@ impl SimRobot {
             model
                 .link_pose(&q[..n], ic.link)
                 .map_err(|e| cfg_err("imu.link", e.to_string()))?;
-            for (part, v3, is_accel) in [
-                ("imu.accel", &ic.accel, true),
-                ("imu.gyro", &ic.gyro, false),
-            ] {
+            let parts = [
+                Some(("imu.accel", &ic.accel, 0)),
+                Some(("imu.gyro", &ic.gyro, 1)),
+                ic.mag.as_ref().map(|m| ("imu.mag", m, 2)),
+            ];
+            for (part, v3, which) in parts.into_iter().flatten() {
                 let m = msg(db, part, &v3.message)?;
                 let xyz = [
                     sig(m, part, &v3.x)?,
@@ -572,10 +579,10 @@ impl SimRobot {
                 ];
                 streams.push(Stream::new(
                     StreamId::Imu,
-                    if is_accel {
-                        Source::Accel(xyz)
-                    } else {
-                        Source::Gyro(xyz)
+                    match which {
+                        0 => Source::Accel(xyz),
+                        1 => Source::Gyro(xyz),
+                        _ => Source::Mag(xyz),
                     },
                     m,
                     period_ns(v3.rate_hz, m, part)?,
@@ -1285,6 +1292,19 @@ impl SimRobot {
                             0.0
                         };
                         set[k] = (xyz[k], v[k] + e);
+                    }
+                }
+            }
+            Source::Mag(xyz) => {
+                if let Some(imu) = &self.imu {
+                    let rot = self
+                        .model
+                        .link_pose(&self.q[..n], imu.link)
+                        .map(|p| p.rotation)
+                        .unwrap_or_else(|_| UnitQuaternion::identity());
+                    let m = rot.inverse() * EARTH_FIELD_UT;
+                    for k in 0..3 {
+                        set[k] = (xyz[k], m[k] + nrm(0.3));
                     }
                 }
             }

@@ -183,3 +183,45 @@ fn config_problems_name_the_key() {
     let model = loaded.file.model.build(loaded.base_dir()).expect("model");
     assert!(SimRobot::with_options(&loaded.file, model, &db, 1, opts).is_err());
 }
+
+#[test]
+fn a_configured_magnetometer_sends_the_earth_field_in_the_link_frame() {
+    let cfg_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let loaded = config::load(&cfg_path).expect("config");
+    let paths: Vec<_> = loaded
+        .file
+        .gateway
+        .dbc
+        .iter()
+        .map(|d| loaded.resolve(d))
+        .collect();
+    let db = Database::load(&paths, &Default::default()).expect("dbc");
+    let mut f = loaded.file.clone();
+    let mag: crate::config::Vector3Signals = toml::from_str(
+        "message = \"ImuMag\"\nx = \"MagX\"\ny = \"MagY\"\nz = \"MagZ\"\nalive = \"MagAlive\"\ncrc = \"MagCrc\"\n",
+    )
+    .expect("toml");
+    if let Some(imu) = f.imu.as_mut() {
+        imu.mag = Some(mag);
+    }
+    let model = f.model.build(loaded.base_dir()).expect("model");
+    let mut sim = SimRobot::new(&f, model, &db, 1).expect("sim");
+    let mut frames = Vec::new();
+    sim.step(0, &mut |_| {});
+    sim.step(100_000_000, &mut |fr| frames.push(fr));
+    let m = db.message_by_name("ImuMag").expect("msg");
+    let mut d = db.new_decoded();
+    let mags: Vec<_> = frames.iter().filter(|fr| fr.id() == m.id).collect();
+    assert!(mags.len() >= 9, "{}", mags.len());
+    for fr in mags {
+        assert_eq!(frame_crc(m.id.raw(), fr.data(), 7), fr.data()[7]);
+        m.decode(fr.data(), &mut d).expect("decode");
+        let v: Vec<f64> = (0..3)
+            .map(|i| d.get(i).expect("v").value.as_f64())
+            .collect();
+        let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        assert!((norm - EARTH_FIELD_UT.norm()).abs() < 2.0, "{v:?}");
+        // The arm moves in the x-y plane: z stays the field's z.
+        assert!((v[2] - EARTH_FIELD_UT.z).abs() < 1.5, "{v:?}");
+    }
+}
