@@ -46,21 +46,25 @@
 pub mod fault;
 pub mod rng;
 pub mod runner;
+mod stream;
 
 use nalgebra::{Isometry3, Matrix6xX, Point3, Unit, UnitQuaternion, Vector3};
 
 use crate::can::error::{class, ctrl, prot};
 use crate::can::{BusError, BusEvent, CanId, Frame};
 use crate::config::ConfigFile;
-use crate::dbc::{Database, Input, Message, Signal, ValueType};
+use crate::dbc::Database;
 use crate::devices::DriveCtrl;
-use crate::devices::e2e::frame_crc;
 use crate::devices::sim_side::{Command as DevCommand, CommandDecoder};
 use crate::fusion::encoder::EncoderKind;
 use crate::model::{MAX_DOF, ModelConfig, ModelError, RobotModel};
 
 pub use fault::{Fault, FaultKind, FaultSpecError, StreamId};
 use rng::SplitMix64;
+use stream::{
+    Source, Stream, alive_of, beyond_range, crc_byte, dbc_bounds, invalid_value, msg, opt_sig,
+    period_ns, sig,
+};
 
 /// Why a simulated robot could not be built, or a fault not added.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -186,67 +190,6 @@ struct Drive {
 }
 
 #[derive(Clone, Debug)]
-enum Source {
-    Encoder {
-        j: usize,
-        counts: usize,
-        rad_per_count: f64,
-        offset: i64,
-        bits: u32,
-        gray: bool,
-    },
-    Torque {
-        j: usize,
-        torque: usize,
-        bias: f64,
-    },
-    Status {
-        j: usize,
-        state: usize,
-        fault: usize,
-        pos: usize,
-        vel: usize,
-        cur: usize,
-        temp: Option<usize>,
-    },
-    Accel([usize; 3]),
-    Gyro([usize; 3]),
-    Mag([usize; 3]),
-    FtForce([usize; 3]),
-    FtTorque([usize; 3]),
-    EStop {
-        pressed: usize,
-        inv: Option<usize>,
-    },
-    Distance {
-        dist: usize,
-        speed: Option<usize>,
-        valid: Option<usize>,
-    },
-    Heartbeat {
-        state: usize,
-    },
-}
-
-#[derive(Clone, Debug)]
-struct Stream {
-    id: StreamId,
-    src: Source,
-    msg: Message,
-    period_ns: u64,
-    next_ns: u64,
-    /// Alive counter: signal index and modulus.
-    alive: Option<(usize, u64)>,
-    alive_val: u64,
-    crc_byte: Option<usize>,
-    /// Physical value per signal of the message.
-    vals: Vec<f64>,
-    /// The signals that carry measurements (frozen, NaN-ed, put out of range by faults).
-    data: Vec<usize>,
-    frozen: Option<Vec<f64>>,
-}
-
-#[derive(Clone, Debug)]
 struct Imu {
     link: usize,
     pos_m: Vector3<f64>,
@@ -299,107 +242,6 @@ impl std::fmt::Debug for SimRobot {
             .field("streams", &self.streams.len())
             .finish_non_exhaustive()
     }
-}
-
-fn msg<'a>(db: &'a Database, key: &str, name: &str) -> Result<&'a Message, SimError> {
-    db.message_by_name(name)
-        .ok_or_else(|| cfg_err(key, format!("no message '{name}' in the DBC")))
-}
-
-fn sig(m: &Message, key: &str, name: &str) -> Result<usize, SimError> {
-    m.signal_index(name)
-        .ok_or_else(|| cfg_err(key, format!("message {} has no signal '{name}'", m.name)))
-}
-
-fn opt_sig(m: &Message, key: &str, name: Option<&String>) -> Result<Option<usize>, SimError> {
-    name.map(|n| sig(m, key, n)).transpose()
-}
-
-/// The physical range the signal's bit width can carry.
-fn width_bounds(s: &Signal) -> (f64, f64) {
-    let n = s.len.min(64) as i32;
-    let (lo, hi) = match s.value_type {
-        ValueType::Signed => (-(2f64.powi(n - 1)), 2f64.powi(n - 1) - 1.0),
-        ValueType::Unsigned => (0.0, 2f64.powi(n) - 1.0),
-        ValueType::Float32 => (f64::from(f32::MIN), f64::from(f32::MAX)),
-        ValueType::Float64 => (f64::MIN, f64::MAX),
-    };
-    let (a, b) = (lo * s.factor + s.offset, hi * s.factor + s.offset);
-    if a <= b { (a, b) } else { (b, a) }
-}
-
-/// The signal's DBC `[min|max]` within what its width carries.
-fn dbc_bounds(s: &Signal) -> (f64, f64) {
-    let (lo, hi) = width_bounds(s);
-    let (a, b) = (s.min.unwrap_or(lo).max(lo), s.max.unwrap_or(hi).min(hi));
-    if a <= b { (a, b) } else { (lo, hi) }
-}
-
-/// The "NaN" of an integer signal: the most negative raw value if signed, all ones if not.
-fn invalid_value(s: &Signal) -> f64 {
-    let n = s.len.min(64) as i32;
-    match s.value_type {
-        ValueType::Signed => -(2f64.powi(n - 1)) * s.factor + s.offset,
-        ValueType::Unsigned => (2f64.powi(n) - 1.0) * s.factor + s.offset,
-        _ => f64::NAN,
-    }
-}
-
-/// A value beyond the signal's DBC range (10 % of the span above the maximum).
-fn beyond_range(s: &Signal) -> f64 {
-    let (wlo, whi) = width_bounds(s);
-    let (lo, hi) = (s.min.unwrap_or(wlo), s.max.unwrap_or(whi));
-    hi + 0.1 * (hi - lo).abs().max(s.factor.abs())
-}
-
-fn period_ns(rate_hz: Option<f64>, m: &Message, key: &str) -> Result<u64, SimError> {
-    let hz = match (rate_hz, m.cycle_time_ms) {
-        (Some(r), _) => r,
-        (None, Some(ms)) => 1000.0 / f64::from(ms),
-        (None, None) => {
-            return Err(cfg_err(
-                key,
-                format!(
-                    "message {} has no GenMsgCycleTime in the DBC; give rate_hz",
-                    m.name
-                ),
-            ));
-        }
-    };
-    if !(hz.is_finite() && hz > 0.0 && hz <= 100_000.0) {
-        return Err(cfg_err(key, format!("rate {hz} Hz is not in (0, 100000]")));
-    }
-    Ok((1e9 / hz).round() as u64)
-}
-
-fn crc_byte(m: &Message, key: &str, name: Option<&String>) -> Result<Option<usize>, SimError> {
-    let Some(i) = opt_sig(m, key, name)? else {
-        return Ok(None);
-    };
-    let s = &m.signals()[i];
-    let lsb_in_byte = match s.byte_order {
-        crate::dbc::ByteOrder::LittleEndian => 0,
-        crate::dbc::ByteOrder::BigEndian => 7,
-    };
-    let aligned = s.len == 8 && s.start_bit % 8 == lsb_in_byte;
-    if !aligned || (s.start_bit / 8) as usize >= m.frame_len {
-        return Err(cfg_err(
-            key,
-            format!("CRC signal {} must be one whole byte", s.name),
-        ));
-    }
-    Ok(Some((s.start_bit / 8) as usize))
-}
-
-fn alive_of(
-    m: &Message,
-    key: &str,
-    name: Option<&String>,
-) -> Result<Option<(usize, u64)>, SimError> {
-    Ok(opt_sig(m, key, name)?.map(|i| {
-        let len = m.signals()[i].len.min(32);
-        (i, 1u64 << len)
-    }))
 }
 
 impl SimRobot {
@@ -1379,53 +1221,6 @@ impl SimRobot {
         let w = (pp.rotation * pm.rotation.inverse()).scaled_axis() / (2.0 * h);
         let r_inv = p0.rotation.inverse();
         Some((r_inv * (a - self.gravity), r_inv * w))
-    }
-}
-
-impl Stream {
-    fn new(
-        id: StreamId,
-        src: Source,
-        msg: &Message,
-        period_ns: u64,
-        alive: Option<(usize, u64)>,
-        crc_byte: Option<usize>,
-        data: Vec<usize>,
-    ) -> Self {
-        Stream {
-            id,
-            src,
-            vals: vec![0.0; msg.signals().len()],
-            msg: msg.clone(),
-            period_ns: period_ns.max(1),
-            next_ns: 0,
-            alive,
-            alive_val: 0,
-            crc_byte,
-            data,
-            frozen: None,
-        }
-    }
-
-    /// Encodes the values (clamped to what each signal's width carries) and sets the CRC.
-    fn build(&self, bad_crc: bool) -> Option<Frame> {
-        let sigs = self.msg.signals();
-        let enc = self
-            .msg
-            .encode(self.vals.iter().zip(sigs).enumerate().map(|(i, (&v, s))| {
-                let (lo, hi) = width_bounds(s);
-                let v = if v.is_nan() { 0.0 } else { v.clamp(lo, hi) };
-                (i, Input::Physical(v))
-            }))
-            .ok()?;
-        let mut frame = enc.to_frame().ok()?;
-        if let Some(b) = self.crc_byte {
-            let c = frame_crc(self.msg.id.raw(), frame.data(), b) ^ if bad_crc { 0x5A } else { 0 };
-            if let Some(x) = frame.data_mut().get_mut(b) {
-                *x = c;
-            }
-        }
-        Some(frame)
     }
 }
 

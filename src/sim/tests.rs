@@ -5,6 +5,7 @@ use std::path::Path;
 
 use super::*;
 use crate::config;
+use crate::devices::e2e::frame_crc;
 
 fn setup(opts: SimOptions) -> (SimRobot, Database) {
     let cfg_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
