@@ -106,7 +106,9 @@ impl SocketCanPort {
             ..Default::default()
         };
         let tx_opts = SocketCanOptions {
-            // A filter that admits nothing: this socket only sends.
+            // This socket only sends. The filter refuses every 11-bit frame; 29-bit frames of
+            // other nodes still pass and are left unread (the kernel drops them once the socket
+            // buffer is full), since an empty filter list would admit everything.
             filters: vec![Filter {
                 id: 0,
                 mask: 0,
