@@ -22,6 +22,8 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Run the simulated robot (the device side) on a bus.
+    Sim(crate::cmd::sim::SimArgs),
     /// Run the gateway (default config: the built-in simulated arm through its demo).
     Run(crate::cmd::run::RunArgs),
     /// Validate a config and its DBC files together, and print the worst-case bus load.

@@ -310,8 +310,10 @@ mod tests {
             .collect();
         // 0, 5, 15, 30 ms at rate 2; the test only bounds lateness loosely (timing is measured
         // in benches, not asserted here), but order and no-earliness are exact.
-        // send_i >= deadline_i and send_0 <= deadline_0 + max lateness.
-        let slack_ms = s.error_max_us / 1e3 + 1e-6;
+        // send_i >= deadline_i, and send_0 is at most the max lateness plus the time between
+        // the lateness reading and the sink's clock reading (unbounded on a loaded machine,
+        // so 1 ms is allowed for it); a wrong rate would be off by 15 ms here.
+        let slack_ms = s.error_max_us / 1e3 + 1.0;
         for (got, want) in offs.iter().zip([0.0, 5.0, 15.0, 30.0]) {
             assert!(*got >= want - slack_ms, "sent early: {got} ms < {want} ms");
         }

@@ -479,8 +479,11 @@ impl Gateway {
             DeviceEvent::Encoder(s) => {
                 let j = s.joint;
                 let enc = self.enc.get_mut(j)?;
+                // Sample intervals from the bus receive timestamps, not from when this thread got
+                // to the frame: frames handled in a batch would look microseconds apart and spike
+                // the velocity estimate.
                 let dt = if self.have_q[j] {
-                    (s.t_ns.saturating_sub(self.enc_t[j])) as f64 * 1e-9
+                    (t_rx.saturating_sub(self.enc_t[j])) as f64 * 1e-9
                 } else {
                     self.period_s
                 };
@@ -489,7 +492,7 @@ impl Gateway {
                         self.q[j] = st.q_rad;
                         self.qd[j] = st.qd_rad_s;
                         self.have_q[j] = true;
-                        self.enc_t[j] = s.t_ns;
+                        self.enc_t[j] = t_rx;
                         self.t_sample_ns = self.t_sample_ns.max(t_rx);
                         Some(SafetyInput::Joint {
                             joint: j,
@@ -678,7 +681,10 @@ impl Gateway {
         let settled = self.powered_since_ns.is_some_and(|t| now_ns.saturating_sub(t) >= TORQUE_SETTLE_NS);
         if settled && self.have_tau[..self.n].iter().all(|&h| h) {
             t.tau_measured_nm = Some(self.tau_meas);
-            let (q, qd, tau) = (self.q, self.qd, self.tau_meas);
+            // The observer integrates the torque the drives apply: in torque mode, what was
+            // commanded last. The joint torque sensors come at only 100 Hz on the default bus,
+            // too slowly to integrate between samples while the torque swings.
+            let (q, qd, tau) = (self.q, self.qd, self.cmd.tau_nm);
             if let Some(r) = self.momentum.update(self.model.as_ref(), &q[..self.n], &qd[..self.n], &tau[..self.n], self.period_s) {
                 let mut ext = [0.0; MAX_JOINTS];
                 ext[..self.n].copy_from_slice(r);

@@ -4,7 +4,10 @@
 //! reads. [`SimRobot::on_frame`] takes the frames the gateway sends (drive commands and control
 //! frames); [`SimRobot::step_events`] (or [`SimRobot::step`] for frames only) advances the
 //! physics to a given time and emits every frame and bus error due by then. [`runner`] drives
-//! it in real time from a bus with a [`crate::clock::Clock`].
+//! it in real time from a bus with a [`crate::clock::Clock`]. The gateway's frames are decoded
+//! by the device layer's [`crate::devices::sim_side::CommandDecoder`]; sensor frames are
+//! encoded here (Database::encode, then the CRC), because fault injection works on each
+//! signal's raw value (invalid raw patterns, stuck values, saturation).
 //!
 //! - **Dynamics**: the configured [`RobotModel`] integrated with classic RK4 at
 //!   [`SimOptions::physics_hz`] (default 4 kHz), the drive torques (and any contact force) held
@@ -26,7 +29,8 @@
 //!   force Rᵀ (a_p − g) of the mount point, i.e. gravity plus centripetal and tangential
 //!   acceleration, book §7.2.6 (7.9)–(7.11), reading +g upwards at rest; bias ≤ 0.05 m/s²,
 //!   σ 0.02 m/s²; gyro: the link's angular velocity Rᵀ ω in the link frame, bias ≤ 5 mrad/s,
-//!   σ 2 mrad/s), the F/T sensor at the tool (the force the environment exerts on the tool,
+//!   σ 2 mrad/s; magnetometer, when configured: [`EARTH_FIELD_UT`] in the link frame, σ 0.3 µT),
+//!   the F/T sensor at the tool (the force the environment exerts on the tool,
 //!   in the tool frame, plus the tool's weight; σ 0.05 N, 2 mN·m), drive heartbeats
 //!   (Operational), the E-stop node (released) and the human-distance sensor (5 m).
 //! - **Environment**: an optional spring wall ([`Wall`], [`SimRobot::set_wall`]) and the
@@ -42,19 +46,25 @@
 pub mod fault;
 pub mod rng;
 pub mod runner;
+mod stream;
 
 use nalgebra::{Isometry3, Matrix6xX, Point3, Unit, UnitQuaternion, Vector3};
 
 use crate::can::error::{class, ctrl, prot};
 use crate::can::{BusError, BusEvent, CanId, Frame};
 use crate::config::ConfigFile;
-use crate::dbc::{Database, Decoded, Input, Message, Signal, ValueType};
-use crate::devices::e2e::frame_crc;
+use crate::dbc::Database;
+use crate::devices::DriveCtrl;
+use crate::devices::sim_side::{Command as DevCommand, CommandDecoder};
 use crate::fusion::encoder::EncoderKind;
 use crate::model::{MAX_DOF, ModelConfig, ModelError, RobotModel};
 
 pub use fault::{Fault, FaultKind, FaultSpecError, StreamId};
 use rng::SplitMix64;
+use stream::{
+    Source, Stream, alive_of, beyond_range, crc_byte, dbc_bounds, invalid_value, msg, opt_sig,
+    period_ns, sig,
+};
 
 /// Why a simulated robot could not be built, or a fault not added.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -103,6 +113,9 @@ impl Default for SimOptions {
 
 /// Deceleration of a joint's holding brake, rad/s².
 pub const BRAKE_DECEL_RAD_S2: f64 = 40.0;
+
+/// The Earth's magnetic field the magnetometer sees, base frame, µT (a mid-latitude field).
+pub const EARTH_FIELD_UT: Vector3<f64> = Vector3::new(20.0, 0.0, -44.0);
 
 /// Walking speed of the simulated person, m/s (ISO 13855's 1.6 m/s).
 pub const HUMAN_SPEED_M_S: f64 = 1.6;
@@ -180,81 +193,6 @@ struct Drive {
 }
 
 #[derive(Clone, Debug)]
-enum RxKind {
-    /// Signal indices of p, v, kp, kd, τff.
-    Command([usize; 5]),
-    Control(usize),
-}
-
-#[derive(Clone, Debug)]
-struct Rx {
-    id: CanId,
-    joint: usize,
-    kind: RxKind,
-    msg: Message,
-}
-
-#[derive(Clone, Debug)]
-enum Source {
-    Encoder {
-        j: usize,
-        counts: usize,
-        rad_per_count: f64,
-        offset: i64,
-        bits: u32,
-        gray: bool,
-    },
-    Torque {
-        j: usize,
-        torque: usize,
-        bias: f64,
-    },
-    Status {
-        j: usize,
-        state: usize,
-        fault: usize,
-        pos: usize,
-        vel: usize,
-        cur: usize,
-        temp: Option<usize>,
-    },
-    Accel([usize; 3]),
-    Gyro([usize; 3]),
-    FtForce([usize; 3]),
-    FtTorque([usize; 3]),
-    EStop {
-        pressed: usize,
-        inv: Option<usize>,
-    },
-    Distance {
-        dist: usize,
-        speed: Option<usize>,
-        valid: Option<usize>,
-    },
-    Heartbeat {
-        state: usize,
-    },
-}
-
-#[derive(Clone, Debug)]
-struct Stream {
-    id: StreamId,
-    src: Source,
-    msg: Message,
-    period_ns: u64,
-    next_ns: u64,
-    /// Alive counter: signal index and modulus.
-    alive: Option<(usize, u64)>,
-    alive_val: u64,
-    crc_byte: Option<usize>,
-    /// Physical value per signal of the message.
-    vals: Vec<f64>,
-    /// The signals that carry measurements (frozen, NaN-ed, put out of range by faults).
-    data: Vec<usize>,
-    frozen: Option<Vec<f64>>,
-}
-
-#[derive(Clone, Debug)]
 struct Imu {
     link: usize,
     pos_m: Vector3<f64>,
@@ -275,7 +213,11 @@ pub struct SimRobot {
     tau_total: [f64; MAX_DOF],
     gravity: Vector3<f64>,
     drives: Vec<Drive>,
-    rx: Vec<Rx>,
+    /// The gateway's frames, decoded by the device layer's sim-side decoder.
+    commands: CommandDecoder,
+    /// Index into `cfg.buses` of the bus the robot is on (its first joint's).
+    bus: usize,
+    rx_ids: Vec<CanId>,
     streams: Vec<Stream>,
     faults: Vec<Fault>,
     was_active: Vec<bool>,
@@ -292,7 +234,6 @@ pub struct SimRobot {
     human_m: f64,
     human_speed: f64,
     delayed: Vec<(u64, Frame)>,
-    decoded: Decoded,
     stats: SimStats,
 }
 
@@ -304,100 +245,6 @@ impl std::fmt::Debug for SimRobot {
             .field("streams", &self.streams.len())
             .finish_non_exhaustive()
     }
-}
-
-fn msg<'a>(db: &'a Database, key: &str, name: &str) -> Result<&'a Message, SimError> {
-    db.message_by_name(name)
-        .ok_or_else(|| cfg_err(key, format!("no message '{name}' in the DBC")))
-}
-
-fn sig(m: &Message, key: &str, name: &str) -> Result<usize, SimError> {
-    m.signal_index(name)
-        .ok_or_else(|| cfg_err(key, format!("message {} has no signal '{name}'", m.name)))
-}
-
-fn opt_sig(m: &Message, key: &str, name: Option<&String>) -> Result<Option<usize>, SimError> {
-    name.map(|n| sig(m, key, n)).transpose()
-}
-
-/// The physical range the signal's bit width can carry.
-fn width_bounds(s: &Signal) -> (f64, f64) {
-    let n = s.len.min(64) as i32;
-    let (lo, hi) = match s.value_type {
-        ValueType::Signed => (-(2f64.powi(n - 1)), 2f64.powi(n - 1) - 1.0),
-        ValueType::Unsigned => (0.0, 2f64.powi(n) - 1.0),
-        ValueType::Float32 => (f64::from(f32::MIN), f64::from(f32::MAX)),
-        ValueType::Float64 => (f64::MIN, f64::MAX),
-    };
-    let (a, b) = (lo * s.factor + s.offset, hi * s.factor + s.offset);
-    if a <= b { (a, b) } else { (b, a) }
-}
-
-/// The "NaN" of an integer signal: the most negative raw value if signed, all ones if not.
-fn invalid_value(s: &Signal) -> f64 {
-    let n = s.len.min(64) as i32;
-    match s.value_type {
-        ValueType::Signed => -(2f64.powi(n - 1)) * s.factor + s.offset,
-        ValueType::Unsigned => (2f64.powi(n) - 1.0) * s.factor + s.offset,
-        _ => f64::NAN,
-    }
-}
-
-/// A value beyond the signal's DBC range (10 % of the span above the maximum).
-fn beyond_range(s: &Signal) -> f64 {
-    let (wlo, whi) = width_bounds(s);
-    let (lo, hi) = (s.min.unwrap_or(wlo), s.max.unwrap_or(whi));
-    hi + 0.1 * (hi - lo).abs().max(s.factor.abs())
-}
-
-fn period_ns(rate_hz: Option<f64>, m: &Message, key: &str) -> Result<u64, SimError> {
-    let hz = match (rate_hz, m.cycle_time_ms) {
-        (Some(r), _) => r,
-        (None, Some(ms)) => 1000.0 / f64::from(ms),
-        (None, None) => {
-            return Err(cfg_err(
-                key,
-                format!(
-                    "message {} has no GenMsgCycleTime in the DBC; give rate_hz",
-                    m.name
-                ),
-            ));
-        }
-    };
-    if !(hz.is_finite() && hz > 0.0 && hz <= 100_000.0) {
-        return Err(cfg_err(key, format!("rate {hz} Hz is not in (0, 100000]")));
-    }
-    Ok((1e9 / hz).round() as u64)
-}
-
-fn crc_byte(m: &Message, key: &str, name: Option<&String>) -> Result<Option<usize>, SimError> {
-    let Some(i) = opt_sig(m, key, name)? else {
-        return Ok(None);
-    };
-    let s = &m.signals()[i];
-    let lsb_in_byte = match s.byte_order {
-        crate::dbc::ByteOrder::LittleEndian => 0,
-        crate::dbc::ByteOrder::BigEndian => 7,
-    };
-    let aligned = s.len == 8 && s.start_bit % 8 == lsb_in_byte;
-    if !aligned || (s.start_bit / 8) as usize >= m.frame_len {
-        return Err(cfg_err(
-            key,
-            format!("CRC signal {} must be one whole byte", s.name),
-        ));
-    }
-    Ok(Some((s.start_bit / 8) as usize))
-}
-
-fn alive_of(
-    m: &Message,
-    key: &str,
-    name: Option<&String>,
-) -> Result<Option<(usize, u64)>, SimError> {
-    Ok(opt_sig(m, key, name)?.map(|i| {
-        let len = m.signals()[i].len.min(32);
-        (i, 1u64 << len)
-    }))
 }
 
 impl SimRobot {
@@ -444,7 +291,7 @@ impl SimRobot {
         let noise = opts.noise;
         let mut bias = |a: f64| if noise { rng.symmetric(a) } else { 0.0 };
         let mut drives = Vec::with_capacity(n);
-        let mut rx = Vec::new();
+        let mut rx_ids = Vec::new();
         let mut streams = Vec::new();
         for (j, jc) in cfg.joints.iter().enumerate() {
             let k = format!("joint[{j}] ({})", jc.name);
@@ -467,29 +314,12 @@ impl SimRobot {
                 nm_per_a: d.torque_constant_nm_a * d.gear_ratio,
                 tau_nm: 0.0,
             });
-            let ck = format!("{k}.drive.command");
-            let m = msg(db, &ck, &d.command.message)?;
-            let c = &d.command;
-            rx.push(Rx {
-                id: m.id,
-                joint: j,
-                kind: RxKind::Command([
-                    sig(m, &ck, &c.position)?,
-                    sig(m, &ck, &c.velocity)?,
-                    sig(m, &ck, &c.kp)?,
-                    sig(m, &ck, &c.kd)?,
-                    sig(m, &ck, &c.torque)?,
-                ]),
-                msg: m.clone(),
-            });
-            let ck = format!("{k}.drive.control");
-            let m = msg(db, &ck, &d.control.message)?;
-            rx.push(Rx {
-                id: m.id,
-                joint: j,
-                kind: RxKind::Control(sig(m, &ck, &d.control.command)?),
-                msg: m.clone(),
-            });
+            for (ck, name) in [
+                (format!("{k}.drive.command"), &d.command.message),
+                (format!("{k}.drive.control"), &d.control.message),
+            ] {
+                rx_ids.push(msg(db, &ck, name)?.id);
+            }
             // Encoder.
             let e = &jc.encoder;
             let ek = format!("{k}.encoder");
@@ -580,10 +410,12 @@ impl SimRobot {
             model
                 .link_pose(&q[..n], ic.link)
                 .map_err(|e| cfg_err("imu.link", e.to_string()))?;
-            for (part, v3, is_accel) in [
-                ("imu.accel", &ic.accel, true),
-                ("imu.gyro", &ic.gyro, false),
-            ] {
+            let parts = [
+                Some(("imu.accel", &ic.accel, 0)),
+                Some(("imu.gyro", &ic.gyro, 1)),
+                ic.mag.as_ref().map(|m| ("imu.mag", m, 2)),
+            ];
+            for (part, v3, which) in parts.into_iter().flatten() {
                 let m = msg(db, part, &v3.message)?;
                 let xyz = [
                     sig(m, part, &v3.x)?,
@@ -592,10 +424,10 @@ impl SimRobot {
                 ];
                 streams.push(Stream::new(
                     StreamId::Imu,
-                    if is_accel {
-                        Source::Accel(xyz)
-                    } else {
-                        Source::Gyro(xyz)
+                    match which {
+                        0 => Source::Accel(xyz),
+                        1 => Source::Gyro(xyz),
+                        _ => Source::Mag(xyz),
                     },
                     m,
                     period_ns(v3.rate_hz, m, part)?,
@@ -684,6 +516,14 @@ impl SimRobot {
         for (i, s) in streams.iter_mut().enumerate() {
             s.next_ns = (i as u64 * dt_ns) % s.period_ns.max(1);
         }
+        let commands =
+            CommandDecoder::new(cfg, db).map_err(|e| cfg_err("joint.drive", e.to_string()))?;
+        let bus_name = cfg.joints.first().map(|j| j.bus.as_str()).unwrap_or("");
+        let bus = cfg
+            .buses
+            .iter()
+            .position(|b| b.name == bus_name)
+            .ok_or_else(|| cfg_err("joint[0].bus", format!("no [[bus]] named '{bus_name}'")))?;
         let gravity = match &cfg.model {
             ModelConfig::TwoLink(p) => Vector3::new(0.0, -p.gravity_m_s2, 0.0),
             ModelConfig::Urdf(u) => {
@@ -706,7 +546,9 @@ impl SimRobot {
             tau_total: [0.0; MAX_DOF],
             gravity,
             drives,
-            rx,
+            commands,
+            bus,
+            rx_ids,
             streams,
             faults: Vec::new(),
             was_active: Vec::new(),
@@ -722,7 +564,6 @@ impl SimRobot {
             human_m: far,
             human_speed: 0.0,
             delayed: Vec::with_capacity(256),
-            decoded: db.new_decoded(),
             stats: SimStats::default(),
             model,
         })
@@ -823,7 +664,7 @@ impl SimRobot {
 
     /// The CAN IDs the robot listens to (drive commands and control frames).
     pub fn rx_ids(&self) -> impl Iterator<Item = CanId> + '_ {
-        self.rx.iter().map(|r| r.id)
+        self.rx_ids.iter().copied()
     }
 
     /// When the next frame is due, ns (for a runner's sleep).
@@ -849,55 +690,68 @@ impl SimRobot {
         }
     }
 
-    /// Takes a frame the gateway sent, received at `now_ns`. Frames of other IDs are ignored.
+    /// Takes a frame the gateway sent, received at `now_ns` (on the robot's bus). Frames of
+    /// other IDs, and the gateway's heartbeat, are ignored.
     pub fn on_frame(&mut self, frame: &Frame, now_ns: u64) {
         self.start(now_ns);
-        let id = frame.id();
-        for r in &self.rx {
-            if r.id != id {
-                continue;
-            }
-            if frame.is_remote() || r.msg.decode(frame.data(), &mut self.decoded).is_err() {
+        let cmd = match self.commands.decode(self.bus, frame) {
+            None => return,
+            Some(Err(_)) => {
                 self.stats.rx_errors += 1;
                 return;
             }
-            let v = |i: usize| self.decoded.get(i).map_or(0.0, |s| s.value.as_f64());
-            let Some(d) = self.drives.get_mut(r.joint) else {
-                return;
-            };
-            self.stats.commands += 1;
-            match &r.kind {
-                RxKind::Command(ix) => {
-                    let c = Command {
-                        p_rad: v(ix[0]),
-                        v_rad_s: v(ix[1]),
-                        kp: v(ix[2]),
-                        kd: v(ix[3]),
-                        tff_nm: v(ix[4]),
-                    };
-                    if [c.p_rad, c.v_rad_s, c.kp, c.kd, c.tff_nm]
-                        .iter()
-                        .all(|x| x.is_finite())
-                    {
-                        d.cmd = c;
-                        d.last_cmd_ns = now_ns;
-                    }
+            Some(Ok(c)) => c,
+        };
+        match cmd {
+            DevCommand::Drive {
+                joint,
+                pos_rad,
+                vel_rad_s,
+                kp,
+                kd,
+                torque_nm,
+            } => {
+                let Some(d) = self.drives.get_mut(joint) else {
+                    return;
+                };
+                self.stats.commands += 1;
+                let c = Command {
+                    p_rad: pos_rad,
+                    v_rad_s: vel_rad_s,
+                    kp,
+                    kd,
+                    tff_nm: torque_nm,
+                };
+                if [c.p_rad, c.v_rad_s, c.kp, c.kd, c.tff_nm]
+                    .iter()
+                    .all(|x| x.is_finite())
+                {
+                    d.cmd = c;
+                    d.last_cmd_ns = now_ns;
                 }
-                RxKind::Control(i) => match v(*i) as i64 {
-                    1 if d.state == DriveState::Disabled => {
+            }
+            DevCommand::Control { joint, ctrl, .. } => {
+                let Some(d) = self.drives.get_mut(joint) else {
+                    return;
+                };
+                self.stats.commands += 1;
+                match ctrl {
+                    Some(DriveCtrl::Enable) if d.state == DriveState::Disabled => {
                         d.state = DriveState::Enabled;
                         d.cmd = Command::default();
                         d.last_cmd_ns = now_ns;
                     }
-                    2 if d.state == DriveState::Enabled => d.state = DriveState::Disabled,
-                    3 if d.state == DriveState::Fault => {
+                    Some(DriveCtrl::Disable) if d.state == DriveState::Enabled => {
+                        d.state = DriveState::Disabled;
+                    }
+                    Some(DriveCtrl::ClearFault) if d.state == DriveState::Fault => {
                         d.state = DriveState::Disabled;
                         d.fault = drive_fault::NONE;
                     }
                     _ => {}
-                },
+                }
             }
-            return;
+            DevCommand::GatewayHeartbeat { .. } => {}
         }
     }
 
@@ -1303,6 +1157,19 @@ impl SimRobot {
                     }
                 }
             }
+            Source::Mag(xyz) => {
+                if let Some(imu) = &self.imu {
+                    let rot = self
+                        .model
+                        .link_pose(&self.q[..n], imu.link)
+                        .map(|p| p.rotation)
+                        .unwrap_or_else(|_| UnitQuaternion::identity());
+                    let m = rot.inverse() * EARTH_FIELD_UT;
+                    for k in 0..3 {
+                        set[k] = (xyz[k], m[k] + nrm(0.3));
+                    }
+                }
+            }
             Source::FtForce(xyz) | Source::FtTorque(xyz) => {
                 let force = matches!(src, Source::FtForce(_));
                 let rot = self
@@ -1335,9 +1202,12 @@ impl SimRobot {
             Source::Heartbeat { state } => set[0] = (state, 5.0),
         }
         let st = &mut self.streams[si];
+        let sigs = st.msg.signals();
         for (i, v) in set {
-            if let Some(slot) = st.vals.get_mut(i) {
-                *slot = v;
+            if let (Some(slot), Some(s)) = (st.vals.get_mut(i), sigs.get(i)) {
+                // A sensor saturates at the end of its range.
+                let (lo, hi) = dbc_bounds(s);
+                *slot = if v.is_nan() { 0.0 } else { v.clamp(lo, hi) };
             }
         }
     }
@@ -1371,53 +1241,6 @@ impl SimRobot {
         let w = (pp.rotation * pm.rotation.inverse()).scaled_axis() / (2.0 * h);
         let r_inv = p0.rotation.inverse();
         Some((r_inv * (a - self.gravity), r_inv * w))
-    }
-}
-
-impl Stream {
-    fn new(
-        id: StreamId,
-        src: Source,
-        msg: &Message,
-        period_ns: u64,
-        alive: Option<(usize, u64)>,
-        crc_byte: Option<usize>,
-        data: Vec<usize>,
-    ) -> Self {
-        Stream {
-            id,
-            src,
-            vals: vec![0.0; msg.signals().len()],
-            msg: msg.clone(),
-            period_ns: period_ns.max(1),
-            next_ns: 0,
-            alive,
-            alive_val: 0,
-            crc_byte,
-            data,
-            frozen: None,
-        }
-    }
-
-    /// Encodes the values (clamped to what each signal's width carries) and sets the CRC.
-    fn build(&self, bad_crc: bool) -> Option<Frame> {
-        let sigs = self.msg.signals();
-        let enc = self
-            .msg
-            .encode(self.vals.iter().zip(sigs).enumerate().map(|(i, (&v, s))| {
-                let (lo, hi) = width_bounds(s);
-                let v = if v.is_nan() { 0.0 } else { v.clamp(lo, hi) };
-                (i, Input::Physical(v))
-            }))
-            .ok()?;
-        let mut frame = enc.to_frame().ok()?;
-        if let Some(b) = self.crc_byte {
-            let c = frame_crc(self.msg.id.raw(), frame.data(), b) ^ if bad_crc { 0x5A } else { 0 };
-            if let Some(x) = frame.data_mut().get_mut(b) {
-                *x = c;
-            }
-        }
-        Some(frame)
     }
 }
 
