@@ -7,7 +7,8 @@
 //! - A [`FaultHook`] sees every frame on its way and may drop, delay or corrupt it, or make the
 //!   sender's TX queue look full; [`VirtualBus::inject`] puts error frames (or any frame) on
 //!   the wire as if from outside.
-//! - Frames are stamped on send by the bus's [`Clock`].
+//! - Frames are stamped on send by the bus's [`Clock`], unless the sender stamped them (the
+//!   simulated robot gives each frame the time its physics step put it on the wire).
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -273,10 +274,15 @@ impl VirtualNode {
         }
     }
 
-    /// Sends a frame; it is stamped with the bus clock and goes through the fault hook.
+    /// Sends a frame; it goes through the fault hook. A frame with a timestamp keeps it (its
+    /// sender's wire time); one without is stamped with the bus clock.
     pub fn send_now(&self, frame: &Frame) -> Result<(), BusIoError> {
         let now = self.shared.clock.now_ns();
-        let mut f = frame.with_timestamp(now);
+        // A sender that knows when its frame is on the wire (the simulated robot, whose
+        // thread may run late and send a step's frames together) stamps it itself, as a
+        // controller's hardware timestamp would; an unstamped frame gets the bus clock's time.
+        let t = if frame.t_rx_ns() != 0 { frame.t_rx_ns() } else { now };
+        let mut f = frame.with_timestamp(t);
         let mut st = self.shared.lock();
         let action = match st.hook.as_mut() {
             Some(h) => h.on_frame(self.id, &mut f, now),
