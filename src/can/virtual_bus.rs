@@ -281,7 +281,11 @@ impl VirtualNode {
         // A sender that knows when its frame is on the wire (the simulated robot, whose
         // thread may run late and send a step's frames together) stamps it itself, as a
         // controller's hardware timestamp would; an unstamped frame gets the bus clock's time.
-        let t = if frame.t_rx_ns() != 0 { frame.t_rx_ns() } else { now };
+        let t = if frame.t_rx_ns() != 0 {
+            frame.t_rx_ns()
+        } else {
+            now
+        };
         let mut f = frame.with_timestamp(t);
         let mut st = self.shared.lock();
         let action = match st.hook.as_mut() {

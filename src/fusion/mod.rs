@@ -23,8 +23,8 @@
 
 pub mod encoder;
 pub mod external_torque;
-pub mod momentum;
 pub mod imu;
+pub mod momentum;
 pub mod wrench;
 
 pub use encoder::{

@@ -30,7 +30,11 @@ impl MomentumObserver {
     pub fn new(n: usize, gain_1_s: f64) -> Self {
         MomentumObserver {
             n: n.min(MAX_JOINTS),
-            gain: if gain_1_s.is_finite() && gain_1_s > 0.0 { gain_1_s } else { 50.0 },
+            gain: if gain_1_s.is_finite() && gain_1_s > 0.0 {
+                gain_1_s
+            } else {
+                50.0
+            },
             b: DMatrix::zeros(n, n),
             b_prev: DMatrix::zeros(n, n),
             integral: [0.0; MAX_JOINTS],
@@ -53,7 +57,14 @@ impl MomentumObserver {
 
     /// One step of `dt_s` with the joint state and the torque the joints transmit (measured,
     /// N·m). Returns the new estimate, or `None` when the model fails (the estimate is kept).
-    pub fn update(&mut self, model: &dyn RobotModel, q: &[f64], qd: &[f64], tau: &[f64], dt_s: f64) -> Option<&[f64]> {
+    pub fn update(
+        &mut self,
+        model: &dyn RobotModel,
+        q: &[f64],
+        qd: &[f64],
+        tau: &[f64],
+        dt_s: f64,
+    ) -> Option<&[f64]> {
         let n = self.n;
         if q.len() < n || qd.len() < n || tau.len() < n || !(dt_s > 0.0) {
             return None;
@@ -77,13 +88,19 @@ impl MomentumObserver {
         model.gravity(&q[..n], &mut g[..n]).ok()?;
         for i in 0..n {
             // (Ḃ q̇)_i with Ḃ ≈ (B − B_prev) / dt.
-            let bdot_qd: f64 = (0..n).map(|k| (self.b[(i, k)] - self.b_prev[(i, k)]) / dt_s * qd[k]).sum();
+            let bdot_qd: f64 = (0..n)
+                .map(|k| (self.b[(i, k)] - self.b_prev[(i, k)]) / dt_s * qd[k])
+                .sum();
             let ct_qd = bdot_qd - cqd[i];
             self.integral[i] += (tau[i] + ct_qd - g[i] + self.r[i]) * dt_s;
             self.r[i] = self.gain * (p[i] - self.p0[i] - self.integral[i]);
         }
         self.b_prev.copy_from(&self.b);
-        if self.r[..n].iter().all(|x| x.is_finite()) { Some(&self.r[..n]) } else { None }
+        if self.r[..n].iter().all(|x| x.is_finite()) {
+            Some(&self.r[..n])
+        } else {
+            None
+        }
     }
 }
 
@@ -93,7 +110,10 @@ mod tests {
     use crate::model::two_link::{TwoLinkArm, TwoLinkParams};
 
     fn arm() -> TwoLinkArm {
-        let p: TwoLinkParams = toml::from_str("l1_m = 1.0\nl2_m = 1.0\nm1_kg = 1.0\nm2_kg = 1.0\nr1_m = 0.5\nr2_m = 0.5").expect("params");
+        let p: TwoLinkParams = toml::from_str(
+            "l1_m = 1.0\nl2_m = 1.0\nm1_kg = 1.0\nm2_kg = 1.0\nr1_m = 0.5\nr2_m = 0.5",
+        )
+        .expect("params");
         TwoLinkArm::new(p).expect("arm")
     }
 
@@ -123,7 +143,10 @@ mod tests {
             }
             let r = obs.residual();
             for j in 0..2 {
-                assert!((r[j] - ext[j]).abs() < 0.1 * ext[j].abs() + 0.05, "ext {ext:?}: residual {r:?}");
+                assert!(
+                    (r[j] - ext[j]).abs() < 0.1 * ext[j].abs() + 0.05,
+                    "ext {ext:?}: residual {r:?}"
+                );
             }
         }
     }

@@ -185,10 +185,14 @@ impl Gateway {
             );
         }
         let c = &cfg.controller;
-        let tau_max: Vec<f64> = c
-            .tau_max_nm
-            .clone()
-            .unwrap_or_else(|| cfg.joints.iter().map(|j| j.limits.torque_nm).collect());
+        // By default the controller saturates 5 % below the torque limit the supervisor
+        // enforces, so a saturated command with sensor noise on it is not a limit violation.
+        let tau_max: Vec<f64> = c.tau_max_nm.clone().unwrap_or_else(|| {
+            cfg.joints
+                .iter()
+                .map(|j| 0.95 * j.limits.torque_nm)
+                .collect()
+        });
         let pd = PdGains {
             kp_nm_rad: c.kp.clone(),
             kd_nm_s_rad: c.kd.clone(),
@@ -672,20 +676,30 @@ impl Gateway {
         // joint: with a drive off, its brake (not the drive) holds the link.
         // Torque samples lag (they come at their own rate), so the estimate starts a settling
         // time after the drives took the load.
-        let powered = self.drive[..self.n].iter().all(|d| *d == DriveState::Enabled);
+        let powered = self.drive[..self.n]
+            .iter()
+            .all(|d| *d == DriveState::Enabled);
         if !powered {
             self.powered_since_ns = None;
         } else if self.powered_since_ns.is_none() {
             self.powered_since_ns = Some(now_ns);
         }
-        let settled = self.powered_since_ns.is_some_and(|t| now_ns.saturating_sub(t) >= TORQUE_SETTLE_NS);
+        let settled = self
+            .powered_since_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) >= TORQUE_SETTLE_NS);
         if settled && self.have_tau[..self.n].iter().all(|&h| h) {
             t.tau_measured_nm = Some(self.tau_meas);
             // The observer integrates the torque the drives apply: in torque mode, what was
             // commanded last. The joint torque sensors come at only 100 Hz on the default bus,
             // too slowly to integrate between samples while the torque swings.
             let (q, qd, tau) = (self.q, self.qd, self.cmd.tau_nm);
-            if let Some(r) = self.momentum.update(self.model.as_ref(), &q[..self.n], &qd[..self.n], &tau[..self.n], self.period_s) {
+            if let Some(r) = self.momentum.update(
+                self.model.as_ref(),
+                &q[..self.n],
+                &qd[..self.n],
+                &tau[..self.n],
+                self.period_s,
+            ) {
                 let mut ext = [0.0; MAX_JOINTS];
                 ext[..self.n].copy_from_slice(r);
                 t.tau_ext_nm = Some(ext);

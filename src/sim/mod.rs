@@ -835,7 +835,14 @@ impl SimRobot {
     /// [`BRAKE_DECEL_RAD_S2`] to standstill and held there, as a robot's spring-applied brakes
     /// do when power is off (safe brake control; without brakes a disabled arm would fall).
     /// The braked joint's motion replaces the free motion the integrator gave it.
-    fn apply_brakes(&self, q0: &[f64; MAX_DOF], v0: &[f64; MAX_DOF], nq: &mut [f64; MAX_DOF], nv: &mut [f64; MAX_DOF], dt: f64) {
+    fn apply_brakes(
+        &self,
+        q0: &[f64; MAX_DOF],
+        v0: &[f64; MAX_DOF],
+        nq: &mut [f64; MAX_DOF],
+        nv: &mut [f64; MAX_DOF],
+        dt: f64,
+    ) {
         for j in 0..self.n {
             if self.drives[j].state == DriveState::Enabled {
                 continue;

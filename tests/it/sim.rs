@@ -295,8 +295,12 @@ fn frozen_stream_keeps_its_value_with_good_counters() {
         0.05,
         Some(0.1),
     ));
-    // Disabled drives: the arm falls under gravity, so the counts change.
-    r.run(200, |_| {});
+    // The drive is enabled and pushed, so the counts change (a disabled drive's brake would
+    // hold the joint still).
+    r.control(0, 1.0);
+    r.run(200, |r| {
+        r.torque_cmd(0, 25.0);
+    });
     let c = r.values("Encoder_J1", "Counts_J1");
     let a = r.values("Encoder_J1", "EncAlive_J1");
     let inside: Vec<_> = c
@@ -749,4 +753,19 @@ fn the_realtime_runner_keeps_up_on_the_virtual_bus() {
         stats.commands > 100 && run.send_failures == 0,
         "{stats:?} {run:?}"
     );
+}
+
+#[test]
+fn a_disabled_drive_brakes_its_joint_against_gravity() {
+    // At q = 0 the two-link arm is horizontal: without brakes it would fall at once.
+    let mut r = Rig::new(SimOptions::default());
+    r.run(200, |_| {});
+    for j in 1..=2 {
+        let c = r.values(&format!("Encoder_J{j}"), &format!("Counts_J{j}"));
+        assert!(c.len() > 150);
+        assert!(
+            c.iter().all(|v| v.1 == c[0].1),
+            "joint {j} moved with its brake on"
+        );
+    }
 }
