@@ -12,7 +12,8 @@
 //! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
 //! - [`safety`]: the safety supervisor: stop categories, limits, SSM and PFL (ch. 11-12), latch.
 //! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines.
-//! - [`runtime`]: the control thread on absolute deadlines, metrics, and (to come) task wiring.
+//! - [`runtime`]: the gateway: its steppable core (frames in, ticks, frames out), the control
+//!   thread on absolute deadlines, rx tasks, the simulated robot's thread, metrics, summary.
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
 //! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the DBC.
 //! - [`cli`]: the clap definitions.
