@@ -19,7 +19,7 @@ use crate::config::ConfigFile;
 use crate::control::joint::{
     InverseDynamicsController, InverseDynamicsGains, PdController, PdGains, PdGravityController,
 };
-use crate::control::trajectory::ViaPoints;
+use crate::control::trajectory::{Quintic, ViaPoints};
 use crate::control::{Controller, JointCommand, JointState, MAX_JOINTS, Reference, Trajectory};
 use crate::dbc::Database;
 use crate::devices::{
@@ -131,6 +131,12 @@ pub struct Gateway {
     hold: PdGravityController,
     traj: Option<Box<dyn Trajectory>>,
     traj_total_s: f64,
+    /// A quintic move from where the robot stands to the trajectory's first point.
+    approach: Option<Quintic>,
+    /// The trajectory's first point.
+    start_q: Vec<f64>,
+    /// Per joint, the velocity limit, rad/s (for the approach's duration).
+    vel_limit: Vec<f64>,
     sup: Supervisor,
     streams: Vec<(StreamId, SafetyStreamKind)>,
     phase: Phase,
@@ -309,6 +315,14 @@ impl Gateway {
             hold,
             traj,
             traj_total_s,
+            approach: None,
+            start_q: cfg
+                .trajectory
+                .points_rad
+                .first()
+                .cloned()
+                .unwrap_or_default(),
+            vel_limit: cfg.joints.iter().map(|j| j.limits.velocity_rad_s).collect(),
             sup,
             streams,
             phase: Phase::WaitStreams,
@@ -747,8 +761,26 @@ impl Gateway {
         }
         // The reference for this tick.
         if let Phase::Running { since_ns } = self.phase {
-            let t_s = now_ns.saturating_sub(since_ns) as f64 * 1e-9;
-            if let Some(traj) = &self.traj {
+            let mut t_s = now_ns.saturating_sub(since_ns) as f64 * 1e-9;
+            let n = self.n;
+            // First the approach from where the robot is to where the trajectory starts.
+            if let Some(a) = &self.approach {
+                if t_s < a.duration_s() {
+                    let r = &mut self.reference;
+                    if a.sample(t_s, &mut r.q[..n], &mut r.qd[..n], &mut r.qdd[..n])
+                        .is_err()
+                    {
+                        r.qd = [0.0; MAX_JOINTS];
+                        r.qdd = [0.0; MAX_JOINTS];
+                    }
+                    t_s = -1.0;
+                } else {
+                    t_s -= a.duration_s();
+                }
+            }
+            if t_s < 0.0 {
+                // Still approaching.
+            } else if let Some(traj) = &self.traj {
                 let d = traj.duration_s();
                 let tt = if d > 0.0 && t_s < self.traj_total_s {
                     t_s % d
@@ -768,6 +800,7 @@ impl Gateway {
             if t_s >= self.traj_total_s || self.shutdown {
                 self.phase = Phase::Finishing { since_ns: now_ns };
             }
+            let _ = n;
         }
         let input = self.tick_input(now_ns);
         let action = self.sup.on_tick(&input, now_ns);
@@ -820,6 +853,7 @@ impl Gateway {
                         .iter()
                         .all(|d| *d == DriveState::Enabled)
                     {
+                        self.approach = self.plan_approach();
                         self.phase = Phase::Running { since_ns: now_ns };
                     }
                 }
@@ -896,6 +930,23 @@ impl Gateway {
                 self.last_hb_ns = Some(now_ns);
             }
         }
+    }
+
+    /// A quintic from the current position to the trajectory's start, at a quarter of each
+    /// joint's velocity limit on average (a quintic peaks at 1.875× its mean speed); none when
+    /// the robot is already there.
+    fn plan_approach(&self) -> Option<Quintic> {
+        if self.start_q.len() != self.n {
+            return None;
+        }
+        let q = &self.q[..self.n];
+        let t = (0..self.n)
+            .map(|j| (self.start_q[j] - q[j]).abs() / (0.25 * self.vel_limit[j]).max(1e-3))
+            .fold(0.0, f64::max);
+        if t < 0.02 {
+            return None;
+        }
+        Quintic::new(q, &self.start_q, t.max(0.5)).ok()
     }
 
     /// The category of the worst stop of the run, if any.

@@ -2,114 +2,34 @@
 //! runs through, and injected faults end in the right stop.
 
 use std::path::Path;
-use std::sync::Arc;
 
-use cangate::can::{BusIoError, Frame};
 use cangate::config::load;
-use cangate::dbc::{Database, LoadOptions};
-use cangate::runtime::gateway::{Gateway, Phase, Tx};
+use cangate::runtime::gateway::Phase;
+use cangate::runtime::lockstep::Lockstep;
 use cangate::safety::{FaultClass, StopCategory};
-use cangate::sim::SimRobot;
 
-struct ToSim<'a> {
-    sim: &'a mut SimRobot,
-    now_ns: u64,
-    sent: Vec<Frame>,
+fn bench(faults: &[&str]) -> Lockstep {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let cfg = load(&path).expect("config");
+    let mut ls = Lockstep::new(&cfg, 7, faults).expect("lockstep");
+    ls.keep_sent = true;
+    ls
 }
 
-impl Tx for ToSim<'_> {
-    fn send(&mut self, _bus: usize, frame: &Frame) -> Result<(), BusIoError> {
-        let f = frame.with_timestamp(self.now_ns);
-        self.sim.on_frame(&f, self.now_ns);
-        self.sent.push(f);
-        Ok(())
-    }
-}
-
-pub struct Bench {
-    pub gw: Gateway,
-    pub sim: SimRobot,
-    pub t_ns: u64,
-    pub sent_after_stop: usize,
-}
-
-impl Bench {
-    pub fn new(faults: &[&str]) -> Bench {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
-        let cfg = load(&path).expect("config");
-        let dbc: Vec<_> = cfg
-            .file
-            .gateway
-            .dbc
-            .iter()
-            .map(|d| cfg.resolve(d))
-            .collect();
-        let db = Database::load(&dbc, &LoadOptions::default()).expect("dbc");
-        let model: Arc<dyn cangate::model::RobotModel> =
-            Arc::from(cfg.file.model.build(cfg.base_dir()).expect("model"));
-        let gw = Gateway::new(&cfg.file, &db, model).expect("gateway");
-        let mut sim = SimRobot::new(
-            &cfg.file,
-            cfg.file.model.build(cfg.base_dir()).expect("model"),
-            &db,
-            7,
-        )
-        .expect("sim");
-        for f in faults {
-            sim.add_fault_spec(f).expect("fault spec");
-        }
-        Bench {
-            gw,
-            sim,
-            t_ns: 1_000_000_000,
-            sent_after_stop: 0,
-        }
-    }
-
-    /// Runs both for `secs` of simulated time (250 µs steps, a control tick every 1 ms).
-    pub fn run(&mut self, secs: f64) {
-        let steps = (secs * 4000.0) as u64;
-        for k in 0..steps {
-            self.t_ns += 250_000;
-            let now = self.t_ns;
-            let mut out = Vec::new();
-            self.sim.step_events(now, &mut |ev| out.push(ev));
-            let mut tx = ToSim {
-                sim: &mut self.sim,
-                now_ns: now,
-                sent: Vec::new(),
-            };
-            for ev in out {
-                let ev = match ev {
-                    cangate::can::BusEvent::Frame(f) => {
-                        cangate::can::BusEvent::Frame(f.with_timestamp(now))
-                    }
-                    cangate::can::BusEvent::Error(e) => {
-                        cangate::can::BusEvent::Error(e.with_timestamp(now))
-                    }
-                };
-                self.gw.on_event(0, &ev, now, &mut tx);
-            }
-            if k % 4 == 3 {
-                self.gw.tick(now, &mut tx);
-            }
-            if !self.gw.supervisor().stops().is_empty() {
-                self.sent_after_stop += tx
-                    .sent
-                    .iter()
-                    .filter(|f| (0x101..=0x106).contains(&f.id().raw()))
-                    .count();
-            }
-            if self.gw.phase() == Phase::Done {
-                break;
-            }
-        }
-    }
+/// Motion commands (DriveCmd IDs) the gateway sent after its first stop was decided.
+fn motion_after_first_stop(b: &Lockstep) -> usize {
+    let Some(t) = b.gw.supervisor().stops().first().map(|s| s.t_ns) else {
+        return 0;
+    };
+    b.sent
+        .iter()
+        .filter(|f| f.t_rx_ns() > t && (0x101..=0x106).contains(&f.id().raw()))
+        .count()
 }
 
 #[test]
 fn the_demo_runs_through_without_a_stop_and_tracks() {
-    let mut b = Bench::new(&[]);
+    let mut b = bench(&[]);
     b.run(12.0);
     assert_eq!(b.gw.phase(), Phase::Done, "the run should end by itself");
     assert!(
@@ -153,7 +73,7 @@ fn each_injected_fault_reaches_its_stop() {
     ];
     let mut failures = Vec::new();
     for (spec, classes, cats) in cases {
-        let mut b = Bench::new(&[spec]);
+        let mut b = bench(&[spec]);
         b.run(9.0);
         let stops = b.gw.supervisor().stops();
         match stops.first() {
@@ -186,7 +106,7 @@ fn each_injected_fault_reaches_its_stop() {
 
 #[test]
 fn a_category_0_stop_sends_no_motion_command_after_it() {
-    let mut b = Bench::new(&["busoff@3"]);
+    let mut b = bench(&["busoff@3"]);
     b.run(6.0);
     let stops = b.gw.supervisor().stops();
     assert_eq!(
@@ -195,7 +115,8 @@ fn a_category_0_stop_sends_no_motion_command_after_it() {
         "{stops:?}"
     );
     assert_eq!(
-        b.sent_after_stop, 0,
+        motion_after_first_stop(&b),
+        0,
         "motion commands after a category-0 stop"
     );
 }

@@ -1,0 +1,156 @@
+//! Gateway timing on this machine. `cargo bench --bench gateway` prints medians and p99s of:
+//!
+//! 1. one full control tick for 6 joints (the URDF arm of `config/examples/arm6-fd.toml`, its
+//!    two buses folded into one): fused state, trajectory, inverse-dynamics controller,
+//!    momentum observer, safety supervisor, six MIT command frames (budget ≤ 20 µs);
+//! 2. the gateway's core from an E-stop frame handed in to the stop frames handed out
+//!    (`Gateway::on_event`), over 300 runs of the two-joint default config;
+//! 3. the in-process hop the runtime adds before that: a frame sent on the virtual bus, taken by
+//!    the receiving tokio task and passed through the bounded channel to a control thread
+//!    blocked in `recv_timeout`, as in `runtime::run`.
+//!
+//! (2) + (3) bound "violating frame received → stop frame handed to the in-process bus"
+//! (budget p99 ≤ 200 µs).
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::mpsc::sync_channel;
+use std::time::{Duration, Instant};
+
+use cangate::can::virtual_bus::{NodeOptions, VirtualBus};
+use cangate::can::{BusEvent, BusIoError, CanId, Frame};
+use cangate::config::{load, parse};
+use cangate::runtime::gateway::Tx;
+use cangate::runtime::histogram::Histogram;
+use cangate::runtime::lockstep::Lockstep;
+
+struct Null;
+impl Tx for Null {
+    fn send(&mut self, _bus: usize, _frame: &Frame) -> Result<(), BusIoError> {
+        Ok(())
+    }
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 / 1e3
+}
+
+fn print(name: &str, h: &Histogram) {
+    println!(
+        "{name}: p50 {:.2} µs, p99 {:.2} µs, max {:.2} µs ({} samples)",
+        us(h.quantile_ns(0.5)),
+        us(h.quantile_ns(0.99)),
+        us(h.max_ns()),
+        h.count()
+    );
+}
+
+fn six_joint_tick() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples");
+    let text = std::fs::read_to_string(dir.join("arm6-fd.toml")).expect("arm6-fd.toml");
+    let one_bus = text.replace("bus = \"arm_b\"", "bus = \"arm_a\"").replace(
+        "[[bus]]\nname = \"arm_b\"\ninterface = \"can1\"\nfd = true\nbitrate = 1_000_000\ndata_bitrate = 5_000_000\n",
+        "",
+    );
+    let cfg = parse(&one_bus, &dir.join("arm6-one-bus.toml")).expect("config");
+    let mut ls = Lockstep::new(&cfg, 3, &[]).expect("lockstep");
+    assert!(ls.run_until_running(3.0), "the 6-joint arm did not start");
+    // Time only the ticks: step the physics and frames untimed, then one timed tick.
+    let mut h = Histogram::new();
+    for _ in 0..4000 {
+        if !matches!(
+            ls.gw.phase(),
+            cangate::runtime::gateway::Phase::Running { .. }
+        ) {
+            break;
+        }
+        for _ in 0..3 {
+            ls.step_physics_only();
+        }
+        let now = ls.advance_for_tick();
+        let t = Instant::now();
+        ls.gw.tick(now, &mut Null);
+        h.record(t.elapsed().as_nanos() as u64);
+    }
+    // Only ticks while following the trajectory count; the example's gains are not tuned for
+    // the wrists, so a run may end in a stop before 4000 ticks.
+    if let Some(s) = ls.gw.supervisor().stops().first() {
+        println!(
+            "(the 6-joint run stopped after {} ticks: {})",
+            h.count(),
+            s.cause
+        );
+    }
+    print("control tick, 6 joints", &h);
+}
+
+fn estop_in_core() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let cfg = load(&path).expect("config");
+    let mut h = Histogram::new();
+    for k in 0..300u64 {
+        // The E-stop is pressed at a different moment of each run.
+        let at = format!("estop@{:.4}", 0.9 + (k % 97) as f64 * 0.0013);
+        let mut ls = Lockstep::new(&cfg, k, &[at.as_str()]).expect("lockstep");
+        while ls.gw.supervisor().stops().is_empty() && ls.t_ns < 5_000_000_000 {
+            if let Some(ns) = ls.step_timing_stop() {
+                h.record(ns);
+            }
+        }
+    }
+    print("E-stop frame -> stop frames, gateway core", &h);
+}
+
+fn channel_hop() {
+    let bus = VirtualBus::new("bench");
+    let tx_node = bus.node(NodeOptions::default());
+    let rx_node = Arc::new(bus.node(NodeOptions::default()));
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let (ftx, frx) = sync_channel::<(usize, BusEvent, Instant)>(1 << 14);
+    let n = rx_node.clone();
+    let (stamp_tx, stamp_rx) = std::sync::mpsc::channel::<Instant>();
+    rt.spawn(async move {
+        while let Ok(ev) = n.recv_shared().await {
+            let _ = ftx.try_send((0, ev, Instant::now()));
+        }
+    });
+    let control = std::thread::spawn(move || {
+        let mut h = Histogram::new();
+        while h.count() < 5000 {
+            match frx.recv_timeout(Duration::from_millis(500)) {
+                Ok(_) => {
+                    if let Ok(sent) = stamp_rx.try_recv() {
+                        h.record(sent.elapsed().as_nanos() as u64);
+                    }
+                }
+                Err(_) => break,
+            }
+        }
+        h
+    });
+    for i in 0..5000u32 {
+        std::thread::sleep(Duration::from_micros(300 + u64::from(i % 7) * 100));
+        let f = Frame::new(CanId::Standard(0x005), &[1, 0, 0, 0, 0, 0, 0, 0]).expect("frame");
+        let _ = stamp_tx.send(Instant::now());
+        tx_node.send_now(&f).expect("send");
+    }
+    let h = control.join().expect("control thread");
+    print(
+        "frame on the virtual bus -> control thread (rx task + channel + wake-up)",
+        &h,
+    );
+}
+
+fn main() {
+    if !std::env::args().any(|a| a == "--bench") {
+        println!("run with `cargo bench --bench gateway`");
+        return;
+    }
+    six_joint_tick();
+    estop_in_core();
+    channel_hop();
+}
