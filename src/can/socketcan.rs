@@ -305,6 +305,11 @@ fn register(
     sock: socketcan::CanFdSocket,
     interest: Interest,
 ) -> io::Result<AsyncFd<socketcan::CanFdSocket>> {
+    if tokio::runtime::Handle::try_current().is_err() {
+        return Err(io::Error::other(
+            "a SocketCAN bus must be opened inside a tokio runtime",
+        ));
+    }
     // SAFETY: `register_with_interest` requires that the value owns a valid file descriptor
     // that is not closed or replaced while the `AsyncFd` holds it. `CanFdSocket` owns its
     // socket (a `socket2::Socket`) and is moved into the `AsyncFd`; nothing here takes it out

@@ -111,7 +111,8 @@ pub struct Summary {
     pub stops: Vec<StopSummary>,
     /// E2E and plausibility faults the device layer reported.
     pub device_faults: u64,
-    /// `completed`, `protective_stop` or `emergency_stop`.
+    /// `completed`, `protective_stop`, `emergency_stop`, or `not_started` (ended before the
+    /// drives were enabled).
     pub result: String,
 }
 
@@ -121,6 +122,7 @@ impl Summary {
         match self.result.as_str() {
             "emergency_stop" => crate::exit::EMERGENCY_STOP,
             "protective_stop" => crate::exit::PROTECTIVE_STOP,
+            "not_started" => crate::exit::RUNTIME,
             _ => crate::exit::OK,
         }
     }
@@ -283,6 +285,8 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
         }
         out.virt = Some(node);
     } else {
+        // Sockets register with the runtime's reactor when they open.
+        let _g = rt.enter();
         for (i, b) in cfg.buses.iter().enumerate() {
             let o = SocketCanOptions {
                 fd: b.fd,
@@ -296,7 +300,6 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
             let d = dropped[i].clone();
             let rec = out.rec.clone();
             let name = names[i].clone();
-            let _g = rt.enter();
             rt.spawn(async move {
                 loop {
                     match s.recv_shared().await {
@@ -501,6 +504,9 @@ pub fn summarize(
         "emergency_stop"
     } else if !stops.is_empty() {
         "protective_stop"
+    } else if m.tracking_n == 0 {
+        // Stopped (Ctrl-C, --duration) before the drives were ever enabled.
+        "not_started"
     } else {
         "completed"
     };

@@ -31,8 +31,6 @@ use cangate::can::{BusError, BusEvent, BusIoError, CanBus, CanId, ErrorState, Fi
 
 #[path = "vcan_cli.rs"]
 mod cli;
-#[path = "vcan_gateway.rs"]
-mod gateway;
 
 /// How long any single expected event may take (TCG is slow, but not this slow).
 const WAIT: Duration = Duration::from_secs(5);
@@ -260,12 +258,6 @@ impl Background {
             out,
             err,
         }
-    }
-
-    /// SIGKILL: the process gets no chance to clean up.
-    pub fn kill_hard(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 
     pub fn is_running(&mut self) -> bool {
