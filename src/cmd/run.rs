@@ -29,6 +29,10 @@ pub struct RunArgs {
     /// Seed of the simulated robot's noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// The control loop spins this long before each deadline, µs (0: sleep only; for machines
+    /// with a single or emulated CPU, where spinning starves the other processes).
+    #[arg(long, default_value_t = 200)]
+    pub spin_us: u64,
 }
 
 /// Sets `flag` on Ctrl-C or SIGTERM (a controlled stop follows).
@@ -85,6 +89,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         faults: args.faults.clone(),
         record: args.record.clone(),
         seed: args.seed,
+        spin_us: args.spin_us,
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         ..RunOptions::default()
     };

@@ -244,7 +244,8 @@ impl Gateway {
         let hold = PdGravityController::new(model.clone(), &hold_gains).map_err(cfg_err)?;
         let t = &cfg.trajectory;
         let (traj, traj_total_s): (Option<Box<dyn Trajectory>>, f64) = match t.kind.as_str() {
-            "hold" => (None, 0.0),
+            // Hold where the drives were enabled until told to stop (--duration, Ctrl-C).
+            "hold" => (None, f64::INFINITY),
             "via_points" | "trapezoid" => {
                 let pts: Vec<&[f64]> = t.points_rad.iter().map(Vec::as_slice).collect();
                 let acc: Vec<f64> = if t.blend_acceleration_rad_s2.is_empty() {
