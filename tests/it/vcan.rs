@@ -31,6 +31,8 @@ use cangate::can::{BusError, BusEvent, BusIoError, CanBus, CanId, ErrorState, Fi
 
 #[path = "vcan_cli.rs"]
 mod cli;
+#[path = "vcan_sim.rs"]
+mod sim;
 
 /// How long any single expected event may take (TCG is slow, but not this slow).
 const WAIT: Duration = Duration::from_secs(5);
