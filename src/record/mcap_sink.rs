@@ -46,6 +46,8 @@ impl<W: Write + Seek> McapSink<W> {
             .profile("")
             .library(concat!("cangate ", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Zstd))
+            // Level 1: the fastest zstd; recordings are written live and converted in bulk.
+            .compression_level(1)
             .chunk_size(Some(1 << 20))
             .create(w)?;
         writer.write_metadata(&mcap::records::Metadata {
