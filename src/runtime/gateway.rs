@@ -603,10 +603,16 @@ impl Gateway {
         }
         let action = self.sup.action(now_ns);
         self.apply_stop_action(&action, now_ns, tx, true);
-        for _ in self.stops_seen..stops {
-            self.metrics
-                .stop_latency_ns
-                .push(now_ns.saturating_sub(t_violation_ns));
+        for i in self.stops_seen..stops {
+            // A stop decided on a frame: from that frame's receive time to now, when its stop
+            // frames went out. One decided on a tick (a stream gone stale, a ramp that timed
+            // out): the supervisor's own measure, from the missed deadline to the decision.
+            let latency = if t_violation_ns == now_ns {
+                self.sup.stops().get(i).map_or(0, |r| r.latency_ns)
+            } else {
+                now_ns.saturating_sub(t_violation_ns)
+            };
+            self.metrics.stop_latency_ns.push(latency);
         }
         self.stops_seen = stops;
         if !matches!(self.phase, Phase::Stopped { .. } | Phase::Done) {

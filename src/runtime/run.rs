@@ -561,7 +561,7 @@ pub fn print_summary(s: &Summary, joint_names: &[String]) {
     }
     for st in &s.stops {
         println!(
-            "  stop at {:.3} s: category {} — {} (frame → stop frame {:.0} µs)",
+            "  stop at {:.3} s: category {} — {} (violating frame or missed deadline → stop frame: {:.0} µs)",
             st.t_s, st.category, st.cause, st.latency_us
         );
     }
