@@ -448,6 +448,26 @@ impl Loaded {
         self.path.parent().unwrap_or(Path::new("."))
     }
 
+    /// The config's DBC files, resolved against its directory.
+    pub fn dbc_paths(&self) -> Vec<PathBuf> {
+        self.file
+            .gateway
+            .dbc
+            .iter()
+            .map(|d| self.resolve(d))
+            .collect()
+    }
+
+    /// The config's DBC files, loaded (leniently when `gateway.lenient_dbc` says so).
+    pub fn database(&self) -> Result<crate::dbc::Database, crate::dbc::DbcError> {
+        crate::dbc::Database::load(
+            &self.dbc_paths(),
+            &crate::dbc::LoadOptions {
+                lenient: self.file.gateway.lenient_dbc,
+            },
+        )
+    }
+
     /// A DBC path, resolved.
     pub fn resolve(&self, p: &Path) -> PathBuf {
         if p.is_absolute() {

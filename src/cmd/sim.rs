@@ -16,7 +16,7 @@ use super::usage;
 use crate::can::virtual_bus::VirtualBus;
 use crate::clock::{Clock, SystemClock};
 use crate::config::{self, Interface, Problems};
-use crate::dbc::{Database, LoadOptions};
+
 use crate::exit;
 use crate::sim::SimRobot;
 use crate::sim::runner::{RunStats, SocketCanPort, VirtualPort, run_realtime};
@@ -60,20 +60,9 @@ pub fn build_robot(
             first.to_string()
         }));
     }
-    let paths: Vec<PathBuf> = loaded
-        .file
-        .gateway
-        .dbc
-        .iter()
-        .map(|d| loaded.resolve(d))
-        .collect();
-    let db = Database::load(
-        &paths,
-        &LoadOptions {
-            lenient: loaded.file.gateway.lenient_dbc,
-        },
-    )
-    .map_err(|e| usage(format!("{file_name}: gateway.dbc: {e}")))?;
+    let db = loaded
+        .database()
+        .map_err(|e| usage(format!("{file_name}: gateway.dbc: {e}")))?;
     let model = loaded
         .file
         .model

@@ -8,7 +8,7 @@
 
 use crate::can::load::frame_time_us;
 use crate::config::{ConfigError, Loaded, Problems};
-use crate::dbc::{Database, LoadOptions, Message};
+use crate::dbc::{Database, Message};
 
 /// The planning ceiling for bus load (safety-and-can-reliability.md §2.5).
 pub const MAX_BUS_LOAD: f64 = 0.70;
@@ -140,13 +140,7 @@ pub fn check(loaded: &Loaded) -> Report {
     let cfg = &loaded.file;
     cfg.validate(&mut p);
 
-    let dbc_paths: Vec<_> = cfg.gateway.dbc.iter().map(|d| loaded.resolve(d)).collect();
-    let db = match Database::load(
-        &dbc_paths,
-        &LoadOptions {
-            lenient: cfg.gateway.lenient_dbc,
-        },
-    ) {
+    let db = match loaded.database() {
         Ok(db) => {
             warnings.extend(db.warnings().iter().map(ToString::to_string));
             Some(db)

@@ -8,7 +8,6 @@ use std::sync::Arc;
 use super::gateway::{Gateway, GatewayError, Phase, Tx};
 use crate::can::{BusEvent, BusIoError, Frame};
 use crate::config::Loaded;
-use crate::dbc::{Database, LoadOptions};
 use crate::sim::SimRobot;
 
 /// Frames from the gateway, straight into the robot.
@@ -60,19 +59,7 @@ pub enum LockstepError {
 impl Lockstep {
     /// The pair for a loaded config, with the robot's noise seeded and `faults` injected.
     pub fn new(cfg: &Loaded, seed: u64, faults: &[&str]) -> Result<Lockstep, LockstepError> {
-        let dbc: Vec<_> = cfg
-            .file
-            .gateway
-            .dbc
-            .iter()
-            .map(|d| cfg.resolve(d))
-            .collect();
-        let db = Database::load(
-            &dbc,
-            &LoadOptions {
-                lenient: cfg.file.gateway.lenient_dbc,
-            },
-        )?;
+        let db = cfg.database()?;
         let model: Arc<dyn crate::model::RobotModel> =
             Arc::from(cfg.file.model.build(cfg.base_dir())?);
         let gw = Gateway::new(&cfg.file, &db, model)?;

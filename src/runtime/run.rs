@@ -28,7 +28,6 @@ use crate::can::virtual_bus::{NodeOptions, VirtualBus, VirtualNode};
 use crate::can::{BusEvent, BusIoError, Frame};
 use crate::clock::{Clock, SystemClock};
 use crate::config::{Interface, Loaded};
-use crate::dbc::{Database, LoadOptions};
 use crate::record::recorder::{AttachmentFile, Recorder, RecorderHandle};
 use crate::safety::FaultClass;
 use crate::sim::SimRobot;
@@ -166,13 +165,8 @@ impl Tx for Out {
 /// ends the run, or `stop` is set (Ctrl-C: a controlled stop).
 pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Summary> {
     let cfg = &loaded.file;
-    let dbc: Vec<_> = cfg.gateway.dbc.iter().map(|d| loaded.resolve(d)).collect();
-    let db = Database::load(
-        &dbc,
-        &LoadOptions {
-            lenient: cfg.gateway.lenient_dbc,
-        },
-    )?;
+    let dbc = loaded.dbc_paths();
+    let db = loaded.database()?;
     let model: Arc<dyn crate::model::RobotModel> = Arc::from(cfg.model.build(loaded.base_dir())?);
     let mut gw = Gateway::new(cfg, &db, model)?;
 
