@@ -16,6 +16,22 @@ pub mod sim;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+/// Completes on Ctrl-C or SIGTERM (the commands that run until stopped end cleanly on either).
+pub async fn shutdown_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        () = term => {}
+    }
+}
+
 /// Bad usage, a bad file or a bad config: exit code 2.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]

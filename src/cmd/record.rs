@@ -102,14 +102,6 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         }
         drop(handle);
         let stop = async {
-            let term = async {
-                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                    Ok(mut s) => {
-                        s.recv().await;
-                    }
-                    Err(_) => std::future::pending::<()>().await,
-                }
-            };
             let dur = async {
                 match args.duration {
                     Some(d) => tokio::time::sleep(Duration::from_secs_f64(d)).await,
@@ -117,8 +109,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
                 }
             };
             tokio::select! {
-                _ = tokio::signal::ctrl_c() => None,
-                () = term => None,
+                () = super::shutdown_signal() => None,
                 () = dur => None,
                 r = tasks.join_next() => r.and_then(|r| r.ok()).and_then(|r| r.err()),
             }

@@ -47,19 +47,7 @@ fn watch_signals(flag: Arc<AtomicBool>) {
                 return;
             };
             rt.block_on(async {
-                let term = async {
-                    match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                    {
-                        Ok(mut s) => {
-                            s.recv().await;
-                        }
-                        Err(_) => std::future::pending::<()>().await,
-                    }
-                };
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    () = term => {}
-                }
+                super::shutdown_signal().await;
                 flag.store(true, Ordering::Relaxed);
             });
         });

@@ -126,22 +126,13 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
     let s = stop.clone();
     let signals = std::thread::spawn(move || {
         rt.block_on(async {
-            let term = async {
-                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                    Ok(mut t) => {
-                        t.recv().await;
-                    }
-                    Err(_) => std::future::pending::<()>().await,
-                }
-            };
             let poll = async {
                 while !s.load(Ordering::Relaxed) {
                     tokio::time::sleep(std::time::Duration::from_millis(50)).await;
                 }
             };
             tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                () = term => {}
+                () = super::shutdown_signal() => {}
                 () = poll => {}
             }
             s.store(true, Ordering::Relaxed);
