@@ -34,7 +34,8 @@ use std::path::PathBuf;
 use crate::can::BusEvent;
 use crate::can::candump::{self, CandumpError, Reader, Record};
 use crate::can::error::CAN_ERR_FLAG;
-use crate::dbc::{Database, Decoded, LoadOptions, Message, Value};
+use crate::dbc::json::{json_signals, json_string, push_i64, push_u64};
+use crate::dbc::{Database, Decoded, LoadOptions, Value};
 use crate::exit;
 
 /// Arguments of `cangate decode`.
@@ -173,67 +174,6 @@ fn broken_pipe_or(e: io::Error) -> anyhow::Result<u8> {
     }
 }
 
-/// Appends `s` as a JSON string (with quotes).
-pub fn json_string(s: &str, out: &mut Vec<u8>) {
-    out.push(b'"');
-    let b = s.as_bytes();
-    let mut start = 0;
-    for (i, &c) in b.iter().enumerate() {
-        let esc: &[u8] = match c {
-            b'"' => b"\\\"",
-            b'\\' => b"\\\\",
-            b'\n' => b"\\n",
-            b'\r' => b"\\r",
-            b'\t' => b"\\t",
-            0..=0x1F => b"",
-            _ => continue,
-        };
-        out.extend_from_slice(&b[start..i]);
-        if esc.is_empty() {
-            let _ = write!(out, "\\u{c:04x}");
-        } else {
-            out.extend_from_slice(esc);
-        }
-        start = i + 1;
-    }
-    out.extend_from_slice(&b[start..]);
-    out.push(b'"');
-}
-
-/// Appends the decimal digits of `n`.
-pub fn push_u64(mut n: u64, out: &mut Vec<u8>) {
-    let mut buf = [0u8; 20];
-    let mut i = buf.len();
-    loop {
-        i -= 1;
-        buf[i] = b'0' + (n % 10) as u8;
-        n /= 10;
-        if n == 0 {
-            break;
-        }
-    }
-    out.extend_from_slice(&buf[i..]);
-}
-
-/// Appends `n` in decimal.
-pub fn push_i64(n: i64, out: &mut Vec<u8>) {
-    if n < 0 {
-        out.push(b'-');
-    }
-    push_u64(n.unsigned_abs(), out);
-}
-
-/// Appends a value as a JSON number (`null` for NaN and infinities).
-fn json_value(v: Value, out: &mut Vec<u8>) {
-    match v {
-        Value::Int(i) => push_i64(i, out),
-        Value::Float(x) if x.is_finite() => {
-            let _ = write!(out, "{x:?}");
-        }
-        Value::Float(_) => out.extend_from_slice(b"null"),
-    }
-}
-
 /// Appends a float as Python's `repr` writes it (`1e-07`, `1e+16`, `nan`, `inf`).
 pub fn python_float(x: f64, out: &mut Vec<u8>) {
     if x.is_nan() {
@@ -320,25 +260,6 @@ fn format_json(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, 
         }
     }
     out.extend_from_slice(b"}\n");
-}
-
-fn json_signals(m: &Message, d: &Decoded, choices: bool, out: &mut Vec<u8>) {
-    let mut first = true;
-    for (s, v) in m.signals().iter().zip(d.values()) {
-        if !v.present {
-            continue;
-        }
-        if !first {
-            out.push(b',');
-        }
-        first = false;
-        json_string(&s.name, out);
-        out.push(b':');
-        match v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
-            Some(name) => json_string(name, out),
-            None => json_value(v.value, out),
-        }
-    }
 }
 
 fn format_text(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, out: &mut Vec<u8>) {

@@ -22,6 +22,7 @@
 
 pub mod codec;
 mod error;
+pub mod json;
 mod load;
 
 use std::collections::HashMap;
