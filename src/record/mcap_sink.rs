@@ -1,4 +1,11 @@
-//! Writing MCAP files: raw frames per bus, JSON messages on any topic, attachments, metadata.
+//! Writing MCAP files: raw frames per bus, their decoded signals, JSON messages on any topic,
+//! attachments, metadata.
+//!
+//! With a database ([`McapSink::decode_with`]), every frame the DBC describes is also written
+//! decoded on `/can/<bus>/<Message>`: `{"t_ns":…,"Signal":value,…}` (multiplexed messages
+//! carry only their present signals; a NaN is `null`), with a per-message JSON schema named
+//! `cangate.dbc.<Message>` listing the signals and their units, so Foxglove's Plot panel
+//! offers each signal by name.
 //!
 //! The writer is chunked and zstd-compressed. Every chunk, once written, is readable even if
 //! the process dies later (a reader recovers all complete chunks); [`McapSink::flush`] closes
@@ -10,8 +17,9 @@ use std::io::{Seek, Write};
 
 use mcap::records::MessageHeader;
 
-use super::raw_json;
+use super::raw_json::{self, Direction};
 use crate::can::BusEvent;
+use crate::dbc::{Database, Decoded, Message};
 
 /// Topic of the raw frames of bus `bus`.
 pub fn raw_topic(bus: &str) -> String {
@@ -32,6 +40,53 @@ pub struct McapSink<W: Write + Seek> {
     sequences: Vec<u32>,
     buf: Vec<u8>,
     messages: u64,
+    signals: Option<SignalChannels>,
+}
+
+/// Decoded-signal channels: the database and, per (bus, CAN ID), the channel or `None` when the
+/// DBC does not describe the ID.
+struct SignalChannels {
+    db: std::sync::Arc<Database>,
+    decoded: Decoded,
+    channels: HashMap<(u16, u32), Option<u16>>,
+    buf: Vec<u8>,
+}
+
+/// The topic of message `msg` decoded from bus `bus`.
+pub fn signal_topic(bus: &str, msg: &str) -> String {
+    format!("/can/{bus}/{msg}")
+}
+
+/// The JSON schema of a decoded message's channel.
+pub fn signal_schema(m: &Message) -> String {
+    let mut props = serde_json::Map::new();
+    props.insert(
+        "t_ns".into(),
+        serde_json::json!({"type": "integer", "description": "bus timestamp, ns since the Unix epoch"}),
+    );
+    props.insert(
+        "tx".into(),
+        serde_json::json!({"type": "boolean", "description": "sent by cangate"}),
+    );
+    for sig in m.signals() {
+        let d = if sig.unit.is_empty() {
+            String::new()
+        } else {
+            format!("[{}]", sig.unit)
+        };
+        props.insert(
+            sig.name.clone(),
+            serde_json::json!({"type": ["number", "null"], "description": d}),
+        );
+    }
+    serde_json::json!({
+        "title": format!("cangate.dbc.{}", m.name),
+        "description": format!("{} (ID 0x{:X}) decoded with its DBC", m.name, m.id.raw()),
+        "type": "object",
+        "properties": props,
+        "required": ["t_ns"],
+    })
+    .to_string()
 }
 
 /// Errors writing MCAP.
@@ -62,7 +117,18 @@ impl<W: Write + Seek> McapSink<W> {
             sequences: Vec::new(),
             buf: Vec::with_capacity(256),
             messages: 0,
+            signals: None,
         })
+    }
+
+    /// From now on, also writes every frame `db` describes as decoded signals.
+    pub fn decode_with(&mut self, db: std::sync::Arc<Database>) {
+        self.signals = Some(SignalChannels {
+            decoded: db.new_decoded(),
+            db,
+            channels: HashMap::new(),
+            buf: Vec::with_capacity(512),
+        });
     }
 
     /// Stores a file (a DBC, the config) inside the recording.
@@ -132,12 +198,24 @@ impl<W: Write + Seek> McapSink<W> {
         Ok(())
     }
 
-    /// Writes a raw frame of bus `bus`: publish time = the bus timestamp, log time = when the
-    /// host got it.
+    /// Writes a received frame of bus `bus`: publish time = the bus timestamp, log time = when
+    /// the host got it.
     pub fn write_frame(
         &mut self,
         bus: &str,
         event: &BusEvent,
+        log_time_ns: u64,
+    ) -> Result<(), SinkError> {
+        self.write_frame_dir(bus, event, Direction::Rx, log_time_ns)
+    }
+
+    /// Writes a frame of bus `bus` with its direction (and its decoded signals, see
+    /// [`McapSink::decode_with`]).
+    pub fn write_frame_dir(
+        &mut self,
+        bus: &str,
+        event: &BusEvent,
+        dir: Direction,
         log_time_ns: u64,
     ) -> Result<(), SinkError> {
         let id = match self.bus_channels.get(bus) {
@@ -148,8 +226,71 @@ impl<W: Write + Seek> McapSink<W> {
                 id
             }
         };
-        raw_json::encode(event, &mut self.buf);
-        self.write_on(id, log_time_ns, event.t_rx_ns(), true, &[])
+        raw_json::encode_dir(event, dir, &mut self.buf);
+        self.write_on(id, log_time_ns, event.t_rx_ns(), true, &[])?;
+        if let (Some(_), BusEvent::Frame(f)) = (&self.signals, event) {
+            if !f.is_remote() {
+                self.write_signals(bus, id, f, dir == Direction::Tx, log_time_ns)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn write_signals(
+        &mut self,
+        bus: &str,
+        raw_channel: u16,
+        f: &crate::can::Frame,
+        tx: bool,
+        log_time_ns: u64,
+    ) -> Result<(), SinkError> {
+        let Some(mut sc) = self.signals.take() else {
+            return Ok(());
+        };
+        let key = (
+            raw_channel,
+            f.id().raw() | (u32::from(f.id().is_extended()) << 31),
+        );
+        let r = (|| {
+            let ch = match sc.channels.get(&key) {
+                Some(c) => *c,
+                None => {
+                    let c = match sc.db.message_by_id(f.id()) {
+                        Some(m) => Some(self.channel(
+                            &signal_topic(bus, &m.name),
+                            &format!("cangate.dbc.{}", m.name),
+                            &signal_schema(m),
+                        )?),
+                        None => None,
+                    };
+                    sc.channels.insert(key, c);
+                    c
+                }
+            };
+            let Some(ch) = ch else { return Ok(()) };
+            let Some(m) = sc.db.message_by_id(f.id()) else {
+                return Ok(());
+            };
+            // A frame that does not decode (wrong length) is in the raw channel only.
+            if m.decode(f.data(), &mut sc.decoded).is_err() {
+                return Ok(());
+            }
+            sc.buf.clear();
+            sc.buf.extend_from_slice(b"{\"t_ns\":");
+            crate::dbc::json::push_u64(f.t_rx_ns(), &mut sc.buf);
+            if tx {
+                sc.buf.extend_from_slice(b",\"tx\":true");
+            }
+            let before = sc.buf.len();
+            crate::dbc::json::json_signals(m, &sc.decoded, false, &mut sc.buf);
+            if sc.buf.len() > before {
+                sc.buf.insert(before, b',');
+            }
+            sc.buf.push(b'}');
+            self.write_on(ch, log_time_ns, f.t_rx_ns(), false, &sc.buf)
+        })();
+        self.signals = Some(sc);
+        r
     }
 
     /// Writes a JSON message on `topic` with the given schema.
@@ -164,6 +305,15 @@ impl<W: Write + Seek> McapSink<W> {
     ) -> Result<(), SinkError> {
         let id = self.channel(topic, schema_name, schema)?;
         self.write_on(id, log_time, publish_time, false, json)
+    }
+
+    /// Writes a metadata record.
+    pub fn metadata(&mut self, name: &str, kv: &BTreeMap<String, String>) -> Result<(), SinkError> {
+        self.writer.write_metadata(&mcap::records::Metadata {
+            name: name.to_string(),
+            metadata: kv.clone(),
+        })?;
+        Ok(())
     }
 
     /// Messages written so far.

@@ -9,6 +9,7 @@
 use serde::Deserialize;
 
 use crate::can::{BusError, BusEvent, CanId, Frame};
+use crate::dbc::json::push_u64;
 
 /// Schema name of raw frame channels.
 pub const SCHEMA_NAME: &str = "cangate.CanFrame";
@@ -28,7 +29,9 @@ pub const SCHEMA: &str = r#"{
     "esi": {"type": "boolean", "description": "CAN FD error state indicator"},
     "err": {"type": "boolean", "description": "SocketCAN error frame"},
     "len": {"type": "integer", "description": "payload length in bytes (requested length for remote frames)"},
-    "data": {"type": "string", "contentEncoding": "base64", "description": "payload"}
+    "data": {"type": "string", "contentEncoding": "base64", "description": "payload"},
+    "tx": {"type": "boolean", "description": "sent by cangate (absent or false: received)"},
+    "dropped": {"type": "boolean", "description": "received, but the gateway's input queue was full, so the gateway never saw it"}
   },
   "required": ["t_ns", "id", "extended", "rtr", "fd", "brs", "esi", "err", "len", "data"]
 }"#;
@@ -100,56 +103,62 @@ pub fn base64_decode(s: &str, out: &mut [u8]) -> Result<usize, String> {
     Ok(n)
 }
 
-fn push_u64(out: &mut Vec<u8>, v: u64) {
-    let mut buf = [0u8; 20];
-    let mut i = buf.len();
-    let mut v = v;
-    loop {
-        i -= 1;
-        buf[i] = b'0' + (v % 10) as u8;
-        v /= 10;
-        if v == 0 {
-            break;
-        }
-    }
-    out.extend_from_slice(&buf[i..]);
-}
-
 fn push_bool(out: &mut Vec<u8>, key: &[u8], v: bool) {
     out.extend_from_slice(key);
     out.extend_from_slice(if v { b"true" } else { b"false" });
 }
 
-/// Writes the JSON of `event` into `out` (cleared first).
+/// How a frame came to be on the bus, as far as cangate knows.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Direction {
+    /// Received (and, in a gateway recording, handed to the gateway).
+    #[default]
+    Rx,
+    /// Sent by cangate.
+    Tx,
+    /// Received, but the gateway's input queue was full: the gateway never saw it.
+    RxDropped,
+}
+
+/// Writes the JSON of a received `event` into `out` (cleared first).
 pub fn encode(event: &BusEvent, out: &mut Vec<u8>) {
+    encode_dir(event, Direction::Rx, out);
+}
+
+/// Writes the JSON of `event` into `out` (cleared first), with its direction.
+pub fn encode_dir(event: &BusEvent, dir: Direction, out: &mut Vec<u8>) {
     out.clear();
     out.extend_from_slice(b"{\"t_ns\":");
-    push_u64(out, event.t_rx_ns());
+    push_u64(event.t_rx_ns(), out);
     out.extend_from_slice(b",\"id\":");
     match event {
         BusEvent::Frame(f) => {
-            push_u64(out, u64::from(f.id().raw()));
+            push_u64(u64::from(f.id().raw()), out);
             push_bool(out, b",\"extended\":", f.id().is_extended());
             push_bool(out, b",\"rtr\":", f.is_remote());
             push_bool(out, b",\"fd\":", f.is_fd());
             push_bool(out, b",\"brs\":", f.brs());
             push_bool(out, b",\"esi\":", f.esi());
             out.extend_from_slice(b",\"err\":false,\"len\":");
-            push_u64(out, f.len() as u64);
+            push_u64(f.len() as u64, out);
             out.extend_from_slice(b",\"data\":\"");
             base64_encode(f.data(), out);
         }
         BusEvent::Error(e) => {
-            push_u64(out, u64::from(e.class()));
+            push_u64(u64::from(e.class()), out);
             out.extend_from_slice(
                 b",\"extended\":false,\"rtr\":false,\"fd\":false,\"brs\":false,\"esi\":false,\"err\":true,\"len\":",
             );
-            push_u64(out, e.data().len() as u64);
+            push_u64(e.data().len() as u64, out);
             out.extend_from_slice(b",\"data\":\"");
             base64_encode(e.data(), out);
         }
     }
-    out.extend_from_slice(b"\"}");
+    out.extend_from_slice(match dir {
+        Direction::Rx => b"\"}",
+        Direction::Tx => b"\",\"tx\":true}",
+        Direction::RxDropped => b"\",\"dropped\":true}",
+    });
 }
 
 #[derive(Deserialize)]
@@ -168,17 +177,33 @@ struct RawJson<'a> {
     len: usize,
     #[serde(borrow)]
     data: std::borrow::Cow<'a, str>,
+    #[serde(default)]
+    tx: bool,
+    #[serde(default)]
+    dropped: bool,
 }
 
 /// Parses the JSON of a raw frame message; the error says what is wrong.
 pub fn decode(json: &[u8]) -> Result<BusEvent, String> {
+    decode_dir(json).map(|(ev, _)| ev)
+}
+
+/// Parses the JSON of a raw frame message with its direction.
+pub fn decode_dir(json: &[u8]) -> Result<(BusEvent, Direction), String> {
     let r: RawJson<'_> =
         serde_json::from_slice(json).map_err(|e| format!("not a cangate.CanFrame message: {e}"))?;
+    let dir = match (r.tx, r.dropped) {
+        (false, false) => Direction::Rx,
+        (true, false) => Direction::Tx,
+        (false, true) => Direction::RxDropped,
+        (true, true) => return Err("a frame cannot be both sent (tx) and dropped".into()),
+    };
     let mut data = [0u8; 64];
     let n = base64_decode(&r.data, &mut data)?;
     if r.err {
-        return Ok(BusEvent::Error(
-            BusError::from_raw(r.id, &data[..n.min(8)]).with_timestamp(r.t_ns),
+        return Ok((
+            BusEvent::Error(BusError::from_raw(r.id, &data[..n.min(8)]).with_timestamp(r.t_ns)),
+            dir,
         ));
     }
     let id = if r.extended {
@@ -198,7 +223,7 @@ pub fn decode(json: &[u8]) -> Result<BusEvent, String> {
     if !r.rtr && frame.len() != r.len {
         return Err(format!("len is {} but data holds {} bytes", r.len, n));
     }
-    Ok(BusEvent::Frame(frame.with_timestamp(r.t_ns)))
+    Ok((BusEvent::Frame(frame.with_timestamp(r.t_ns)), dir))
 }
 
 #[cfg(test)]
@@ -242,6 +267,10 @@ mod tests {
             let v: serde_json::Value = serde_json::from_slice(&buf).expect("valid JSON");
             assert!(v.is_object());
             assert_eq!(decode(&buf).expect("decodes"), ev);
+            for dir in [Direction::Rx, Direction::Tx, Direction::RxDropped] {
+                encode_dir(&ev, dir, &mut buf);
+                assert_eq!(decode_dir(&buf).expect("decodes"), (ev, dir));
+            }
         }
     }
 

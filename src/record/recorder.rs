@@ -1,9 +1,11 @@
 //! The recorder: an MCAP writer on its own thread, fed through a bounded queue, so that the
 //! bus tasks never wait on the disk.
 //!
-//! Senders never block: when the queue is full the message is counted in
-//! [`Recorder::dropped`] and reported at the end (never lost silently). The writer closes a
-//! chunk every second, so a crash loses at most about a second of data.
+//! Live senders never block: when the queue is full the message is counted in
+//! [`Recorder::dropped`] and reported at the end (never lost silently). Offline producers
+//! (resim, the lockstep harness) ask for a lossless recorder instead, whose senders wait for
+//! room, so a recording made faster than real time is complete and deterministic. The writer
+//! closes a chunk every second, so a crash loses at most about a second of data.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -16,13 +18,16 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::mcap_sink::McapSink;
+use super::raw_json::Direction;
 use crate::can::BusEvent;
+use crate::dbc::Database;
 
 /// Messages for the writer thread.
 pub enum RecMsg {
     Frame {
         bus: Arc<str>,
         event: BusEvent,
+        dir: Direction,
         log_time_ns: u64,
     },
     Json {
@@ -47,6 +52,7 @@ pub struct RecordStats {
 /// A recording in progress.
 pub struct Recorder {
     tx: Option<SyncSender<RecMsg>>,
+    lossless: bool,
     dropped: Arc<AtomicU64>,
     thread: Option<JoinHandle<Result<RecordStats, String>>>,
     path: PathBuf,
@@ -57,11 +63,19 @@ pub struct Recorder {
 pub struct RecorderHandle {
     tx: SyncSender<RecMsg>,
     dropped: Arc<AtomicU64>,
+    lossless: bool,
 }
 
 impl RecorderHandle {
-    /// Queues a message; never blocks. A full queue counts the message as dropped.
+    /// Queues a message. A live recorder never blocks: a full queue counts the message as
+    /// dropped. A lossless one waits for room.
     pub fn send(&self, msg: RecMsg) {
+        if self.lossless {
+            if self.tx.send(msg).is_err() {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            return;
+        }
         match self.tx.try_send(msg) {
             Ok(()) => {}
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
@@ -70,14 +84,53 @@ impl RecorderHandle {
         }
     }
 
-    /// Queues a frame of `bus`.
+    /// Queues a received frame of `bus`.
     pub fn frame(&self, bus: &Arc<str>, event: &BusEvent, log_time_ns: u64) {
+        self.frame_dir(bus, event, Direction::Rx, log_time_ns);
+    }
+
+    /// Queues a frame of `bus` with its direction.
+    pub fn frame_dir(&self, bus: &Arc<str>, event: &BusEvent, dir: Direction, log_time_ns: u64) {
         self.send(RecMsg::Frame {
             bus: bus.clone(),
             event: *event,
+            dir,
             log_time_ns,
         });
     }
+
+    /// Queues a JSON message on `topic` (publish time = log time).
+    pub fn json(&self, topic: &Arc<str>, schema: &'static Schema, log_time_ns: u64, json: Vec<u8>) {
+        self.send(RecMsg::Json {
+            topic: topic.clone(),
+            schema_name: schema.name,
+            schema: schema.text,
+            log_time_ns,
+            publish_time_ns: log_time_ns,
+            json,
+        });
+    }
+}
+
+/// A JSON schema of a channel: its name (Foxglove matches `foxglove.*` names) and text.
+pub struct Schema {
+    pub name: &'static str,
+    pub text: &'static str,
+}
+
+/// How to record.
+pub struct RecorderOptions {
+    /// Stored under the metadata record "cangate".
+    pub metadata: BTreeMap<String, String>,
+    pub attachments: Vec<AttachmentFile>,
+    /// Queue length, messages.
+    pub queue: usize,
+    /// Time stamp of the attachments, ns.
+    pub t0_ns: u64,
+    /// Senders wait for room instead of dropping (offline producers).
+    pub lossless: bool,
+    /// Also write decoded signals of the frames this database describes.
+    pub database: Option<Arc<Database>>,
 }
 
 /// A file to store inside the recording.
@@ -96,22 +149,45 @@ impl Recorder {
         queue: usize,
         t0_ns: u64,
     ) -> Result<Self, String> {
+        Self::start_with(
+            path,
+            RecorderOptions {
+                metadata,
+                attachments,
+                queue,
+                t0_ns,
+                lossless: false,
+                database: None,
+            },
+        )
+    }
+
+    /// Creates `path` and starts the writer thread.
+    pub fn start_with(path: &Path, o: RecorderOptions) -> Result<Self, String> {
         let file = File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let mut sink = McapSink::create(BufWriter::with_capacity(1 << 20, file), &metadata)
+        let mut sink = McapSink::create(BufWriter::with_capacity(1 << 20, file), &o.metadata)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        for a in &attachments {
-            sink.attach(&a.name, &a.media_type, &a.data, t0_ns)
+        for a in &o.attachments {
+            sink.attach(&a.name, &a.media_type, &a.data, o.t0_ns)
                 .map_err(|e| format!("{}: {e}", path.display()))?;
         }
-        let (tx, rx) = sync_channel(queue.max(1));
+        if let Some(db) = o.database {
+            sink.decode_with(db);
+        }
+        let lossless = o.lossless;
+        let (tx, rx) = sync_channel(o.queue.max(1));
         let dropped = Arc::new(AtomicU64::new(0));
         let p = path.display().to_string();
         let thread = std::thread::Builder::new()
             .name("recorder".into())
-            .spawn(move || write_loop(sink, rx).map_err(|e| format!("{p}: {e}")))
+            .spawn({
+                let dropped = dropped.clone();
+                move || write_loop(sink, rx, &dropped).map_err(|e| format!("{p}: {e}"))
+            })
             .map_err(|e| format!("starting the recorder thread: {e}"))?;
         Ok(Recorder {
             tx: Some(tx),
+            lossless,
             dropped,
             thread: Some(thread),
             path: path.to_path_buf(),
@@ -123,6 +199,7 @@ impl Recorder {
         self.tx.as_ref().map(|tx| RecorderHandle {
             tx: tx.clone(),
             dropped: self.dropped.clone(),
+            lossless: self.lossless,
         })
     }
 
@@ -152,9 +229,14 @@ impl Recorder {
     }
 }
 
+/// Name of the metadata record written at the end: `{"dropped": N}`, the messages the queue
+/// had no room for (a resim of a recording with drops cannot be exact).
+pub const END_METADATA: &str = "cangate.recorder";
+
 fn write_loop(
     mut sink: McapSink<BufWriter<File>>,
     rx: Receiver<RecMsg>,
+    dropped: &AtomicU64,
 ) -> Result<RecordStats, String> {
     let mut stats = RecordStats::default();
     let mut last_flush = Instant::now();
@@ -163,9 +245,10 @@ fn write_loop(
             Ok(RecMsg::Frame {
                 bus,
                 event,
+                dir,
                 log_time_ns,
             }) => {
-                sink.write_frame(&bus, &event, log_time_ns)
+                sink.write_frame_dir(&bus, &event, dir, log_time_ns)
                     .map_err(|e| e.to_string())?;
                 stats.frames += 1;
             }
@@ -196,6 +279,13 @@ fn write_loop(
         }
     }
     stats.messages = sink.messages();
+    let mut end = BTreeMap::new();
+    end.insert(
+        "dropped".to_string(),
+        dropped.load(Ordering::Relaxed).to_string(),
+    );
+    sink.metadata(END_METADATA, &end)
+        .map_err(|e| e.to_string())?;
     let mut w = sink.finish().map_err(|e| e.to_string())?;
     std::io::Write::flush(&mut w).map_err(|e| e.to_string())?;
     Ok(stats)
