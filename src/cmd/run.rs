@@ -1,6 +1,7 @@
-//! `cangate run [--config F] [--duration S] [--fault SPEC]... [--record F.mcap]
+//! `cangate run [--config F] [--duration S] [--fault SPEC]... [--record F.mcap | --no-record]
 //! [--summary-json F]`: the gateway. With the default config it drives the simulated arm
-//! through its demo trajectory and prints how well it did.
+//! through its demo trajectory and prints how well it did. It records by default, into
+//! `cangate-run-<unix time>.mcap` in the current directory (`cangate resim` re-runs it).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -20,9 +21,12 @@ pub struct RunArgs {
     /// A fault for the built-in simulated robot, e.g. `estop@4`, `drop:imu@2`, `busoff@2`.
     #[arg(long = "fault", value_name = "SPEC")]
     pub faults: Vec<String>,
-    /// Record every frame into this MCAP file.
-    #[arg(long)]
+    /// Record into this MCAP file (default: cangate-run-<unix time>.mcap).
+    #[arg(long, value_name = "F.mcap")]
     pub record: Option<PathBuf>,
+    /// Do not record.
+    #[arg(long, conflicts_with = "record")]
+    pub no_record: bool,
     /// Write the summary as JSON to this file.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
@@ -72,10 +76,20 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     }
     let stop = Arc::new(AtomicBool::new(false));
     watch_signals(stop.clone());
+    let record = if args.no_record {
+        None
+    } else {
+        Some(args.record.clone().unwrap_or_else(|| {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            PathBuf::from(format!("cangate-run-{t}.mcap"))
+        }))
+    };
     let opts = RunOptions {
         duration_s: args.duration,
         faults: args.faults.clone(),
-        record: args.record.clone(),
+        record: record.clone(),
         seed: args.seed,
         spin_us: args.spin_us,
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
@@ -84,6 +98,13 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     let summary = run_gateway(&loaded, &opts, stop)?;
     let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
     print_summary(&summary, &names);
+    if let Some(r) = &record {
+        println!(
+            "  recorded into {} (`cangate resim {}` re-runs it)",
+            r.display(),
+            r.display()
+        );
+    }
     if let Some(p) = &args.summary_json {
         let json = serde_json::to_string_pretty(&summary)?;
         std::fs::write(p, json + "\n")

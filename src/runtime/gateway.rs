@@ -72,6 +72,21 @@ pub enum Phase {
     Done,
 }
 
+impl Phase {
+    /// One word for the phase.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::WaitStreams => "waiting",
+            Phase::Resetting => "resetting",
+            Phase::Enabling { .. } => "enabling",
+            Phase::Running { .. } => "running",
+            Phase::Finishing { .. } => "finishing",
+            Phase::Stopped { .. } => "stopped",
+            Phase::Done => "done",
+        }
+    }
+}
+
 /// Counters and timings of a run.
 #[derive(Debug, Clone)]
 pub struct Metrics {
@@ -383,9 +398,66 @@ impl Gateway {
         &self.reference.q[..self.n]
     }
 
+    /// Joint velocities as fused, rad/s.
+    pub fn qd(&self) -> &[f64] {
+        &self.qd[..self.n]
+    }
+
+    /// The current reference velocities, rad/s.
+    pub fn qd_ref(&self) -> &[f64] {
+        &self.reference.qd[..self.n]
+    }
+
+    /// The last torque command computed (sent only when the supervisor allowed it), N·m.
+    pub fn tau_cmd(&self) -> &[f64] {
+        &self.cmd.tau_nm[..self.n]
+    }
+
+    /// The robot model.
+    pub fn model(&self) -> &Arc<dyn RobotModel> {
+        &self.model
+    }
+
     /// The time the whole trajectory takes (all repeats), s.
     pub fn trajectory_s(&self) -> f64 {
         self.traj_total_s
+    }
+
+    /// Why the drives are not enabled yet, for a start-up that takes too long: the streams that
+    /// are not fresh, the fault that keeps the supervisor stopped, or the drives that do not
+    /// report Enabled. `None` once the trajectory runs.
+    pub fn startup_blocker(&self, now_ns: u64) -> Option<String> {
+        let stale: Vec<String> = self
+            .dev
+            .stale(now_ns)
+            .filter_map(|(id, s)| {
+                self.dev
+                    .stream_info(id)
+                    .map(|i| format!("{} ({s:?})", i.key))
+            })
+            .collect();
+        match self.phase {
+            Phase::WaitStreams | Phase::Resetting => {
+                if !stale.is_empty() {
+                    Some(format!("inputs not fresh: {}", stale.join(", ")))
+                } else if let Some(c) = self.sup.active_fault() {
+                    Some(format!(
+                        "a fault is active, so the supervisor refuses the reset: {}",
+                        c.name()
+                    ))
+                } else {
+                    Some(format!("the supervisor is {:?}", self.sup.state()))
+                }
+            }
+            Phase::Enabling { .. } => {
+                let off: Vec<String> = (0..self.n)
+                    .filter(|&j| self.drive[j] != DriveState::Enabled)
+                    .map(|j| format!("joint {} ({:?})", j + 1, self.drive[j]))
+                    .collect();
+                Some(format!("drives did not report Enabled: {}", off.join(", ")))
+            }
+            _ => None,
+        }
     }
 
     /// Asks for a controlled stop: hold position briefly, then disable the drives.
@@ -826,6 +898,11 @@ impl Gateway {
             Phase::Resetting => {
                 if self.shutdown {
                     self.phase = Phase::Done;
+                } else if matches!(self.sup.state(), SupervisorState::Stopped { .. }) {
+                    // A fault during the healthy interval cancelled the reset (the drives were
+                    // never enabled): start over, waiting for fresh streams and no fault.
+                    self.apply_stop_action(&Action::Disable, now_ns, tx, false);
+                    self.phase = Phase::WaitStreams;
                 } else if matches!(action, Action::Run) {
                     self.reference.q[..self.n].copy_from_slice(&self.q[..self.n]);
                     self.reference.qd = [0.0; MAX_JOINTS];

@@ -6,6 +6,7 @@
 use std::sync::Arc;
 
 use super::gateway::{Gateway, GatewayError, Phase, Tx};
+use super::journal::Journal;
 use crate::can::{BusEvent, BusIoError, Frame};
 use crate::config::Loaded;
 use crate::sim::SimRobot;
@@ -38,6 +39,8 @@ pub struct Lockstep {
     /// Every frame the gateway sent, when `keep_sent` is set.
     pub sent: Vec<Frame>,
     pub keep_sent: bool,
+    /// When set, the gateway is called through this journal (a recording of the run).
+    pub journal: Option<Journal>,
     physics_ns: u64,
     ticks_per_period: u64,
     steps: u64,
@@ -75,6 +78,7 @@ impl Lockstep {
             t_ns: 1_000_000_000,
             sent: Vec::new(),
             keep_sent: false,
+            journal: None,
             physics_ns,
             ticks_per_period: (period_ns / physics_ns).max(1),
             steps: 0,
@@ -95,7 +99,10 @@ impl Lockstep {
                 sent: &mut self.sent,
                 keep: self.keep_sent,
             };
-            self.gw.tick(now, &mut tx);
+            match &mut self.journal {
+                Some(j) => j.tick(&mut self.gw, now, &mut tx),
+                None => self.gw.tick(now, &mut tx),
+            }
             return true;
         }
         false
@@ -131,7 +138,10 @@ impl Lockstep {
                 sent: &mut self.sent,
                 keep: self.keep_sent,
             };
-            self.gw.tick(now, &mut tx);
+            match &mut self.journal {
+                Some(j) => j.tick(&mut self.gw, now, &mut tx),
+                None => self.gw.tick(now, &mut tx),
+            }
         }
         took
     }
@@ -153,7 +163,10 @@ impl Lockstep {
             };
             let before = self.gw.supervisor().stops().len();
             let t = std::time::Instant::now();
-            self.gw.on_event(0, &ev, now, &mut tx);
+            match &mut self.journal {
+                Some(j) => j.on_event(&mut self.gw, 0, &ev, now, &mut tx),
+                None => self.gw.on_event(0, &ev, now, &mut tx),
+            }
             let ns = t.elapsed().as_nanos() as u64;
             if let Some(slot) = timing.as_deref_mut() {
                 if self.gw.supervisor().stops().len() > before && slot.is_none() {

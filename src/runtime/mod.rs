@@ -5,10 +5,12 @@
 //!   controller, safety supervisor, start-up and stop sequences).
 //! - [`run`]: the gateway on real threads, buses and clock; the run summary.
 //! - [`lockstep`]: the gateway and the simulated robot on one simulated clock, no threads.
+//! - [`journal`]: the gateway's inputs, outputs, state and safety events into a recording.
 //! - [`histogram`]: allocation-free latency histograms for jitter and compute time.
 
 pub mod gateway;
 pub mod histogram;
+pub mod journal;
 pub mod lockstep;
 pub mod periodic;
 pub mod run;

@@ -2,7 +2,10 @@
 //!
 //! - One tokio task per bus receives (`recv_shared`) and hands every event, stamped, to the
 //!   control thread through a bounded channel (`try_send`: a full channel is counted, never
-//!   waited on); the same task feeds the recorder.
+//!   waited on, and the frame recorded as dropped).
+//! - When recording, the control thread calls the gateway through a [`Journal`], so the
+//!   recording holds the gateway's inputs and outputs in the order they happened (what resim
+//!   re-runs), and once a second the loop's wall-clock timing.
 //! - The control thread (the caller's) owns the [`Gateway`]. Between deadlines it blocks on the
 //!   channel, so a frame is decoded and checked by the safety supervisor as it arrives and a stop
 //!   goes out at once; at each absolute deadline ([`Periodic`]) it ticks. Frames are sent from
@@ -17,18 +20,20 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{RecvTimeoutError, TrySendError, sync_channel};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::{anyhow, bail};
 use serde::Serialize;
 
 use super::gateway::{Gateway, Phase, Tx};
 use super::histogram::Histogram;
+use super::journal::{Journal, recording_options};
 use super::periodic::Periodic;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::can::virtual_bus::{NodeOptions, VirtualBus, VirtualNode};
 use crate::can::{BusEvent, BusIoError, Frame};
 use crate::clock::{Clock, SystemClock};
 use crate::config::{Interface, Loaded};
-use crate::record::recorder::{AttachmentFile, Recorder, RecorderHandle};
+use crate::record::raw_json::Direction;
+use crate::record::recorder::Recorder;
 use crate::safety::FaultClass;
 use crate::sim::SimRobot;
 use crate::sim::runner::{VirtualPort, run_realtime};
@@ -140,24 +145,51 @@ fn jitter(h: &Histogram) -> Jitter {
 struct Out {
     virt: Option<Arc<VirtualNode>>,
     sockets: Vec<Option<Arc<SocketCanBus>>>,
-    rec: Option<RecorderHandle>,
-    names: Vec<Arc<str>>,
 }
 
 impl Tx for Out {
     fn send(&mut self, bus: usize, frame: &Frame) -> Result<(), BusIoError> {
-        let now = SystemClock.now_ns();
-        let r = match (&self.virt, self.sockets.get(bus).and_then(Option::as_ref)) {
+        match (&self.virt, self.sockets.get(bus).and_then(Option::as_ref)) {
             (_, Some(s)) => s.try_send(frame),
             (Some(v), None) => v.send_now(frame),
             (None, None) => Err(BusIoError::Closed(format!("bus {bus}"))),
-        };
-        if r.is_ok() {
-            if let (Some(rec), Some(name)) = (&self.rec, self.names.get(bus)) {
-                rec.frame(name, &BusEvent::Frame(frame.with_timestamp(now)), now);
-            }
         }
-        r
+    }
+}
+
+/// The gateway, called through its journal when recording.
+struct Driven {
+    gw: Gateway,
+    journal: Option<Journal>,
+}
+
+impl Driven {
+    fn on_event(&mut self, bus: usize, ev: &BusEvent, now: u64, tx: &mut Out) {
+        match &mut self.journal {
+            Some(j) => j.on_event(&mut self.gw, bus, ev, now, tx),
+            None => self.gw.on_event(bus, ev, now, tx),
+        }
+    }
+
+    fn tick(&mut self, now: u64, tx: &mut Out) {
+        match &mut self.journal {
+            Some(j) => j.tick(&mut self.gw, now, tx),
+            None => self.gw.tick(now, tx),
+        }
+    }
+
+    fn set_overrun(&mut self, now: u64) {
+        match &mut self.journal {
+            Some(j) => j.set_overrun(&mut self.gw, now),
+            None => self.gw.set_overrun(),
+        }
+    }
+
+    fn request_shutdown(&mut self, now: u64) {
+        match &mut self.journal {
+            Some(j) => j.request_shutdown(&mut self.gw, now),
+            None => self.gw.request_shutdown(),
+        }
     }
 }
 
@@ -165,10 +197,9 @@ impl Tx for Out {
 /// ends the run, or `stop` is set (Ctrl-C: a controlled stop).
 pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<Summary> {
     let cfg = &loaded.file;
-    let dbc = loaded.dbc_paths();
-    let db = loaded.database()?;
+    let db = Arc::new(loaded.database()?);
     let model: Arc<dyn crate::model::RobotModel> = Arc::from(cfg.model.build(loaded.base_dir())?);
-    let mut gw = Gateway::new(cfg, &db, model)?;
+    let gw = Gateway::new(cfg, &db, model)?;
 
     let interfaces: Vec<Interface> = cfg
         .buses
@@ -188,30 +219,20 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
     let t0 = SystemClock.now_ns();
     let recorder = match &opts.record {
         Some(path) => {
-            let mut meta = BTreeMap::new();
-            meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
-            meta.insert("command".to_string(), "run".to_string());
-            meta.insert("config".to_string(), loaded.path.display().to_string());
-            let mut att = vec![AttachmentFile {
-                name: "config.toml".into(),
-                media_type: "application/toml".into(),
-                data: loaded.text.clone().into_bytes(),
-            }];
-            for p in &dbc {
-                let data = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
-                let name = p.file_name().map_or_else(
-                    || p.display().to_string(),
-                    |n| n.to_string_lossy().into_owned(),
-                );
-                att.push(AttachmentFile {
-                    name,
-                    media_type: "text/x-dbc".into(),
-                    data,
-                });
-            }
-            Some(Recorder::start(path, meta, att, 1 << 16, t0).map_err(|e| anyhow!(e))?)
+            let o =
+                recording_options(loaded, "run", t0, db.clone(), false).map_err(|e| anyhow!(e))?;
+            Some(Recorder::start_with(path, o).map_err(|e| anyhow!(e))?)
         }
         None => None,
+    };
+    let rec = recorder.as_ref().and_then(Recorder::handle);
+    let bus_names: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
+    let joint_names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
+    let mut driven = Driven {
+        gw,
+        journal: rec
+            .clone()
+            .map(|r| Journal::new(r, &bus_names, &joint_names)),
     };
 
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -230,8 +251,6 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
     let mut out = Out {
         virt: None,
         sockets: vec![None; cfg.buses.len()],
-        rec: recorder.as_ref().and_then(Recorder::handle),
-        names: names.clone(),
     };
 
     let sim_stop = Arc::new(AtomicBool::new(false));
@@ -262,16 +281,16 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
             let n = node.clone();
             let tx = ftx.clone();
             let d = dropped[i].clone();
-            let rec = out.rec.clone();
+            let rec = rec.clone();
             let name = names[i].clone();
             if i == 0 {
                 rt.spawn(async move {
                     while let Ok(ev) = n.recv_shared().await {
-                        if let Some(r) = &rec {
-                            r.frame(&name, &ev, SystemClock.now_ns());
-                        }
-                        if let Err(TrySendError::Full(_)) = tx.try_send((0, ev)) {
+                        if let Err(TrySendError::Full((_, ev))) = tx.try_send((0, ev)) {
                             d.fetch_add(1, Ordering::Relaxed);
+                            if let Some(r) = &rec {
+                                r.frame_dir(&name, &ev, Direction::RxDropped, SystemClock.now_ns());
+                            }
                         }
                     }
                 });
@@ -292,17 +311,22 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
             let s = sock.clone();
             let tx = ftx.clone();
             let d = dropped[i].clone();
-            let rec = out.rec.clone();
+            let rec = rec.clone();
             let name = names[i].clone();
             rt.spawn(async move {
                 loop {
                     match s.recv_shared().await {
                         Ok(ev) => {
-                            if let Some(r) = &rec {
-                                r.frame(&name, &ev, SystemClock.now_ns());
-                            }
-                            if let Err(TrySendError::Full(_)) = tx.try_send((i, ev)) {
+                            if let Err(TrySendError::Full((_, ev))) = tx.try_send((i, ev)) {
                                 d.fetch_add(1, Ordering::Relaxed);
+                                if let Some(r) = &rec {
+                                    r.frame_dir(
+                                        &name,
+                                        &ev,
+                                        Direction::RxDropped,
+                                        SystemClock.now_ns(),
+                                    );
+                                }
                             }
                         }
                         // A bus that went down is a bus-off for the supervisor.
@@ -320,6 +344,7 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
         }
     }
     drop(ftx);
+    drop(rec);
 
     // The control loop.
     let period = Duration::from_secs_f64(1.0 / cfg.gateway.control_rate_hz);
@@ -329,6 +354,7 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
     let mut overruns = 0u64;
     let started = Instant::now();
     let mut last_status = Instant::now();
+    let mut last_timing = Instant::now();
     let mut stop_asked = false;
     let result: anyhow::Result<()> = loop {
         let deadline = periodic.next_deadline();
@@ -338,51 +364,57 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
                 break;
             }
             match frx.recv_timeout(deadline - spin - now) {
-                Ok((bus, ev)) => gw.on_event(bus, &ev, SystemClock.now_ns(), &mut out),
+                Ok((bus, ev)) => driven.on_event(bus, &ev, SystemClock.now_ns(), &mut out),
                 Err(RecvTimeoutError::Timeout) => break,
                 Err(RecvTimeoutError::Disconnected) => break,
             }
         }
         let tick = periodic.wait();
         while let Ok((bus, ev)) = frx.try_recv() {
-            gw.on_event(bus, &ev, SystemClock.now_ns(), &mut out);
+            driven.on_event(bus, &ev, SystemClock.now_ns(), &mut out);
         }
         lateness.record(tick.lateness_ns);
         if tick.missed > 0 {
             overruns += tick.missed;
-            gw.set_overrun();
+            driven.set_overrun(SystemClock.now_ns());
         }
-        gw.tick(SystemClock.now_ns(), &mut out);
+        driven.tick(SystemClock.now_ns(), &mut out);
         if periodic.time_left().is_zero() {
             overruns += 1;
-            gw.set_overrun();
+            driven.set_overrun(SystemClock.now_ns());
+        }
+        if let Some(j) = &driven.journal {
+            if last_timing.elapsed() >= Duration::from_secs(1) {
+                last_timing = Instant::now();
+                let json = serde_json::json!({
+                    "t_ns": SystemClock.now_ns(),
+                    "lateness_us": jitter(&lateness),
+                    "compute_us": jitter(&driven.gw.metrics.compute),
+                    "overruns": overruns,
+                    "rx_dropped": dropped.iter().map(|d| d.load(Ordering::Relaxed)).sum::<u64>(),
+                });
+                j.timing(SystemClock.now_ns(), json.to_string().into_bytes());
+            }
         }
 
         let elapsed = started.elapsed().as_secs_f64();
         if !stop_asked
             && (stop.load(Ordering::Relaxed) || opts.duration_s.is_some_and(|d| elapsed >= d))
         {
-            gw.request_shutdown();
+            driven.request_shutdown(SystemClock.now_ns());
             stop_asked = true;
         }
+        let gw = &driven.gw;
         if gw.phase() == Phase::Done {
             break Ok(());
         }
-        if matches!(gw.phase(), Phase::WaitStreams) && elapsed > opts.startup_timeout_s {
-            let stale: Vec<String> = gw
-                .devices()
-                .stale(SystemClock.now_ns())
-                .filter_map(|(id, s)| {
-                    gw.devices()
-                        .stream_info(id)
-                        .map(|i| format!("{} ({s:?})", i.key))
-                })
-                .collect();
-            break Err(anyhow!(
-                "the inputs never became fresh within {} s; drives stay disabled; not fresh: {}",
-                opts.startup_timeout_s,
-                stale.join(", ")
-            ));
+        if elapsed > opts.startup_timeout_s && gw.metrics.tracking_n == 0 && !stop_asked {
+            if let Some(why) = gw.startup_blocker(SystemClock.now_ns()) {
+                break Err(anyhow!(
+                    "the robot did not start within {} s; drives stay disabled; {why}",
+                    opts.startup_timeout_s
+                ));
+            }
         }
         if let Some(t) = &sim_thread {
             if t.is_finished() {
@@ -399,7 +431,7 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
                 .fold(0.0, f64::max);
             eprint!(
                 "\rt={elapsed:6.2} s  {:<12}  max error {err:.4} rad  lateness p99 {:6.1} µs  safety {:?}      ",
-                phase_name(gw.phase()),
+                gw.phase().name(),
                 lateness.quantile_ns(0.99) as f64 / 1e3,
                 gw.supervisor().state()
             );
@@ -412,6 +444,8 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
     sim_stop.store(true, Ordering::Relaxed);
     rt.shutdown_timeout(Duration::from_millis(200));
     drop(out);
+    // The recorder finishes once every handle is gone.
+    driven.journal = None;
     if let Some(t) = sim_thread {
         let _ = t.join();
     }
@@ -426,20 +460,8 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
     }
     result?;
     Ok(summarize(
-        &gw, cfg, &lateness, overruns, duration_s, t0, &dropped,
+        &driven.gw, cfg, &lateness, overruns, duration_s, t0, &dropped,
     ))
-}
-
-fn phase_name(p: Phase) -> &'static str {
-    match p {
-        Phase::WaitStreams => "waiting",
-        Phase::Resetting => "resetting",
-        Phase::Enabling { .. } => "enabling",
-        Phase::Running { .. } => "running",
-        Phase::Finishing { .. } => "finishing",
-        Phase::Stopped { .. } => "stopped",
-        Phase::Done => "done",
-    }
 }
 
 /// The summary of a finished gateway.

@@ -272,6 +272,11 @@ impl Supervisor {
         m
     }
 
+    /// The first fault still active (what a reset would be refused for), if any.
+    pub fn active_fault(&self) -> Option<FaultClass> {
+        self.first_active()
+    }
+
     fn first_active(&self) -> Option<FaultClass> {
         let m = self.active_mask();
         if m == 0 {
