@@ -38,6 +38,8 @@ pub enum Command {
     Record(crate::cmd::record::RecordArgs),
     /// Send a recording (candump log or MCAP) onto buses at its recorded times.
     Replay(crate::cmd::replay::ReplayArgs),
+    /// Re-run a gateway recording through the pipeline and compare (--check: exit 1 if not identical).
+    Resim(crate::cmd::resim::ResimArgs),
     /// Convert a candump log to MCAP or back.
     Convert(crate::cmd::convert::ConvertArgs),
 }

@@ -54,6 +54,7 @@ fn main() -> ExitCode {
         }
         Command::Record(a) => cmd::record::run(a),
         Command::Replay(a) => cmd::replay::run(a),
+        Command::Resim(a) => cmd::resim::run(a),
         Command::Convert(a) => cmd::convert::run(a),
     };
     match result {

@@ -11,6 +11,7 @@ pub mod encode;
 pub mod model;
 pub mod record;
 pub mod replay;
+pub mod resim;
 pub mod run;
 pub mod sim;
 

@@ -7,6 +7,7 @@ mod devices;
 mod gateway;
 mod model;
 mod record;
+mod resim;
 mod safety;
 mod sim;
 mod vcan;

@@ -1,0 +1,410 @@
+//! Gateway recordings and resim: a run recorded through the journal re-runs bit for bit, the
+//! same simulated run recorded twice gives identical files, a fault's stop is reproduced at the
+//! same time, a changed config is caught at its first difference, and bad files get clear
+//! errors.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+
+use cangate::config::{Loaded, load, parse};
+use cangate::record::recorder::Recorder;
+use cangate::record::resim::{read_journal, resim};
+use cangate::runtime::journal::{Journal, recording_options};
+use cangate::runtime::lockstep::Lockstep;
+
+const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cangate-it-resim-{}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d.join(name)
+}
+
+fn config() -> Loaded {
+    load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml")).expect("config")
+}
+
+/// Runs the lockstep pair (simulated clock) for `secs` with `faults`, recording the gateway's
+/// journal into `path`. Returns the stop times the gateway decided.
+fn record_lockstep(path: &Path, faults: &[&str], secs: f64) -> Vec<u64> {
+    let cfg = config();
+    let mut ls = Lockstep::new(&cfg, 7, faults).expect("lockstep");
+    let db = Arc::new(cfg.database().expect("dbc"));
+    let opts = recording_options(&cfg, "lockstep", ls.t_ns, db, true).expect("options");
+    let rec = Recorder::start_with(path, opts).expect("recorder");
+    let buses: Vec<String> = cfg.file.buses.iter().map(|b| b.name.clone()).collect();
+    let joints: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
+    ls.journal = Some(Journal::new(rec.handle().expect("handle"), &buses, &joints));
+    ls.run(secs);
+    ls.journal = None;
+    let stats = rec.finish().expect("finish");
+    assert_eq!(stats.dropped, 0, "a lossless recorder drops nothing");
+    ls.gw.supervisor().stops().iter().map(|s| s.t_ns).collect()
+}
+
+/// Every message of an MCAP file, in file order: (topic, schema, log time, publish time, data).
+type Stream = Vec<(String, String, u64, u64, Vec<u8>)>;
+
+fn messages(path: &Path) -> Stream {
+    let buf = std::fs::read(path).expect("read");
+    let stream = mcap::read::RawMessageStream::new(&buf).expect("mcap");
+    let mut chans = std::collections::HashMap::new();
+    let mut out = Vec::new();
+    let mut stream = stream;
+    while let Some(m) = stream.next() {
+        let m = m.expect("message");
+        let (topic, schema) = chans
+            .entry(m.header.channel_id)
+            .or_insert_with(|| {
+                let ch = stream.get_channel(m.header.channel_id).expect("channel");
+                let schema = ch
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default();
+                (ch.topic.clone(), schema)
+            })
+            .clone();
+        out.push((
+            topic,
+            schema,
+            m.header.log_time,
+            m.header.publish_time,
+            m.data.into_owned(),
+        ));
+    }
+    out
+}
+
+fn count(s: &Stream, topic: &str) -> usize {
+    s.iter().filter(|m| m.0 == topic).count()
+}
+
+#[test]
+fn the_same_simulated_run_recorded_twice_gives_identical_message_streams() {
+    let (a, b) = (tmp("twice-a.mcap"), tmp("twice-b.mcap"));
+    let stops_a = record_lockstep(&a, &["estop@3"], 4.0);
+    let stops_b = record_lockstep(&b, &["estop@3"], 4.0);
+    assert_eq!(stops_a, stops_b);
+    let (ma, mb) = (messages(&a), messages(&b));
+    // Not trivially equal: the run enabled, moved, and stopped.
+    assert!(ma.len() > 20_000, "only {} messages", ma.len());
+    assert_eq!(count(&ma, "/safety/events"), 1);
+    assert!(count(&ma, "/gateway/input") >= 3000);
+    assert!(count(&ma, "/can/robot/DriveCmd_J1") > 1000);
+    assert_eq!(ma.len(), mb.len());
+    if let Some(i) = (0..ma.len()).find(|&i| ma[i] != mb[i]) {
+        panic!(
+            "message {i} differs:\n  {:?}\n  {:?}",
+            (&ma[i].0, ma[i].2, String::from_utf8_lossy(&ma[i].4)),
+            (&mb[i].0, mb[i].2, String::from_utf8_lossy(&mb[i].4))
+        );
+    }
+}
+
+#[test]
+fn resim_reproduces_a_recorded_fault_stop_at_the_same_time() {
+    let path = tmp("fault.mcap");
+    let stops = record_lockstep(&path, &["drop:encoder1@3"], 5.0);
+    assert_eq!(stops.len(), 1, "the dropped encoder stops the run once");
+    let buf = std::fs::read(&path).expect("read");
+    let j = read_journal(&buf, "fault.mcap").expect("journal");
+    assert!(j.damage.is_empty(), "{:?}", j.damage);
+    let out = tmp("fault.resim.mcap");
+    let r = resim(&j, &config(), &out).expect("resim");
+    assert!(r.identical(), "{r:?}");
+    assert!(r.sent > 2000 && r.sent == r.recorded_sent, "{r:?}");
+    assert_eq!((r.events, r.recorded_events), (1, 1));
+    // The new recording's stop: same class, same decision time.
+    let m = messages(&out);
+    let ev: Vec<serde_json::Value> = m
+        .iter()
+        .filter(|x| x.0 == "/safety/events")
+        .map(|x| serde_json::from_slice(&x.4).expect("json"))
+        .collect();
+    assert_eq!(ev.len(), 1);
+    assert_eq!(ev[0]["t_ns"], stops[0]);
+    assert_eq!(ev[0]["class"], "stale");
+    // Resim's own recording re-runs identically too.
+    let buf2 = std::fs::read(&out).expect("read");
+    let j2 = read_journal(&buf2, "fault.resim.mcap").expect("journal");
+    let r2 = resim(&j2, &config(), &tmp("fault.resim2.mcap")).expect("resim");
+    assert!(r2.identical(), "{r2:?}");
+}
+
+#[test]
+fn resim_with_a_changed_gain_reports_the_first_difference() {
+    let path = tmp("gain.mcap");
+    record_lockstep(&path, &[], 3.0);
+    let buf = std::fs::read(&path).expect("read");
+    let j = read_journal(&buf, "gain.mcap").expect("journal");
+    let base = config();
+    let text = base
+        .text
+        .replace("kp = [400.0, 200.0]", "kp = [400.5, 200.0]");
+    assert_ne!(
+        text, base.text,
+        "the config's gains moved; update this test"
+    );
+    let changed = parse(&text, &base.path).expect("config");
+    let r = resim(&j, &changed, &tmp("gain.resim.mcap")).expect("resim");
+    let d = r.first_frame_difference.expect("a difference");
+    assert!(d.contains("recorded robot 101#"), "{d}");
+    assert!(d.contains(" s: "), "the difference says when: {d}");
+    // The same config: identical.
+    let same = resim(&j, &base, &tmp("gain.same.mcap")).expect("resim");
+    assert!(same.identical(), "{same:?}");
+}
+
+#[test]
+fn resim_refuses_files_that_are_not_gateway_runs_and_recovers_cut_ones() {
+    // Not MCAP.
+    let p = tmp("not.mcap");
+    std::fs::write(&p, b"(1.0) can0 123#00\n").expect("write");
+    let e = read_journal(&std::fs::read(&p).expect("read"), "not.mcap").expect_err("refused");
+    assert!(e.to_string().contains("not an MCAP file"), "{e}");
+    // A bus recording (no journal): converted from a candump log.
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/robot-sample.log");
+    let bus = tmp("bus.mcap");
+    let st = Command::new(CANGATE)
+        .args([
+            "convert",
+            log.to_str().expect("utf8"),
+            bus.to_str().expect("utf8"),
+        ])
+        .output()
+        .expect("convert runs");
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let e = read_journal(&std::fs::read(&bus).expect("read"), "bus.mcap").expect_err("refused");
+    assert!(e.to_string().contains("cangate run"), "{e}");
+    let out = Command::new(CANGATE)
+        .args(["resim", bus.to_str().expect("utf8")])
+        .output()
+        .expect("resim runs");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bus.mcap"));
+    // A cut recording (a crash): the complete chunks are re-run, and the cut is reported.
+    let full = tmp("cut-full.mcap");
+    record_lockstep(&full, &[], 4.0);
+    let buf = std::fs::read(&full).expect("read");
+    let cut = &buf[..buf.len() * 2 / 3];
+    let j = read_journal(cut, "cut.mcap").expect("a cut file still has a journal");
+    assert!(!j.damage.is_empty(), "the cut is reported");
+    let r = resim(&j, &config(), &tmp("cut.resim.mcap")).expect("resim");
+    assert!(r.ticks > 500, "{r:?}");
+    assert!(r.caveats.iter().any(|c| c.contains("damage")), "{r:?}");
+    assert!(r.caveats.iter().any(|c| c.contains("end record")), "{r:?}");
+}
+
+/// The whole path on real threads and clock: `cangate run` with an injected E-stop records by
+/// default, and `cangate resim --check` re-runs it to the same commands and the same stops.
+/// (On a loaded machine the debug build may stop for another reason first, such as stale data;
+/// whatever stopped the live run, resim must decide the same.)
+#[test]
+fn a_live_run_with_a_fault_resims_bit_for_bit() {
+    let dir = tmp("live");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let summary = dir.join("summary.json");
+    let out = Command::new(CANGATE)
+        .current_dir(&dir)
+        .args([
+            "run",
+            "--config",
+            config.to_str().expect("utf8"),
+            "--fault",
+            "estop@3",
+        ])
+        .args(["--summary-json", summary.to_str().expect("utf8")])
+        .output()
+        .expect("run");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        matches!(out.status.code(), Some(3 | 4)),
+        "a run with an E-stop ends in a stop: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Recorded by default, into the current directory.
+    let rec: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert_eq!(rec.len(), 1, "one recording: {rec:?}\n{stdout}");
+    assert!(stdout.contains("recorded into"), "{stdout}");
+    let r = Command::new(CANGATE)
+        .current_dir(&dir)
+        .args(["resim", "--check", "-o", "again.mcap"])
+        .arg(&rec[0])
+        .output()
+        .expect("resim");
+    let text = String::from_utf8_lossy(&r.stdout);
+    assert_eq!(
+        r.status.code(),
+        Some(0),
+        "{text}{}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+    assert_eq!(text.matches("identical").count(), 2, "{text}");
+    // The stops in the summary are the ones resim decided again.
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&summary).expect("summary")).expect("json");
+    let stops = s["stops"].as_array().expect("stops");
+    assert!(!stops.is_empty(), "{s}");
+    assert!(
+        text.contains(&format!(
+            "safety events: {} (recorded {})",
+            stops.len(),
+            stops.len()
+        )),
+        "{text}"
+    );
+    let m = messages(&dir.join("again.mcap"));
+    let ev: Vec<serde_json::Value> = m
+        .iter()
+        .filter(|x| x.0 == "/safety/events")
+        .map(|x| serde_json::from_slice(&x.4).expect("json"))
+        .collect();
+    assert_eq!(ev.len(), stops.len());
+    for (e, st) in ev.iter().zip(stops) {
+        assert_eq!(e["cause"], st["cause"]);
+        assert_eq!(e["category"], st["category"]);
+    }
+    // --no-record records nothing.
+    let nodir = tmp("norecord");
+    std::fs::create_dir_all(&nodir).expect("dir");
+    let out = Command::new(CANGATE)
+        .current_dir(&nodir)
+        .args([
+            "run",
+            "--config",
+            config.to_str().expect("utf8"),
+            "--no-record",
+        ])
+        .args(["--duration", "0.3"])
+        .output()
+        .expect("run");
+    assert!(out.status.code().is_some());
+    assert_eq!(std::fs::read_dir(&nodir).expect("dir").count(), 0);
+}
+
+/// The Python `mcap` reader (the reference reader Foxglove's tooling shares) on a gateway
+/// recording: every channel with its schema, consistent counts, the Foxglove transforms, the
+/// attachments and the metadata.
+#[test]
+#[ignore = "needs python3 with the mcap package (pip install mcap): .ci/run runs it with --ignored python_"]
+fn python_mcap_reader_reads_a_gateway_recording() {
+    let path = tmp("python-gateway.mcap");
+    record_lockstep(&path, &["estop@3"], 4.0);
+    let ours = messages(&path);
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    counts, schemas, first = {}, {}, {}
+    for schema, channel, message in r.iter_messages():
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        schemas[channel.topic] = [schema.name, schema.encoding, channel.message_encoding]
+        json.loads(schema.data)
+        first.setdefault(channel.topic, json.loads(message.data))
+    s = r.get_summary()
+    atts = [[a.name, a.media_type] for a in r.iter_attachments()]
+    meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
+    print(json.dumps({"counts": counts, "schemas": schemas, "total": s.statistics.message_count,
+                      "attachments": atts, "metadata": meta, "first": first}))
+"#;
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(&path)
+        .output()
+        .expect("python3 runs");
+    assert!(
+        out.status.success(),
+        "python mcap reader failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON from python");
+    assert_eq!(
+        v["total"],
+        ours.len(),
+        "python and we count the same messages"
+    );
+    for (topic, schema) in [
+        ("/can/robot/raw", "cangate.CanFrame"),
+        ("/gateway/input", "cangate.GatewayInput"),
+        ("/gateway/joint_state", "cangate.JointState"),
+        ("/gateway/command", "cangate.JointCommand"),
+        ("/gateway/metrics", "cangate.GatewayMetrics"),
+        ("/safety/events", "cangate.SafetyEvent"),
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/can/robot/Encoder_J1", "cangate.dbc.Encoder_J1"),
+        ("/can/robot/DriveCmd_J2", "cangate.dbc.DriveCmd_J2"),
+    ] {
+        assert_eq!(
+            v["schemas"][topic],
+            serde_json::json!([schema, "jsonschema", "json"]),
+            "{topic}"
+        );
+        assert_eq!(v["counts"][topic], count(&ours, topic), "{topic}");
+    }
+    // One joint state and one command per tick; decoded signals for every raw frame.
+    let ticks = ours
+        .iter()
+        .filter(|m| m.0 == "/gateway/input" && m.4.ends_with(b"\"op\":\"tick\"}"))
+        .count();
+    assert!(ticks > 3000, "{ticks} ticks");
+    assert_eq!(v["counts"]["/gateway/joint_state"], ticks);
+    assert_eq!(v["counts"]["/gateway/command"], ticks);
+    let decoded: u64 = v["counts"]
+        .as_object()
+        .expect("counts")
+        .iter()
+        .filter(|(t, _)| t.starts_with("/can/robot/") && !t.ends_with("/raw"))
+        .map(|(_, n)| n.as_u64().expect("count"))
+        .sum();
+    assert_eq!(
+        decoded,
+        v["counts"]["/can/robot/raw"].as_u64().expect("raw")
+    );
+    assert_eq!(v["counts"]["/safety/events"], 1);
+    assert_eq!(v["first"]["/safety/events"]["class"], "estop");
+    assert_eq!(
+        v["first"]["/gateway/joint_state"]["name"],
+        serde_json::json!(["shoulder", "elbow"])
+    );
+    let tf = &v["first"]["/tf"]["transforms"];
+    assert_eq!(
+        tf.as_array().expect("transforms").len(),
+        3,
+        "two links and the tool"
+    );
+    assert_eq!(tf[2]["child_frame_id"], "tool");
+    assert_eq!(tf[2]["parent_frame_id"], "base");
+    assert!(tf[2]["rotation"]["w"].is_number());
+    assert_eq!(
+        v["attachments"],
+        serde_json::json!([
+            ["gateway.toml", "application/toml"],
+            ["robot.dbc", "text/x-dbc"]
+        ])
+    );
+    assert_eq!(v["metadata"]["cangate"]["command"], "lockstep");
+    assert_eq!(v["metadata"]["cangate.recorder"]["dropped"], "0");
+    let hash = v["metadata"]["cangate"]["config_fnv1a64"]
+        .as_str()
+        .expect("hash");
+    assert_eq!(
+        hash,
+        format!(
+            "{:016x}",
+            cangate::runtime::journal::fnv1a64(config().text.as_bytes())
+        )
+    );
+}
