@@ -12,7 +12,7 @@ use crate::can::CanBus;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::clock::{Clock, SystemClock};
 use crate::exit;
-use crate::record::recorder::{AttachmentFile, Recorder};
+use crate::record::recorder::{AttachmentFile, Recorder, RecorderOptions};
 
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
@@ -22,7 +22,8 @@ pub struct RecordArgs {
     /// Output file (default: cangate-<unix time>.mcap).
     #[arg(short = 'o', long)]
     pub output: Option<PathBuf>,
-    /// DBC files to store in the recording as attachments.
+    /// DBC files: frames they describe are also written decoded (`/can/<bus>/<Message>`), and
+    /// the files are stored in the recording as attachments.
     #[arg(long)]
     pub dbc: Vec<PathBuf>,
     /// Stop after this many seconds.
@@ -51,6 +52,13 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
             data,
         });
     }
+    let database = if args.dbc.is_empty() {
+        None
+    } else {
+        let db = crate::dbc::Database::load(&args.dbc, &crate::dbc::LoadOptions::default())
+            .map_err(|e| usage(e.to_string()))?;
+        Some(Arc::new(db))
+    };
     let t0 = SystemClock.now_ns();
     let output = args
         .output
@@ -82,8 +90,18 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
         meta.insert("buses".to_string(), args.bus.join(","));
         meta.insert("command".to_string(), "record".to_string());
-        let recorder =
-            Recorder::start(&output, meta, attachments, 1 << 16, t0).map_err(anyhow::Error::msg)?;
+        let recorder = Recorder::start_with(
+            &output,
+            RecorderOptions {
+                metadata: meta,
+                attachments,
+                queue: 1 << 16,
+                t0_ns: t0,
+                lossless: false,
+                database,
+            },
+        )
+        .map_err(anyhow::Error::msg)?;
         let handle = recorder
             .handle()
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
