@@ -24,6 +24,11 @@ pub struct RunArgs {
     /// Record into this MCAP file (default: cangate-run-<unix time>.mcap).
     #[arg(long, value_name = "F.mcap")]
     pub record: Option<PathBuf>,
+    /// After a stop, wait for an operator reset (type `r` and Enter) instead of ending the run;
+    /// a reset is accepted once no fault is active, and the demo starts over. The run then
+    /// ends only at the trajectory's end or on Ctrl-C (no start-up timeout either).
+    #[arg(long)]
+    pub wait_reset: bool,
     /// Do not record.
     #[arg(long, conflicts_with = "record")]
     pub no_record: bool,
@@ -92,6 +97,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         record: record.clone(),
         seed: args.seed,
         spin_us: args.spin_us,
+        wait_for_reset: args.wait_reset,
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         ..RunOptions::default()
     };

@@ -25,7 +25,7 @@ use crate::config::Loaded;
 use crate::runtime::gateway::{Gateway, Tx};
 use crate::runtime::journal::{
     CONFIG_MEDIA_TYPE, DBC_MEDIA_TYPE, INPUT_TOPIC, Journal, SAFETY_TOPIC, TX_ERROR_TOPIC,
-    URDF_MEDIA_TYPE, recording_options,
+    URDF_MEDIA_TYPE, WAIT_FOR_RESET_KEY, recording_options,
 };
 
 /// Why a resim could not run.
@@ -496,6 +496,14 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
             .map_err(|e| config_err(e.to_string()))?,
     );
     let mut gw = Gateway::new(cfg, &db, model).map_err(|e| config_err(e.to_string()))?;
+    // The runtime options that shape the gateway's behaviour, as the live run had them.
+    let wait = j
+        .metadata
+        .iter()
+        .find(|(n, _)| n == "cangate")
+        .and_then(|(_, kv)| kv.get(WAIT_FOR_RESET_KEY))
+        .is_some_and(|v| v == "true");
+    gw.set_wait_for_reset(wait);
     let t0 = j
         .inputs
         .iter()

@@ -33,7 +33,7 @@ use crate::runtime::histogram::Histogram;
 use crate::safety::config::SafetyParams;
 use crate::safety::supervisor::{CommandKind, Supervisor};
 use crate::safety::{
-    Action, E2eKind, HumanInput, MAX_STREAMS, SafetyInput, StopCategory,
+    Action, E2eKind, FaultClass, HumanInput, MAX_STREAMS, SafetyInput, StopCategory,
     StreamKind as SafetyStreamKind, StreamStatus, SupervisorState, TickInput,
 };
 
@@ -168,6 +168,14 @@ pub struct Gateway {
     stops_seen: usize,
     shutdown: bool,
     overrun: bool,
+    /// After a stop, stay stopped waiting for an operator reset instead of ending the run.
+    wait_for_reset: bool,
+    /// Why the start-up was abandoned (a fault during the reset's healthy interval).
+    startup_abort: Option<String>,
+    /// The run reached its end through a stop (not reset since).
+    ended_by_stop: bool,
+    /// The length of the supervisor's stop log at the last accepted operator reset.
+    stops_at_reset: usize,
     pub metrics: Metrics,
 }
 
@@ -355,6 +363,10 @@ impl Gateway {
             stops_seen: 0,
             shutdown: false,
             overrun: false,
+            wait_for_reset: false,
+            startup_abort: None,
+            ended_by_stop: false,
+            stops_at_reset: 0,
             metrics: Metrics {
                 rx_frames: vec![0; nb],
                 tx_frames: vec![0; nb],
@@ -470,9 +482,39 @@ impl Gateway {
         self.overrun = true;
     }
 
-    /// Asks the supervisor for a reset (the operator's key). Returns why it was refused.
+    /// The operator's reset (a key in `run`, or this call). Accepted only when the supervisor
+    /// is stopped or holding with no fault active; then, after the healthy interval, the drives
+    /// are enabled again and the trajectory starts over from an approach move. Returns why it
+    /// was refused.
     pub fn reset(&mut self, now_ns: u64) -> Result<(), String> {
-        self.sup.reset(now_ns).map_err(|e| e.to_string())
+        self.sup.reset(now_ns).map_err(|e| e.to_string())?;
+        if matches!(self.phase, Phase::Stopped { .. }) {
+            self.phase = Phase::Resetting;
+            self.ended_by_stop = false;
+            self.startup_abort = None;
+            self.stops_at_reset = self.sup.stops().len();
+        }
+        Ok(())
+    }
+
+    /// The stops decided since the last accepted operator reset (all of them if none was).
+    pub fn stops_since_reset(&self) -> &[crate::safety::StopRecord] {
+        self.sup.stops().get(self.stops_at_reset..).unwrap_or(&[])
+    }
+
+    /// After a stop, wait for [`Gateway::reset`] (or a shutdown) instead of ending the run.
+    pub fn set_wait_for_reset(&mut self, wait: bool) {
+        self.wait_for_reset = wait;
+    }
+
+    /// Why the start-up was abandoned before the drives were enabled, if it was.
+    pub fn startup_abort(&self) -> Option<&str> {
+        self.startup_abort.as_deref()
+    }
+
+    /// Whether the run ended (or is waiting) in a stop rather than at the trajectory's end.
+    pub fn ended_by_stop(&self) -> bool {
+        self.ended_by_stop || matches!(self.phase, Phase::Stopped { .. })
     }
 
     fn send(&mut self, tx: &mut impl Tx, bus: usize, frame: &Frame, now_ns: u64) {
@@ -899,10 +941,26 @@ impl Gateway {
                 if self.shutdown {
                     self.phase = Phase::Done;
                 } else if matches!(self.sup.state(), SupervisorState::Stopped { .. }) {
-                    // A fault during the healthy interval cancelled the reset (the drives were
-                    // never enabled): start over, waiting for fresh streams and no fault.
+                    // A fault during the healthy interval cancelled the reset.
                     self.apply_stop_action(&Action::Disable, now_ns, tx, false);
-                    self.phase = Phase::WaitStreams;
+                    let cause = self.sup.reset_cancelled_by();
+                    if self.metrics.tracking_n == 0 && cause != Some(FaultClass::EStop) {
+                        // At start-up (drives never enabled) a passing fault, such as a late
+                        // frame, only restarts the wait for fresh streams (bounded by the
+                        // runtime's start-up timeout).
+                        self.phase = Phase::WaitStreams;
+                    } else {
+                        // After a stop, or an E-stop: its clearing must not restart the robot by
+                        // itself (a released E-stop is not a reset). Stop, and wait for an
+                        // operator reset or end the run.
+                        if self.metrics.tracking_n == 0 {
+                            let why = cause.map_or("a fault", |c| c.name());
+                            self.startup_abort = Some(format!(
+                                "a fault during the start-up's healthy interval: {why}"
+                            ));
+                        }
+                        self.phase = Phase::Stopped { since_ns: now_ns };
+                    }
                 } else if matches!(action, Action::Run) {
                     self.reference.q[..self.n].copy_from_slice(&self.q[..self.n]);
                     self.reference.qd = [0.0; MAX_JOINTS];
@@ -985,10 +1043,16 @@ impl Gateway {
                     self.sup.state(),
                     SupervisorState::Stopped { .. } | SupervisorState::Holding
                 );
-                if (settled && now_ns.saturating_sub(since_ns) > FINISH_HOLD_NS) || self.shutdown {
+                let end = if self.wait_for_reset {
+                    self.shutdown
+                } else {
+                    (settled && now_ns.saturating_sub(since_ns) > FINISH_HOLD_NS) || self.shutdown
+                };
+                if end {
                     if !matches!(self.sup.state(), SupervisorState::Stopped { .. }) {
                         self.send_control_all(tx, DriveCtrl::Disable, now_ns);
                     }
+                    self.ended_by_stop = true;
                     self.phase = Phase::Done;
                 }
             }

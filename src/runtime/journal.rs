@@ -499,6 +499,10 @@ impl Journal {
     }
 }
 
+/// Metadata key (in the "cangate" record): whether the gateway waited for an operator reset
+/// after a stop (`true`/`false`), which resim sets up the same way.
+pub const WAIT_FOR_RESET_KEY: &str = "wait_for_reset";
+
 /// Attachment media type of the config.
 pub const CONFIG_MEDIA_TYPE: &str = "application/toml";
 /// Attachment media type of a DBC file (in the config's order).

@@ -25,7 +25,7 @@ use serde::Serialize;
 
 use super::gateway::{Gateway, Phase, Tx};
 use super::histogram::Histogram;
-use super::journal::{Journal, recording_options};
+use super::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
 use super::periodic::Periodic;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::can::virtual_bus::{NodeOptions, VirtualBus, VirtualNode};
@@ -53,8 +53,10 @@ pub struct RunOptions {
     pub seed: u64,
     /// Print a live status line to stderr.
     pub status_line: bool,
-    /// Give up when the streams are not all fresh this long after start, s.
+    /// Give up when the robot has not started moving this long after start, s.
     pub startup_timeout_s: f64,
+    /// After a stop, wait for an operator reset (a line `r` on stdin) instead of ending.
+    pub wait_for_reset: bool,
 }
 
 impl Default for RunOptions {
@@ -67,6 +69,7 @@ impl Default for RunOptions {
             seed: 1,
             status_line: false,
             startup_timeout_s: 5.0,
+            wait_for_reset: false,
         }
     }
 }
@@ -185,6 +188,13 @@ impl Driven {
         }
     }
 
+    fn reset(&mut self, now: u64) -> Result<(), String> {
+        match &mut self.journal {
+            Some(j) => j.reset(&mut self.gw, now),
+            None => self.gw.reset(now),
+        }
+    }
+
     fn request_shutdown(&mut self, now: u64) {
         match &mut self.journal {
             Some(j) => j.request_shutdown(&mut self.gw, now),
@@ -199,7 +209,24 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
     let cfg = &loaded.file;
     let db = Arc::new(loaded.database()?);
     let model: Arc<dyn crate::model::RobotModel> = Arc::from(cfg.model.build(loaded.base_dir())?);
-    let gw = Gateway::new(cfg, &db, model)?;
+    let mut gw = Gateway::new(cfg, &db, model)?;
+    gw.set_wait_for_reset(opts.wait_for_reset);
+    // The operator's reset key: a line `r` (or `reset`) on stdin.
+    let reset_asked = Arc::new(AtomicBool::new(false));
+    if opts.wait_for_reset {
+        let r = reset_asked.clone();
+        std::thread::Builder::new()
+            .name("reset-key".into())
+            .spawn(move || {
+                let mut line = String::new();
+                while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+                    if matches!(line.trim(), "r" | "reset") {
+                        r.store(true, Ordering::Relaxed);
+                    }
+                    line.clear();
+                }
+            })?;
+    }
 
     let interfaces: Vec<Interface> = cfg
         .buses
@@ -219,8 +246,13 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
     let t0 = SystemClock.now_ns();
     let recorder = match &opts.record {
         Some(path) => {
-            let o =
+            let mut o =
                 recording_options(loaded, "run", t0, db.clone(), false).map_err(|e| anyhow!(e))?;
+            // What resim must set up the same way.
+            o.metadata.insert(
+                WAIT_FOR_RESET_KEY.to_string(),
+                opts.wait_for_reset.to_string(),
+            );
             Some(Recorder::start_with(path, o).map_err(|e| anyhow!(e))?)
         }
         None => None,
@@ -383,6 +415,14 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
             overruns += 1;
             driven.set_overrun(SystemClock.now_ns());
         }
+        if reset_asked.swap(false, Ordering::Relaxed) {
+            match driven.reset(SystemClock.now_ns()) {
+                Ok(()) => eprintln!(
+                    "\nreset accepted: the drives are enabled again after the healthy interval"
+                ),
+                Err(e) => eprintln!("\nreset refused: {e}"),
+            }
+        }
         if let Some(j) = &driven.journal {
             if last_timing.elapsed() >= Duration::from_secs(1) {
                 last_timing = Instant::now();
@@ -406,9 +446,19 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
         }
         let gw = &driven.gw;
         if gw.phase() == Phase::Done {
+            if let (Some(why), 0) = (gw.startup_abort(), gw.metrics.tracking_n) {
+                break Err(anyhow!(
+                    "the robot did not start: {why}; the drives stay disabled"
+                ));
+            }
             break Ok(());
         }
-        if elapsed > opts.startup_timeout_s && gw.metrics.tracking_n == 0 && !stop_asked {
+        // With an operator at the reset key, the run waits for them instead.
+        if elapsed > opts.startup_timeout_s
+            && gw.metrics.tracking_n == 0
+            && !stop_asked
+            && !opts.wait_for_reset
+        {
             if let Some(why) = gw.startup_blocker(SystemClock.now_ns()) {
                 break Err(anyhow!(
                     "the robot did not start within {} s; drives stay disabled; {why}",
@@ -429,8 +479,13 @@ pub fn run(loaded: &Loaded, opts: &RunOptions, stop: Arc<AtomicBool>) -> anyhow:
                 .zip(gw.q_ref())
                 .map(|(q, r)| (q - r).abs())
                 .fold(0.0, f64::max);
+            let hint = if opts.wait_for_reset && matches!(gw.phase(), Phase::Stopped { .. }) {
+                "  (r + Enter: reset)"
+            } else {
+                ""
+            };
             eprint!(
-                "\rt={elapsed:6.2} s  {:<12}  max error {err:.4} rad  lateness p99 {:6.1} µs  safety {:?}      ",
+                "\rt={elapsed:6.2} s  {:<12}  max error {err:.4} rad  lateness p99 {:6.1} µs  safety {:?}{hint}      ",
                 gw.phase().name(),
                 lateness.quantile_ns(0.99) as f64 / 1e3,
                 gw.supervisor().state()
@@ -511,14 +566,14 @@ pub fn summarize(
             latency_us: m.stop_latency_ns.get(i).copied().unwrap_or(s.latency_ns) as f64 / 1e3,
         })
         .collect();
+    // What ended the run: the stops since the last operator reset (an E-stop dominates).
     let estop = gw
-        .supervisor()
-        .stops()
+        .stops_since_reset()
         .iter()
         .any(|s| s.cause.class == FaultClass::EStop);
-    let result = if estop {
+    let result = if gw.ended_by_stop() && estop {
         "emergency_stop"
-    } else if !stops.is_empty() {
+    } else if gw.ended_by_stop() && !stops.is_empty() {
         "protective_stop"
     } else if m.tracking_n == 0 {
         // Stopped (Ctrl-C, --duration) before the drives were ever enabled.

@@ -120,6 +120,8 @@ pub struct Supervisor {
     ramp_qd0: [f64; MAX_JOINTS],
     q_hold: [f64; MAX_JOINTS],
     reset_t_ns: u64,
+    /// The fault that cancelled the last pending reset.
+    reset_cancelled_by: Option<FaultClass>,
     last_fault_ns: Option<u64>,
 
     estop_pressed: bool,
@@ -195,6 +197,7 @@ impl Supervisor {
             ramp_qd0: [0.0; MAX_JOINTS],
             q_hold: [0.0; MAX_JOINTS],
             reset_t_ns: 0,
+            reset_cancelled_by: None,
             last_fault_ns: None,
             estop_pressed: false,
             bus_fault: [None; MAX_BUSES],
@@ -272,6 +275,11 @@ impl Supervisor {
         m
     }
 
+    /// The fault that cancelled the last pending reset, if one did.
+    pub fn reset_cancelled_by(&self) -> Option<FaultClass> {
+        self.reset_cancelled_by
+    }
+
     /// The first fault still active (what a reset would be refused for), if any.
     pub fn active_fault(&self) -> Option<FaultClass> {
         self.first_active()
@@ -305,6 +313,7 @@ impl Supervisor {
         };
         self.state = SupervisorState::ResetPending;
         self.reset_t_ns = t_ns;
+        self.reset_cancelled_by = None;
         Ok(())
     }
 
@@ -582,6 +591,7 @@ impl Supervisor {
         use SupervisorState as S;
         if self.state == S::ResetPending {
             // Any fault cancels a pending reset.
+            self.reset_cancelled_by = Some(cause.class);
             self.state = match self.latched {
                 Latched::Stopped(c) => S::Stopped { category: c },
                 Latched::Holding => S::Holding,

@@ -120,3 +120,96 @@ fn a_category_0_stop_sends_no_motion_command_after_it() {
         "motion commands after a category-0 stop"
     );
 }
+
+/// A stop latches: the robot stays stopped (no motion command) until an operator reset is
+/// accepted, a reset is refused while the fault is active, and after an accepted reset and the
+/// healthy interval the drives are enabled again and the demo runs to its end.
+#[test]
+fn after_a_stop_motion_resumes_only_after_an_accepted_reset() {
+    let mut b = bench(&["estop@3+0.5"]);
+    b.gw.set_wait_for_reset(true);
+    assert!(b.run_until_running(5.0), "the demo starts");
+    let mut waited = 0;
+    while b.gw.supervisor().stops().is_empty() && waited < 40_000 {
+        b.step();
+        waited += 1;
+    }
+    assert_eq!(
+        b.gw.supervisor().stops().len(),
+        1,
+        "the E-stop stops the run"
+    );
+    assert!(
+        b.gw.reset(b.t_ns).is_err(),
+        "refused while the E-stop is pressed"
+    );
+    // The category 1 ramp ends within its bound; from then on, and two seconds later (the
+    // button was released after 0.5 s), it stays stopped: not one drive command.
+    b.run(1.0);
+    b.sent.clear();
+    b.run(2.0);
+    assert!(
+        matches!(b.gw.phase(), Phase::Stopped { .. }),
+        "{:?}",
+        b.gw.phase()
+    );
+    let cmds = b
+        .sent
+        .iter()
+        .filter(|f| (0x101..=0x106).contains(&f.id().raw()))
+        .count();
+    assert_eq!(cmds, 0, "no motion without a reset");
+    let t_reset = b.t_ns;
+    b.gw.reset(t_reset)
+        .expect("accepted once no fault is active");
+    b.run(20.0);
+    assert_eq!(b.gw.phase(), Phase::Done);
+    assert!(
+        !b.gw.ended_by_stop(),
+        "the demo ran to its end after the reset"
+    );
+    assert!(b.gw.stops_since_reset().is_empty());
+    // Motion resumed, and only after the reset's healthy interval (500 ms in the config).
+    let motion: Vec<u64> = b
+        .sent
+        .iter()
+        .filter(|f| (0x101..=0x106).contains(&f.id().raw()))
+        .map(|f| f.t_rx_ns())
+        .collect();
+    assert!(
+        motion.len() > 5000,
+        "{} motion commands after the reset",
+        motion.len()
+    );
+    assert!(
+        motion[0] >= t_reset + 500_000_000,
+        "first motion {} ms after the reset",
+        (motion[0] - t_reset) as f64 / 1e6
+    );
+}
+
+/// Start-up: an E-stop pressed during the reset's healthy interval (before the drives were ever
+/// enabled) abandons the start-up; releasing it does not start the robot by itself. A frame
+/// gap there only restarts the wait for fresh streams, and the demo then runs.
+#[test]
+fn a_fault_during_start_up_aborts_on_an_e_stop_and_retries_on_a_gap() {
+    let mut b = bench(&["estop@0.3+0.2"]);
+    b.run(5.0);
+    assert_eq!(b.gw.phase(), Phase::Done);
+    let why = b.gw.startup_abort().expect("the start-up was abandoned");
+    assert!(why.contains("estop"), "{why}");
+    assert_eq!(b.gw.metrics.tracking_n, 0, "never moved");
+    let cmds = b
+        .sent
+        .iter()
+        .filter(|f| (0x101..=0x106).contains(&f.id().raw()))
+        .count();
+    assert_eq!(cmds, 0, "no drive command was ever sent");
+
+    let mut b = bench(&["drop:encoder1@0.3+0.05"]);
+    b.run(15.0);
+    assert_eq!(b.gw.phase(), Phase::Done);
+    assert!(b.gw.startup_abort().is_none());
+    assert!(b.gw.metrics.tracking_n > 5000, "the demo ran");
+    assert!(!b.gw.ended_by_stop(), "{:?}", b.gw.supervisor().stops());
+}

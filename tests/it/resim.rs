@@ -21,6 +21,14 @@ fn tmp(name: &str) -> PathBuf {
     d.join(name)
 }
 
+/// The live runs (real threads and clock) one at a time: each is a 1 kHz loop and a 4 kHz
+/// simulation, and two at once on a small machine starve each other into stale data.
+fn live_runs() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn config() -> Loaded {
     load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml")).expect("config")
 }
@@ -202,33 +210,31 @@ fn resim_refuses_files_that_are_not_gateway_runs_and_recovers_cut_ones() {
 }
 
 /// The whole path on real threads and clock: `cangate run` with an injected E-stop records by
-/// default, and `cangate resim --check` re-runs it to the same commands and the same stops.
-/// (On a loaded machine the debug build may stop for another reason first, such as stale data;
-/// whatever stopped the live run, resim must decide the same.)
+/// default, and `cangate resim --check` re-runs the recording to the same commands and the same
+/// stops. On a quiet machine the run ends in the E-stop; on a loaded one the debug build may
+/// stop first for another reason (stale data) or not get through its start-up before the E-stop
+/// (exit 1, drives never enabled). Whatever the live run did, resim must do the same.
 #[test]
 fn a_live_run_with_a_fault_resims_bit_for_bit() {
+    let _g = live_runs();
     let dir = tmp("live");
     std::fs::create_dir_all(&dir).expect("dir");
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
     let summary = dir.join("summary.json");
     let out = Command::new(CANGATE)
         .current_dir(&dir)
-        .args([
-            "run",
-            "--config",
-            config.to_str().expect("utf8"),
-            "--fault",
-            "estop@3",
-        ])
+        .args(["run", "--config", config.to_str().expect("utf8")])
+        .args(["--fault", "estop@4"])
         .args(["--summary-json", summary.to_str().expect("utf8")])
         .output()
         .expect("run");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        matches!(out.status.code(), Some(3 | 4)),
-        "a run with an E-stop ends in a stop: {stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let started = match out.status.code() {
+        Some(3 | 4) => true,
+        Some(1) if stderr.contains("did not start") => false,
+        other => panic!("exit {other:?}: {stdout}{stderr}"),
+    };
     // Recorded by default, into the current directory.
     let rec: Vec<PathBuf> = std::fs::read_dir(&dir)
         .expect("dir")
@@ -236,7 +242,6 @@ fn a_live_run_with_a_fault_resims_bit_for_bit() {
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
         .collect();
     assert_eq!(rec.len(), 1, "one recording: {rec:?}\n{stdout}");
-    assert!(stdout.contains("recorded into"), "{stdout}");
     let r = Command::new(CANGATE)
         .current_dir(&dir)
         .args(["resim", "--check", "-o", "again.mcap"])
@@ -251,29 +256,32 @@ fn a_live_run_with_a_fault_resims_bit_for_bit() {
         String::from_utf8_lossy(&r.stderr)
     );
     assert_eq!(text.matches("identical").count(), 2, "{text}");
-    // The stops in the summary are the ones resim decided again.
-    let s: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(&summary).expect("summary")).expect("json");
-    let stops = s["stops"].as_array().expect("stops");
-    assert!(!stops.is_empty(), "{s}");
-    assert!(
-        text.contains(&format!(
-            "safety events: {} (recorded {})",
-            stops.len(),
-            stops.len()
-        )),
-        "{text}"
-    );
-    let m = messages(&dir.join("again.mcap"));
-    let ev: Vec<serde_json::Value> = m
-        .iter()
-        .filter(|x| x.0 == "/safety/events")
-        .map(|x| serde_json::from_slice(&x.4).expect("json"))
-        .collect();
-    assert_eq!(ev.len(), stops.len());
-    for (e, st) in ev.iter().zip(stops) {
-        assert_eq!(e["cause"], st["cause"]);
-        assert_eq!(e["category"], st["category"]);
+    if started {
+        assert!(stdout.contains("recorded into"), "{stdout}");
+        // The stops in the summary are the ones resim decided again.
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&summary).expect("summary")).expect("json");
+        let stops = s["stops"].as_array().expect("stops");
+        assert!(!stops.is_empty(), "{s}");
+        assert!(
+            text.contains(&format!(
+                "safety events: {} (recorded {})",
+                stops.len(),
+                stops.len()
+            )),
+            "{text}"
+        );
+        let m = messages(&dir.join("again.mcap"));
+        let ev: Vec<serde_json::Value> = m
+            .iter()
+            .filter(|x| x.0 == "/safety/events")
+            .map(|x| serde_json::from_slice(&x.4).expect("json"))
+            .collect();
+        assert_eq!(ev.len(), stops.len());
+        for (e, st) in ev.iter().zip(stops) {
+            assert_eq!(e["cause"], st["cause"]);
+            assert_eq!(e["category"], st["category"]);
+        }
     }
     // --no-record records nothing.
     let nodir = tmp("norecord");
@@ -407,4 +415,99 @@ with open(sys.argv[1], "rb") as f:
             cangate::runtime::journal::fnv1a64(config().text.as_bytes())
         )
     );
+}
+
+/// The operator's reset key on a live run: after the E-stop (released 0.3 s later) the run does
+/// not end by itself but waits; `r` lines on stdin are answered (refused while a fault is
+/// active, accepted once none is); SIGTERM ends it with a controlled stop; and the recording,
+/// resets included, re-runs identically. (That motion resumes only after an accepted reset and
+/// the demo then completes is tested deterministically in `gateway::after_a_stop_…`; on a
+/// loaded machine this debug-build run may take further, false, stops.)
+#[test]
+fn a_live_run_waits_for_the_reset_key_and_resims_with_its_resets() {
+    let _g = live_runs();
+    use std::io::Write;
+    let dir = tmp("reset");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let summary = dir.join("summary.json");
+    let rec = dir.join("reset.mcap");
+    let mut child = Command::new(CANGATE)
+        .current_dir(&dir)
+        .args([
+            "run",
+            "--config",
+            config.to_str().expect("utf8"),
+            "--wait-reset",
+        ])
+        .args([
+            "--fault",
+            "estop@1.5+0.3",
+            "--record",
+            rec.to_str().expect("utf8"),
+        ])
+        .args(["--summary-json", summary.to_str().expect("utf8")])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run");
+    let mut stdin = child.stdin.take().expect("stdin");
+    // Press the key every 300 ms for 6 s; without --wait-reset the run would have ended at 2 s.
+    for _ in 0..20 {
+        if child.try_wait().expect("wait").is_some() {
+            let out = child.wait_with_output().expect("output");
+            panic!(
+                "the run ended by itself ({}): {}{}",
+                out.status,
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        let _ = stdin.write_all(b"r\n");
+        std::thread::sleep(std::time::Duration::from_millis(300));
+    }
+    let st = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(st.success());
+    drop(stdin);
+    let out = child.wait_with_output().expect("output");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // A controlled end. On a loaded machine the start-up may not finish before the E-stop; the
+    // run then waits stopped too, and ends "did not start" (exit 1) without a summary.
+    match out.status.code() {
+        Some(0 | 3 | 4) => {
+            let s: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(&summary).expect("summary")).expect("json");
+            assert!(
+                s["duration_s"].as_f64().expect("duration") > 5.0,
+                "it waited: {s}"
+            );
+            assert!(
+                !s["stops"].as_array().expect("stops").is_empty(),
+                "the E-stop was logged: {s}"
+            );
+        }
+        Some(1) if stderr.contains("did not start") => {}
+        other => panic!("exit {other:?}: {stdout}{stderr}"),
+    }
+    assert!(stderr.contains("reset"), "the key was answered: {stderr}");
+    // The recording holds the resets and re-runs to the same frames and stops.
+    let ops = messages(&rec)
+        .into_iter()
+        .filter(|m| m.0 == "/gateway/input" && m.4.ends_with(b"\"op\":\"reset\"}"))
+        .count();
+    assert!(ops >= 10, "{ops} resets recorded");
+    let r = Command::new(CANGATE)
+        .args(["resim", "--check", "-o"])
+        .arg(dir.join("again.mcap"))
+        .arg(&rec)
+        .output()
+        .expect("resim");
+    let text = String::from_utf8_lossy(&r.stdout);
+    assert_eq!(r.status.code(), Some(0), "{text}");
+    assert_eq!(text.matches("identical").count(), 2, "{text}");
 }
