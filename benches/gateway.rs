@@ -11,6 +11,9 @@
 //!
 //! (2) + (3) bound "violating frame received → stop frame handed to the in-process bus"
 //! (budget p99 ≤ 200 µs).
+//!
+//! 4. the two-joint default tick without and with the journal a recording `run` adds (joint
+//!    state, command, transforms and metrics serialized and queued to the recorder thread).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -24,10 +27,23 @@ use cangate::runtime::gateway::Tx;
 use cangate::runtime::histogram::Histogram;
 use cangate::runtime::lockstep::Lockstep;
 
-struct Null;
-impl Tx for Null {
-    fn send(&mut self, _bus: usize, _frame: &Frame) -> Result<(), BusIoError> {
+
+/// Keeps the frames of a timed tick, to hand them to the simulated robot afterwards (so the
+/// drives are fed and the run goes on, without timing the simulator's side).
+#[derive(Default)]
+struct Collect(Vec<Frame>);
+impl Tx for Collect {
+    fn send(&mut self, _bus: usize, frame: &Frame) -> Result<(), BusIoError> {
+        self.0.push(*frame);
         Ok(())
+    }
+}
+
+impl Collect {
+    fn deliver(&mut self, ls: &mut Lockstep, now: u64) {
+        for f in self.0.drain(..) {
+            ls.sim.on_frame(&f.with_timestamp(now), now);
+        }
     }
 }
 
@@ -68,12 +84,13 @@ fn six_joint_tick() {
             ls.step_physics_only();
         }
         let now = ls.advance_for_tick();
+        let mut out = Collect::default();
         let t = Instant::now();
-        ls.gw.tick(now, &mut Null);
+        ls.gw.tick(now, &mut out);
         h.record(t.elapsed().as_nanos() as u64);
+        out.deliver(&mut ls, now);
     }
-    // Only ticks while following the trajectory count; the example's gains are not tuned for
-    // the wrists, so a run may end in a stop before 4000 ticks.
+    // Only ticks while following the trajectory count.
     if let Some(s) = ls.gw.supervisor().stops().first() {
         println!(
             "(the 6-joint run stopped after {} ticks: {})",
@@ -145,6 +162,67 @@ fn channel_hop() {
     );
 }
 
+fn two_joint_tick_recorded() {
+    use cangate::record::recorder::Recorder;
+    use cangate::runtime::journal::{Journal, recording_options};
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let cfg = load(&path).expect("config");
+    let out = std::env::temp_dir().join(format!("cangate-bench-{}.mcap", std::process::id()));
+    for recorded in [false, true] {
+        let mut ls = Lockstep::new(&cfg, 5, &[]).expect("lockstep");
+        let db = Arc::new(cfg.database().expect("dbc"));
+        let rec = if recorded {
+            let o = recording_options(&cfg, "bench", ls.t_ns, db, false).expect("options");
+            Some(Recorder::start_with(&out, o).expect("recorder"))
+        } else {
+            None
+        };
+        let buses: Vec<String> = cfg.file.buses.iter().map(|b| b.name.clone()).collect();
+        let joints: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
+        let mut journal = rec
+            .as_ref()
+            .and_then(Recorder::handle)
+            .map(|h| Journal::new(h, &buses, &joints));
+        assert!(ls.run_until_running(3.0), "the demo did not start");
+        let mut h = Histogram::new();
+        for _ in 0..5000 {
+            if !matches!(
+                ls.gw.phase(),
+                cangate::runtime::gateway::Phase::Running { .. }
+            ) {
+                break;
+            }
+            for _ in 0..3 {
+                ls.step_physics_only();
+            }
+            let now = ls.advance_for_tick();
+            let mut out = Collect::default();
+            let t = Instant::now();
+            match &mut journal {
+                Some(j) => j.tick(&mut ls.gw, now, &mut out),
+                None => ls.gw.tick(now, &mut out),
+            }
+            h.record(t.elapsed().as_nanos() as u64);
+            out.deliver(&mut ls, now);
+        }
+        if let Some(s) = ls.gw.supervisor().stops().first() {
+            println!("(the 2-joint run stopped after {} ticks: {})", h.count(), s.cause);
+        }
+        drop(journal);
+        if let Some(r) = rec {
+            let stats = r.finish().expect("finish");
+            assert_eq!(stats.dropped, 0);
+        }
+        let name = if recorded {
+            "control tick, 2 joints, recording (journal)"
+        } else {
+            "control tick, 2 joints, not recording"
+        };
+        print(name, &h);
+    }
+    let _ = std::fs::remove_file(&out);
+}
+
 fn main() {
     if !std::env::args().any(|a| a == "--bench") {
         println!("run with `cargo bench --bench gateway`");
@@ -153,4 +231,5 @@ fn main() {
     six_joint_tick();
     estop_in_core();
     channel_hop();
+    two_joint_tick_recorded();
 }
