@@ -31,6 +31,8 @@ use cangate::can::{BusError, BusEvent, BusIoError, CanBus, CanId, ErrorState, Fi
 
 #[path = "vcan_cli.rs"]
 mod cli;
+#[path = "vcan_faults.rs"]
+mod faults;
 #[path = "vcan_sim.rs"]
 mod sim;
 
@@ -268,12 +270,32 @@ impl Background {
 
     /// Sends SIGTERM and waits (at most `within`) for the process to end: its status, stdout
     /// and stderr.
-    pub fn terminate(mut self, within: Duration) -> (std::process::ExitStatus, String, String) {
+    pub fn terminate(self, within: Duration) -> (std::process::ExitStatus, String, String) {
         let st = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
             .status()
             .expect("run kill");
         assert!(st.success(), "kill -TERM {}", self.what);
+        self.wait_for_end(within, " of SIGTERM")
+    }
+
+    /// Waits (at most `within`) for the process to end by itself: its status, stdout and
+    /// stderr. A process still running after `within` fails the test (and is killed).
+    pub fn wait(self, within: Duration) -> (std::process::ExitStatus, String, String) {
+        self.wait_for_end(within, "")
+    }
+
+    /// `kill -9`: SIGKILL, no chance to clean up. Returns once the process is gone.
+    pub fn kill_hard(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    fn wait_for_end(
+        mut self,
+        within: Duration,
+        after: &str,
+    ) -> (std::process::ExitStatus, String, String) {
         let deadline = Instant::now() + within;
         let status = loop {
             if let Some(s) = self.child.try_wait().expect("wait for the process") {
@@ -281,7 +303,7 @@ impl Background {
             }
             assert!(
                 Instant::now() < deadline,
-                "{} did not stop within {within:?} of SIGTERM",
+                "{} did not stop within {within:?}{after}",
                 self.what
             );
             std::thread::sleep(Duration::from_millis(20));
