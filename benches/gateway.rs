@@ -27,7 +27,6 @@ use cangate::runtime::gateway::Tx;
 use cangate::runtime::histogram::Histogram;
 use cangate::runtime::lockstep::Lockstep;
 
-
 /// Keeps the frames of a timed tick, to hand them to the simulated robot afterwards (so the
 /// drives are fed and the run goes on, without timing the simulator's side).
 #[derive(Default)]
@@ -206,7 +205,11 @@ fn two_joint_tick_recorded() {
             out.deliver(&mut ls, now);
         }
         if let Some(s) = ls.gw.supervisor().stops().first() {
-            println!("(the 2-joint run stopped after {} ticks: {})", h.count(), s.cause);
+            println!(
+                "(the 2-joint run stopped after {} ticks: {})",
+                h.count(),
+                s.cause
+            );
         }
         drop(journal);
         if let Some(r) = rec {

@@ -1,6 +1,7 @@
 //! `cangate check [--config F]`: validate the config and its DBC files together, and print
 //! the worst-case bus load per bus. Exit 0 with a summary, or 2 with every problem found.
 
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use crate::config::check::{MAX_BUS_LOAD, check};
@@ -14,6 +15,7 @@ pub struct CheckArgs {
 }
 
 pub fn run(args: &CheckArgs) -> anyhow::Result<u8> {
+    let mut out = String::new();
     let loaded = match crate::config::load(&args.config) {
         Ok(l) => l,
         Err(e) => {
@@ -32,7 +34,8 @@ pub fn run(args: &CheckArgs) -> anyhow::Result<u8> {
             None if l.fd => format!("{} bit/s FD", l.bitrate),
             None => format!("{} bit/s", l.bitrate),
         };
-        println!(
+        let _ = writeln!(
+            out,
             "bus {}: worst-case load {:.1} % of {rate} ({:.0} frames/s; budget {:.0} %)",
             l.bus,
             l.load * 100.0,
@@ -40,7 +43,8 @@ pub fn run(args: &CheckArgs) -> anyhow::Result<u8> {
             MAX_BUS_LOAD * 100.0
         );
         for it in l.items.iter().take(6) {
-            println!(
+            let _ = writeln!(
+                out,
                 "  {:<20} {:>7.0}/s  {:>5.1} %",
                 it.message,
                 it.frames_per_s,
@@ -57,10 +61,12 @@ pub fn run(args: &CheckArgs) -> anyhow::Result<u8> {
             args.config.display(),
             report.problems.len()
         );
+        super::emit(&out)?;
         return Ok(exit::USAGE);
     }
     let joints: Vec<&str> = cfg.joints.iter().map(|j| j.name.as_str()).collect();
-    println!(
+    let _ = writeln!(
+        out,
         "{}: ok: {} joints ({}), {} bus(es), controller {} at {} Hz, {} DBC message(s)",
         args.config.display(),
         joints.len(),
@@ -70,5 +76,6 @@ pub fn run(args: &CheckArgs) -> anyhow::Result<u8> {
         cfg.gateway.control_rate_hz,
         report.db.as_ref().map_or(0, |d| d.messages().len())
     );
+    super::emit(&out)?;
     Ok(exit::OK)
 }

@@ -3,6 +3,7 @@
 //! [`crate::record::resim`]). Prints whether the commands and safety events are identical to
 //! the recorded ones and, if not, the first difference. `--check` makes a difference exit 1.
 
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use super::usage;
@@ -25,6 +26,7 @@ pub struct ResimArgs {
 }
 
 pub fn run(args: &ResimArgs) -> anyhow::Result<u8> {
+    let mut out = String::new();
     let path = args.input.display().to_string();
     let buf = std::fs::read(&args.input).map_err(|e| usage(format!("{path}: {e}")))?;
     let journal = read_journal(&buf, &path).map_err(|e| usage(e.to_string()))?;
@@ -50,11 +52,13 @@ pub fn run(args: &ResimArgs) -> anyhow::Result<u8> {
         Some(c) => c.display().to_string(),
         None => "the recording's own config".to_string(),
     };
-    println!(
+    let _ = writeln!(
+        out,
         "resim of {path} with {source}: {} inputs, {} ticks",
         r.inputs, r.ticks
     );
-    println!(
+    let _ = writeln!(
+        out,
         "  frames sent: {} (recorded {}){}",
         r.sent,
         r.recorded_sent,
@@ -63,7 +67,8 @@ pub fn run(args: &ResimArgs) -> anyhow::Result<u8> {
             Some(d) => format!("\n  first difference: {d}"),
         }
     );
-    println!(
+    let _ = writeln!(
+        out,
         "  safety events: {} (recorded {}){}",
         r.events,
         r.recorded_events,
@@ -73,9 +78,10 @@ pub fn run(args: &ResimArgs) -> anyhow::Result<u8> {
         }
     );
     for c in &r.caveats {
-        println!("  note: {c}");
+        let _ = writeln!(out, "  note: {c}");
     }
-    println!("  wrote {}", output.display());
+    let _ = writeln!(out, "  wrote {}", output.display());
+    super::emit(&out)?;
     Ok(if args.check && !r.identical() {
         exit::RUNTIME
     } else {

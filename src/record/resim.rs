@@ -372,6 +372,9 @@ struct CheckTx<'a> {
     t0_ns: u64,
     sent: u64,
     first_diff: Option<String>,
+    /// The recording ends early (a crash): what resim sends past its end is not a difference.
+    truncated: bool,
+    beyond: u64,
 }
 
 impl CheckTx<'_> {
@@ -426,6 +429,10 @@ impl Tx for CheckTx<'_> {
                     "would_block" => Err(BusIoError::WouldBlock(bus_name)),
                     _ => Err(BusIoError::Closed(bus_name)),
                 }
+            }
+            None if self.truncated => {
+                self.beyond += 1;
+                Ok(())
             }
             None => {
                 self.differ(format!(
@@ -525,6 +532,9 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
     let joint_names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
     let mut journal = Journal::new(handle, &bus_names, &joint_names);
     journal.kept_events = Some(Vec::new());
+    // No end record: the run was killed or crashed, and its last chunk may be missing. The
+    // comparison then covers what the file holds.
+    let truncated = j.recorder_dropped().is_none() || !j.damage.is_empty();
     let mut tx = CheckTx {
         expected: &expected,
         buses: &bus_names,
@@ -533,6 +543,8 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
         t0_ns: t0,
         sent: 0,
         first_diff: None,
+        truncated,
+        beyond: 0,
     };
     let mut report = ResimReport {
         recorded_sent: expected
@@ -577,10 +589,21 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
         tx.first_diff = Some(what);
     }
     report.sent = tx.sent;
+    if tx.beyond > 0 {
+        report.caveats.push(format!(
+            "the recording ends early; resim sent {} frames past its end, not compared",
+            tx.beyond
+        ));
+    }
     report.first_frame_difference = tx.first_diff.take();
     let produced = journal.kept_events.take().unwrap_or_default();
     report.events = produced.len() as u64;
-    for i in 0..produced.len().max(j.events.len()) {
+    let compared = if truncated {
+        j.events.len()
+    } else {
+        produced.len().max(j.events.len())
+    };
+    for i in 0..compared {
         let text = |v: Option<&Vec<u8>>| {
             v.map_or_else(
                 || "nothing".to_string(),

@@ -125,6 +125,17 @@ fn fault_number(f: crate::devices::DriveFaultCode) -> u32 {
     }
 }
 
+/// Per-joint gains from an optional config list (absent: zeros).
+fn gains(v: &Option<Vec<f64>>) -> [f64; MAX_JOINTS] {
+    let mut g = [0.0; MAX_JOINTS];
+    if let Some(v) = v {
+        for (d, s) in g.iter_mut().zip(v) {
+            *d = *s;
+        }
+    }
+    g
+}
+
 /// The gateway core.
 pub struct Gateway {
     n: usize,
@@ -170,6 +181,9 @@ pub struct Gateway {
     overrun: bool,
     /// After a stop, stay stopped waiting for an operator reset instead of ending the run.
     wait_for_reset: bool,
+    /// The drives' own impedance gains sent in every command (0: torque mode).
+    drive_kp: [f64; MAX_JOINTS],
+    drive_kd: [f64; MAX_JOINTS],
     /// Why the start-up was abandoned (a fault during the reset's healthy interval).
     startup_abort: Option<String>,
     /// The run reached its end through a stop (not reset since).
@@ -364,6 +378,8 @@ impl Gateway {
             shutdown: false,
             overrun: false,
             wait_for_reset: false,
+            drive_kp: gains(&cfg.controller.drive_kp),
+            drive_kd: gains(&cfg.controller.drive_kd),
             startup_abort: None,
             ended_by_stop: false,
             stops_at_reset: 0,
@@ -562,10 +578,14 @@ impl Gateway {
             let Some(bus) = self.dev.drive_bus(j) else {
                 continue;
             };
-            // Torque mode: the drive's own impedance gains are zero.
+            // Torque mode unless `controller.drive_kp`/`drive_kd` are set: then the drive adds
+            // its own impedance kp (q_ref − q) + kd (q̇_ref − q̇) to the feed-forward torque (the
+            // supervisor's torque limit applies to the feed-forward part it sees).
+            let (kp, kd) = (self.drive_kp[j], self.drive_kd[j]);
+            let qd_ref = if kd > 0.0 { self.reference.qd[j] } else { 0.0 };
             match self
                 .dev
-                .drive_command(j, self.reference.q[j], 0.0, 0.0, 0.0, self.cmd.tau_nm[j])
+                .drive_command(j, self.reference.q[j], qd_ref, kp, kd, self.cmd.tau_nm[j])
             {
                 Ok(f) => self.send(tx, bus, &f, now_ns),
                 Err(_) => {

@@ -281,3 +281,22 @@ fn text_output_equals_cantools_decode_single_line() {
         assert_eq!(ours, theirs, "line {}", i + 1);
     }
 }
+
+/// A closed stdout (`cangate check | head -1`) is a normal end, not a panic.
+#[test]
+fn check_into_a_closed_pipe_ends_quietly() {
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cangate"))
+        .args(["check", "--config"])
+        .arg(&config)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("check runs");
+    // Close the read end before it writes.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(0), "{stderr}");
+}

@@ -213,3 +213,46 @@ fn a_fault_during_start_up_aborts_on_an_e_stop_and_retries_on_a_gap() {
     assert!(b.gw.metrics.tracking_n > 5000, "the demo ran");
     assert!(!b.gw.ended_by_stop(), "{:?}", b.gw.supervisor().stops());
 }
+
+/// `controller.drive_kp`/`drive_kd` go out in every drive command (the drive's own impedance
+/// on top of the feed-forward torque), and the demo still runs through.
+#[test]
+fn drive_impedance_gains_are_sent_in_every_command() {
+    use cangate::dbc::Value;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let base = load(&path).expect("config");
+    let text = base.text.replace(
+        "kd = [40.0, 20.0]\n",
+        "kd = [40.0, 20.0]\ndrive_kp = [50.0, 20.0]\ndrive_kd = [2.0, 1.0]\n",
+    );
+    assert_ne!(
+        text, base.text,
+        "the controller's gains moved; update this test"
+    );
+    let cfg = cangate::config::parse(&text, &path).expect("config");
+    let db = cfg.database().expect("dbc");
+    let mut b = Lockstep::new(&cfg, 7, &[]).expect("lockstep");
+    b.keep_sent = true;
+    b.run(12.0);
+    assert_eq!(b.gw.phase(), Phase::Done);
+    assert!(
+        b.gw.supervisor().stops().is_empty(),
+        "{:?}",
+        b.gw.supervisor().stops()
+    );
+    let m = db.message_by_name("DriveCmd_J1").expect("DriveCmd_J1");
+    let (kp, kd) = (
+        m.signal_index("Kp_J1").expect("kp"),
+        m.signal_index("Kd_J1").expect("kd"),
+    );
+    let mut d = m.new_decoded();
+    let mut n = 0;
+    for f in b.sent.iter().filter(|f| f.id() == m.id) {
+        m.decode(f.data(), &mut d).expect("decodes");
+        let v = |i: usize| d.get(i).map_or(f64::NAN, |s| Value::as_f64(s.value));
+        assert!((v(kp) - 50.0).abs() < 0.2, "Kp {}", v(kp));
+        assert!((v(kd) - 2.0).abs() < 0.01, "Kd {}", v(kd));
+        n += 1;
+    }
+    assert!(n > 5000, "{n} commands");
+}

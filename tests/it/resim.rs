@@ -205,6 +205,10 @@ fn resim_refuses_files_that_are_not_gateway_runs_and_recovers_cut_ones() {
     assert!(!j.damage.is_empty(), "the cut is reported");
     let r = resim(&j, &config(), &tmp("cut.resim.mcap")).expect("resim");
     assert!(r.ticks > 500, "{r:?}");
+    assert!(
+        r.identical(),
+        "what the cut file holds re-runs identically: {r:?}"
+    );
     assert!(r.caveats.iter().any(|c| c.contains("damage")), "{r:?}");
     assert!(r.caveats.iter().any(|c| c.contains("end record")), "{r:?}");
 }

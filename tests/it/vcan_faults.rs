@@ -426,6 +426,33 @@ impl Timeline<'_> {
 // The two processes
 // ---------------------------------------------------------------------------------------------
 
+/// Where the gateway records a run whose summary goes to `summary`.
+fn recording_of(summary: &Path) -> PathBuf {
+    summary.with_extension("mcap")
+}
+
+/// `cangate resim --check` on the recording of a run over vcan0: the commands and safety
+/// events on the SocketCAN path re-run bit for bit. Returns resim's report.
+fn resim_check(summary: &Path) -> String {
+    let rec = recording_of(summary);
+    let out = Command::new(CANGATE)
+        .args(["resim", "--check", "-o"])
+        .arg(rec.with_extension("resim.mcap"))
+        .arg(&rec)
+        .output()
+        .expect("resim runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _ = std::fs::remove_file(rec.with_extension("resim.mcap"));
+    let _ = std::fs::remove_file(&rec);
+    assert_eq!(out.status.code(), Some(0), "resim of the vcan run: {text}");
+    assert_eq!(text.matches("identical").count(), 2, "{text}");
+    text
+}
+
 /// `cangate run` on the config, first on the bus: once it listens, `cangate sim` with
 /// `faults`. Returns both, the gateway first.
 fn start_gateway_and_robot(summary: &Path, faults: &[&str]) -> (Background, Background) {
@@ -435,7 +462,9 @@ fn start_gateway_and_robot(summary: &Path, faults: &[&str]) -> (Background, Back
         .arg("--config")
         .arg(repo(CONFIG))
         .args(["--duration", "30", "--spin-us", "0", "--summary-json"])
-        .arg(summary);
+        .arg(summary)
+        .arg("--record")
+        .arg(recording_of(summary));
     let gw = Background::spawn(&mut gw);
     wait_for_listener("vcan0", before, Duration::from_secs(20));
     let before = raw_listeners("vcan0");
@@ -457,6 +486,8 @@ struct Outcome {
     sim_err: String,
     summary: serde_json::Value,
     seen: Vec<Seen>,
+    /// resim's report on the run's recording (runs that ended in a stop).
+    resim: Option<String>,
 }
 
 impl Outcome {
@@ -529,6 +560,12 @@ async fn run_with_fault(ids: &Ids, fault: &str) -> Outcome {
     let (status, gw_out, gw_err) = gw.wait(RUN_LIMIT);
     let log = cap.finish().await;
     let (_, _, sim_err) = sim.terminate(WAIT);
+    let resim = if status.code().is_some_and(|c| c == 3 || c == 4) {
+        Some(resim_check(&summary.0))
+    } else {
+        let _ = std::fs::remove_file(recording_of(&summary.0));
+        None
+    };
     let summary = std::fs::read_to_string(&summary.0)
         .ok()
         .and_then(|s| serde_json::from_str(&s).ok())
@@ -540,6 +577,7 @@ async fn run_with_fault(ids: &Ids, fault: &str) -> Outcome {
         sim_err,
         summary,
         seen: parse_capture(&log),
+        resim,
     }
 }
 
@@ -757,6 +795,9 @@ async fn vcan_fault_estop_stops_in_category_0_and_no_motion_follows_the_disable(
         diag()
     );
     let disable = check_stop_on_the_bus(&t, press, &diag);
+    let resim = o.resim.as_deref().unwrap_or("(no resim)");
+    assert!(resim.contains("safety events: "), "{resim}");
+    println!("{}", resim.trim_end());
     println!(
         "E-stop: pressed frame to disable frames on vcan0 {:.1} ms (the gateway's figure, frame received to stop frame sent: {:.0} µs); {}; stops {}",
         ms(press, disable),
@@ -1007,9 +1048,17 @@ async fn kill9_once(ids: &Ids, facts: &Facts) -> Result<String, String> {
             "drive {n} {latency:.1} ms (bound {bound:.1} ms; the robot's lag {read_lag:.1} ms at the command, {report_lag:.1} ms at the report)"
         ));
     }
+    // The killed gateway's recording is readable up to its last complete chunk, and what it
+    // holds re-runs bit for bit.
+    let resim = resim_check(&summary.0);
+    assert!(
+        resim.contains("end record"),
+        "a killed run has no end record: {resim}"
+    );
     Ok(format!(
-        "{} (watchdog {wd} ms, status every {status_period} ms); longest gap between commands before the kill {:.1} ms",
+        "{} (watchdog {wd} ms, status every {status_period} ms); longest gap between commands before the kill {:.1} ms; resim of the killed run's recording: {}",
         figures.join(", "),
-        t.longest_command_gap_ms(dead_ns)
+        t.longest_command_gap_ms(dead_ns),
+        resim.lines().nth(1).unwrap_or("").trim()
     ))
 }
