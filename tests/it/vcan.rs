@@ -31,6 +31,8 @@ use cangate::can::{BusError, BusEvent, BusIoError, CanBus, CanId, ErrorState, Fi
 
 #[path = "vcan_cli.rs"]
 mod cli;
+#[path = "vcan_replay_timing.rs"]
+mod replay_timing;
 #[path = "vcan_sim.rs"]
 mod sim;
 
