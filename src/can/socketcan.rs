@@ -1,7 +1,7 @@
 //! The Linux SocketCAN backend (socketcan 4 with tokio): real `canN` or virtual `vcanN`.
 //!
 //! One `CAN_RAW` socket with FD frames enabled (it also carries classic frames), error frames
-//! on, kernel receive timestamps (`SO_TIMESTAMP`, wall clock), ID/mask filters (inverted ones
+//! on, kernel receive timestamps (`SO_TIMESTAMPNS`, wall clock, ns), ID/mask filters (inverted ones
 //! too), and optional echo of our own frames. `ENOBUFS` (a full TX queue) is reported as
 //! [`BusIoError::TxQueueFull`], never swallowed. A link that goes down wakes a waiting `recv`
 //! with [`BusIoError::LinkDown`]: the socket is registered for error readiness as well, because

@@ -1,8 +1,11 @@
 //! `cangate convert IN OUT`: candump `.log` ↔ `.mcap`.
 //!
 //! The input format is told by content (MCAP magic), the output by OUT's extension (`.mcap`,
-//! anything else is candump). Timestamps are kept to the ns; a candump log with 6 decimals
-//! converts to MCAP and back byte for byte. Damaged input is converted as far as it can be
+//! anything else is candump). A candump log converts to MCAP and back byte for byte. MCAP
+//! keeps timestamps to the ns (recordings hold the kernel's SO_TIMESTAMPNS receive times); a
+//! candump log gets them cut to the µs, with 6 decimals as candump writes them, because
+//! canplayer refuses any other width ("timestamp format in logfile requires 6 decimal
+//! places", can-utils 2020.11 and later). Damaged input is converted as far as it can be
 //! read, each problem is reported with its place, and the exit code is then 1.
 
 use std::collections::BTreeMap;
@@ -26,18 +29,10 @@ pub struct ConvertArgs {
     pub output: PathBuf,
 }
 
-/// A candump timestamp for `t_ns`: 6 decimals when that is exact, else 9.
+/// The candump timestamp for `t_ns`: 6 decimals, cut to the µs (as the kernel cuts
+/// SO_TIMESTAMP), the only width canplayer accepts.
 pub fn timestamp_for(t_ns: u64) -> Timestamp {
-    if t_ns % 1000 == 0 {
-        Timestamp::from_ns(t_ns)
-    } else {
-        Timestamp {
-            secs: t_ns / 1_000_000_000,
-            frac: t_ns % 1_000_000_000,
-            frac_digits: 9,
-            secs_digits: 10,
-        }
-    }
+    Timestamp::from_ns(t_ns)
 }
 
 /// Converts `input` to `output`; returns what was read.
@@ -152,4 +147,50 @@ pub fn run(args: &ConvertArgs) -> anyhow::Result<u8> {
     } else {
         exit::OK
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::can::{BusEvent, CanId, Frame};
+
+    /// canplayer reads a timestamp only with exactly 6 decimals; a recording's ns times are
+    /// cut to the µs, never written with 9 (which canplayer refuses, stopping the replay).
+    #[test]
+    fn mcap_to_candump_writes_six_decimals_for_ns_times() {
+        assert_eq!(
+            timestamp_for(1_700_000_000_123_456_789).to_string(),
+            "1700000000.123456"
+        );
+        assert_eq!(timestamp_for(999).to_string(), "0000000000.000000");
+        let dir = std::env::temp_dir();
+        let (mcap, log) = (
+            dir.join(format!("cangate-convert-ns-{}.mcap", std::process::id())),
+            dir.join(format!("cangate-convert-ns-{}.log", std::process::id())),
+        );
+        let mut sink = McapSink::create(
+            std::io::BufWriter::new(File::create(&mcap).expect("create")),
+            &BTreeMap::new(),
+        )
+        .expect("start");
+        for (i, t) in [1_700_000_000_000_000_001u64, 1_700_000_000_001_000_999]
+            .into_iter()
+            .enumerate()
+        {
+            let f = Frame::new(CanId::Standard(0x100 + i as u16), &[i as u8])
+                .expect("valid")
+                .with_timestamp(t);
+            sink.write_frame("can0", &BusEvent::Frame(f), t)
+                .expect("write");
+        }
+        sink.finish().expect("finish").flush().expect("flush");
+        let report = convert(&mcap, &log, &mut |_, _| {}).expect("mcap → log");
+        let text = std::fs::read_to_string(&log).expect("read");
+        let _ = (std::fs::remove_file(&mcap), std::fs::remove_file(&log));
+        assert_eq!(report.frames, 2);
+        assert_eq!(
+            text,
+            "(1700000000.000000) can0 100#00\n(1700000000.001000) can0 101#01\n"
+        );
+    }
 }

@@ -12,6 +12,8 @@
 //! Asserted: both players deliver every frame, in order, with its payload; cangate's p99
 //! error and drift stay within bounds generous enough for an emulated CPU (see
 //! [`CANGATE_P99_BOUND_US`]). Not asserted: that cangate beats canplayer (a reported figure).
+//! A second test plays the export of a recording with ns timestamps, as `cangate record`
+//! writes them, with canplayer.
 //! (A submodule of `vcan`: it shares its helpers and its lock.)
 
 use std::collections::BTreeMap;
@@ -550,4 +552,44 @@ async fn vcan_replay_timing_vs_canplayer() {
         "cangate replay drift {:+.1} µs beyond ±{CANGATE_DRIFT_BOUND_US} µs",
         t_ours.drift_us
     );
+}
+
+/// A recording's timestamps are ns: `cangate record` stores the kernel's receive times
+/// (SO_TIMESTAMPNS) and `cangate run --record` the wall clock. canplayer refuses any log line
+/// whose timestamp has other than 6 decimals ("timestamp format in logfile requires 6 decimal
+/// places", can-utils 2020.11 and later) and stops there, so the export must cut them to the µs.
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_canplayer_plays_convert_export_of_ns_recording() {
+    let _g = serial().await;
+    let sent: Vec<Frame> = (0..50u32)
+        .map(|i| {
+            data(sid(0x300 + i), &i.to_be_bytes())
+                .with_timestamp(T0_NS + u64::from(i) * 1_000_317 + 123)
+        })
+        .collect();
+    let mcap = TempFile(temp_path("ns.mcap"));
+    let log = TempFile(temp_path("ns.log"));
+    write_mcap(&mcap.0, &sent);
+    cangate(&["convert", path_str(&mcap.0), path_str(&log.0)]);
+    let text = std::fs::read_to_string(&log.0).expect("read the export");
+    let map = format!("{IFACE}={LOG_BUS}");
+    let (got, _, _) = capture(
+        Command::new("canplayer").args(["-I", path_str(&log.0), &map]),
+        sent.len(),
+    )
+    .await;
+    let got: Vec<Frame> = got.iter().map(wire).collect();
+    let want: Vec<Frame> = sent.iter().map(wire).collect();
+    assert_eq!(got, want, "canplayer played our export:\n{text}");
+    // The times are the recording's, cut to the µs (as the kernel's SO_TIMESTAMP cuts them).
+    let times: Vec<(u8, u64)> = read_log(&text)
+        .iter()
+        .map(|(_, _, t)| (t.frac_digits, t.as_ns()))
+        .collect();
+    let want_times: Vec<(u8, u64)> = sent
+        .iter()
+        .map(|f| (6, f.t_rx_ns() / 1000 * 1000))
+        .collect();
+    assert_eq!(times, want_times, "{text}");
 }
