@@ -73,13 +73,14 @@ fn bench_replay() {
     done.store(true, Ordering::Relaxed);
     let got = drain.join().expect("drain thread");
     println!(
-        "replay {:.0} s log, {} frames: timing error p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; end drift {:.1} µs; wall {:.3} s vs {:.3} s scheduled; received {}",
+        "replay {:.0} s log, {} frames: timing error p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; end drift {:.1} µs (last frame {:.1} µs); wall {:.3} s vs {:.3} s scheduled; received {}",
         dur,
         s.sent,
         s.error_p50_us,
         s.error_p99_us,
         s.error_max_us,
         s.end_drift_us,
+        s.last_frame_us,
         s.wall_s,
         s.scheduled_s,
         got

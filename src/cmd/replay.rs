@@ -62,8 +62,8 @@ pub fn print_summary(s: &ReplaySummary) {
         s.sent, s.wall_s, s.scheduled_s, s.skipped, s.error_frames, s.tx_full_retries
     );
     println!(
-        "timing error p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; end-of-log drift {:.1} µs",
-        s.error_p50_us, s.error_p99_us, s.error_max_us, s.end_drift_us
+        "timing error p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; end-of-log drift {:.1} µs (median of the last 100 frames; the last frame {:.1} µs)",
+        s.error_p50_us, s.error_p99_us, s.error_max_us, s.end_drift_us, s.last_frame_us
     );
 }
 

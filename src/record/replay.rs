@@ -100,8 +100,11 @@ pub struct ReplaySummary {
     pub error_p50_us: f64,
     pub error_p99_us: f64,
     pub error_max_us: f64,
-    /// Lateness of the last frame, in µs: the end-of-log drift.
+    /// The end-of-log drift, in µs: the median lateness of the last 100 frames sent (where the
+    /// schedule stands at the end; one frame delayed by the OS does not count as drift).
     pub end_drift_us: f64,
+    /// Lateness of the very last frame, in µs.
+    pub last_frame_us: f64,
     /// Wall time of the whole replay, in s.
     pub wall_s: f64,
     /// Recorded time span played (all loops), in s, after the rate factor.
@@ -251,11 +254,15 @@ pub fn replay(
     } else {
         0.0
     };
+    let tail_from = lateness.len().saturating_sub(100);
+    let mut tail = lateness[tail_from..].to_vec();
+    tail.sort_unstable();
+    summary.end_drift_us = quantile(&tail, 0.5) as f64 / 1e3;
+    summary.last_frame_us = last_err as f64 / 1e3;
     lateness.sort_unstable();
     summary.error_p50_us = quantile(&lateness, 0.50) as f64 / 1e3;
     summary.error_p99_us = quantile(&lateness, 0.99) as f64 / 1e3;
     summary.error_max_us = lateness.last().copied().unwrap_or(0) as f64 / 1e3;
-    summary.end_drift_us = last_err as f64 / 1e3;
     Ok(summary)
 }
 
