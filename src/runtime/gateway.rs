@@ -95,6 +95,8 @@ pub struct Metrics {
     pub rx_errors: Vec<u64>,
     /// Frames refused by a full TX queue.
     pub tx_full: Vec<u64>,
+    /// Wire time of the frames received and sent, worst-case stuffing, µs (for the bus load).
+    pub wire_us: Vec<f64>,
     /// Frames the gateway refused to send because their ID is not allowlisted (always 0).
     pub tx_refused: u64,
     /// E2E and plausibility faults reported by the device layer.
@@ -181,6 +183,8 @@ pub struct Gateway {
     overrun: bool,
     /// After a stop, stay stopped waiting for an operator reset instead of ending the run.
     wait_for_reset: bool,
+    /// Per bus: nominal and data bit rates, bit/s.
+    bitrates: Vec<(u32, u32)>,
     /// The drives' own impedance gains sent in every command (0: torque mode).
     drive_kp: [f64; MAX_JOINTS],
     drive_kd: [f64; MAX_JOINTS],
@@ -378,6 +382,11 @@ impl Gateway {
             shutdown: false,
             overrun: false,
             wait_for_reset: false,
+            bitrates: cfg
+                .buses
+                .iter()
+                .map(|b| (b.bitrate, b.data_bitrate.unwrap_or(b.bitrate)))
+                .collect(),
             drive_kp: gains(&cfg.controller.drive_kp),
             drive_kd: gains(&cfg.controller.drive_kd),
             startup_abort: None,
@@ -388,6 +397,7 @@ impl Gateway {
                 tx_frames: vec![0; nb],
                 rx_errors: vec![0; nb],
                 tx_full: vec![0; nb],
+                wire_us: vec![0.0; nb],
                 tx_refused: 0,
                 device_faults: 0,
                 tracking_sq_sum: [0.0; MAX_JOINTS],
@@ -544,6 +554,7 @@ impl Gateway {
                 if let Some(c) = self.metrics.tx_frames.get_mut(bus) {
                     *c += 1;
                 }
+                self.count_wire(bus, frame);
             }
             Err(BusIoError::TxQueueFull(_) | BusIoError::WouldBlock(_)) => {
                 if let Some(c) = self.metrics.tx_full.get_mut(bus) {
@@ -562,6 +573,21 @@ impl Gateway {
                     *c += 1;
                 }
             }
+        }
+    }
+
+    fn count_wire(&mut self, bus: usize, f: &Frame) {
+        if let (Some(w), Some(&(nominal, data))) =
+            (self.metrics.wire_us.get_mut(bus), self.bitrates.get(bus))
+        {
+            *w += crate::can::load::frame_time_us(
+                f.id().is_extended(),
+                f.is_fd(),
+                f.brs(),
+                f.len(),
+                nominal,
+                data,
+            );
         }
     }
 
@@ -614,6 +640,7 @@ impl Gateway {
                 if let Some(c) = self.metrics.rx_frames.get_mut(bus) {
                     *c += 1;
                 }
+                self.count_wire(bus, f);
                 let Some(dev_ev) = self.dev.on_frame(bus, f, now_ns) else {
                     return;
                 };

@@ -72,7 +72,7 @@ pub static COMMAND_SCHEMA: Schema = Schema {
 
 pub static METRICS_SCHEMA: Schema = Schema {
     name: "cangate.GatewayMetrics",
-    text: r#"{"title":"cangate.GatewayMetrics","description":"Counters since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"ticks":{"type":"integer"},"device_faults":{"type":"integer"},"stops":{"type":"integer"},"buses":{"type":"array","items":{"type":"object","properties":{"bus":{"type":"string"},"rx":{"type":"integer"},"tx":{"type":"integer"},"errors":{"type":"integer"},"tx_full":{"type":"integer"}}}}},"required":["t_ns","ticks"]}"#,
+    text: r#"{"title":"cangate.GatewayMetrics","description":"Counters since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"ticks":{"type":"integer"},"device_faults":{"type":"integer"},"stops":{"type":"integer"},"buses":{"type":"array","items":{"type":"object","properties":{"bus":{"type":"string"},"rx":{"type":"integer"},"tx":{"type":"integer"},"errors":{"type":"integer"},"tx_full":{"type":"integer"},"wire_us":{"type":"number","description":"worst-case wire time of the frames so far, us"}}}}},"required":["t_ns","ticks"]}"#,
 };
 
 pub static TIMING_SCHEMA: Schema = Schema {
@@ -202,6 +202,8 @@ struct BusCounts<'a> {
     tx: u64,
     errors: u64,
     tx_full: u64,
+    /// Worst-case wire time of the frames so far, µs (the bus load is its rate).
+    wire_us: f64,
 }
 
 #[derive(Serialize)]
@@ -436,6 +438,7 @@ impl Journal {
                     tx: m.tx_frames.get(i).copied().unwrap_or(0),
                     errors: m.rx_errors.get(i).copied().unwrap_or(0),
                     tx_full: m.tx_full.get(i).copied().unwrap_or(0),
+                    wire_us: m.wire_us.get(i).copied().unwrap_or(0.0),
                 })
                 .collect();
             let msg = MetricsMsg {

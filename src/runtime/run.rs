@@ -91,6 +91,10 @@ pub struct BusFrames {
     pub errors: u64,
     /// Received frames the control thread could not take in time (channel full).
     pub rx_dropped: u64,
+    /// Frames per second, received and sent, over the run.
+    pub frames_per_s: f64,
+    /// Bus load of those frames, % of the bit rate (worst-case bit stuffing).
+    pub load_pct: f64,
 }
 
 /// One stop.
@@ -551,6 +555,16 @@ pub fn summarize(
                 tx_full: m.tx_full[i],
                 errors: m.rx_errors[i],
                 rx_dropped: dropped.get(i).map_or(0, |d| d.load(Ordering::Relaxed)),
+                frames_per_s: if duration_s > 0.0 {
+                    (m.rx_frames[i] + m.tx_frames[i]) as f64 / duration_s
+                } else {
+                    0.0
+                },
+                load_pct: if duration_s > 0.0 {
+                    m.wire_us.get(i).copied().unwrap_or(0.0) / (duration_s * 1e6) * 100.0
+                } else {
+                    0.0
+                },
             },
         );
     }
@@ -620,8 +634,8 @@ pub fn print_summary(s: &Summary, joint_names: &[String]) {
     );
     for (bus, f) in &s.frames {
         println!(
-            "  bus {bus}: {} frames in, {} out, {} TX-full, {} error frames, {} dropped in",
-            f.rx, f.tx, f.tx_full, f.errors, f.rx_dropped
+            "  bus {bus}: {} frames in, {} out ({:.0} frames/s, load {:.1} %), {} TX-full, {} error frames, {} dropped in",
+            f.rx, f.tx, f.frames_per_s, f.load_pct, f.tx_full, f.errors, f.rx_dropped
         );
     }
     if s.device_faults > 0 {

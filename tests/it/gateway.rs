@@ -256,3 +256,22 @@ fn drive_impedance_gains_are_sent_in_every_command() {
     }
     assert!(n > 5000, "{n} commands");
 }
+
+/// The measured bus load of a run (every frame's worst-case wire time over the run's time) is
+/// what `cangate check` predicts for the config, from below: check assumes every message at its
+/// cycle, the run starts with the drives not yet commanded.
+#[test]
+fn the_measured_bus_load_agrees_with_the_checked_worst_case() {
+    let mut b = bench(&[]);
+    let t0 = b.t_ns;
+    b.run(4.0);
+    let secs = (b.t_ns - t0) as f64 / 1e9;
+    let measured = b.gw.metrics.wire_us[0] / (secs * 1e6);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let report = cangate::config::check::check(&load(&path).expect("config"));
+    let predicted = report.loads[0].load;
+    assert!(
+        measured <= predicted * 1.001 && measured >= predicted * 0.85,
+        "measured {measured:.4}, check's worst case {predicted:.4}"
+    );
+}
