@@ -101,6 +101,8 @@ pub struct Metrics {
     pub tx_refused: u64,
     /// E2E and plausibility faults reported by the device layer.
     pub device_faults: u64,
+    /// Times a stream went stale (older than its freshness bound), seen at the ticks.
+    pub stale_events: u64,
     pub tracking_sq_sum: [f64; MAX_JOINTS],
     pub tracking_max: [f64; MAX_JOINTS],
     pub tracking_n: u64,
@@ -183,6 +185,8 @@ pub struct Gateway {
     overrun: bool,
     /// After a stop, stay stopped waiting for an operator reset instead of ending the run.
     wait_for_reset: bool,
+    /// Per safety stream (the supervisor's order): stale at the last tick.
+    was_stale: [bool; MAX_STREAMS],
     /// Per bus: nominal and data bit rates, bit/s.
     bitrates: Vec<(u32, u32)>,
     /// The drives' own impedance gains sent in every command (0: torque mode).
@@ -382,6 +386,7 @@ impl Gateway {
             shutdown: false,
             overrun: false,
             wait_for_reset: false,
+            was_stale: [false; MAX_STREAMS],
             bitrates: cfg
                 .buses
                 .iter()
@@ -400,6 +405,7 @@ impl Gateway {
                 wire_us: vec![0.0; nb],
                 tx_refused: 0,
                 device_faults: 0,
+                stale_events: 0,
                 tracking_sq_sum: [0.0; MAX_JOINTS],
                 tracking_max: [0.0; MAX_JOINTS],
                 tracking_n: 0,
@@ -909,6 +915,13 @@ impl Gateway {
                 Some(Staleness::Stale { age_ns }) => Some(now_ns.saturating_sub(age_ns)),
                 Some(Staleness::NeverReceived) => None,
             };
+            let stale = last_rx_ns.is_some_and(|t| t != now_ns);
+            if let Some(was) = self.was_stale.get_mut(k) {
+                if stale && !*was {
+                    self.metrics.stale_events += 1;
+                }
+                *was = stale;
+            }
             t.streams[k] = StreamStatus {
                 kind,
                 last_rx_ns,

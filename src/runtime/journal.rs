@@ -72,7 +72,7 @@ pub static COMMAND_SCHEMA: Schema = Schema {
 
 pub static METRICS_SCHEMA: Schema = Schema {
     name: "cangate.GatewayMetrics",
-    text: r#"{"title":"cangate.GatewayMetrics","description":"Counters since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"ticks":{"type":"integer"},"device_faults":{"type":"integer"},"stops":{"type":"integer"},"buses":{"type":"array","items":{"type":"object","properties":{"bus":{"type":"string"},"rx":{"type":"integer"},"tx":{"type":"integer"},"errors":{"type":"integer"},"tx_full":{"type":"integer"},"wire_us":{"type":"number","description":"worst-case wire time of the frames so far, us"}}}}},"required":["t_ns","ticks"]}"#,
+    text: r#"{"title":"cangate.GatewayMetrics","description":"Counters since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"ticks":{"type":"integer"},"device_faults":{"type":"integer"},"stale_events":{"type":"integer"},"stops":{"type":"integer"},"buses":{"type":"array","items":{"type":"object","properties":{"bus":{"type":"string"},"rx":{"type":"integer"},"tx":{"type":"integer"},"errors":{"type":"integer"},"tx_full":{"type":"integer"},"wire_us":{"type":"number","description":"worst-case wire time of the frames so far, us"}}}}},"required":["t_ns","ticks"]}"#,
 };
 
 pub static TIMING_SCHEMA: Schema = Schema {
@@ -211,6 +211,7 @@ struct MetricsMsg<'a> {
     t_ns: u64,
     ticks: u64,
     device_faults: u64,
+    stale_events: u64,
     stops: usize,
     buses: Vec<BusCounts<'a>>,
 }
@@ -445,6 +446,7 @@ impl Journal {
                 t_ns: now_ns,
                 ticks: m.ticks,
                 device_faults: m.device_faults,
+                stale_events: m.stale_events,
                 stops: gw.supervisor().stops().len(),
                 buses,
             };

@@ -122,6 +122,8 @@ pub struct Summary {
     pub stops: Vec<StopSummary>,
     /// E2E and plausibility faults the device layer reported.
     pub device_faults: u64,
+    /// Times an input stream went stale.
+    pub stale_events: u64,
     /// `completed`, `protective_stop`, `emergency_stop`, or `not_started` (ended before the
     /// drives were enabled).
     pub result: String,
@@ -605,6 +607,7 @@ pub fn summarize(
         frames,
         stops,
         device_faults: m.device_faults,
+        stale_events: m.stale_events,
         result: result.to_string(),
     }
 }
@@ -640,6 +643,9 @@ pub fn print_summary(s: &Summary, joint_names: &[String]) {
     }
     if s.device_faults > 0 {
         println!("  device faults (E2E, plausibility): {}", s.device_faults);
+    }
+    if s.stale_events > 0 {
+        println!("  inputs gone stale: {} times", s.stale_events);
     }
     if s.stops.is_empty() {
         println!("  no stops");

@@ -44,6 +44,7 @@ fn the_demo_runs_through_without_a_stop_and_tracks() {
         assert!(rms < 0.05, "joint {j}: RMS tracking error {rms} rad");
     }
     assert_eq!(m.tx_refused, 0);
+    assert_eq!(m.stale_events, 0, "no input went stale");
 }
 
 /// Each fault of the simulated robot ends the demo in a stop of the expected class and
@@ -211,6 +212,7 @@ fn a_fault_during_start_up_aborts_on_an_e_stop_and_retries_on_a_gap() {
     assert_eq!(b.gw.phase(), Phase::Done);
     assert!(b.gw.startup_abort().is_none());
     assert!(b.gw.metrics.tracking_n > 5000, "the demo ran");
+    assert_eq!(b.gw.metrics.stale_events, 1, "the gap was counted once");
     assert!(!b.gw.ended_by_stop(), "{:?}", b.gw.supervisor().stops());
 }
 
