@@ -1,7 +1,7 @@
 //! Gateway timing on this machine. `cargo bench --bench gateway` prints medians and p99s of:
 //!
-//! 1. one full control tick for 6 joints (the URDF arm of `config/examples/arm6-fd.toml`, its
-//!    two buses folded into one): fused state, trajectory, inverse-dynamics controller,
+//! 1. one full control tick for 6 joints (the URDF arm of `config/examples/arm6-fd.toml` on its
+//!    two buses, through its demo): fused state, trajectory, inverse-dynamics controller,
 //!    momentum observer, safety supervisor, six MIT command frames (budget ≤ 20 µs);
 //! 2. the gateway's core from an E-stop frame handed in to the stop frames handed out
 //!    (`Gateway::on_event`), over 300 runs of the two-joint default config;
@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use cangate::can::virtual_bus::{NodeOptions, VirtualBus};
 use cangate::can::{BusEvent, BusIoError, CanId, Frame};
-use cangate::config::{load, parse};
+use cangate::config::load;
 use cangate::runtime::gateway::Tx;
 use cangate::runtime::histogram::Histogram;
 use cangate::runtime::lockstep::Lockstep;
@@ -30,18 +30,18 @@ use cangate::runtime::lockstep::Lockstep;
 /// Keeps the frames of a timed tick, to hand them to the simulated robot afterwards (so the
 /// drives are fed and the run goes on, without timing the simulator's side).
 #[derive(Default)]
-struct Collect(Vec<Frame>);
+struct Collect(Vec<(usize, Frame)>);
 impl Tx for Collect {
-    fn send(&mut self, _bus: usize, frame: &Frame) -> Result<(), BusIoError> {
-        self.0.push(*frame);
+    fn send(&mut self, bus: usize, frame: &Frame) -> Result<(), BusIoError> {
+        self.0.push((bus, *frame));
         Ok(())
     }
 }
 
 impl Collect {
     fn deliver(&mut self, ls: &mut Lockstep, now: u64) {
-        for f in self.0.drain(..) {
-            ls.sim.on_frame(&f.with_timestamp(now), now);
+        for (bus, f) in self.0.drain(..) {
+            ls.sim.on_frame_on(bus, &f.with_timestamp(now), now);
         }
     }
 }
@@ -61,14 +61,15 @@ fn print(name: &str, h: &Histogram) {
 }
 
 fn six_joint_tick() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples");
-    let text = std::fs::read_to_string(dir.join("arm6-fd.toml")).expect("arm6-fd.toml");
-    let one_bus = text.replace("bus = \"arm_b\"", "bus = \"arm_a\"").replace(
-        "[[bus]]\nname = \"arm_b\"\ninterface = \"can1\"\nfd = true\nbitrate = 1_000_000\ndata_bitrate = 5_000_000\n",
-        "",
-    );
-    let cfg = parse(&one_bus, &dir.join("arm6-one-bus.toml")).expect("config");
-    let mut ls = Lockstep::new(&cfg, 3, &[]).expect("lockstep");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/arm6-fd.toml");
+    let cfg = load(&path).expect("config");
+    // The arm stands at the trajectory's first point (stretched out at q = 0, its shoulder
+    // could not lift it within the 58 N·m limit).
+    let opts = cangate::sim::SimOptions {
+        q0_rad: Some(cfg.file.trajectory.points_rad[0].clone()),
+        ..Default::default()
+    };
+    let mut ls = Lockstep::with_options(&cfg, 3, &[], opts).expect("lockstep");
     assert!(ls.run_until_running(3.0), "the 6-joint arm did not start");
     // Time only the ticks: step the physics and frames untimed, then one timed tick.
     let mut h = Histogram::new();

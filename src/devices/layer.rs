@@ -196,6 +196,12 @@ impl DeviceLayer {
         }
     }
 
+    /// The bus (index into `cfg.buses`) on which a received ID is expected, if any stream
+    /// has it.
+    pub fn rx_bus(&self, id: CanId) -> Option<usize> {
+        self.keys.iter().find(|k| k.1 == id).map(|k| k.0)
+    }
+
     fn check_and_build(
         &mut self,
         i: usize,

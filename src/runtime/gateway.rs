@@ -158,7 +158,7 @@ pub struct Gateway {
     drive: [DriveState; MAX_JOINTS],
     model: Arc<dyn RobotModel>,
     ctrl: Box<dyn Controller>,
-    hold: PdGravityController,
+    hold: Box<dyn Controller>,
     traj: Option<Box<dyn Trajectory>>,
     traj_total_s: f64,
     /// A quintic move from where the robot stands to the trajectory's first point.
@@ -272,21 +272,26 @@ impl Gateway {
                 )));
             }
         };
-        // Stops track their ramp or hold with PD + gravity at the configured PD gains (for an
-        // inverse-dynamics config, gains scaled to joint torque by the diagonal of B(0)).
-        let hold_gains = if c.kind == "inverse_dynamics" {
-            let mut b = nalgebra::DMatrix::zeros(n, n);
-            model.mass_matrix(&vec![0.0; n], &mut b).map_err(cfg_err)?;
-            PdGains {
-                kp_nm_rad: (0..n).map(|i| c.kp[i] * b[(i, i)]).collect(),
-                kd_nm_s_rad: (0..n).map(|i| c.kd[i] * b[(i, i)]).collect(),
-                tau_max_nm: tau_max.clone(),
-                velocity_reference: true,
-            }
+        // Stops track their ramp, and the end of a run holds, with the configured control law
+        // when it is model-based and with PD + gravity otherwise. (An inverse-dynamics config
+        // holds with inverse dynamics: its gains act on accelerations, and no fixed joint-torque
+        // PD suits every pose. PD gains scaled by B(0) were 15 times too stiff for the 6-joint
+        // arm's base once its arm is folded up, and the hold oscillated at the torque limits.)
+        let hold: Box<dyn Controller> = if c.kind == "inverse_dynamics" {
+            Box::new(
+                InverseDynamicsController::new(
+                    model.clone(),
+                    &InverseDynamicsGains {
+                        kp_1_s2: c.kp.clone(),
+                        kd_1_s: c.kd.clone(),
+                        tau_max_nm: tau_max.clone(),
+                    },
+                )
+                .map_err(cfg_err)?,
+            )
         } else {
-            pd.clone()
+            Box::new(PdGravityController::new(model.clone(), &pd).map_err(cfg_err)?)
         };
-        let hold = PdGravityController::new(model.clone(), &hold_gains).map_err(cfg_err)?;
         let t = &cfg.trajectory;
         let (traj, traj_total_s): (Option<Box<dyn Trajectory>>, f64) = match t.kind.as_str() {
             // Hold where the drives were enabled until told to stop (--duration, Ctrl-C).
@@ -880,7 +885,16 @@ impl Gateway {
             // The observer integrates the torque the drives apply: in torque mode, what was
             // commanded last. The joint torque sensors come at only 100 Hz on the default bus,
             // too slowly to integrate between samples while the torque swings.
-            let (q, qd, tau) = (self.q, self.qd, self.cmd.tau_nm);
+            let (q, qd, mut tau) = (self.q, self.qd, self.cmd.tau_nm);
+            // With `drive_kp`/`drive_kd` the drive adds its own impedance to that torque, on
+            // the reference sent with it (the same terms as `send_commands`).
+            for j in 0..self.n {
+                let (kp, kd) = (self.drive_kp[j], self.drive_kd[j]);
+                if kp > 0.0 || kd > 0.0 {
+                    let qd_ref = if kd > 0.0 { self.reference.qd[j] } else { 0.0 };
+                    tau[j] += kp * (self.reference.q[j] - q[j]) + kd * (qd_ref - qd[j]);
+                }
+            }
             if let Some(r) = self.momentum.update(
                 self.model.as_ref(),
                 &q[..self.n],

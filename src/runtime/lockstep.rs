@@ -1,7 +1,8 @@
 //! The gateway and the simulated robot wired frame to frame on one simulated clock, with no
 //! threads: the physics steps at 4 kHz, every frame the robot emits reaches the gateway stamped
-//! with its step's time, and the gateway ticks every control period. Deterministic: the same
-//! config, seed and faults give the same frames. Tests, benchmarks and reproductions use it.
+//! with its step's time on the bus the config gives its ID (bus errors on the first bus), and
+//! the gateway ticks every control period. Deterministic: the same config, seed and faults give
+//! the same frames. Tests, benchmarks and reproductions use it.
 
 use std::sync::Arc;
 
@@ -9,7 +10,7 @@ use super::gateway::{Gateway, GatewayError, Phase, Tx};
 use super::journal::Journal;
 use crate::can::{BusEvent, BusIoError, Frame};
 use crate::config::Loaded;
-use crate::sim::SimRobot;
+use crate::sim::{SimOptions, SimRobot};
 
 /// Frames from the gateway, straight into the robot.
 struct ToSim<'a> {
@@ -20,9 +21,9 @@ struct ToSim<'a> {
 }
 
 impl Tx for ToSim<'_> {
-    fn send(&mut self, _bus: usize, frame: &Frame) -> Result<(), BusIoError> {
+    fn send(&mut self, bus: usize, frame: &Frame) -> Result<(), BusIoError> {
         let f = frame.with_timestamp(self.now_ns);
-        self.sim.on_frame(&f, self.now_ns);
+        self.sim.on_frame_on(bus, &f, self.now_ns);
         if self.keep {
             self.sent.push(f);
         }
@@ -62,11 +63,27 @@ pub enum LockstepError {
 impl Lockstep {
     /// The pair for a loaded config, with the robot's noise seeded and `faults` injected.
     pub fn new(cfg: &Loaded, seed: u64, faults: &[&str]) -> Result<Lockstep, LockstepError> {
+        Self::with_options(cfg, seed, faults, SimOptions::default())
+    }
+
+    /// [`Lockstep::new`] with the robot's [`SimOptions`] (its start pose, say).
+    pub fn with_options(
+        cfg: &Loaded,
+        seed: u64,
+        faults: &[&str],
+        opts: SimOptions,
+    ) -> Result<Lockstep, LockstepError> {
         let db = cfg.database()?;
         let model: Arc<dyn crate::model::RobotModel> =
             Arc::from(cfg.file.model.build(cfg.base_dir())?);
         let gw = Gateway::new(&cfg.file, &db, model)?;
-        let mut sim = SimRobot::new(&cfg.file, cfg.file.model.build(cfg.base_dir())?, &db, seed)?;
+        let mut sim = SimRobot::with_options(
+            &cfg.file,
+            cfg.file.model.build(cfg.base_dir())?,
+            &db,
+            seed,
+            opts,
+        )?;
         for f in faults {
             sim.add_fault_spec(f)?;
         }
@@ -157,15 +174,18 @@ impl Lockstep {
             keep: self.keep_sent,
         };
         for ev in out {
-            let ev = match ev {
-                BusEvent::Frame(f) => BusEvent::Frame(f.with_timestamp(now)),
-                BusEvent::Error(e) => BusEvent::Error(e.with_timestamp(now)),
+            let (bus, ev) = match ev {
+                BusEvent::Frame(f) => (
+                    self.gw.devices().rx_bus(f.id()).unwrap_or(0),
+                    BusEvent::Frame(f.with_timestamp(now)),
+                ),
+                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
             };
             let before = self.gw.supervisor().stops().len();
             let t = std::time::Instant::now();
             match &mut self.journal {
-                Some(j) => j.on_event(&mut self.gw, 0, &ev, now, &mut tx),
-                None => self.gw.on_event(0, &ev, now, &mut tx),
+                Some(j) => j.on_event(&mut self.gw, bus, &ev, now, &mut tx),
+                None => self.gw.on_event(bus, &ev, now, &mut tx),
             }
             let ns = t.elapsed().as_nanos() as u64;
             if let Some(slot) = timing.as_deref_mut() {

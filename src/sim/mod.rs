@@ -693,8 +693,14 @@ impl SimRobot {
     /// Takes a frame the gateway sent, received at `now_ns` (on the robot's bus). Frames of
     /// other IDs, and the gateway's heartbeat, are ignored.
     pub fn on_frame(&mut self, frame: &Frame, now_ns: u64) {
+        self.on_frame_on(self.bus, frame, now_ns);
+    }
+
+    /// [`SimRobot::on_frame`] for a frame received on bus `bus` (an index into `cfg.buses`),
+    /// for a robot wired to several buses at once (the lockstep pair).
+    pub fn on_frame_on(&mut self, bus: usize, frame: &Frame, now_ns: u64) {
         self.start(now_ns);
-        let cmd = match self.commands.decode(self.bus, frame) {
+        let cmd = match self.commands.decode(bus, frame) {
             None => return,
             Some(Err(_)) => {
                 self.stats.rx_errors += 1;

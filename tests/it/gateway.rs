@@ -277,3 +277,91 @@ fn the_measured_bus_load_agrees_with_the_checked_worst_case() {
         "measured {measured:.4}, check's worst case {predicted:.4}"
     );
 }
+
+/// The 6-joint URDF arm of `config/examples/arm6-fd.toml` on its two buses, the simulated arm
+/// standing at the trajectory's first point (stretched out at q = 0, its shoulder would need
+/// more than the 58 N·m limit to lift it).
+fn arm6(faults: &[&str]) -> Lockstep {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/arm6-fd.toml");
+    let cfg = load(&path).expect("config");
+    let q0 = cfg.file.trajectory.points_rad[0].clone();
+    let opts = cangate::sim::SimOptions {
+        q0_rad: Some(q0),
+        ..Default::default()
+    };
+    let mut ls = Lockstep::with_options(&cfg, 7, faults, opts).expect("lockstep");
+    ls.keep_sent = true;
+    ls
+}
+
+/// The 6-joint arm runs its demo, with the wrists' loops closed in the drives, and holds still
+/// at the end. (Holding with PD gains scaled by B(0), the stretched-out pose, made its base
+/// 15 times too stiff for the folded-up end pose: the hold oscillated at the torque limits
+/// until a velocity limit stopped it.)
+#[test]
+fn the_6_joint_arm_runs_its_demo_and_holds_still_at_the_end() {
+    let mut b = arm6(&[]);
+    b.run(12.0);
+    assert_eq!(b.gw.phase(), Phase::Done, "the run should end by itself");
+    assert!(
+        b.gw.supervisor().stops().is_empty(),
+        "{:?}",
+        b.gw.supervisor().stops()
+    );
+    let m = &b.gw.metrics;
+    assert!(m.tracking_n > 5500, "ran {} ticks of motion", m.tracking_n);
+    // Five joints within 5 mrad; wrist 3's drive sees a ±0.015 N·m feed-forward (half a
+    // TorqueFf step: 0 N·m has no raw value) against 1 N·m/rad.
+    for j in 0..6 {
+        let bound = if j < 5 { 0.005 } else { 0.025 };
+        assert!(
+            m.tracking_max[j] < bound,
+            "joint {j}: max tracking error {} rad",
+            m.tracking_max[j]
+        );
+    }
+    // Both buses carried their share.
+    assert!(m.rx_frames.iter().all(|&n| n > 10_000), "{:?}", m.rx_frames);
+    // It ended where it was told to, and 100 ms after the drives went off the brakes hold it.
+    for _ in 0..400 {
+        b.step();
+    }
+    let q = b.gw.q().to_vec();
+    let qr = b.gw.q_ref().to_vec();
+    for j in 0..6 {
+        assert!(
+            (q[j] - qr[j]).abs() < 0.02,
+            "joint {j} ended at {} vs {}",
+            q[j],
+            qr[j]
+        );
+    }
+    assert!(
+        b.sim.qd().iter().all(|v| v.abs() < 1e-9),
+        "{:?}",
+        b.sim.qd()
+    );
+}
+
+/// An E-stop mid-motion: category 1 ramps the 6-joint arm to standstill within the stop
+/// ramp, with no escalation.
+#[test]
+fn the_6_joint_arm_ramps_to_standstill_on_an_e_stop() {
+    let mut b = arm6(&["estop@4"]);
+    b.run(8.0);
+    let m = &b.gw.metrics;
+    assert!(m.tracking_n > 2000, "ran {} ticks of motion", m.tracking_n);
+    let stops = b.gw.supervisor().stops();
+    assert_eq!(stops.len(), 1, "{stops:?}");
+    assert_eq!(stops[0].cause.class, FaultClass::EStop);
+    assert_eq!(stops[0].category, StopCategory::Cat1);
+    assert_eq!(b.gw.phase(), Phase::Done);
+    for _ in 0..400 {
+        b.step();
+    }
+    assert!(
+        b.sim.qd().iter().all(|v| v.abs() < 1e-9),
+        "{:?}",
+        b.sim.qd()
+    );
+}
