@@ -250,22 +250,23 @@ impl Gateway {
             tau_max_nm: tau_max.clone(),
             velocity_reference: true,
         };
+        let inverse_dynamics = || {
+            InverseDynamicsController::new(
+                model.clone(),
+                &InverseDynamicsGains {
+                    kp_1_s2: c.kp.clone(),
+                    kd_1_s: c.kd.clone(),
+                    tau_max_nm: tau_max.clone(),
+                },
+            )
+            .map_err(cfg_err)
+        };
         let ctrl: Box<dyn Controller> = match c.kind.as_str() {
             "pd" => Box::new(PdController::new(n, &pd).map_err(cfg_err)?),
             "pd_gravity" => {
                 Box::new(PdGravityController::new(model.clone(), &pd).map_err(cfg_err)?)
             }
-            "inverse_dynamics" => Box::new(
-                InverseDynamicsController::new(
-                    model.clone(),
-                    &InverseDynamicsGains {
-                        kp_1_s2: c.kp.clone(),
-                        kd_1_s: c.kd.clone(),
-                        tau_max_nm: tau_max.clone(),
-                    },
-                )
-                .map_err(cfg_err)?,
-            ),
+            "inverse_dynamics" => Box::new(inverse_dynamics()?),
             other => {
                 return Err(cfg_err(format!(
                     "controller.kind: '{other}' is not supported"
@@ -278,17 +279,7 @@ impl Gateway {
         // PD suits every pose. PD gains scaled by B(0) were 15 times too stiff for the 6-joint
         // arm's base once its arm is folded up, and the hold oscillated at the torque limits.)
         let hold: Box<dyn Controller> = if c.kind == "inverse_dynamics" {
-            Box::new(
-                InverseDynamicsController::new(
-                    model.clone(),
-                    &InverseDynamicsGains {
-                        kp_1_s2: c.kp.clone(),
-                        kd_1_s: c.kd.clone(),
-                        tau_max_nm: tau_max.clone(),
-                    },
-                )
-                .map_err(cfg_err)?,
-            )
+            Box::new(inverse_dynamics()?)
         } else {
             Box::new(PdGravityController::new(model.clone(), &pd).map_err(cfg_err)?)
         };
@@ -610,16 +601,22 @@ impl Gateway {
         }
     }
 
+    /// Joint `j`'s drive impedance as sent: kp, kd and the velocity reference. Torque mode
+    /// (0, 0, 0) unless `controller.drive_kp`/`drive_kd` are set: then the drive adds its own
+    /// kp (q_ref − q) + kd (q̇_ref − q̇) to the feed-forward torque (the supervisor's torque
+    /// limit applies to the feed-forward part it sees).
+    fn drive_impedance(&self, j: usize) -> (f64, f64, f64) {
+        let (kp, kd) = (self.drive_kp[j], self.drive_kd[j]);
+        let qd_ref = if kd > 0.0 { self.reference.qd[j] } else { 0.0 };
+        (kp, kd, qd_ref)
+    }
+
     fn send_commands(&mut self, tx: &mut impl Tx, now_ns: u64) {
         for j in 0..self.n {
             let Some(bus) = self.dev.drive_bus(j) else {
                 continue;
             };
-            // Torque mode unless `controller.drive_kp`/`drive_kd` are set: then the drive adds
-            // its own impedance kp (q_ref − q) + kd (q̇_ref − q̇) to the feed-forward torque (the
-            // supervisor's torque limit applies to the feed-forward part it sees).
-            let (kp, kd) = (self.drive_kp[j], self.drive_kd[j]);
-            let qd_ref = if kd > 0.0 { self.reference.qd[j] } else { 0.0 };
+            let (kp, kd, qd_ref) = self.drive_impedance(j);
             match self
                 .dev
                 .drive_command(j, self.reference.q[j], qd_ref, kp, kd, self.cmd.tau_nm[j])
@@ -887,11 +884,10 @@ impl Gateway {
             // too slowly to integrate between samples while the torque swings.
             let (q, qd, mut tau) = (self.q, self.qd, self.cmd.tau_nm);
             // With `drive_kp`/`drive_kd` the drive adds its own impedance to that torque, on
-            // the reference sent with it (the same terms as `send_commands`).
+            // the reference sent with it.
             for j in 0..self.n {
-                let (kp, kd) = (self.drive_kp[j], self.drive_kd[j]);
+                let (kp, kd, qd_ref) = self.drive_impedance(j);
                 if kp > 0.0 || kd > 0.0 {
-                    let qd_ref = if kd > 0.0 { self.reference.qd[j] } else { 0.0 };
                     tau[j] += kp * (self.reference.q[j] - q[j]) + kd * (qd_ref - qd[j]);
                 }
             }

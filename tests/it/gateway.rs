@@ -27,9 +27,8 @@ fn motion_after_first_stop(b: &Lockstep) -> usize {
         .count()
 }
 
-#[test]
-fn the_demo_runs_through_without_a_stop_and_tracks() {
-    let mut b = bench(&[]);
+/// Runs the demo to its end: no stop, and more than `min_ticks` ticks of motion.
+fn run_through(b: &mut Lockstep, min_ticks: u64) {
     b.run(12.0);
     assert_eq!(b.gw.phase(), Phase::Done, "the run should end by itself");
     assert!(
@@ -37,8 +36,15 @@ fn the_demo_runs_through_without_a_stop_and_tracks() {
         "{:?}",
         b.gw.supervisor().stops()
     );
+    let n = b.gw.metrics.tracking_n;
+    assert!(n > min_ticks, "ran {n} ticks of motion");
+}
+
+#[test]
+fn the_demo_runs_through_without_a_stop_and_tracks() {
+    let mut b = bench(&[]);
+    run_through(&mut b, 5000);
     let m = &b.gw.metrics;
-    assert!(m.tracking_n > 5000, "ran {} ticks of motion", m.tracking_n);
     for j in 0..2 {
         let rms = (m.tracking_sq_sum[j] / m.tracking_n as f64).sqrt();
         assert!(rms < 0.05, "joint {j}: RMS tracking error {rms} rad");
@@ -296,20 +302,12 @@ fn arm6(faults: &[&str]) -> Lockstep {
 
 /// The 6-joint arm runs its demo, with the wrists' loops closed in the drives, and holds still
 /// at the end. (Holding with PD gains scaled by B(0), the stretched-out pose, made its base
-/// 15 times too stiff for the folded-up end pose: the hold oscillated at the torque limits
-/// until a velocity limit stopped it.)
+/// 15 times too stiff for the folded-up end pose: the hold oscillated at the torque limits.)
 #[test]
 fn the_6_joint_arm_runs_its_demo_and_holds_still_at_the_end() {
     let mut b = arm6(&[]);
-    b.run(12.0);
-    assert_eq!(b.gw.phase(), Phase::Done, "the run should end by itself");
-    assert!(
-        b.gw.supervisor().stops().is_empty(),
-        "{:?}",
-        b.gw.supervisor().stops()
-    );
+    run_through(&mut b, 5500);
     let m = &b.gw.metrics;
-    assert!(m.tracking_n > 5500, "ran {} ticks of motion", m.tracking_n);
     // Five joints within 5 mrad; wrist 3's drive sees a ±0.015 N·m feed-forward (half a
     // TorqueFf step: 0 N·m has no raw value) against 1 N·m/rad.
     for j in 0..6 {
