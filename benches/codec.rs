@@ -13,9 +13,9 @@
 use std::hint::black_box;
 use std::io;
 
+use cangate::app::decode::{Format, decode_log};
 use cangate::can::candump::Reader;
 use cangate::can::{BusEvent, CanId};
-use cangate::cmd::decode::{Format, decode_log};
 use cangate::dbc::{Database, Input, LoadOptions};
 
 const DBC: &str = include_str!("../tests/fixtures/dbc/bench.dbc");

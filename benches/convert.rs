@@ -5,9 +5,9 @@
 
 use std::path::PathBuf;
 
+use cangate::app::convert::convert;
 use cangate::can::candump::{Timestamp, Writer};
 use cangate::can::{BusEvent, CanId, Frame};
-use cangate::cmd::convert::convert;
 
 const FRAMES: usize = 200_000;
 

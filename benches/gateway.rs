@@ -4,7 +4,8 @@
 //!    two buses, through its demo): fused state, trajectory, inverse-dynamics controller,
 //!    momentum observer, safety supervisor, six MIT command frames (budget ≤ 20 µs);
 //! 2. the gateway's core from an E-stop frame handed in to the stop frames handed out
-//!    (`Gateway::on_event`), over 300 runs of the two-joint default config;
+//!    (`Engine::feed` of the frame: `Gateway::handle` and the flush of its outbox), over 300
+//!    runs of the two-joint default config;
 //! 3. the in-process hop the runtime adds before that: a frame sent on the virtual bus, taken by
 //!    the receiving tokio task and passed through the bounded channel to a control thread
 //!    blocked in `recv_timeout`, as in `runtime::run`.
@@ -23,16 +24,17 @@ use std::time::{Duration, Instant};
 use cangate::can::virtual_bus::{NodeOptions, VirtualBus};
 use cangate::can::{BusEvent, BusIoError, CanId, Frame};
 use cangate::config::load;
-use cangate::runtime::gateway::Tx;
-use cangate::runtime::histogram::Histogram;
-use cangate::runtime::lockstep::Lockstep;
+use cangate::engine::Port;
+use cangate::engine::histogram::Histogram;
+use cangate::gateway::{Input, Phase};
+use cangate::harness::lockstep::Lockstep;
 
 /// Keeps the frames of a timed tick, to hand them to the simulated robot afterwards (so the
 /// drives are fed and the run goes on, without timing the simulator's side).
 #[derive(Default)]
 struct Collect(Vec<(usize, Frame)>);
-impl Tx for Collect {
-    fn send(&mut self, bus: usize, frame: &Frame) -> Result<(), BusIoError> {
+impl Port for Collect {
+    fn send(&mut self, bus: usize, frame: &Frame, _now_ns: u64) -> Result<(), BusIoError> {
         self.0.push((bus, *frame));
         Ok(())
     }
@@ -74,24 +76,18 @@ fn six_joint_tick() {
     // Time only the ticks: step the physics and frames untimed, then one timed tick.
     let mut h = Histogram::new();
     for _ in 0..4000 {
-        if !matches!(
-            ls.gw.phase(),
-            cangate::runtime::gateway::Phase::Running { .. }
-        ) {
+        if !matches!(ls.gw().phase(), Phase::Running { .. }) {
             break;
         }
-        for _ in 0..3 {
-            ls.step_physics_only();
-        }
-        let now = ls.advance_for_tick();
+        let now = ls.advance_to_tick();
         let mut out = Collect::default();
         let t = Instant::now();
-        ls.gw.tick(now, &mut out);
+        let _ = ls.engine.feed(&Input::Tick, now, &mut out);
         h.record(t.elapsed().as_nanos() as u64);
         out.deliver(&mut ls, now);
     }
     // Only ticks while following the trajectory count.
-    if let Some(s) = ls.gw.supervisor().stops().first() {
+    if let Some(s) = ls.gw().supervisor().stops().first() {
         println!(
             "(the 6-joint run stopped after {} ticks: {})",
             h.count(),
@@ -109,8 +105,8 @@ fn estop_in_core() {
         // The E-stop is pressed at a different moment of each run.
         let at = format!("estop@{:.4}", 0.9 + (k % 97) as f64 * 0.0013);
         let mut ls = Lockstep::new(&cfg, k, &[at.as_str()]).expect("lockstep");
-        while ls.gw.supervisor().stops().is_empty() && ls.t_ns < 5_000_000_000 {
-            if let Some(ns) = ls.step_timing_stop() {
+        while ls.gw().supervisor().stops().is_empty() && ls.t_ns < 5_000_000_000 {
+            if let (Some(ns), _) = ls.step_timing_stop() {
                 h.record(ns);
             }
         }
@@ -163,8 +159,8 @@ fn channel_hop() {
 }
 
 fn two_joint_tick_recorded() {
+    use cangate::engine::journal::{Journal, recording_options};
     use cangate::record::recorder::Recorder;
-    use cangate::runtime::journal::{Journal, recording_options};
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
     let cfg = load(&path).expect("config");
     let out = std::env::temp_dir().join(format!("cangate-bench-{}.mcap", std::process::id()));
@@ -179,40 +175,32 @@ fn two_joint_tick_recorded() {
         };
         let buses: Vec<String> = cfg.file.buses.iter().map(|b| b.name.clone()).collect();
         let joints: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
-        let mut journal = rec
-            .as_ref()
-            .and_then(Recorder::handle)
-            .map(|h| Journal::new(h, &buses, &joints));
         assert!(ls.run_until_running(3.0), "the demo did not start");
+        ls.set_journal(
+            rec.as_ref()
+                .and_then(Recorder::handle)
+                .map(|h| Journal::new(h, &buses, &joints)),
+        );
         let mut h = Histogram::new();
         for _ in 0..5000 {
-            if !matches!(
-                ls.gw.phase(),
-                cangate::runtime::gateway::Phase::Running { .. }
-            ) {
+            if !matches!(ls.gw().phase(), Phase::Running { .. }) {
                 break;
             }
-            for _ in 0..3 {
-                ls.step_physics_only();
-            }
-            let now = ls.advance_for_tick();
+            let now = ls.advance_to_tick();
             let mut out = Collect::default();
             let t = Instant::now();
-            match &mut journal {
-                Some(j) => j.tick(&mut ls.gw, now, &mut out),
-                None => ls.gw.tick(now, &mut out),
-            }
+            let _ = ls.engine.feed(&Input::Tick, now, &mut out);
             h.record(t.elapsed().as_nanos() as u64);
             out.deliver(&mut ls, now);
         }
-        if let Some(s) = ls.gw.supervisor().stops().first() {
+        if let Some(s) = ls.gw().supervisor().stops().first() {
             println!(
                 "(the 2-joint run stopped after {} ticks: {})",
                 h.count(),
                 s.cause
             );
         }
-        drop(journal);
+        ls.set_journal(None);
         if let Some(r) = rec {
             let stats = r.finish().expect("finish");
             assert_eq!(stats.dropped, 0);

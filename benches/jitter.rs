@@ -5,8 +5,8 @@
 
 use std::time::{Duration, Instant};
 
-use cangate::runtime::histogram::Histogram;
-use cangate::runtime::periodic::Periodic;
+use cangate::engine::histogram::Histogram;
+use cangate::engine::periodic::Periodic;
 
 fn main() {
     if !std::env::args().any(|a| a == "--bench") {

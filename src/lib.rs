@@ -2,39 +2,39 @@
 //!
 //! # Layout
 //!
-//! - [`can`]: the `Frame` type, bus errors, the async `CanBus` trait with its SocketCAN and
-//!   in-process virtual backends, and the candump log format.
-//! - [`dbc`]: DBC files (parsed by can-dbc) compiled into an allocation-free codec; decoded
-//!   signals as JSON.
-//! - [`devices`]: DBC messages ↔ typed samples and commands; freshness; E2E; multi-frame assembly.
-//! - [`sim`]: the simulated robot: dynamics, emulated drives and sensors, fault injection.
-//! - [`model`]: the `RobotModel` trait, the book's two-link arm, serial chains from URDF.
-//! - [`fusion`]: joint state from encoders, orientation from an IMU, wrenches, external torque.
-//! - [`control`]: trajectories (book ch. 9) and joint-, task-space and force controllers (ch. 10).
-//! - [`safety`]: the safety supervisor: stop categories, limits, SSM and PFL (ch. 11-12), latch.
-//! - [`record`]: MCAP recording, reading candump and MCAP logs, replay on absolute deadlines,
-//!   resim (a gateway recording re-run and compared bit for bit).
-//! - [`runtime`]: the gateway: its steppable core (frames in, ticks, frames out), the control
-//!   thread on absolute deadlines, rx tasks, the simulated robot's thread, metrics, summary,
-//!   and the journal that records its inputs and outputs.
-//! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
-//! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the DBC.
-//! - [`cli`]: the clap definitions.
-//! - [`clock`]: the injected `Clock` (system wall clock, or manual for tests and resim).
-//! - [`exit`]: exit codes shared by the binary and the tests.
+//! `docs/ARCHITECTURE.md` describes the layers, the data flow of one frame and one tick, and
+//! the rules that hold them apart. From the leaves up (a module imports only those to its
+//! left):
+//!
+//! - leaves: [`can`] (frames, bus errors, SocketCAN and the in-process virtual bus, candump),
+//!   [`dbc`] (DBC files compiled into an allocation-free codec), [`model`] (the `RobotModel`
+//!   trait, the book's two-link arm, serial chains from URDF), [`clock`], [`exit`];
+//! - domain: [`control`] (trajectories, book ch. 9, and controllers, ch. 10), [`fusion`]
+//!   (joint state from encoders; orientation, wrenches and external torque), [`safety`] (the
+//!   supervisor: stop categories, limits, SSM and PFL, ch. 11-12), [`devices`] (DBC messages ↔
+//!   typed samples and commands, freshness, E2E), [`sim`] (the simulated robot), [`record`]
+//!   (MCAP recording, candump and MCAP readers, replay of raw frames);
+//! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the
+//!   DBC;
+//! - [`gateway`]: the pure core: one [`gateway::Input`] in, an [`gateway::Outbox`] out;
+//! - [`engine`]: the one loop that drives it (live, resim), ports, the journal;
+//! - [`app`]: the command layer and composition root (one file per subcommand, the clap
+//!   definitions, the run summary); `harness` (hidden): test support (lockstep).
 
+pub mod app;
 pub mod can;
-pub mod cli;
 pub mod clock;
-pub mod cmd;
 pub mod config;
 pub mod control;
 pub mod dbc;
 pub mod devices;
+pub mod engine;
 pub mod exit;
 pub mod fusion;
+pub mod gateway;
+#[doc(hidden)]
+pub mod harness;
 pub mod model;
 pub mod record;
-pub mod runtime;
 pub mod safety;
 pub mod sim;

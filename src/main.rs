@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use clap::Parser;
 use tracing_subscriber::EnvFilter;
 
-use cangate::cli::{Cli, Command};
-use cangate::cmd::{self, UsageError};
+use cangate::app::cli::{Cli, Command};
+use cangate::app::{self, UsageError};
 use cangate::exit;
 
 fn main() -> ExitCode {
@@ -37,25 +37,25 @@ fn main() -> ExitCode {
         .init();
 
     let result = match &cli.command {
-        Command::Sim(a) => cmd::sim::run(a),
-        Command::Run(a) => cmd::run::run(a),
-        Command::Check(a) => cmd::check::run(a),
+        Command::Sim(a) => app::sim::run(a),
+        Command::Run(a) => app::run::run(a),
+        Command::Check(a) => app::check::run(a),
         // decode and encode return Err only for their input (DBC, flags, values); a bad log
         // line is reported by decode itself with exit code 1.
         Command::Decode(a) => {
-            cmd::decode::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
+            app::decode::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
         }
         Command::Encode(a) => {
-            cmd::encode::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
+            app::encode::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
         }
         // Every failure of `model` is about its input: a bad file, flag or vector.
         Command::Model(a) => {
-            cmd::model::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
+            app::model::run(a).map_err(|e| anyhow::Error::new(UsageError(format!("{e:#}"))))
         }
-        Command::Record(a) => cmd::record::run(a),
-        Command::Replay(a) => cmd::replay::run(a),
-        Command::Resim(a) => cmd::resim::run(a),
-        Command::Convert(a) => cmd::convert::run(a),
+        Command::Record(a) => app::record::run(a),
+        Command::Replay(a) => app::replay::run(a),
+        Command::Resim(a) => app::resim::run(a),
+        Command::Convert(a) => app::convert::run(a),
     };
     match result {
         Ok(code) => ExitCode::from(code),

@@ -196,6 +196,12 @@ impl DeviceLayer {
         }
     }
 
+    /// Every received ID with the bus it is received on (for a link that carries several
+    /// config buses, such as the simulated robot's in-process bus).
+    pub fn rx_routes(&self) -> Vec<(CanId, usize)> {
+        self.keys.iter().map(|k| (k.1, k.0)).collect()
+    }
+
     /// The bus (index into `cfg.buses`) on which a received ID is expected, if any stream
     /// has it.
     pub fn rx_bus(&self, id: CanId) -> Option<usize> {

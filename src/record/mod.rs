@@ -6,11 +6,9 @@
 //! - [`logfile`]: reading frames from `.log` or `.mcap`, recovering what can be recovered.
 //! - [`recorder`]: the MCAP writer thread behind a bounded, never-blocking queue.
 //! - [`replay`]: the replay scheduler.
-//! - [`resim`]: a gateway recording re-run through the pipeline, compared bit for bit.
 
 pub mod logfile;
 pub mod mcap_sink;
 pub mod raw_json;
 pub mod recorder;
 pub mod replay;
-pub mod resim;

@@ -305,6 +305,24 @@ pub enum SupervisorState {
     ResetPending,
 }
 
+impl SupervisorState {
+    /// A stable name for the state (written into recordings and shown to the operator).
+    pub fn name(self) -> &'static str {
+        use StopCategory as C;
+        match self {
+            SupervisorState::Running => "running",
+            SupervisorState::Stopping { category: C::Cat0 } => "stopping_cat0",
+            SupervisorState::Stopping { category: C::Cat1 } => "stopping_cat1",
+            SupervisorState::Stopping { category: C::Cat2 } => "stopping_cat2",
+            SupervisorState::Stopped { category: C::Cat0 } => "stopped_cat0",
+            SupervisorState::Stopped { category: C::Cat1 } => "stopped_cat1",
+            SupervisorState::Stopped { category: C::Cat2 } => "stopped_cat2",
+            SupervisorState::Holding => "holding",
+            SupervisorState::ResetPending => "reset_pending",
+        }
+    }
+}
+
 /// What the runtime must do this tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Action {

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use cangate::cmd::decode::{self, DecodeArgs};
-use cangate::cmd::encode::{self, EncodeArgs};
+use cangate::app::decode::{self, DecodeArgs};
+use cangate::app::encode::{self, EncodeArgs};
 use cangate::exit;
 
 fn fixture(name: &str) -> PathBuf {

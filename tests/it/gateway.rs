@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use cangate::config::load;
-use cangate::runtime::gateway::Phase;
-use cangate::runtime::lockstep::Lockstep;
+use cangate::gateway::{Input, Phase};
+use cangate::harness::lockstep::Lockstep;
 use cangate::safety::{FaultClass, StopCategory};
 
 fn bench(faults: &[&str]) -> Lockstep {
@@ -18,7 +18,7 @@ fn bench(faults: &[&str]) -> Lockstep {
 
 /// Motion commands (DriveCmd IDs) the gateway sent after its first stop was decided.
 fn motion_after_first_stop(b: &Lockstep) -> usize {
-    let Some(t) = b.gw.supervisor().stops().first().map(|s| s.t_ns) else {
+    let Some(t) = b.gw().supervisor().stops().first().map(|s| s.t_ns) else {
         return 0;
     };
     b.sent
@@ -30,13 +30,13 @@ fn motion_after_first_stop(b: &Lockstep) -> usize {
 /// Runs the demo to its end: no stop, and more than `min_ticks` ticks of motion.
 fn run_through(b: &mut Lockstep, min_ticks: u64) {
     b.run(12.0);
-    assert_eq!(b.gw.phase(), Phase::Done, "the run should end by itself");
+    assert_eq!(b.gw().phase(), Phase::Done, "the run should end by itself");
     assert!(
-        b.gw.supervisor().stops().is_empty(),
+        b.gw().supervisor().stops().is_empty(),
         "{:?}",
-        b.gw.supervisor().stops()
+        b.gw().supervisor().stops()
     );
-    let n = b.gw.metrics.tracking_n;
+    let n = b.gw().metrics().tracking_n;
     assert!(n > min_ticks, "ran {n} ticks of motion");
 }
 
@@ -44,12 +44,12 @@ fn run_through(b: &mut Lockstep, min_ticks: u64) {
 fn the_demo_runs_through_without_a_stop_and_tracks() {
     let mut b = bench(&[]);
     run_through(&mut b, 5000);
-    let m = &b.gw.metrics;
+    let m = &b.gw().metrics();
     for j in 0..2 {
         let rms = (m.tracking_sq_sum[j] / m.tracking_n as f64).sqrt();
         assert!(rms < 0.05, "joint {j}: RMS tracking error {rms} rad");
     }
-    assert_eq!(m.tx_refused, 0);
+    assert_eq!(m.tx_not_allowed, 0);
     assert_eq!(m.stale_events, 0, "no input went stale");
 }
 
@@ -82,7 +82,7 @@ fn each_injected_fault_reaches_its_stop() {
     for (spec, classes, cats) in cases {
         let mut b = bench(&[spec]);
         b.run(9.0);
-        let stops = b.gw.supervisor().stops();
+        let stops = b.gw().supervisor().stops();
         match stops.first() {
             None => failures.push(format!("{spec}: no stop")),
             Some(s) => {
@@ -103,9 +103,9 @@ fn each_injected_fault_reaches_its_stop() {
             }
         }
         assert!(
-            b.gw.phase() == Phase::Done || matches!(b.gw.phase(), Phase::Stopped { .. }),
+            b.gw().phase() == Phase::Done || matches!(b.gw().phase(), Phase::Stopped { .. }),
             "{spec}: {:?}",
-            b.gw.phase()
+            b.gw().phase()
         );
     }
     assert!(failures.is_empty(), "{failures:#?}");
@@ -115,7 +115,7 @@ fn each_injected_fault_reaches_its_stop() {
 fn a_category_0_stop_sends_no_motion_command_after_it() {
     let mut b = bench(&["busoff@3"]);
     b.run(6.0);
-    let stops = b.gw.supervisor().stops();
+    let stops = b.gw().supervisor().stops();
     assert_eq!(
         stops.first().map(|s| s.category),
         Some(StopCategory::Cat0),
@@ -134,20 +134,20 @@ fn a_category_0_stop_sends_no_motion_command_after_it() {
 #[test]
 fn after_a_stop_motion_resumes_only_after_an_accepted_reset() {
     let mut b = bench(&["estop@3+0.5"]);
-    b.gw.set_wait_for_reset(true);
+    b.engine.gw.set_wait_for_reset(true);
     assert!(b.run_until_running(5.0), "the demo starts");
     let mut waited = 0;
-    while b.gw.supervisor().stops().is_empty() && waited < 40_000 {
+    while b.gw().supervisor().stops().is_empty() && waited < 40_000 {
         b.step();
         waited += 1;
     }
     assert_eq!(
-        b.gw.supervisor().stops().len(),
+        b.gw().supervisor().stops().len(),
         1,
         "the E-stop stops the run"
     );
     assert!(
-        b.gw.reset(b.t_ns).is_err(),
+        b.feed(&Input::Reset).is_err(),
         "refused while the E-stop is pressed"
     );
     // The category 1 ramp ends within its bound; from then on, and two seconds later (the
@@ -156,9 +156,9 @@ fn after_a_stop_motion_resumes_only_after_an_accepted_reset() {
     b.sent.clear();
     b.run(2.0);
     assert!(
-        matches!(b.gw.phase(), Phase::Stopped { .. }),
+        matches!(b.gw().phase(), Phase::Stopped { .. }),
         "{:?}",
-        b.gw.phase()
+        b.gw().phase()
     );
     let cmds = b
         .sent
@@ -167,15 +167,15 @@ fn after_a_stop_motion_resumes_only_after_an_accepted_reset() {
         .count();
     assert_eq!(cmds, 0, "no motion without a reset");
     let t_reset = b.t_ns;
-    b.gw.reset(t_reset)
+    b.feed(&Input::Reset)
         .expect("accepted once no fault is active");
     b.run(20.0);
-    assert_eq!(b.gw.phase(), Phase::Done);
+    assert_eq!(b.gw().phase(), Phase::Done);
     assert!(
-        !b.gw.ended_by_stop(),
+        !b.gw().ended_by_stop(),
         "the demo ran to its end after the reset"
     );
-    assert!(b.gw.stops_since_reset().is_empty());
+    assert!(b.gw().stops_since_reset().is_empty());
     // Motion resumed, and only after the reset's healthy interval (500 ms in the config).
     let motion: Vec<u64> = b
         .sent
@@ -202,10 +202,11 @@ fn after_a_stop_motion_resumes_only_after_an_accepted_reset() {
 fn a_fault_during_start_up_aborts_on_an_e_stop_and_retries_on_a_gap() {
     let mut b = bench(&["estop@0.3+0.2"]);
     b.run(5.0);
-    assert_eq!(b.gw.phase(), Phase::Done);
-    let why = b.gw.startup_abort().expect("the start-up was abandoned");
-    assert!(why.contains("estop"), "{why}");
-    assert_eq!(b.gw.metrics.tracking_n, 0, "never moved");
+    assert_eq!(b.gw().phase(), Phase::Done);
+    let why = b.gw().startup_abort().expect("the start-up was abandoned");
+    assert_eq!(why.cause, Some(FaultClass::EStop), "{why}");
+    assert!(why.to_string().contains("estop"), "{why}");
+    assert_eq!(b.gw().metrics().tracking_n, 0, "never moved");
     let cmds = b
         .sent
         .iter()
@@ -215,11 +216,11 @@ fn a_fault_during_start_up_aborts_on_an_e_stop_and_retries_on_a_gap() {
 
     let mut b = bench(&["drop:encoder1@0.3+0.05"]);
     b.run(15.0);
-    assert_eq!(b.gw.phase(), Phase::Done);
-    assert!(b.gw.startup_abort().is_none());
-    assert!(b.gw.metrics.tracking_n > 5000, "the demo ran");
-    assert_eq!(b.gw.metrics.stale_events, 1, "the gap was counted once");
-    assert!(!b.gw.ended_by_stop(), "{:?}", b.gw.supervisor().stops());
+    assert_eq!(b.gw().phase(), Phase::Done);
+    assert!(b.gw().startup_abort().is_none());
+    assert!(b.gw().metrics().tracking_n > 5000, "the demo ran");
+    assert_eq!(b.gw().metrics().stale_events, 1, "the gap was counted once");
+    assert!(!b.gw().ended_by_stop(), "{:?}", b.gw().supervisor().stops());
 }
 
 /// `controller.drive_kp`/`drive_kd` go out in every drive command (the drive's own impedance
@@ -242,11 +243,11 @@ fn drive_impedance_gains_are_sent_in_every_command() {
     let mut b = Lockstep::new(&cfg, 7, &[]).expect("lockstep");
     b.keep_sent = true;
     b.run(12.0);
-    assert_eq!(b.gw.phase(), Phase::Done);
+    assert_eq!(b.gw().phase(), Phase::Done);
     assert!(
-        b.gw.supervisor().stops().is_empty(),
+        b.gw().supervisor().stops().is_empty(),
         "{:?}",
-        b.gw.supervisor().stops()
+        b.gw().supervisor().stops()
     );
     let m = db.message_by_name("DriveCmd_J1").expect("DriveCmd_J1");
     let (kp, kd) = (
@@ -274,7 +275,7 @@ fn the_measured_bus_load_agrees_with_the_checked_worst_case() {
     let t0 = b.t_ns;
     b.run(4.0);
     let secs = (b.t_ns - t0) as f64 / 1e9;
-    let measured = b.gw.metrics.wire_us[0] / (secs * 1e6);
+    let measured = b.gw().metrics().buses[0].wire_us / (secs * 1e6);
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
     let report = cangate::config::check::check(&load(&path).expect("config"));
     let predicted = report.loads[0].load;
@@ -307,7 +308,7 @@ fn arm6(faults: &[&str]) -> Lockstep {
 fn the_6_joint_arm_runs_its_demo_and_holds_still_at_the_end() {
     let mut b = arm6(&[]);
     run_through(&mut b, 5500);
-    let m = &b.gw.metrics;
+    let m = &b.gw().metrics();
     // Five joints within 5 mrad; wrist 3's drive sees a ±0.015 N·m feed-forward (half a
     // TorqueFf step: 0 N·m has no raw value) against 1 N·m/rad.
     for j in 0..6 {
@@ -319,13 +320,13 @@ fn the_6_joint_arm_runs_its_demo_and_holds_still_at_the_end() {
         );
     }
     // Both buses carried their share.
-    assert!(m.rx_frames.iter().all(|&n| n > 10_000), "{:?}", m.rx_frames);
+    assert!(m.buses.iter().all(|b| b.rx > 10_000), "{:?}", m.buses);
     // It ended where it was told to, and 100 ms after the drives went off the brakes hold it.
     for _ in 0..400 {
         b.step();
     }
-    let q = b.gw.q().to_vec();
-    let qr = b.gw.q_ref().to_vec();
+    let q = b.gw().q().to_vec();
+    let qr = b.gw().q_ref().to_vec();
     for j in 0..6 {
         assert!(
             (q[j] - qr[j]).abs() < 0.02,
@@ -347,13 +348,13 @@ fn the_6_joint_arm_runs_its_demo_and_holds_still_at_the_end() {
 fn the_6_joint_arm_ramps_to_standstill_on_an_e_stop() {
     let mut b = arm6(&["estop@4"]);
     b.run(8.0);
-    let m = &b.gw.metrics;
+    let m = &b.gw().metrics();
     assert!(m.tracking_n > 2000, "ran {} ticks of motion", m.tracking_n);
-    let stops = b.gw.supervisor().stops();
+    let stops = b.gw().supervisor().stops();
     assert_eq!(stops.len(), 1, "{stops:?}");
     assert_eq!(stops[0].cause.class, FaultClass::EStop);
     assert_eq!(stops[0].category, StopCategory::Cat1);
-    assert_eq!(b.gw.phase(), Phase::Done);
+    assert_eq!(b.gw().phase(), Phase::Done);
     for _ in 0..400 {
         b.step();
     }

@@ -8,6 +8,7 @@ mod gateway;
 mod model;
 mod record;
 mod resim;
+mod run_sim;
 mod safety;
 mod sim;
 mod vcan;

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use cangate::cmd::model::{ModelArgs, run, run_to};
+use cangate::app::model::{ModelArgs, run, run_to};
 use cangate::model::{ChainModel, RobotModel};
 use nalgebra::{DMatrix, Matrix6xX};
 use serde_json::Value;

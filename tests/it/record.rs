@@ -5,9 +5,9 @@ use std::collections::BTreeMap;
 use std::io::Cursor;
 use std::path::PathBuf;
 
+use cangate::app::convert::convert;
 use cangate::can::candump::{Timestamp, Writer};
 use cangate::can::{BusError, BusEvent, CanId, Frame};
-use cangate::cmd::convert::convert;
 use cangate::record::logfile::{read_frames, read_mcap};
 use cangate::record::mcap_sink::McapSink;
 use proptest::prelude::*;

@@ -8,10 +8,10 @@ use std::process::Command;
 use std::sync::Arc;
 
 use cangate::config::{Loaded, load, parse};
+use cangate::engine::journal::{Journal, recording_options};
+use cangate::engine::resim::{read_journal, resim};
+use cangate::harness::lockstep::Lockstep;
 use cangate::record::recorder::Recorder;
-use cangate::record::resim::{read_journal, resim};
-use cangate::runtime::journal::{Journal, recording_options};
-use cangate::runtime::lockstep::Lockstep;
 
 const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
 
@@ -43,12 +43,21 @@ fn record_lockstep(path: &Path, faults: &[&str], secs: f64) -> Vec<u64> {
     let rec = Recorder::start_with(path, opts).expect("recorder");
     let buses: Vec<String> = cfg.file.buses.iter().map(|b| b.name.clone()).collect();
     let joints: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
-    ls.journal = Some(Journal::new(rec.handle().expect("handle"), &buses, &joints));
+    ls.set_journal(Some(Journal::new(
+        rec.handle().expect("handle"),
+        &buses,
+        &joints,
+    )));
     ls.run(secs);
-    ls.journal = None;
+    ls.set_journal(None);
     let stats = rec.finish().expect("finish");
     assert_eq!(stats.dropped, 0, "a lossless recorder drops nothing");
-    ls.gw.supervisor().stops().iter().map(|s| s.t_ns).collect()
+    ls.gw()
+        .supervisor()
+        .stops()
+        .iter()
+        .map(|s| s.t_ns)
+        .collect()
 }
 
 /// Every message of an MCAP file, in file order: (topic, schema, log time, publish time, data).
@@ -416,7 +425,7 @@ with open(sys.argv[1], "rb") as f:
         hash,
         format!(
             "{:016x}",
-            cangate::runtime::journal::fnv1a64(config().text.as_bytes())
+            cangate::engine::journal::fnv1a64(config().text.as_bytes())
         )
     );
 }
@@ -514,4 +523,64 @@ fn a_live_run_waits_for_the_reset_key_and_resims_with_its_resets() {
     let text = String::from_utf8_lossy(&r.stdout);
     assert_eq!(r.status.code(), Some(0), "{text}");
     assert_eq!(text.matches("identical").count(), 2, "{text}");
+}
+
+/// A recording of another journal format (here: one without the format key, as cangate wrote
+/// before the gateway's input vocabulary was one enum) is refused with a message that says
+/// so, never misread; the same run with the key resims.
+#[test]
+fn a_recording_of_another_journal_format_is_refused_with_a_clear_message() {
+    use cangate::engine::journal::{FORMAT_KEY, FORMAT_VERSION};
+    let cfg = config();
+    for (name, version) in [
+        ("old.mcap", None),
+        ("future.mcap", Some("99")),
+        ("now.mcap", Some("")),
+    ] {
+        let path = tmp(name);
+        let mut ls = Lockstep::new(&cfg, 7, &[]).expect("lockstep");
+        let db = Arc::new(cfg.database().expect("dbc"));
+        let mut opts = recording_options(&cfg, "lockstep", ls.t_ns, db, true).expect("options");
+        assert_eq!(
+            opts.metadata.get(FORMAT_KEY),
+            Some(&FORMAT_VERSION.to_string())
+        );
+        match version {
+            None => {
+                opts.metadata.remove(FORMAT_KEY);
+            }
+            Some("") => {}
+            Some(v) => {
+                opts.metadata.insert(FORMAT_KEY.into(), v.into());
+            }
+        }
+        let rec = Recorder::start_with(&path, opts).expect("recorder");
+        let buses: Vec<String> = cfg.file.buses.iter().map(|b| b.name.clone()).collect();
+        let joints: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
+        ls.set_journal(Some(Journal::new(
+            rec.handle().expect("handle"),
+            &buses,
+            &joints,
+        )));
+        ls.run(2.0);
+        ls.set_journal(None);
+        rec.finish().expect("finish");
+        let buf = std::fs::read(&path).expect("read");
+        let r = read_journal(&buf, name);
+        match version {
+            Some("") => {
+                let j = r.expect("this build's format reads");
+                let out = tmp("now.resim.mcap");
+                assert!(resim(&j, &cfg, &out).expect("resim").identical());
+            }
+            _ => {
+                let e = r.expect_err("refused").to_string();
+                let shown = version.unwrap_or("1");
+                assert!(
+                    e.contains(&format!("journal format {shown}")) && e.contains("reads format 2"),
+                    "{e}"
+                );
+            }
+        }
+    }
 }

@@ -547,7 +547,7 @@ fn fault_specs_are_checked_against_the_robot() {
 
 #[test]
 fn the_sim_command_runs_for_its_duration_and_refuses_bad_faults() {
-    use cangate::cmd::sim::{SimArgs, run};
+    use cangate::app::sim::{SimArgs, run};
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
     let args = SimArgs {
         config: config.clone(),
@@ -565,7 +565,7 @@ fn the_sim_command_runs_for_its_duration_and_refuses_bad_faults() {
     };
     let e = run(&bad).expect_err("bad fault");
     assert!(
-        e.downcast_ref::<cangate::cmd::UsageError>().is_some(),
+        e.downcast_ref::<cangate::app::UsageError>().is_some(),
         "{e}"
     );
     assert!(e.to_string().contains("imux"), "{e}");
@@ -700,7 +700,7 @@ fn the_realtime_runner_keeps_up_on_the_virtual_bus() {
     let (b2, s2) = (bus.clone(), stop.clone());
     let robot = std::thread::spawn(move || {
         let clock = cangate::clock::SystemClock;
-        cangate::cmd::sim::run_on_virtual(&mut sim, &b2, &clock, &s2, Some(5.0))
+        cangate::app::sim::run_on_virtual(&mut sim, &b2, &clock, &s2, Some(5.0))
             .map(|r| (r, sim.drive(0), sim.stats()))
     });
     let mk = |name: &str, vals: &[(&str, f64)]| {

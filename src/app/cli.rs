@@ -23,25 +23,25 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Run the simulated robot (the device side) on a bus.
-    Sim(crate::cmd::sim::SimArgs),
+    Sim(crate::app::sim::SimArgs),
     /// Run the gateway (default config: the built-in simulated arm through its demo).
-    Run(crate::cmd::run::RunArgs),
+    Run(crate::app::run::RunArgs),
     /// Validate a config and its DBC files together, and print the worst-case bus load.
-    Check(crate::cmd::check::CheckArgs),
+    Check(crate::app::check::CheckArgs),
     /// Decode a candump log with DBC files (like `cantools decode`).
-    Decode(crate::cmd::decode::DecodeArgs),
+    Decode(crate::app::decode::DecodeArgs),
     /// Encode one message from signal values into a candump line.
-    Encode(crate::cmd::encode::EncodeArgs),
+    Encode(crate::app::encode::EncodeArgs),
     /// Print a robot model's tool pose, Jacobian, gravity, mass matrix and inverse dynamics.
-    Model(crate::cmd::model::ModelArgs),
+    Model(crate::app::model::ModelArgs),
     /// Record SocketCAN buses into an MCAP file.
-    Record(crate::cmd::record::RecordArgs),
+    Record(crate::app::record::RecordArgs),
     /// Send a recording (candump log or MCAP) onto buses at its recorded times.
-    Replay(crate::cmd::replay::ReplayArgs),
+    Replay(crate::app::replay::ReplayArgs),
     /// Re-run a gateway recording through the pipeline and compare (--check: exit 1 if not identical).
-    Resim(crate::cmd::resim::ResimArgs),
+    Resim(crate::app::resim::ResimArgs),
     /// Convert a candump log to MCAP or back.
-    Convert(crate::cmd::convert::ConvertArgs),
+    Convert(crate::app::convert::ConvertArgs),
 }
 
 #[cfg(test)]

@@ -1,10 +1,13 @@
-//! One file per subcommand: the thin shells that read files and buses and call the pure cores.
+//! The command layer (the composition root): one file per subcommand, the thin shells that
+//! read files and open buses, decide whether the simulated robot is attached, and call the
+//! pure cores; [`cli`] holds the clap definitions and [`summary`] the run summary.
 //!
 //! Each `run` returns the exit code (see [`crate::exit`]); an error wrapped in [`UsageError`]
 //! means the user's input was wrong (exit 2, nothing was sent to any bus), any other error is
 //! a runtime failure (exit 1).
 
 pub mod check;
+pub mod cli;
 pub mod convert;
 pub mod decode;
 pub mod encode;
@@ -14,6 +17,7 @@ pub mod replay;
 pub mod resim;
 pub mod run;
 pub mod sim;
+pub mod summary;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 

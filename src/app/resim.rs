@@ -1,14 +1,14 @@
 //! `cangate resim F.mcap [--config F] [--check] [-o OUT.mcap]`: a gateway recording re-run
 //! through decode, fusion, control and safety on a simulated clock (see
-//! [`crate::record::resim`]). Prints whether the commands and safety events are identical to
+//! [`crate::engine::resim`]). Prints whether the commands and safety events are identical to
 //! the recorded ones and, if not, the first difference. `--check` makes a difference exit 1.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use super::usage;
+use crate::engine::resim::{attached_config, read_journal, resim};
 use crate::exit;
-use crate::record::resim::{attached_config, read_journal, resim};
 
 #[derive(clap::Args, Debug)]
 pub struct ResimArgs {
@@ -45,7 +45,7 @@ pub fn run(args: &ResimArgs) -> anyhow::Result<u8> {
     let result = resim(&journal, &loaded, &output);
     let _ = std::fs::remove_dir_all(&tmp);
     let r = result.map_err(|e| match e {
-        crate::record::resim::ResimError::Config(_) => usage(e.to_string()),
+        crate::engine::resim::ResimError::Config(_) => usage(e.to_string()),
         other => anyhow::Error::new(other),
     })?;
     let source = match &args.config {

@@ -1,0 +1,424 @@
+//! `cangate run [--config F] [--duration S] [--fault SPEC]... [--record F.mcap | --no-record]
+//! [--summary-json F]`: the gateway. With the default config it drives the simulated arm
+//! through its demo trajectory and prints how well it did. It records by default, into
+//! `cangate-run-<unix time>.mcap` in the current directory (`cangate resim` re-runs it).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail};
+
+use super::summary::{Summary, print_summary, summarize};
+use super::usage;
+use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
+use crate::can::virtual_bus::{NodeOptions, VirtualBus};
+use crate::clock::{Clock, SystemClock};
+use crate::config::{Interface, Loaded};
+use crate::engine::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
+use crate::engine::live::{self, LiveError, LiveOptions, LiveStats, Operator};
+use crate::engine::port::{LiveBus, LivePorts};
+use crate::engine::{Engine, Histogram};
+use crate::gateway::{Gateway, Phase};
+use crate::record::recorder::Recorder;
+use crate::safety::ResetRefused;
+use crate::sim::SimRobot;
+use crate::sim::runner::{VirtualPort, run_realtime};
+
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    /// The config file.
+    #[arg(long, default_value = "config/gateway.toml")]
+    pub config: PathBuf,
+    /// Stop (controlled) after this many seconds; default: when the trajectory is done.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// A fault for the built-in simulated robot, e.g. `estop@4`, `drop:imu@2`, `busoff@2`.
+    #[arg(long = "fault", value_name = "SPEC")]
+    pub faults: Vec<String>,
+    /// Record into this MCAP file (default: cangate-run-<unix time>.mcap).
+    #[arg(long, value_name = "F.mcap")]
+    pub record: Option<PathBuf>,
+    /// After a stop, wait for an operator reset (type `r` and Enter) instead of ending the run;
+    /// a reset is accepted once no fault is active, and the demo starts over. The run then
+    /// ends only at the trajectory's end or on Ctrl-C (no start-up timeout either).
+    #[arg(long)]
+    pub wait_reset: bool,
+    /// Do not record.
+    #[arg(long, conflicts_with = "record")]
+    pub no_record: bool,
+    /// Write the summary as JSON to this file.
+    #[arg(long)]
+    pub summary_json: Option<PathBuf>,
+    /// Seed of the simulated robot's noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The control loop spins this long before each deadline, µs (0: sleep only; for machines
+    /// with a single or emulated CPU, where spinning starves the other processes).
+    #[arg(long, default_value_t = 200)]
+    pub spin_us: u64,
+}
+
+/// Sets `flag` on Ctrl-C or SIGTERM (a controlled stop follows).
+fn watch_signals(flag: Arc<AtomicBool>) {
+    let _ = std::thread::Builder::new()
+        .name("signals".into())
+        .spawn(move || {
+            let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+            else {
+                return;
+            };
+            rt.block_on(async {
+                super::shutdown_signal().await;
+                flag.store(true, Ordering::Relaxed);
+            });
+        });
+}
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Stop after this long (controlled stop), s; default: when the trajectory is done.
+    pub duration_s: Option<f64>,
+    /// Faults for the simulated robot (the `--fault` grammar of `cangate sim`).
+    pub faults: Vec<String>,
+    /// Record into this MCAP file.
+    pub record: Option<PathBuf>,
+    /// The control loop spins this long before each deadline, µs.
+    pub spin_us: u64,
+    /// Seed of the simulated robot's noise.
+    pub seed: u64,
+    /// Print a live status line to stderr.
+    pub status_line: bool,
+    /// Give up when the robot has not started moving this long after start, s.
+    pub startup_timeout_s: f64,
+    /// After a stop, wait for an operator reset (a line `r` on stdin) instead of ending.
+    pub wait_for_reset: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions {
+            duration_s: None,
+            faults: Vec::new(),
+            record: None,
+            spin_us: 200,
+            seed: 1,
+            status_line: false,
+            startup_timeout_s: 5.0,
+            wait_for_reset: false,
+        }
+    }
+}
+
+pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
+    if let Some(d) = args.duration {
+        if !d.is_finite() || d <= 0.0 {
+            return Err(usage(format!(
+                "--duration must be a positive number of seconds, not {d}"
+            )));
+        }
+    }
+    let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    let report = crate::config::check::check(&loaded);
+    if !report.ok() {
+        let list: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
+        return Err(usage(format!(
+            "the config has problems (see `cangate check`):\n  {}",
+            list.join("\n  ")
+        )));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    watch_signals(stop.clone());
+    let record = if args.no_record {
+        None
+    } else {
+        Some(args.record.clone().unwrap_or_else(|| {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            PathBuf::from(format!("cangate-run-{t}.mcap"))
+        }))
+    };
+    let opts = RunOptions {
+        duration_s: args.duration,
+        faults: args.faults.clone(),
+        record: record.clone(),
+        seed: args.seed,
+        spin_us: args.spin_us,
+        wait_for_reset: args.wait_reset,
+        status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        ..RunOptions::default()
+    };
+    let summary = run_gateway(&loaded, &opts, stop)?;
+    // The JSON first: a closed stdout must not lose it.
+    if let Some(p) = &args.summary_json {
+        let json = serde_json::to_string_pretty(&summary)?;
+        std::fs::write(p, json + "\n")
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?;
+    }
+    let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
+    let mut out = std::io::stdout().lock();
+    print_summary(&mut out, &summary, &names)?;
+    if let Some(r) = &record {
+        use std::io::Write as _;
+        writeln!(
+            out,
+            "  recorded into {} (`cangate resim {}` re-runs it)",
+            r.display(),
+            r.display()
+        )?;
+    }
+    Ok(summary.exit_code())
+}
+
+/// The operator at the terminal: signals, the reset key, the status line.
+struct Terminal {
+    stop: Arc<AtomicBool>,
+    reset_asked: Arc<AtomicBool>,
+    status_line: bool,
+    sim: Option<std::thread::JoinHandle<Result<(), String>>>,
+}
+
+impl Operator for Terminal {
+    fn shutdown_asked(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    fn take_reset(&self) -> bool {
+        self.reset_asked.swap(false, Ordering::Relaxed)
+    }
+
+    fn reset_outcome(&mut self, r: Result<(), ResetRefused>) {
+        match r {
+            Ok(()) => {
+                eprintln!(
+                    "\nreset accepted: the drives are enabled again after the healthy interval"
+                )
+            }
+            Err(e) => eprintln!("\nreset refused: {e}"),
+        }
+    }
+
+    fn status(&mut self, elapsed_s: f64, gw: &Gateway, lateness: &Histogram) {
+        if !self.status_line {
+            return;
+        }
+        let err = gw
+            .q()
+            .iter()
+            .zip(gw.q_ref())
+            .map(|(q, r)| (q - r).abs())
+            .fold(0.0, f64::max);
+        let hint = if gw.waits_for_reset() && matches!(gw.phase(), Phase::Stopped { .. }) {
+            "  (r + Enter: reset)"
+        } else {
+            ""
+        };
+        eprint!(
+            "\rt={elapsed_s:6.2} s  {:<12}  max error {err:.4} rad  lateness p99 {:6.1} µs  safety {}{hint}      ",
+            gw.phase().name(),
+            lateness.quantile_ns(0.99) as f64 / 1e3,
+            gw.supervisor().state().name()
+        );
+    }
+
+    fn companion_alive(&self) -> bool {
+        self.sim.as_ref().is_none_or(|t| !t.is_finished())
+    }
+}
+
+/// The operator's reset key: a line `r` (or `reset`) on stdin.
+fn watch_reset_key(flag: Arc<AtomicBool>) -> std::io::Result<()> {
+    std::thread::Builder::new()
+        .name("reset-key".into())
+        .spawn(move || {
+            let mut line = String::new();
+            while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+                if matches!(line.trim(), "r" | "reset") {
+                    flag.store(true, Ordering::Relaxed);
+                }
+                line.clear();
+            }
+        })
+        .map(|_| ())
+}
+
+/// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones.
+fn uses_sim(loaded: &Loaded, opts: &RunOptions) -> anyhow::Result<bool> {
+    let interfaces: Vec<Interface> = loaded
+        .file
+        .buses
+        .iter()
+        .map(|b| b.interface().map_err(|e| anyhow!("bus {}: {e}", b.name)))
+        .collect::<Result<_, _>>()?;
+    let sim_buses = interfaces.iter().filter(|i| **i == Interface::Sim).count();
+    if sim_buses != 0 && sim_buses != interfaces.len() {
+        bail!("either every bus is `sim` (the built-in robot) or none is");
+    }
+    if sim_buses == 0 && !opts.faults.is_empty() {
+        bail!(
+            "--fault is for the built-in simulated robot; on real buses, pass it to `cangate sim`"
+        );
+    }
+    Ok(sim_buses > 0)
+}
+
+/// Runs the gateway for `loaded` until the trajectory is done, `duration_s` passes, a stop
+/// ends the run, or `stop` is set (Ctrl-C: a controlled stop). This is where the simulated
+/// robot is attached when the config's buses are `sim`: on a thread of its own, on one
+/// in-process bus that carries every config bus.
+pub fn run_gateway(
+    loaded: &Loaded,
+    opts: &RunOptions,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<Summary> {
+    let cfg = &loaded.file;
+    let db = Arc::new(loaded.database()?);
+    let model: Arc<dyn crate::model::RobotModel> = Arc::from(cfg.model.build(loaded.base_dir())?);
+    let mut gw = Gateway::new(cfg, &db, model)?;
+    gw.set_wait_for_reset(opts.wait_for_reset);
+    let reset_asked = Arc::new(AtomicBool::new(false));
+    if opts.wait_for_reset {
+        watch_reset_key(reset_asked.clone())?;
+    }
+    let sim = uses_sim(loaded, opts)?;
+    let clock: Arc<dyn Clock> = Arc::new(SystemClock);
+    let t0 = clock.now_ns();
+    let recorder = match &opts.record {
+        Some(path) => {
+            let mut o = recording_options(loaded, "run", t0, db.clone(), false)?;
+            // What resim must set up the same way.
+            o.metadata.insert(
+                WAIT_FOR_RESET_KEY.to_string(),
+                opts.wait_for_reset.to_string(),
+            );
+            Some(Recorder::start_with(path, o).map_err(|e| anyhow!(e))?)
+        }
+        None => None,
+    };
+    let bus_names: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
+    let joint_names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
+    let journal = recorder
+        .as_ref()
+        .and_then(Recorder::handle)
+        .map(|h| Journal::new(h, &bus_names, &joint_names));
+    let mut engine = Engine::new(gw, journal);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let live_opts = LiveOptions {
+        period: Duration::from_secs_f64(1.0 / cfg.gateway.control_rate_hz),
+        duration_s: opts.duration_s,
+        spin_us: opts.spin_us,
+        startup_timeout_s: opts.startup_timeout_s,
+        bus_names,
+    };
+    let mut term = Terminal {
+        stop,
+        reset_asked,
+        status_line: opts.status_line,
+        sim: None,
+    };
+    let sim_stop = Arc::new(AtomicBool::new(false));
+    let (stats, result) = if sim {
+        let vbus = VirtualBus::new("sim");
+        let node = Arc::new(vbus.node(NodeOptions {
+            capacity: 1 << 14,
+            ..NodeOptions::default()
+        }));
+        term.sim = Some(start_sim(loaded, opts, &db, &vbus, sim_stop.clone())?);
+        // Every sim bus is the one in-process bus; received frames go to the bus their ID is
+        // received on.
+        let routes = engine.gw.devices().rx_routes();
+        let ports = LivePorts::shared(node, cfg.buses.len(), routes, "sim");
+        go(
+            &mut engine,
+            ports,
+            &rt,
+            &live_opts,
+            clock.clone(),
+            &mut term,
+        )
+    } else {
+        // Sockets register with the runtime's reactor when they open.
+        let _g = rt.enter();
+        let mut buses = Vec::with_capacity(cfg.buses.len());
+        for b in &cfg.buses {
+            let o = SocketCanOptions {
+                fd: b.fd,
+                ..SocketCanOptions::default()
+            };
+            let sock =
+                SocketCanBus::open(&b.interface, &o).map_err(|e| anyhow!("bus {}: {e}", b.name))?;
+            buses.push((Arc::new(sock), b.interface.clone()));
+        }
+        go(
+            &mut engine,
+            LivePorts::one_per_bus(buses),
+            &rt,
+            &live_opts,
+            clock.clone(),
+            &mut term,
+        )
+    };
+    if opts.status_line {
+        eprintln!();
+    }
+    sim_stop.store(true, Ordering::Relaxed);
+    rt.shutdown_timeout(Duration::from_millis(200));
+    // The recorder finishes once every handle is gone.
+    engine.journal = None;
+    if let Some(t) = term.sim.take() {
+        let _ = t.join();
+    }
+    if let Some(rec) = recorder {
+        let stats = rec.finish().map_err(|e| anyhow!(e))?;
+        if stats.dropped > 0 {
+            tracing::warn!(
+                dropped = stats.dropped,
+                "the recorder fell behind: frames are missing from the recording"
+            );
+        }
+    }
+    result?;
+    Ok(summarize(&engine.gw, cfg, &stats, t0))
+}
+
+fn go<B: LiveBus>(
+    engine: &mut Engine,
+    ports: LivePorts<B>,
+    rt: &tokio::runtime::Runtime,
+    opts: &LiveOptions,
+    clock: Arc<dyn Clock>,
+    op: &mut Terminal,
+) -> (LiveStats, Result<(), LiveError>) {
+    live::run(engine, ports, rt, opts, clock, op)
+}
+
+/// The simulated robot on its own thread, on the in-process bus.
+fn start_sim(
+    loaded: &Loaded,
+    opts: &RunOptions,
+    db: &crate::dbc::Database,
+    vbus: &VirtualBus,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<std::thread::JoinHandle<Result<(), String>>> {
+    let cfg = &loaded.file;
+    let mut sim = SimRobot::new(cfg, cfg.model.build(loaded.base_dir())?, db, opts.seed)?;
+    for f in &opts.faults {
+        sim.add_fault_spec(f)
+            .map_err(|e| anyhow!("--fault {f}: {e}"))?;
+    }
+    let mut port = VirtualPort::attach(vbus);
+    Ok(std::thread::Builder::new()
+        .name("sim".into())
+        .spawn(move || {
+            let r = run_realtime(&mut sim, &mut port, &SystemClock, &stop, None);
+            r.map(|_| ()).map_err(|e| e.to_string())
+        })?)
+}

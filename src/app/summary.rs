@@ -1,0 +1,222 @@
+//! What `cangate run` prints at the end, and writes with `--summary-json`.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use crate::config::ConfigFile;
+use crate::engine::live::{LiveStats, Quantiles};
+use crate::gateway::Gateway;
+use crate::safety::FaultClass;
+
+/// How a run ended (stable names: the JSON summary's `result`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// The trajectory ran to its end, or a controlled stop (Ctrl-C, `--duration`) ended it.
+    Completed,
+    /// A protective stop (category 1 or 2, or 0 not caused by an E-stop) ended it.
+    ProtectiveStop,
+    /// An E-stop ended it.
+    EmergencyStop,
+    /// It ended before the drives were enabled.
+    NotStarted,
+}
+
+impl Outcome {
+    /// The exit code of this outcome (`docs/ARCHITECTURE.md`, "Exit codes").
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Outcome::EmergencyStop => crate::exit::EMERGENCY_STOP,
+            Outcome::ProtectiveStop => crate::exit::PROTECTIVE_STOP,
+            Outcome::NotStarted => crate::exit::RUNTIME,
+            Outcome::Completed => crate::exit::OK,
+        }
+    }
+
+    /// Words for a person.
+    pub fn words(self) -> &'static str {
+        match self {
+            Outcome::Completed => "completed",
+            Outcome::ProtectiveStop => "protective stop",
+            Outcome::EmergencyStop => "emergency stop",
+            Outcome::NotStarted => "not started",
+        }
+    }
+}
+
+/// Frames of one bus.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct BusFrames {
+    pub rx: u64,
+    pub tx: u64,
+    pub tx_full: u64,
+    pub errors: u64,
+    /// Received frames the control thread could not take in time (channel full).
+    pub rx_dropped: u64,
+    /// Frames per second, received and sent, over the run.
+    pub frames_per_s: f64,
+    /// Bus load of those frames, % of the bit rate (worst-case bit stuffing).
+    pub load_pct: f64,
+}
+
+/// One stop.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct StopSummary {
+    pub t_s: f64,
+    pub cause: String,
+    pub class: &'static str,
+    pub category: u8,
+    /// From the violating frame's receive time to the first stop frame handed to the bus, µs.
+    pub latency_us: f64,
+}
+
+/// What `cangate run` prints at the end (and writes with `--summary-json`).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Summary {
+    pub duration_s: f64,
+    pub tracking_rms_rad: Vec<f64>,
+    pub tracking_max_rad: Vec<f64>,
+    /// Lateness of each control tick past its deadline.
+    pub jitter_us: Quantiles,
+    /// Control step compute time.
+    pub compute_us: Quantiles,
+    pub overruns: u64,
+    pub frames: BTreeMap<String, BusFrames>,
+    pub stops: Vec<StopSummary>,
+    /// E2E and plausibility faults the device layer reported.
+    pub device_faults: u64,
+    /// Times an input stream went stale.
+    pub stale_events: u64,
+    pub result: Outcome,
+}
+
+impl Summary {
+    /// The exit code of the run's outcome: 0, 1 (not started), 3 (protective stop) or 4
+    /// (emergency stop).
+    pub fn exit_code(&self) -> u8 {
+        self.result.exit_code()
+    }
+}
+
+/// What ended the run: the stops since the last operator reset (an E-stop dominates).
+fn outcome(gw: &Gateway) -> Outcome {
+    let estop = gw
+        .stops_since_reset()
+        .iter()
+        .any(|s| s.cause.class == FaultClass::EStop);
+    if gw.ended_by_stop() && estop {
+        Outcome::EmergencyStop
+    } else if gw.ended_by_stop() && !gw.supervisor().stops().is_empty() {
+        Outcome::ProtectiveStop
+    } else if gw.metrics().tracking_n == 0 {
+        // Stopped (Ctrl-C, --duration) before the drives were ever enabled.
+        Outcome::NotStarted
+    } else {
+        Outcome::Completed
+    }
+}
+
+/// The summary of a finished gateway; `t0_ns` is the run's start on the gateway's clock.
+pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) -> Summary {
+    let m = gw.metrics();
+    let n = gw.dof();
+    let d = stats.duration_s;
+    let per_s = |x: f64| if d > 0.0 { x / d } else { 0.0 };
+    let mut frames = BTreeMap::new();
+    for (i, (b, c)) in cfg.buses.iter().zip(&m.buses).enumerate() {
+        frames.insert(
+            b.name.clone(),
+            BusFrames {
+                rx: c.rx,
+                tx: c.tx,
+                tx_full: c.tx_full,
+                errors: c.errors,
+                rx_dropped: stats.rx_dropped.get(i).copied().unwrap_or(0),
+                frames_per_s: per_s((c.rx + c.tx) as f64),
+                load_pct: per_s(c.wire_us) / 1e6 * 100.0,
+            },
+        );
+    }
+    let stops = gw
+        .supervisor()
+        .stops()
+        .iter()
+        .enumerate()
+        .map(|(i, s)| StopSummary {
+            t_s: s.t_ns.saturating_sub(t0_ns) as f64 / 1e9,
+            cause: s.cause.to_string(),
+            class: s.cause.class.name(),
+            category: s.category.number(),
+            latency_us: m.stop_latency_ns.get(i).copied().unwrap_or(s.latency_ns) as f64 / 1e3,
+        })
+        .collect();
+    Summary {
+        duration_s: d,
+        tracking_rms_rad: (0..n).map(|j| m.tracking_rms(j)).collect(),
+        tracking_max_rad: m.tracking_max[..n].to_vec(),
+        jitter_us: Quantiles::of(&stats.lateness),
+        compute_us: Quantiles::of(&stats.compute),
+        overruns: stats.overruns,
+        frames,
+        stops,
+        device_faults: m.device_faults,
+        stale_events: m.stale_events,
+        result: outcome(gw),
+    }
+}
+
+/// Prints the summary for a person.
+pub fn print_summary(
+    out: &mut impl std::io::Write,
+    s: &Summary,
+    joint_names: &[String],
+) -> std::io::Result<()> {
+    writeln!(out, "run {} after {:.2} s", s.result.words(), s.duration_s)?;
+    for (j, name) in joint_names.iter().enumerate() {
+        writeln!(
+            out,
+            "  {name:<12} tracking error RMS {:.5} rad, max {:.5} rad",
+            s.tracking_rms_rad.get(j).copied().unwrap_or(0.0),
+            s.tracking_max_rad.get(j).copied().unwrap_or(0.0)
+        )?;
+    }
+    writeln!(
+        out,
+        "  control loop: lateness p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; compute p50 {:.1} µs, p99 {:.1} µs; overruns {}",
+        s.jitter_us.p50,
+        s.jitter_us.p99,
+        s.jitter_us.max,
+        s.compute_us.p50,
+        s.compute_us.p99,
+        s.overruns
+    )?;
+    for (bus, f) in &s.frames {
+        writeln!(
+            out,
+            "  bus {bus}: {} frames in, {} out ({:.0} frames/s, load {:.1} %), {} TX-full, {} error frames, {} dropped in",
+            f.rx, f.tx, f.frames_per_s, f.load_pct, f.tx_full, f.errors, f.rx_dropped
+        )?;
+    }
+    if s.device_faults > 0 {
+        writeln!(
+            out,
+            "  device faults (E2E, plausibility): {}",
+            s.device_faults
+        )?;
+    }
+    if s.stale_events > 0 {
+        writeln!(out, "  inputs gone stale: {} times", s.stale_events)?;
+    }
+    if s.stops.is_empty() {
+        writeln!(out, "  no stops")?;
+    }
+    for st in &s.stops {
+        writeln!(
+            out,
+            "  stop at {:.3} s: category {} — {} (violating frame or missed deadline → stop frame: {:.0} µs)",
+            st.t_s, st.category, st.cause, st.latency_us
+        )?;
+    }
+    Ok(())
+}

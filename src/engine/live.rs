@@ -1,0 +1,332 @@
+//! The live loop: an [`Engine`] on real buses, threads and a clock.
+//!
+//! - One tokio task per link receives and hands every event, with its config bus, to the
+//!   control thread through a bounded channel (`try_send`: a full channel is counted, never
+//!   waited on, and the frame recorded as dropped).
+//! - The control thread (the caller's) owns the engine. Between deadlines it blocks on the
+//!   channel, so a frame is decoded and checked by the safety supervisor as it arrives and a
+//!   stop goes out at once; at each absolute deadline ([`Periodic`]) it ticks. Frames are sent
+//!   from this thread without waiting ([`LiveBus::try_send`]).
+//! - When recording, the journal observes every input, and once a second the loop writes its
+//!   wall-clock timing.
+//!
+//! The loop knows nothing of the simulated robot: the caller builds the ports, and whatever
+//! is on their other end (a real arm, or the simulator on a thread of its own).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::time::{Duration, Instant};
+
+use super::periodic::Periodic;
+use super::port::{LiveBus, LivePorts, Route};
+use super::{Engine, Histogram};
+use crate::can::{BusError, BusEvent, BusIoError};
+use crate::clock::Clock;
+use crate::gateway::{Gateway, Input, Phase};
+use crate::record::raw_json::Direction;
+use crate::record::recorder::RecorderHandle;
+use crate::safety::ResetRefused;
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct LiveOptions {
+    /// The control period.
+    pub period: Duration,
+    /// Stop after this long (controlled stop), s; default: when the trajectory is done.
+    pub duration_s: Option<f64>,
+    /// The control loop spins this long before each deadline, µs.
+    pub spin_us: u64,
+    /// Give up when the robot has not started moving this long after start, s (not while
+    /// waiting for an operator reset).
+    pub startup_timeout_s: f64,
+    /// Bus names, for the recording of dropped frames.
+    pub bus_names: Vec<String>,
+}
+
+/// The operator's side of the loop: shutdown and reset requests, what the loop reports back,
+/// and whether the companion on the other end of the ports (the simulated robot) still runs.
+pub trait Operator {
+    /// A controlled stop is asked for (Ctrl-C, SIGTERM).
+    fn shutdown_asked(&self) -> bool;
+    /// An operator reset is asked for (taken: true once per request).
+    fn take_reset(&self) -> bool;
+    /// The outcome of a reset.
+    fn reset_outcome(&mut self, r: Result<(), ResetRefused>);
+    /// About ten times a second: where the run is.
+    fn status(&mut self, elapsed_s: f64, gw: &Gateway, lateness: &Histogram);
+    /// Whether the companion still runs (always true without one).
+    fn companion_alive(&self) -> bool;
+}
+
+/// Why the live loop ended early.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error("the robot did not start: {0}; the drives stay disabled")]
+    Aborted(String),
+    #[error("the robot did not start within {timeout_s} s; drives stay disabled; {why}")]
+    StartupTimeout { timeout_s: f64, why: String },
+    #[error("the simulated robot stopped unexpectedly")]
+    CompanionStopped,
+}
+
+/// What the loop measured on the wall clock.
+#[derive(Debug, Clone)]
+pub struct LiveStats {
+    pub duration_s: f64,
+    /// Lateness of each control tick past its deadline.
+    pub lateness: Histogram,
+    /// Compute time of the ticks that followed the trajectory.
+    pub compute: Histogram,
+    pub overruns: u64,
+    /// Per bus: received frames the control thread could not take in time (channel full).
+    pub rx_dropped: Vec<u64>,
+}
+
+type Rx = (usize, BusEvent);
+
+/// The receive task of one link.
+async fn receive<B: LiveBus>(
+    bus: Arc<B>,
+    route: Route,
+    tx: SyncSender<Rx>,
+    dropped: Arc<Vec<AtomicU64>>,
+    rec: Option<(RecorderHandle, Vec<Arc<str>>)>,
+    clock: Arc<dyn Clock + Send + Sync>,
+) {
+    loop {
+        match bus.recv().await {
+            Ok(ev) => {
+                let b = route.bus_of(&ev);
+                if let Err(TrySendError::Full((_, ev))) = tx.try_send((b, ev)) {
+                    if let Some(d) = dropped.get(b) {
+                        d.fetch_add(1, Ordering::Relaxed);
+                    }
+                    if let Some((r, names)) = &rec {
+                        if let Some(name) = names.get(b) {
+                            r.frame_dir(name, &ev, Direction::RxDropped, clock.now_ns());
+                        }
+                    }
+                }
+            }
+            // A bus that went down is a bus-off for the supervisor.
+            Err(BusIoError::LinkDown(_)) => {
+                let e = BusError::bus_off().with_timestamp(clock.now_ns());
+                let b = route.bus_of(&BusEvent::Error(e));
+                let _ = tx.try_send((b, BusEvent::Error(e)));
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            Err(BusIoError::Closed(_)) => return,
+            Err(_) => tokio::time::sleep(Duration::from_millis(10)).await,
+        }
+    }
+}
+
+/// The state of the control loop between iterations.
+struct Loop<'a> {
+    engine: &'a mut Engine,
+    clock: &'a dyn Clock,
+    lateness: Histogram,
+    overruns: u64,
+    stop_asked: bool,
+    started: Instant,
+    last_status: Instant,
+    last_timing: Instant,
+}
+
+impl Loop<'_> {
+    fn feed<B: LiveBus>(
+        &mut self,
+        input: &Input,
+        ports: &mut LivePorts<B>,
+    ) -> Result<(), ResetRefused> {
+        let now = self.clock.now_ns();
+        self.engine.feed(input, now, ports)
+    }
+
+    /// Wall-clock figures for the recording, once a second (never compared by resim).
+    fn timing(&mut self, dropped: &[AtomicU64]) {
+        let Some(j) = &self.engine.journal else {
+            return;
+        };
+        if self.last_timing.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        self.last_timing = Instant::now();
+        let now = self.clock.now_ns();
+        let json = serde_json::json!({
+            "t_ns": now,
+            "lateness_us": Quantiles::of(&self.lateness),
+            "compute_us": Quantiles::of(self.engine.compute()),
+            "overruns": self.overruns,
+            "rx_dropped": dropped.iter().map(|d| d.load(Ordering::Relaxed)).sum::<u64>(),
+        });
+        j.timing(now, json.to_string().into_bytes());
+    }
+
+    /// Why the run ends here, if it does.
+    fn end(
+        &self,
+        opts: &LiveOptions,
+        op: &dyn Operator,
+        waits: bool,
+    ) -> Option<Result<(), LiveError>> {
+        let gw = &self.engine.gw;
+        if gw.phase() == Phase::Done {
+            if let (Some(why), 0) = (gw.startup_abort(), gw.metrics().tracking_n) {
+                return Some(Err(LiveError::Aborted(why.to_string())));
+            }
+            return Some(Ok(()));
+        }
+        let elapsed = self.started.elapsed().as_secs_f64();
+        // With an operator at the reset key, the run waits for them instead.
+        if elapsed > opts.startup_timeout_s
+            && gw.metrics().tracking_n == 0
+            && !self.stop_asked
+            && !waits
+        {
+            if let Some(why) = gw.startup_blocker(self.clock.now_ns()) {
+                return Some(Err(LiveError::StartupTimeout {
+                    timeout_s: opts.startup_timeout_s,
+                    why,
+                }));
+            }
+        }
+        if !op.companion_alive() {
+            return Some(Err(LiveError::CompanionStopped));
+        }
+        None
+    }
+}
+
+/// Runs `engine` on `ports` until the trajectory is done, `duration_s` passes, a stop ends
+/// the run, or the operator asks for a shutdown (a controlled stop).
+pub fn run<B: LiveBus>(
+    engine: &mut Engine,
+    mut ports: LivePorts<B>,
+    rt: &tokio::runtime::Runtime,
+    opts: &LiveOptions,
+    clock: Arc<dyn Clock + Send + Sync>,
+    op: &mut dyn Operator,
+) -> (LiveStats, Result<(), LiveError>) {
+    let (ftx, frx) = sync_channel::<Rx>(1 << 14);
+    let dropped: Arc<Vec<AtomicU64>> =
+        Arc::new((0..ports.tx.len()).map(|_| AtomicU64::new(0)).collect());
+    let rec = engine.journal.as_ref().map(|j| {
+        let names: Vec<Arc<str>> = opts
+            .bus_names
+            .iter()
+            .map(|b| Arc::from(b.as_str()))
+            .collect();
+        (j.recorder().clone(), names)
+    });
+    for l in &ports.links {
+        rt.spawn(receive(
+            l.bus.clone(),
+            l.route.clone(),
+            ftx.clone(),
+            dropped.clone(),
+            rec.clone(),
+            clock.clone(),
+        ));
+    }
+    drop(ftx);
+    drop(rec);
+    let waits = engine.gw.waits_for_reset();
+    let mut lp = Loop {
+        engine,
+        clock: clock.as_ref(),
+        lateness: Histogram::new(),
+        overruns: 0,
+        stop_asked: false,
+        started: Instant::now(),
+        last_status: Instant::now(),
+        last_timing: Instant::now(),
+    };
+    let spin = Duration::from_micros(opts.spin_us);
+    let mut periodic = Periodic::new(opts.period, spin);
+    let result = loop {
+        receive_until(&mut lp, &frx, periodic.next_deadline(), spin, &mut ports);
+        let tick = periodic.wait();
+        while let Ok((bus, event)) = frx.try_recv() {
+            let _ = lp.feed(&Input::Frame { bus, event }, &mut ports);
+        }
+        lp.lateness.record(tick.lateness_ns);
+        if tick.missed > 0 {
+            lp.overruns += tick.missed;
+            let _ = lp.feed(&Input::Overrun, &mut ports);
+        }
+        let _ = lp.feed(&Input::Tick, &mut ports);
+        if periodic.time_left().is_zero() {
+            lp.overruns += 1;
+            let _ = lp.feed(&Input::Overrun, &mut ports);
+        }
+        if op.take_reset() {
+            let r = lp.feed(&Input::Reset, &mut ports);
+            op.reset_outcome(r);
+        }
+        lp.timing(&dropped);
+        let elapsed = lp.started.elapsed().as_secs_f64();
+        if !lp.stop_asked && (op.shutdown_asked() || opts.duration_s.is_some_and(|d| elapsed >= d))
+        {
+            let _ = lp.feed(&Input::Shutdown, &mut ports);
+            lp.stop_asked = true;
+        }
+        if let Some(r) = lp.end(opts, op, waits) {
+            break r;
+        }
+        if lp.last_status.elapsed() >= Duration::from_millis(100) {
+            lp.last_status = Instant::now();
+            op.status(elapsed, &lp.engine.gw, &lp.lateness);
+        }
+    };
+    let stats = LiveStats {
+        duration_s: lp.started.elapsed().as_secs_f64(),
+        lateness: lp.lateness,
+        compute: lp.engine.compute().clone(),
+        overruns: lp.overruns,
+        rx_dropped: dropped.iter().map(|d| d.load(Ordering::Relaxed)).collect(),
+    };
+    (stats, result)
+}
+
+/// Takes received events as they come until `spin` before the deadline.
+fn receive_until<B: LiveBus>(
+    lp: &mut Loop<'_>,
+    frx: &Receiver<Rx>,
+    deadline: Instant,
+    spin: Duration,
+    ports: &mut LivePorts<B>,
+) {
+    loop {
+        let now = Instant::now();
+        if now + spin >= deadline {
+            return;
+        }
+        match frx.recv_timeout(deadline - spin - now) {
+            Ok((bus, event)) => {
+                let _ = lp.feed(&Input::Frame { bus, event }, ports);
+            }
+            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return,
+        }
+    }
+}
+
+/// p50, p99 and max of a histogram, µs.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Quantiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl Quantiles {
+    pub fn of(h: &Histogram) -> Self {
+        let us = |ns: u64| ns as f64 / 1e3;
+        Quantiles {
+            p50: us(h.quantile_ns(0.5)),
+            p99: us(h.quantile_ns(0.99)),
+            max: us(h.max_ns()),
+        }
+    }
+}

@@ -1,0 +1,204 @@
+//! The gateway and the simulated robot wired frame to frame on one simulated clock, with no
+//! threads: the physics steps at 4 kHz, every frame the robot emits reaches the gateway stamped
+//! with its step's time on the bus the config gives its ID (bus errors on the first bus), and
+//! the gateway ticks every control period. It drives the gateway through the same
+//! [`Engine`] as the live loop and resim. Deterministic: the same config, seed and faults give
+//! the same frames.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use crate::can::{BusEvent, BusIoError, Frame};
+use crate::config::Loaded;
+use crate::engine::{Engine, Journal, Port};
+use crate::gateway::{Gateway, GatewayError, Input, Phase};
+use crate::sim::{SimOptions, SimRobot};
+
+/// Frames from the gateway, straight into the robot.
+struct ToSim<'a> {
+    sim: &'a mut SimRobot,
+    sent: &'a mut Vec<Frame>,
+    keep: bool,
+}
+
+impl Port for ToSim<'_> {
+    fn send(&mut self, bus: usize, frame: &Frame, now_ns: u64) -> Result<(), BusIoError> {
+        let f = frame.with_timestamp(now_ns);
+        self.sim.on_frame_on(bus, &f, now_ns);
+        if self.keep {
+            self.sent.push(f);
+        }
+        Ok(())
+    }
+}
+
+/// A gateway and its simulated robot on one clock.
+pub struct Lockstep {
+    pub engine: Engine,
+    pub sim: SimRobot,
+    /// Simulated time, ns (starts at 1 s).
+    pub t_ns: u64,
+    /// Every frame the gateway sent, when `keep_sent` is set.
+    pub sent: Vec<Frame>,
+    pub keep_sent: bool,
+    physics_ns: u64,
+    ticks_per_period: u64,
+    steps: u64,
+    events: Vec<BusEvent>,
+}
+
+/// Why a lockstep pair could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum LockstepError {
+    #[error("{0}")]
+    Dbc(#[from] crate::dbc::DbcError),
+    #[error("{0}")]
+    Model(#[from] crate::model::ModelError),
+    #[error("{0}")]
+    Gateway(#[from] GatewayError),
+    #[error("{0}")]
+    Sim(#[from] crate::sim::SimError),
+}
+
+impl Lockstep {
+    /// The pair for a loaded config, with the robot's noise seeded and `faults` injected.
+    pub fn new(cfg: &Loaded, seed: u64, faults: &[&str]) -> Result<Lockstep, LockstepError> {
+        Self::with_options(cfg, seed, faults, SimOptions::default())
+    }
+
+    /// [`Lockstep::new`] with the robot's [`SimOptions`] (its start pose, say).
+    pub fn with_options(
+        cfg: &Loaded,
+        seed: u64,
+        faults: &[&str],
+        opts: SimOptions,
+    ) -> Result<Lockstep, LockstepError> {
+        let db = cfg.database()?;
+        let model: Arc<dyn crate::model::RobotModel> =
+            Arc::from(cfg.file.model.build(cfg.base_dir())?);
+        let gw = Gateway::new(&cfg.file, &db, model)?;
+        let mut sim = SimRobot::with_options(
+            &cfg.file,
+            cfg.file.model.build(cfg.base_dir())?,
+            &db,
+            seed,
+            opts,
+        )?;
+        for f in faults {
+            sim.add_fault_spec(f)?;
+        }
+        let physics_ns = sim.dt_ns().max(1);
+        let period_ns = (1e9 / cfg.file.gateway.control_rate_hz) as u64;
+        Ok(Lockstep {
+            engine: Engine::new(gw, None),
+            sim,
+            t_ns: 1_000_000_000,
+            sent: Vec::new(),
+            keep_sent: false,
+            physics_ns,
+            ticks_per_period: (period_ns / physics_ns).max(1),
+            steps: 0,
+            events: Vec::with_capacity(64),
+        })
+    }
+
+    /// The gateway.
+    pub fn gw(&self) -> &Gateway {
+        &self.engine.gw
+    }
+
+    /// Records the run into `journal` from now on (`None`: stop recording).
+    pub fn set_journal(&mut self, journal: Option<Journal>) {
+        self.engine.journal = journal;
+    }
+
+    /// Hands one input to the gateway now, its frames to the robot.
+    pub fn feed(&mut self, input: &Input) -> Result<(), crate::safety::ResetRefused> {
+        let mut port = ToSim {
+            sim: &mut self.sim,
+            sent: &mut self.sent,
+            keep: self.keep_sent,
+        };
+        self.engine.feed(input, self.t_ns, &mut port)
+    }
+
+    /// Advances by one physics step; the gateway ticks when a control period is complete.
+    /// Returns whether the gateway ticked.
+    pub fn step(&mut self) -> bool {
+        self.step_timing_stop().1
+    }
+
+    /// A full step; returns the wall time the gateway took for the frame that started a stop
+    /// (from the frame handed in to the stop frames flushed), if one did, and whether it ticked.
+    pub fn step_timing_stop(&mut self) -> (Option<u64>, bool) {
+        let took = self.physics_step();
+        if self.steps % self.ticks_per_period == 0 {
+            let _ = self.feed(&Input::Tick);
+            return (took, true);
+        }
+        (took, false)
+    }
+
+    /// Steps the physics until the next control tick is due, without ticking; returns the
+    /// time of that tick (for timing the tick alone).
+    pub fn advance_to_tick(&mut self) -> u64 {
+        loop {
+            self.physics_step();
+            if self.steps % self.ticks_per_period == 0 {
+                return self.t_ns;
+            }
+        }
+    }
+
+    /// One physics step with its frames delivered; the wall time of the frame that started a
+    /// stop, if one did.
+    fn physics_step(&mut self) -> Option<u64> {
+        self.t_ns += self.physics_ns;
+        self.steps += 1;
+        let now = self.t_ns;
+        let mut events = std::mem::take(&mut self.events);
+        self.sim.step_events(now, &mut |ev| events.push(ev));
+        let mut took = None;
+        for ev in events.drain(..) {
+            let (bus, event) = match ev {
+                BusEvent::Frame(f) => (
+                    self.engine.gw.devices().rx_bus(f.id()).unwrap_or(0),
+                    BusEvent::Frame(f.with_timestamp(now)),
+                ),
+                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
+            };
+            let before = self.engine.gw.supervisor().stops().len();
+            let t = Instant::now();
+            let _ = self.feed(&Input::Frame { bus, event });
+            let ns = t.elapsed().as_nanos() as u64;
+            if took.is_none() && self.engine.gw.supervisor().stops().len() > before {
+                took = Some(ns);
+            }
+        }
+        self.events = events;
+        took
+    }
+
+    /// Runs for `secs` of simulated time, or until the gateway is done.
+    pub fn run(&mut self, secs: f64) {
+        let steps = (secs * 1e9 / self.physics_ns as f64) as u64;
+        for _ in 0..steps {
+            self.step();
+            if self.engine.gw.phase() == Phase::Done {
+                break;
+            }
+        }
+    }
+
+    /// Runs until the gateway follows its trajectory (or `max_secs` pass). Returns whether it does.
+    pub fn run_until_running(&mut self, max_secs: f64) -> bool {
+        let steps = (max_secs * 1e9 / self.physics_ns as f64) as u64;
+        for _ in 0..steps {
+            if matches!(self.engine.gw.phase(), Phase::Running { .. }) {
+                return true;
+            }
+            self.step();
+        }
+        matches!(self.engine.gw.phase(), Phase::Running { .. })
+    }
+}

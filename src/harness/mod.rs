@@ -1,0 +1,6 @@
+//! Test support, in one place (hidden from the docs): nothing in the product uses it.
+//!
+//! - [`lockstep`]: the gateway and the simulated robot on one simulated clock, no threads
+//!   (the integration tests, resim tests and the gateway benchmark).
+
+pub mod lockstep;

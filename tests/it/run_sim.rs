@@ -1,0 +1,37 @@
+//! `cangate run`'s live loop on the built-in simulated robot, in process: a config with two
+//! in-process `sim` buses gets every stream of both, each on its own bus.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use cangate::app::run::{RunOptions, run_gateway};
+use cangate::config::load;
+
+/// The shipped 6-joint example on its two buses, both set to the simulated robot.
+#[test]
+fn two_sim_buses_each_receive_their_own_streams_under_run() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/arm6-fd.toml");
+    let mut loaded = load(&path).expect("config");
+    for b in &mut loaded.file.buses {
+        b.interface = "sim".into();
+    }
+    let opts = RunOptions {
+        duration_s: Some(1.5),
+        // Sleep only: the test shares two cores with the other tests.
+        spin_us: 0,
+        ..RunOptions::default()
+    };
+    let summary = run_gateway(&loaded, &opts, Arc::new(AtomicBool::new(false))).expect("run");
+    let rx = |bus: &str| summary.frames.get(bus).map_or(0, |f| f.rx);
+    // Joints 1-3 and the IMU are on arm_a, joints 4-6 and the tool's sensors on arm_b. (A
+    // debug build's 6-joint simulator does not keep real time on a loaded machine, so only
+    // some hundreds of frames each; when every in-process frame was counted on the first bus,
+    // arm_b saw none and the run never started.)
+    assert!(rx("arm_a") > 100, "{:?}", summary.frames);
+    assert!(rx("arm_b") > 100, "{:?}", summary.frames);
+    // Each bus carries its own share, not a copy of the other's.
+    let (a, b) = (rx("arm_a") as f64, rx("arm_b") as f64);
+    assert!(a / b > 0.3 && a / b < 3.0, "{:?}", summary.frames);
+    assert_eq!(summary.device_faults, 0, "{summary:?}");
+}
