@@ -1,6 +1,7 @@
 //! Codec benchmarks (divan).
 //!
-//! - `decode_8_signals`: one 8-byte frame with 8 signals (budget ≤ 100 ns, DESIGN.md).
+//! - `decode_8_signals`: one 8-byte frame with 8 signals (budget ≤ 100 ns,
+//!   docs/ARCHITECTURE.md, "Performance budgets").
 //! - `encode_8_signals`: the inverse.
 //! - `log_1m_frames`: a 1,000,000-frame candump log (generated in memory) through the candump
 //!   reader and the codec.

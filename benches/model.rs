@@ -1,4 +1,4 @@
-//! Model and controller benchmarks (budgets from DESIGN.md and the model brief):
+//! Model and controller benchmarks (budgets: docs/ARCHITECTURE.md, "Performance budgets"):
 //! two-link dynamics ≤ 100 ns; 6-joint URDF inverse dynamics ≤ 2 µs; its mass matrix ≤ 5 µs;
 //! one 6-joint inverse-dynamics controller step ≤ 10 µs.
 

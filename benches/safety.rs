@@ -1,7 +1,8 @@
 //! Safety supervisor benchmark: one `on_tick` for 6 joints in the running state, with every
 //! optional input present (accelerations, measured and external torques, tool speed, a
-//! person for SSM and reduced speed, a contact for PFL, 8 streams). Budget (DESIGN.md): one
-//! 6-joint control step with inverse dynamics and safety ≤ 20 µs.
+//! person for SSM and reduced speed, a contact for PFL, 8 streams). Budget
+//! (docs/ARCHITECTURE.md, "Performance budgets"): one 6-joint control step with inverse
+//! dynamics and safety ≤ 20 µs.
 
 use cangate::config::JointLimits;
 use cangate::control::MAX_JOINTS;

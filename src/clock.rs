@@ -1,4 +1,5 @@
-//! Time, injected: pure code never reads the clock itself (DESIGN.md, "Conventions").
+//! Time, injected: pure code never reads the clock itself (docs/ARCHITECTURE.md,
+//! "Conventions").
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -1,4 +1,4 @@
-//! Exit codes of the `cangate` binary (DESIGN.md, "Command line").
+//! Exit codes of the `cangate` binary (docs/ARCHITECTURE.md, "Exit codes").
 
 /// The command did what it was asked.
 pub const OK: u8 = 0;

@@ -1,6 +1,6 @@
 //! The `cangate` binary: parse the command line, set up logging, dispatch, map errors to
-//! exit codes (DESIGN.md: 0 done, 1 runtime failure, 2 bad usage/config/DBC, 3 protective
-//! stop, 4 emergency stop).
+//! exit codes (docs/ARCHITECTURE.md, "Exit codes": 0 done, 1 runtime failure, 2 bad
+//! usage/config/DBC, 3 protective stop, 4 emergency stop).
 
 use std::process::ExitCode;
 

@@ -44,8 +44,9 @@ fn invalid(key: impl Into<String>, reason: impl Into<String>) -> SafetyError {
 ///   drives still work, so a controlled ramp (SS1) stops sooner and with less stress than
 ///   coasting (an STO stop "can be slow", reliability §1.1), then power is removed.
 /// * `reduced_speed` = 1 (not 2): a person is near (book §11.1, 250 mm/s); this gateway is not
-///   a safety-rated controller (DESIGN.md "Safety model"), so we do not rely on holding under
-///   our own monitoring next to a person; after the ramp the drives' STO holds the arm safe.
+///   a safety-rated controller (docs/ARCHITECTURE.md, "Safety model"), so we do not rely on
+///   holding under our own monitoring next to a person; after the ramp the drives' STO holds
+///   the arm safe.
 /// * `separation` = 1: same reasoning for the SSM protective stop (book §12.3.3).
 /// * `contact_force`, `pfl`, `collision` = 1: after a contact a cat 0 stop lets the arm coast
 ///   or sag into the person, a cat 2 hold keeps pressing a clamped body part; a ramp and then

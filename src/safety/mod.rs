@@ -11,7 +11,7 @@
 //! (escalating to 0 if standstill is late); 2 = ramp, then hold position under power with
 //! standstill monitored (leaving it escalates to 0). A stop latches until [`Supervisor::reset`]
 //! and then `healthy_interval_ms` with no active fault. The supervisor starts stopped
-//! (fail-safe start, DESIGN.md "Safety model").
+//! (fail-safe start, docs/ARCHITECTURE.md, "Safety model").
 //!
 //! Nothing here allocates, locks, reads a clock or panics after construction; time comes in
 //! as ns on a monotonic clock.

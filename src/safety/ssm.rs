@@ -10,7 +10,7 @@
 //! ```
 //!
 //! Trigger (digest §8.3 S7): the measured separation < S_p. Resume would be allowed at
-//! separation ≥ S_p; the supervisor still latches (DESIGN.md "A stop latches").
+//! separation ≥ S_p; the supervisor still latches (docs/ARCHITECTURE.md, "Safety model").
 
 use super::config::SsmParams;
 

@@ -1,7 +1,8 @@
 //! Fault injection: the `--fault SPEC` grammar and the typed [`Fault`] that tests build directly.
 //!
-//! A SPEC is `KIND[:TARGET[:ARG]][@START_S[+DURATION_S]]` (DESIGN.md, "Command line"), times in
-//! seconds from the start of the simulation; without `+DURATION_S` the fault lasts to the end.
+//! A SPEC is `KIND[:TARGET[:ARG]][@START_S[+DURATION_S]]` (docs/ARCHITECTURE.md, "Command
+//! line"), times in seconds from the start of the simulation; without `+DURATION_S` the fault
+//! lasts to the end.
 //!
 //! | SPEC | effect |
 //! | --- | --- |

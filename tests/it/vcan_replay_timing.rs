@@ -46,8 +46,9 @@ const T0_NS: u64 = 1_700_000_000_000_000_000;
 /// than the rest, for canplayer too (cold code; see [`warm_up_send_path`]). 1 s still fails
 /// a player that ignores the timestamps, takes each deadline from the previous send (the
 /// error then grows by every frame's lateness: seconds over 22 480 frames) or is off in rate
-/// by 13 % or more; the drift bound is the fine one. The DESIGN budget (p99 ≤ 100 µs on a
-/// real kernel) is measured by `cargo bench --bench replay`, not asserted here.
+/// by 13 % or more; the drift bound is the fine one. The budget (p99 ≤ 100 µs on a real
+/// kernel; docs/ARCHITECTURE.md, "Performance budgets") is measured by
+/// `cargo bench --bench replay`, not asserted here.
 const CANGATE_P99_BOUND_US: f64 = 1_000_000.0;
 /// Bound on cangate's drift ([`drift_us`]). Measured in 9 runs: -2.4 to +1.1 ms (canplayer
 /// -0.5 to +4.4 ms); a rate off by 0.3 % would be 25 ms.
