@@ -1,6 +1,6 @@
 //! The book's planar two-segment arm (Mihelj et al., ch. 5), in closed form.
 //!
-//! Conventions (digest §5.4): the arm moves in the **vertical x-y plane**, gravity acts along
+//! Conventions (book §5.1, §5.4): the arm moves in the **vertical x-y plane**, gravity acts along
 //! **−y**, θ1 is measured from the x axis, θ2 relative to segment 1, torques are positive
 //! counter-clockwise (about +z).
 //!
@@ -86,7 +86,8 @@ impl TwoLinkParams {
     }
 }
 
-/// Both inverse-kinematics solutions (digest §5.1: elbow-up and elbow-down, ±θ2).
+/// Both inverse-kinematics solutions (book §5.1, eqs. (5.12)–(5.13): elbow-up and elbow-down,
+/// ±θ2).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IkSolutions {
     /// (θ1, θ2) in rad with θ2 ≥ 0.
@@ -95,8 +96,8 @@ pub struct IkSolutions {
     pub theta2_negative: [f64; 2],
 }
 
-/// Tolerance on |cos θ2| beyond 1 still accepted as the workspace boundary (digest §5.1:
-/// "clamp only within a tolerance").
+/// Tolerance on |cos θ2| beyond 1 still accepted as the workspace boundary: the arccos
+/// argument of eq. (5.12) is clamped to [−1, 1] only within it, else the point is unreachable.
 const IK_COS_TOL: f64 = 1e-9;
 
 /// The two-link arm with validated parameters.
@@ -164,7 +165,7 @@ impl TwoLinkArm {
     }
 
     /// Whether (x, y) in m is in the reachable workspace with unlimited joint ranges
-    /// (digest §5.3: the annulus |l1 − l2| ≤ r ≤ l1 + l2).
+    /// (book §5.3: the annulus |l1 − l2| ≤ r ≤ l1 + l2).
     pub fn in_workspace(&self, x_m: f64, y_m: f64) -> bool {
         let r = x_m.hypot(y_m);
         let (l1, l2) = (self.p.l1_m, self.p.l2_m);
@@ -193,7 +194,7 @@ impl TwoLinkArm {
         Matrix2::new(-l1 * s1 - l2 * s12, -l2 * s12, l1 * c1 + l2 * c12, l2 * c12)
     }
 
-    /// det J = l1 l2 sin θ2 (digest, under (5.15)).
+    /// det J = l1 l2 sin θ2 (book §5.1, with eq. (5.15)).
     pub fn jacobian_det(&self, q: [f64; 2]) -> f64 {
         self.p.l1_m * self.p.l2_m * q[1].sin()
     }
@@ -234,7 +235,7 @@ impl TwoLinkArm {
 
     /// The book's Coriolis factorisation C(q, q̇), eq. (5.59) generalised with
     /// h = m2 l1 r2 sin θ2: C = [[−2h θ̇2, −h θ̇2], [h θ̇1, 0]]. Not the Christoffel form, so
-    /// Ḃ − 2C is not skew-symmetric (digest note under 5.59); C q̇ is correct.
+    /// Ḃ − 2C is not skew-symmetric; C q̇ is correct, and that is what the tests check.
     pub fn c_matrix(&self, q: [f64; 2], qd: [f64; 2]) -> Matrix2<f64> {
         let h = self.p.m2_kg * self.p.l1_m * self.p.r2_m * q[1].sin();
         Matrix2::new(-2.0 * h * qd[1], -h * qd[1], h * qd[0], 0.0)
@@ -446,7 +447,7 @@ mod tests {
 
     #[test]
     fn kinematics_test_vectors() {
-        // Digest "Derived test vectors for chapter 5".
+        // Computed from book eqs. (5.4), (5.9), (5.12)–(5.15) and (5.20); the book prints none.
         let a = book_arm();
         let q = [30.0 * D, 60.0 * D];
         let [x, y] = a.fk(q);
@@ -476,7 +477,8 @@ mod tests {
         assert!(close(t[0], -1.5, 1e-12) && close(t[1], -1.0, 1e-12));
         let t = a.statics(q, [0.0, 1.0]);
         assert!(close(t[0], 0.866025, 1e-6) && close(t[1], 0.0, 1e-12));
-        // Digest §2.8 item 6 (ch. 10 digest): f = (0, Fy) at q = 0 gives (Fy (l1+l2), Fy l2).
+        // The sign of τ = Jᵀ f (eq. (5.20), as in (10.41)): f = (0, Fy) at q = 0 gives
+        // (Fy (l1+l2), Fy l2).
         let t = a.statics([0.0, 0.0], [0.0, 2.0]);
         assert!(close(t[0], 4.0, 1e-12) && close(t[1], 2.0, 1e-12));
     }
@@ -508,7 +510,7 @@ mod tests {
 
     #[test]
     fn workspace_area_table() {
-        // Digest §5.3 table, l1 = l2 = 1, Δθ1 = 30°.
+        // Book §5.3 test setup, l1 = l2 = 1, Δθ1 = 30°; areas from eqs. (5.29)–(5.30).
         let a = book_arm();
         let want = [0.0701, 0.1917, 0.2618, 0.2618, 0.1917, 0.0701];
         for (k, w) in want.iter().enumerate() {
@@ -541,7 +543,7 @@ mod tests {
         let g0 = a.g_vector([0.0, 0.0]);
         assert!(close(g0[0], 19.62, 1e-12) && close(g0[1], 4.905, 1e-12));
         assert!(close(a.b_matrix([0.0, 0.0])[(0, 0)], 2.5, 1e-12));
-        // Other gravity vectors of the ch. 10 digest §2.1.
+        // More gravity vectors from eq. (5.60), m1 = m2 = 1 kg, l = 1 m.
         let g = a.g_vector([90.0 * D, 0.0]);
         assert!(close(g[0], 0.0, 1e-12) && close(g[1], 0.0, 1e-12));
         let g = a.g_vector([0.0, 90.0 * D]);
