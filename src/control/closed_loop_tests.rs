@@ -102,7 +102,7 @@ fn pd_gains(velocity_reference: bool) -> PdGains {
 
 #[test]
 fn pd_under_gravity_leaves_g_over_kp() {
-    // §10.1.1 / digest §2.2: at rest K_p q~ = g(q), so q~_ss = K_p⁻¹ g(q_ss).
+    // §10.1.1, eqs. (10.2) and (10.5) at rest: K_p q~ = g(q), so q~_ss = K_p⁻¹ g(q_ss).
     let plant = book_arm();
     let mut c = PdController::new(2, &pd_gains(false)).expect("gains");
     let q_r = [0.4, 0.3];
@@ -193,7 +193,8 @@ fn inverse_dynamics_with_20_percent_mass_error_stays_bounded() {
 
 #[test]
 fn inverse_dynamics_decouples_joints() {
-    // A reference step on joint 1 only must leave joint 2's error at ~0 (digest §2.8 item 3);
+    // A reference step on joint 1 only must leave joint 2's error at ~0 (§10.1.3: with an
+    // exact model, (10.14) + (10.18) make the loop linear and decoupled);
     // what remains (≈ 1.8e-4 rad for a 0.3 rad step) is the 1 ms zero-order hold, not the law.
     let plant = book_arm();
     let mut c = InverseDynamicsController::new(Arc::new(book_arm()), &id_gains()).expect("gains");

@@ -81,7 +81,8 @@ impl PdArrays {
 }
 
 /// PD position control (§10.1.1): one independent loop per joint, no model. Under gravity it
-/// leaves the steady-state error K_p⁻¹ g(q) (digest §2.2).
+/// leaves the steady-state error K_p⁻¹ g(q) (eqs. (10.2) and (10.5) at rest; §10.1.2: "the
+/// error is in general never zero").
 #[derive(Debug, Clone)]
 pub struct PdController {
     g: PdArrays,

@@ -328,7 +328,7 @@ pub(crate) fn fail(out: &mut JointCommand, n: usize, e: ControlError) -> Result<
 
 /// 6-vector pose error [p_r − p; θ·axis of R_r Rᵀ], base frame (book 10.21 uses a plain
 /// difference of RPY angles; the rotation vector is used here because it does not wrap and
-/// agrees with it to first order, digest ch. 10 §9 item 4).
+/// agrees with it to first order).
 pub fn pose_error(target: &Isometry3<f64>, actual: &Isometry3<f64>) -> [f64; 6] {
     let dp = target.translation.vector - actual.translation.vector;
     let dr = (target.rotation * actual.rotation.inverse()).scaled_axis();

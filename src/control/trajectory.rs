@@ -50,8 +50,8 @@ pub struct Trapezoid {
 
 impl Trapezoid {
     /// The book's form: from `q_i` to `q_f` in `t_f_s` with acceleration magnitude `acc_abs`.
-    /// Rejects (never clamps) `acc_abs < 4 |q_f − q_i| / t_f²` (digest §1.1); equality gives
-    /// the triangular profile.
+    /// Rejects (never clamps) `acc_abs < 4 |q_f − q_i| / t_f²`, where eq. (9.9) has no real
+    /// root; equality gives the triangular profile.
     pub fn new(q_i: f64, q_f: f64, t_f_s: f64, acc_abs: f64) -> Result<Self, ControlError> {
         if !q_i.is_finite() || !q_f.is_finite() {
             return Err(bad("q", "start and end must be finite"));
@@ -152,7 +152,8 @@ impl SyncTrapezoid {
             }
             let d = (q_f[j] - q_i[j]).abs();
             let (v, a) = (v_max[j], a_max[j]);
-            // Digest §1.1 [not in book]: t_f = Δq/v + v/a if Δq ≥ v²/a, else 2 sqrt(Δq/a).
+            // Planned from v_max, not t_f (not in the book): t_f = Δq/v + v/a if Δq ≥ v²/a,
+            // else 2 sqrt(Δq/a).
             let t = if d >= v * v / a {
                 d / v + v / a
             } else {
@@ -526,8 +527,9 @@ impl Trajectory for ViaPoints {
 }
 
 /// Quintic point-to-point move q = q_i + Δq (10τ³ − 15τ⁴ + 6τ⁵), τ = t/t_f, with zero
-/// velocity and acceleration at both ends. Not in the 2019 edition (digest §1.3, "[not in
-/// book]"); peak velocity 15Δq/(8 t_f), peak acceleration 10Δq/(√3 t_f²).
+/// velocity and acceleration at both ends. Not in the 2019 edition (its ch. 9 uses only
+/// linear and parabolic segments); peak velocity 15Δq/(8 t_f), peak acceleration
+/// 10Δq/(√3 t_f²).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Quintic {
     q_i: Vec<f64>,
@@ -623,7 +625,8 @@ mod tests {
 
     #[test]
     fn trapezoid_table_rows() {
-        // Digest ch. 9 §1.5: (q_i, q_f, t_f, |q''_c|) -> t_c, q'_c, q(t_c), q(t_f/2), q(t_f − t_c).
+        // Computed from eqs. (9.9)–(9.13) (the book prints no numbers):
+        // (q_i, q_f, t_f, |q''_c|) -> t_c, q'_c, q(t_c), q(t_f/2), q(t_f − t_c).
         let rows = [
             (
                 0.0, 1.0, 2.0, 2.0, 0.292893, 0.585786, 0.085786, 0.5, 0.914214,
@@ -699,7 +702,8 @@ mod tests {
 
     #[test]
     fn via_points_test_vector() {
-        // Digest ch. 9 §1.5: q = [0, 1, 3, 2], t = [0, 2, 4, 6], |q''| = 4.
+        // Computed from eqs. (9.14)–(9.40), end corrections included: q = [0, 1, 3, 2],
+        // t = [0, 2, 4, 6], |q''| = 4.
         let pts: [&[f64]; 4] = [&[0.0], &[1.0], &[3.0], &[2.0]];
         let v = ViaPoints::new(&pts, &[0.0, 2.0, 4.0, 6.0], &[4.0]).expect("plan");
         let want = [
