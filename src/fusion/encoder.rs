@@ -1,6 +1,6 @@
 //! Joint state from encoders: counts → joint angle (rad) and a low-noise velocity (rad/s).
 //!
-//! Book references (digest `book-sensors-kinematics-dynamics.md`):
+//! Book references (ch. 7):
 //! - §7.2.1 (7.1): the joint angle is the motor angle over the reduction ratio, θ = θm / kr.
 //! - §7.2.3.1: absolute encoders, N bits, resolution 2π/2^N, usually Gray coded.
 //! - §7.2.3.2 (7.7): incremental encoders, Δθ = 2π/n_c; quadrature (A/B at π/2) counted on every
@@ -19,14 +19,14 @@ use std::f64::consts::TAU;
 // Gray code (§7.2.3.1)
 // ---------------------------------------------------------------------------------------------
 
-/// Binary → Gray code: g = b ^ (b >> 1) (§7.2.3.1, digest's Gray↔binary note).
+/// Binary → Gray code: g = b ^ (b >> 1) (§7.2.3.1 names the code; the conversion is standard).
 #[inline]
 pub const fn binary_to_gray(b: u32) -> u32 {
     b ^ (b >> 1)
 }
 
 /// Gray → binary: the prefix XOR from the MSB (§7.2.3.1). Done with a log₂(32) shift cascade,
-/// equivalent to the digest's `while s != 0 { b ^= s; s >>= 1 }` loop.
+/// equivalent to the loop `b = g; s = g >> 1; while s != 0 { b ^= s; s >>= 1 }`.
 #[inline]
 pub const fn gray_to_binary(g: u32) -> u32 {
     let mut b = g;
@@ -39,7 +39,7 @@ pub const fn gray_to_binary(g: u32) -> u32 {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Counter wrap-around (§7.2.3.2 implementation notes)
+// Counter wrap-around (hardware counters wrap; not in the book's §7.2.3.2)
 // ---------------------------------------------------------------------------------------------
 
 /// Sign-extends the low `bits` bits of `raw` (1 ≤ bits ≤ 32; other widths are clamped into it).
@@ -81,8 +81,8 @@ pub enum QuadStep {
 
 /// ×4 quadrature decoder from the A/B channel levels: counts every edge of A and B, giving
 /// 4·n_c counts per revolution (§7.2.3.2). The state sequence 00→01→11→10→00 counts +1 per step
-/// (the digest's convention; which way is "clockwise" depends on wiring, so the joint-level
-/// sign lives in [`Direction`]).
+/// (the book's "clockwise: B lags A" depends on the viewpoint and the wiring, so the
+/// joint-level sign lives in [`Direction`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct QuadratureDecoder {
     state: Option<u8>,
@@ -521,7 +521,8 @@ pub struct JointState {
     /// Unwrapped sensor counts (multi-turn), before the zero offset.
     pub counts: i64,
     /// False for an incremental encoder until [`JointEncoder::set_zero_here`] or
-    /// [`JointEncoder::set_zero_offset_counts`] is called (the book's "unhomed", §8 item 1).
+    /// [`JointEncoder::set_zero_offset_counts`] is called (unhomed until the reference slot is
+    /// found, book §7.2.3.2).
     pub homed: bool,
     /// What the velocity observer did on this sample.
     pub velocity_event: ObserverEvent,
@@ -1014,7 +1015,8 @@ mod tests {
     #[test]
     fn observer_is_much_quieter_than_differencing_on_quantised_input() {
         // 1000 lines ×4 = 4000 counts/rev, joint side; 1 kHz with ±20 % timing jitter the
-        // estimator knows about. Differencing quantum ≈ 1.57 rad/s (§7.2.5 note).
+        // estimator knows about. Differencing quantum Δθ/T_s ≈ 1.57 rad/s (§7.2.5: differencing
+        // is noisy).
         let mut enc = JointEncoder::new(&incremental(1000, 16, 1.0)).expect("valid");
         let cpr = 4000.0;
         let v = 0.73; // rad/s

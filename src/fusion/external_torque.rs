@@ -1,6 +1,6 @@
 //! External joint torque and a simple collision detector.
 //!
-//! Book references (digest `book-sensors-kinematics-dynamics.md`):
+//! Book references:
 //! - §7.3.4: joint torque sensors let the robot react to forces anywhere on the mechanism; with
 //!   the dynamic model (5.56), τ_ext = τ_meas − (B(q)q̈ + C(q, q̇)q̇ + g(q)). The model torque is
 //!   computed by the caller (`model/`) and passed in as a slice.

@@ -1,17 +1,16 @@
 //! Orientation of a link from an IMU (gyro, accelerometer, optional magnetometer): a Mahony
 //! filter with gyro-bias estimation and an accelerometer gate.
 //!
-//! Book references (digest `book-sensors-kinematics-dynamics.md`, §7.2.6, and the appendix
-//! "acceleration in circular motion" in `book-trajectory-control-safety.md` §6):
+//! Book references (§7.2.6, and Appendix A, "Acceleration in circular motion"):
 //! - (7.12) orientation is the integral of the gyro rate from an initial orientation; a constant
 //!   gyro bias b integrates into a linear drift b·t, so the bias must be estimated.
 //! - (7.8) the accelerometer gives the inclination only at rest; on a moving link it measures
 //!   g + a_r + a_t (7.9)-(7.11, A.13), so its tilt is used only when | |a| − g | is below a
 //!   threshold (optionally also when |ω| is small), and each update says whether it was used.
 //! - The accelerometer cannot observe rotation about gravity (heading); a magnetometer can
-//!   (tilt-compensated heading, §7.2.6 implementation notes).
+//!   (§7.2.6; the tilt-compensated heading used here is standard, not in the book).
 //! - The book names a Kalman filter for the fusion and gives no equations; this is the simpler
-//!   nonlinear complementary (Mahony) filter, which the digest's notes allow.
+//!   nonlinear complementary (Mahony) filter, a common alternative not in the book.
 //!
 //! Frames and conventions:
 //! - World: z up (gravity along −z), x along the horizontal component of the magnetic field
@@ -19,7 +18,7 @@
 //! - The orientation is the unit quaternion q of the link in the world: v_world = q · v_link.
 //! - Roll/pitch/yaw are the aerospace ones (roll about x, pitch about y, yaw about z,
 //!   R = Rz(yaw)·Ry(pitch)·Rx(roll), nalgebra's `from_euler_angles`), not the book's RPY naming
-//!   (§8 item 11 of the digest).
+//!   (which calls the rotation about z roll and the one about x yaw, ch. 4, Fig. 4.4).
 //! - The accelerometer reads specific force: at rest a_link = qᵀ·(0, 0, +g).
 //! - A fixed mounting rotation (sensor frame → link frame) is applied to all three sensors.
 //!
@@ -51,9 +50,10 @@ pub fn tilt_from_accel(accel_m_s2: &Vector3<f64>) -> Option<(f64, f64)> {
 }
 
 /// Tilt-compensated magnetic heading (yaw, rad) from a magnetometer reading in the link frame
-/// and the link's roll and pitch (§7.2.6 notes): level the field, m' = Ry(pitch)·Rx(roll)·m, then
-/// ψ = atan2(−m'_y, m'_x). In this module's z-up frame this is the yaw about +z from magnetic
-/// north. `None` if the field has no horizontal component or the input is not finite.
+/// and the link's roll and pitch (standard, not in the book's §7.2.6): level the field,
+/// m' = Ry(pitch)·Rx(roll)·m, then ψ = atan2(−m'_y, m'_x). In this module's z-up frame this is
+/// the yaw about +z from magnetic north. `None` if the field has no horizontal component or the
+/// input is not finite.
 pub fn tilt_compensated_heading(mag: &Vector3<f64>, roll_rad: f64, pitch_rad: f64) -> Option<f64> {
     let level = UnitQuaternion::from_euler_angles(roll_rad, pitch_rad, 0.0) * mag;
     let h = level.x.hypot(level.y);

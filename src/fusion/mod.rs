@@ -3,8 +3,8 @@
 //!
 //! Every type here is a plain struct with no I/O and no clock reads: the sample interval `dt_s`
 //! is passed in, nothing allocates per update, and no input panics (non-finite input is a typed
-//! error, and the state is left unchanged). Formulas cite the sections of the book digest
-//! `reference/book-sensors-kinematics-dynamics.md`.
+//! error, and the state is left unchanged). Formulas cite the sections and equations of the
+//! book, ch. 7 (docs/ARCHITECTURE.md, "The textbook").
 //!
 //! - [`encoder`]: counts → joint angle and velocity. ×1/×2/×4 quadrature (and an A/B state
 //!   decoder), 8/16/32-bit counter unwrap into an `i64`, absolute encoders with Gray decoding,

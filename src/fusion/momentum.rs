@@ -1,5 +1,5 @@
-//! External joint torque by a generalized-momentum observer (De Luca et al.; the residual of
-//! fusion §8 without the joint accelerations).
+//! External joint torque by a generalized-momentum observer (De Luca et al.; the residual
+//! τ_meas − τ_model of book §7.3.4 and §12.2 without the joint accelerations).
 //!
 //! With p = B(q) q̇, the dynamics give ṗ = τ + Cᵀ(q, q̇) q̇ − g(q) + τ_ext. The residual
 //! r = K_O (p − p(0) − ∫ (τ + Cᵀq̇ − g + r) dt) obeys ṙ = K_O (τ_ext − r): a first-order

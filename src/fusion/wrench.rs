@@ -1,16 +1,16 @@
 //! The wrench from a 6-axis force-torque (wrist) sensor: calibration, tare, tool-weight
 //! compensation, and the wrench in the sensor, tool and base frames.
 //!
-//! Book references (digest `book-sensors-kinematics-dynamics.md`, §7.3.3):
+//! Book references (§7.3.3):
 //! - (7.17)/(7.18) calibration: [f; μ] = K·U. The book's example has 8 bridges (K is 6×8); this
 //!   module takes the common commercial form of 6 pre-combined channels and a 6×6 K, or a wrench
 //!   already in engineering units.
 //! - Tare: w = K(U − U₀); here the zero is captured as a wrench bias (K is linear, so this is the
 //!   same), and the expected tool weight at the tare pose is excluded from it, so taring with the
 //!   tool mounted and then compensating the tool weight does not count the weight twice.
-//! - Frame change (from ch. 2 transforms, digest notes): with ᵉR_s and ᵉp_s the rotation and the
-//!   sensor origin in frame e, f_e = R f_s and μ_e = R μ_s + p × (R f_s); 6×6 form
-//!   [[R, 0], [S(p)R, R]].
+//! - Frame change (not in ch. 7; it follows from the transforms of ch. 2): with ᵉR_s and ᵉp_s
+//!   the rotation and the sensor origin in frame e, f_e = R f_s and μ_e = R μ_s + p × (R f_s);
+//!   6×6 form [[R, 0], [S(p)R, R]].
 //! - Tool gravity: f_g = m_t·R_s0·g₀ (g₀ the gravity vector in the base frame, e.g. (0, 0, −g)),
 //!   μ_g = c × f_g with c the tool's centre of mass in the sensor frame; subtract both.
 //!
@@ -41,7 +41,7 @@ pub fn skew(p: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 /// The 6×6 wrench transform [[R, 0], [S(p)R, R]] for the pose `b_from_a` of frame A in frame B
-/// (§7.3.3 notes): w_B = X·w_A, with w = [f; μ].
+/// (from the transforms of ch. 2): w_B = X·w_A, with w = [f; μ].
 pub fn wrench_transform_matrix(b_from_a: &Isometry3<f64>) -> Matrix6<f64> {
     let r = b_from_a.rotation.to_rotation_matrix().into_inner();
     let p = b_from_a.translation.vector;
@@ -86,7 +86,7 @@ impl Wrench {
     }
 
     /// This wrench (given in frame A, about A's origin) expressed in frame B about B's origin,
-    /// where `b_from_a` is the pose of A in B: f' = R f, m' = R m + p × (R f) (§7.3.3 notes).
+    /// where `b_from_a` is the pose of A in B: f' = R f, m' = R m + p × (R f) (from ch. 2).
     pub fn transformed(&self, b_from_a: &Isometry3<f64>) -> Self {
         let f = b_from_a.rotation * self.force_n;
         let m = b_from_a.rotation * self.torque_nm + b_from_a.translation.vector.cross(&f);
@@ -302,7 +302,7 @@ impl FtSensor {
     }
 
     /// The tool's weight as the sensor sees it, in the sensor frame, for the sensor's pose in
-    /// the base frame (§7.3.3 notes): f_g = m·R_s0·g₀, μ_g = c × f_g.
+    /// the base frame (not in the book): f_g = m·R_s0·g₀, μ_g = c × f_g.
     pub fn tool_gravity_wrench(&self, sensor_in_base: &Isometry3<f64>) -> Wrench {
         let f = self.tool_mass_kg * (sensor_in_base.rotation.inverse() * self.gravity_base);
         Wrench {
