@@ -3,7 +3,7 @@
 //!
 //! The defaults are a starting point for a risk assessment, not its result; each is
 //! documented with the reason it was chosen. Category numbers follow IEC 60204-1
-//! (reference/safety-and-can-reliability.md §1.1): 0 = remove drive power now, 1 = controlled
+//! (docs/ARCHITECTURE.md, "Facts we rely on"): 0 = remove drive power now, 1 = controlled
 //! ramp to standstill then remove power, 2 = controlled stop and hold under power.
 
 // `!(x > 0.0)` is deliberate: it also rejects NaN.
@@ -38,11 +38,12 @@ fn invalid(key: impl Into<String>, reason: impl Into<String>) -> SafetyError {
 
 /// The stop category (0, 1 or 2) of each fault class. Defaults and their reasons:
 ///
-/// * `hard_position_limit` = 0: the restricted space (book §12.1, digest §4.1, S10) must not
-///   be exceeded; a joint already past its hard limit is not trusted to ramp.
+/// * `hard_position_limit` = 0: the restricted space is bounded by limits "which will not be
+///   exceeded" (book §12.1); a joint already past its hard limit is not trusted to ramp.
 /// * `soft_position_limit`, `velocity_limit`, `acceleration_limit`, `torque_limit` = 1: the
 ///   drives still work, so a controlled ramp (SS1) stops sooner and with less stress than
-///   coasting (an STO stop "can be slow", reliability §1.1), then power is removed.
+///   coasting (an STO stop "can be slow", docs/ARCHITECTURE.md, "Facts we rely on"), then
+///   power is removed.
 /// * `reduced_speed` = 1 (not 2): a person is near (book §11.1, 250 mm/s); this gateway is not
 ///   a safety-rated controller (docs/ARCHITECTURE.md, "Safety model"), so we do not rely on
 ///   holding under our own monitoring next to a person; after the ramp the drives' STO holds
@@ -52,12 +53,13 @@ fn invalid(key: impl Into<String>, reason: impl Into<String>) -> SafetyError {
 ///   or sag into the person, a cat 2 hold keeps pressing a clamped body part; a ramp and then
 ///   power off lets the trapped part be freed by hand (book §12.3.4).
 /// * `stale`, `frozen`, `non_finite`, `out_of_range`, `e2e`, `bus_error_passive`,
-///   `tx_queue_full`, `loop_overrun` = 1: the command path still works, so ramp (reliability
-///   §5 goal 6: stale input → cat 1 or 2); if standstill cannot be confirmed within the ramp
-///   bound the stop escalates to 0.
+///   `tx_queue_full`, `loop_overrun` = 1: the command path still works, so ramp (stale input →
+///   cat 1 or 2, docs/ARCHITECTURE.md, "Safety model"); if standstill cannot be confirmed
+///   within the ramp bound the stop escalates to 0.
 /// * `never_received` = 0: the drives were never enabled on that data (fail-safe start).
 /// * `drive_fault`, `heartbeat` = 0: a faulted or silent drive cannot be trusted to follow
-///   a ramp (ODrive disarms on such errors, reliability §3.3).
+///   a ramp (ODrive disarms its axis on such errors, docs/ARCHITECTURE.md, "Facts we rely
+///   on").
 /// * `bus_off` = 0: no ramp frame can be sent; the drive watchdogs take over.
 /// * `estop` = 1 (0 or 1 only; 2 is refused): IEC 60204-1 allows 0 or 1 by risk assessment;
 ///   a bounded SS1 ramp stops sooner than coasting and escalates to 0 if it overruns.
@@ -143,12 +145,12 @@ impl Default for Categories {
 }
 
 /// Speed and separation monitoring terms of book eq. 12.1 (§12.3.3) in the constant-speed
-/// form of ISO/TS 15066 §5.5.4 (digest §4.3):
+/// form of ISO/TS 15066 §5.5.4 (docs/ARCHITECTURE.md, "Facts we rely on"):
 /// `S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z_d + Z_r`.
 ///
-/// The defaults are the digest's illustrative test vector (S_p = 1.06 m at v_r = 1 m/s); the
-/// book prints no SSM numbers (digest §9.2). Replace them with measured values: T_r must
-/// include sensing, gateway, bus and drive reaction (reliability §5 goal 20).
+/// The defaults are an illustrative test vector (S_p = 1.06 m at v_r = 1 m/s); the book prints
+/// no SSM numbers. Replace them with measured values: T_r must include sensing, gateway, bus
+/// and drive reaction.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SsmParams {
@@ -202,12 +204,13 @@ pub struct SafetyParams {
     /// (shin, calf), safe for any region when the contacted region is unknown.
     pub contact_force_limit_n: f64,
     /// Collision threshold on the external-torque estimate per joint, N·m. Empty: 20 % of each
-    /// joint's torque limit (the book gives no threshold, digest §4.2).
+    /// joint's torque limit (book §12.2 gives no threshold).
     pub collision_threshold_nm: Vec<f64>,
     /// Standstill: every |qd| at or below this, rad/s (or m/s).
     pub standstill_velocity_rad_s: f64,
     /// Category 2 hold: leaving |q − q_hold| ≤ this escalates to 0, rad (default 0.02 rad ≈
-    /// 1.1°, well inside UR's 5° joint-position accuracy, reliability §1.2).
+    /// 1.1°, well inside the 5° accuracy of UR's joint-position safety function, UR e-Series
+    /// manual).
     pub standstill_position_rad: f64,
     /// Velocity fault above `limit × (1 + this)` (measurement noise allowance).
     pub velocity_tolerance: f64,
@@ -222,8 +225,8 @@ pub struct SafetyParams {
     pub frozen_cycles: u32,
     /// Reference speed above which a joint is "commanded to move", rad/s.
     pub frozen_min_speed_rad_s: f64,
-    /// This many consecutive control-loop overruns make a fault (reliability §5 goal 6:
-    /// 3 periods is the freshness bound).
+    /// This many consecutive control-loop overruns make a fault (default 3 periods, as the
+    /// default freshness bound is 3 cycles, docs/ARCHITECTURE.md, "Safety model").
     pub overrun_count: u32,
 }
 

@@ -6,7 +6,7 @@
 //! * [`pfl`]: body-region limits, book Table 12.3 and eq. 12.2 (§12.3.4).
 //! * [`supervisor`]: the state machine, the reactions, the command gate and the stop log.
 //!
-//! Stop categories follow IEC 60204-1 (reference/safety-and-can-reliability.md §1.1):
+//! Stop categories follow IEC 60204-1 (docs/ARCHITECTURE.md, "Facts we rely on"):
 //! 0 = disable the drives now; 1 = ramp to standstill within `stop_ramp_ms`, then disable
 //! (escalating to 0 if standstill is late); 2 = ramp, then hold position under power with
 //! standstill monitored (leaving it escalates to 0). A stop latches until [`Supervisor::reset`]

@@ -1,5 +1,5 @@
 //! Power and force limiting: the body-region limits of book Table 12.3 (§12.3.4,
-//! ISO/TS 15066 Table A.2) and eq. 12.2 (transient = 2 × quasi-static), digest §4.3.
+//! ISO/TS 15066 Table A.2) and eq. 12.2 (transient = 2 × quasi-static).
 //!
 //! Contact with the face, skull or forehead is not permissible (book §12.3.4): those regions
 //! have no allowance, so any contact with them is a fault.
@@ -44,7 +44,7 @@ pub struct RegionLimits {
 }
 
 impl BodyRegion {
-    /// Table 12.3, values exactly as printed (digest §4.3); `None` for face, skull and
+    /// Table 12.3, values exactly as printed in the book; `None` for face, skull and
     /// forehead (no contact allowed).
     pub fn quasi_static(self) -> Option<RegionLimits> {
         use BodyRegion as B;
@@ -83,8 +83,8 @@ impl BodyRegion {
     }
 }
 
-/// The transient-contact speed limit of ISO/TS 15066 Annex A (reliability §1.3; not in the
-/// book, values to be verified against the standard): `v = F / sqrt(μ k)`,
+/// The transient-contact speed limit of ISO/TS 15066 Annex A (docs/ARCHITECTURE.md, "Facts we
+/// rely on"; not in the book, values to be verified against the standard): `v = F / sqrt(μ k)`,
 /// `μ = (1/m_H + 1/m_R)⁻¹`. `k` in N/mm, masses in kg, result in m/s; NaN if an input is not
 /// positive.
 pub fn transient_speed_limit_m_s(force_n: f64, k_n_mm: f64, m_h_kg: f64, m_r_kg: f64) -> f64 {
@@ -112,7 +112,8 @@ mod tests {
         );
     }
 
-    /// Digest §4.3 worked examples: hand 1.358954 m/s, chest 0.626099 m/s (m_R = 10 kg).
+    /// Annex A worked examples (docs/ARCHITECTURE.md, "Facts we rely on"): hand 1.358954 m/s,
+    /// chest 0.626099 m/s (m_R = 10 kg).
     #[test]
     fn annex_a_speed() {
         assert!((transient_speed_limit_m_s(280.0, 75.0, 0.6, 10.0) - 1.358954).abs() < 1e-6);

@@ -1,5 +1,6 @@
 //! Speed and separation monitoring: the protective separation distance of book eq. 12.1
-//! (§12.3.3), in the constant-speed form of ISO/TS 15066 §5.5.4 given in the digest §4.3:
+//! (§12.3.3), in the constant-speed form of ISO/TS 15066 §5.5.4 (docs/ARCHITECTURE.md, "Facts
+//! we rely on"):
 //!
 //! ```text
 //! S_p = S_h + S_r + S_s + C + Z_d + Z_r
@@ -9,7 +10,7 @@
 //! C, Z_d, Z_r               intrusion distance, human and robot position uncertainty
 //! ```
 //!
-//! Trigger (digest §8.3 S7): the measured separation < S_p. Resume would be allowed at
+//! Trigger (book §12.3.3): the measured separation < S_p. The book allows resuming at
 //! separation ≥ S_p; the supervisor still latches (docs/ARCHITECTURE.md, "Safety model").
 
 use super::config::SsmParams;
@@ -58,8 +59,9 @@ pub fn protective_separation(p: &SsmParams, v_r_m_s: f64, v_h_m_s: Option<f64>) 
 mod tests {
     use super::*;
 
-    /// Digest §4.3 test vector: v_h 1.6, T_r 0.1, T_s 0.3, v_r 1.0, S_s 0.15, C 0.05,
-    /// Z_d 0.10, Z_r 0.02 → S_h 0.64, S_r 0.10, S_p 1.06 m.
+    /// The illustrative test vector (docs/ARCHITECTURE.md, "Facts we rely on"): v_h 1.6,
+    /// T_r 0.1, T_s 0.3, v_r 1.0, S_s 0.15, C 0.05, Z_d 0.10, Z_r 0.02 → S_h 0.64, S_r 0.10,
+    /// S_p 1.06 m.
     #[test]
     fn digest_vector() {
         let s = protective_separation(&SsmParams::default(), 1.0, Some(1.6));
