@@ -1,6 +1,7 @@
 //! Worst-case bus load: the time each frame takes on the wire with worst-case bit stuffing.
 //!
-//! Classic CAN follows Davis, Burns, Bril & Lukkien 2007 (safety-and-can-reliability.md §2.5):
+//! Classic CAN follows Davis, Burns, Bril & Lukkien 2007 (docs/ARCHITECTURE.md, "Facts we rely
+//! on"):
 //! `C = g + 8s + 13 + ⌊(g + 8s − 1)/4⌋` bit times, g = 34 (11-bit ID) or 54 (29-bit ID), the
 //! 13 covering CRC delimiter, ACK slot and delimiter, end of frame and the 3-bit intermission.
 //! CAN FD (ISO) is split into the arbitration phase at the nominal rate and, with BRS, the data
@@ -50,7 +51,7 @@ mod tests {
 
     #[test]
     fn classic_frames_match_the_reference_table() {
-        // safety-and-can-reliability.md §2.5: 8-byte frames, worst case.
+        // Davis et al.'s worst case for 8-byte frames (docs/ARCHITECTURE.md, "Facts we rely on").
         assert_eq!(classic_frame_bits(false, 8), 135);
         assert_eq!(classic_frame_bits(true, 8), 160);
         assert!((frame_time_us(false, false, false, 8, 1_000_000, 0) - 135.0).abs() < 1e-9);
@@ -60,7 +61,8 @@ mod tests {
 
     #[test]
     fn fd_frames_match_the_reference_table_within_its_tolerance() {
-        // §2.5 FD table (hand derivation, ±3 %).
+        // The CAN FD frame times of docs/ARCHITECTURE.md, "Facts we rely on" (a hand
+        // derivation, ±3 %).
         for (nom, data, len, want_us) in [
             (500_000, 2_000_000, 64, 407.0),
             (1_000_000, 2_000_000, 64, 373.0),

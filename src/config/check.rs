@@ -10,7 +10,7 @@ use crate::can::load::frame_time_us;
 use crate::config::{ConfigError, Loaded, Problems};
 use crate::dbc::{Database, Message};
 
-/// The planning ceiling for bus load (safety-and-can-reliability.md §2.5).
+/// The planning ceiling for bus load (docs/ARCHITECTURE.md, "Facts we rely on").
 pub const MAX_BUS_LOAD: f64 = 0.70;
 
 /// One message's share of a bus.

@@ -1,6 +1,6 @@
 //! The bit codec: where a signal's bits sit in a payload, and how to read and write them.
 //!
-//! DBC numbers bits in two ways (see `reference/crates-testing-style.md` §2.2):
+//! DBC numbers bits in two ways:
 //!
 //! - Intel (`@1`, little-endian): the start bit is the signal's least significant bit, in linear
 //!   numbering (`byte * 8 + bit`, bit 0 = LSB of the byte). Higher bits go to higher bit numbers

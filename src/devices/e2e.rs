@@ -1,5 +1,5 @@
-//! End-to-end protection of a frame: CRC-8 and alive counter (safety-and-can-reliability.md
-//! §2.4, AUTOSAR E2E profile 1 style).
+//! End-to-end protection of a frame: CRC-8 and alive counter (AUTOSAR E2E profile 1 style;
+//! docs/ARCHITECTURE.md, "Facts we rely on").
 //!
 //! The CRC is CRC-8 SAE J1850 (polynomial 0x1D, initial value 0xFF, final XOR 0xFF) over a
 //! one-byte data ID (the low byte of the CAN ID, so a frame copied onto another ID fails)
