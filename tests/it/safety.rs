@@ -1,5 +1,5 @@
 //! The safety supervisor: every fault class reaches its configured stop category, the three
-//! stop reactions, the latch and reset, SSM (digest §4.3 vector), PFL (Table 12.3), the gate,
+//! stop reactions, the latch and reset, SSM (the S_p = 1.06 m vector), PFL (Table 12.3), the gate,
 //! and a property test over random event sequences.
 
 use cangate::can::error::{BusError, ErrorState};
@@ -670,7 +670,8 @@ fn reset_while_stopping_is_refused() {
 
 #[test]
 fn ssm_reproduces_the_digest_vector() {
-    // Digest §4.3: S_p = 1.06 m; stop at 1.05 m, not at 1.06 m.
+    // The illustrative SSM vector (docs/ARCHITECTURE.md, "Facts we rely on"): S_p = 1.06 m;
+    // stop at 1.05 m, not at 1.06 m.
     for (d, trips) in [(1.05, true), (1.06, false), (1.2, false)] {
         let mut s = running(&SafetyParams::default());
         let mut t = rest();
