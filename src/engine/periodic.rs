@@ -2,9 +2,9 @@
 //!
 //! Deadlines are `start + k · period`, never "now + period", so lateness does not accumulate.
 //! Tokio timers have millisecond granularity and a plain sleep wakes 50-200 µs late on an
-//! ordinary kernel (crates-testing-style.md §2.5), so the wait sleeps to `spin` before the
-//! deadline and spins the rest. A tick that starts after the next deadline has passed is an
-//! overrun; the missed deadlines are skipped (counted), never bunched up.
+//! ordinary kernel (docs/ARCHITECTURE.md, "Facts we rely on"), so the wait sleeps to `spin`
+//! before the deadline and spins the rest. A tick that starts after the next deadline has
+//! passed is an overrun; the missed deadlines are skipped (counted), never bunched up.
 
 use std::time::{Duration, Instant};
 
