@@ -5,6 +5,7 @@ mod dbc;
 mod decode_cli;
 mod devices;
 mod gateway;
+mod layers;
 mod model;
 mod record;
 mod resim;
