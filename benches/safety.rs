@@ -3,8 +3,8 @@
 //! person for SSM and reduced speed, a contact for PFL, 8 streams). Budget (DESIGN.md): one
 //! 6-joint control step with inverse dynamics and safety ≤ 20 µs.
 
-use cangate::config::JointLimits;
-use cangate::control::MAX_JOINTS;
+use cangate::joints::MAX_JOINTS;
+use cangate::safety::JointLimits;
 use cangate::safety::{
     Action, BodyRegion, ContactInput, HumanInput, SafetyParams, StreamKind, StreamStatus,
     Supervisor, TickInput,

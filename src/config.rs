@@ -20,6 +20,8 @@ use serde::Deserialize;
 use crate::fusion::encoder::EncoderConfig;
 use crate::fusion::imu::ImuConfig;
 use crate::model::ModelConfig;
+// `[joint.limits]` is the safety supervisor's type; re-exported for the paths through `config`.
+pub use crate::safety::limits::JointLimits;
 
 /// A config problem: the file, the key (dotted path) and what is wrong.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -222,19 +224,6 @@ pub struct TorqueSensorRole {
     pub crc: Option<SignalName>,
     #[serde(default)]
     pub rate_hz: Option<f64>,
-}
-
-/// `[joint.limits]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JointLimits {
-    /// Hard position limits [min, max], rad (or m for a prismatic joint).
-    pub position_rad: [f64; 2],
-    /// Soft limits inside the hard ones, where motion is slowed and stopped before the hard limit.
-    pub soft_position_rad: [f64; 2],
-    pub velocity_rad_s: f64,
-    pub acceleration_rad_s2: f64,
-    pub torque_nm: f64,
 }
 
 /// `[[joint]]`.
@@ -612,9 +601,9 @@ impl ConfigFile {
 
         let n = self.joints.len();
         p.require(
-            (1..=crate::model::MAX_DOF).contains(&n),
+            (1..=crate::joints::MAX_JOINTS).contains(&n),
             "joint",
-            format!("1 to {} joints, not {n}", crate::model::MAX_DOF),
+            format!("1 to {} joints, not {n}", crate::joints::MAX_JOINTS),
         );
         for (i, j) in self.joints.iter().enumerate() {
             let k = format!("joint[{i}] ({})", j.name);

@@ -20,6 +20,7 @@
 //! - [`cmd`]: one file per command-line subcommand; the thin shells over the pure cores.
 //! - [`config`]: the TOML config (serde, unknown keys refused), validation, checks against the DBC.
 //! - [`cli`]: the clap definitions.
+//! - [`joints`]: `MAX_JOINTS` and `JointCommand`, the joint vocabulary every layer shares.
 //! - [`clock`]: the injected `Clock` (system wall clock, or manual for tests and resim).
 //! - [`exit`]: exit codes shared by the binary and the tests.
 
@@ -33,6 +34,7 @@ pub mod dbc;
 pub mod devices;
 pub mod exit;
 pub mod fusion;
+pub mod joints;
 pub mod model;
 pub mod record;
 pub mod runtime;

@@ -19,9 +19,10 @@ use nalgebra::Matrix6xX;
 use serde::Deserialize;
 
 use super::{
-    ControlError, Controller, JointCommand, JointState, MAX_JOINTS, Reference, TaskTarget,
-    check_io, check_vec, fail, pose_error, saturate, selected_axes, solve_selected,
+    ControlError, Controller, JointState, Reference, TaskTarget, check_io, check_vec, fail,
+    pose_error, saturate, selected_axes, solve_selected,
 };
+use crate::joints::{JointCommand, MAX_JOINTS};
 use crate::model::RobotModel;
 
 fn default_min_pivot() -> f64 {

@@ -4,10 +4,8 @@ use std::sync::Arc;
 
 use serde::Deserialize;
 
-use super::{
-    ControlError, Controller, JointCommand, JointState, MAX_JOINTS, Reference, check_io, check_vec,
-    fail, saturate,
-};
+use super::{ControlError, Controller, JointState, Reference, check_io, check_vec, fail, saturate};
+use crate::joints::{JointCommand, MAX_JOINTS};
 use crate::model::RobotModel;
 
 /// Gains of the PD controllers (§10.1.1, §10.1.2).

@@ -18,7 +18,7 @@
 
 use nalgebra::{Isometry3, Matrix6xX};
 
-use crate::model::{MAX_DOF, ModelError};
+use crate::model::ModelError;
 
 pub mod force;
 pub mod joint;
@@ -34,8 +34,9 @@ pub use task::{
 };
 pub use trajectory::{Quintic, SyncTrapezoid, Trajectory, Trapezoid, ViaPoints};
 
-/// Capacity of the fixed-size loop types (same as the model's [`MAX_DOF`]).
-pub const MAX_JOINTS: usize = MAX_DOF;
+// The joint capacity and the torque command live in the leaf `joints` (the safety
+// supervisor uses them too); re-exported here for the paths that name them through `control`.
+pub use crate::joints::{JointCommand, MAX_JOINTS};
 
 /// Errors of trajectory planning and control steps.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -212,30 +213,6 @@ impl Reference {
         self.n = n;
         let (q, rest) = (&mut self.q[..n], (&mut self.qd[..n], &mut self.qdd[..n]));
         traj.sample(t_s, q, rest.0, rest.1)
-    }
-}
-
-/// Controller output: one actuator torque (N·m) or force (N) per joint.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct JointCommand {
-    /// Number of joints in use.
-    pub n: usize,
-    /// Commanded torques; entries `n..` are zero.
-    pub tau_nm: [f64; MAX_JOINTS],
-}
-
-impl JointCommand {
-    /// A zero command for `n` joints (clamped to [`MAX_JOINTS`]).
-    pub fn zeros(n: usize) -> Self {
-        Self {
-            n: n.min(MAX_JOINTS),
-            tau_nm: [0.0; MAX_JOINTS],
-        }
-    }
-
-    /// Torques in use.
-    pub fn tau(&self) -> &[f64] {
-        &self.tau_nm[..self.n.min(MAX_JOINTS)]
     }
 }
 

@@ -8,9 +8,10 @@ use nalgebra::Matrix6xX;
 use serde::Deserialize;
 
 use super::{
-    ControlError, Controller, JointCommand, JointState, MAX_JOINTS, Reference, check_io, check_vec,
-    fail, pose_error, saturate, selected_axes, solve_selected,
+    ControlError, Controller, JointState, Reference, check_io, check_vec, fail, pose_error,
+    saturate, selected_axes, solve_selected,
 };
+use crate::joints::{JointCommand, MAX_JOINTS};
 use crate::model::RobotModel;
 
 fn all_axes() -> [bool; 6] {

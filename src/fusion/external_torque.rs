@@ -14,8 +14,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The most joints a detector handles.
-pub const MAX_JOINTS: usize = 16;
+use crate::joints::MAX_JOINTS;
 
 /// Errors of the external-torque functions and the collision detector.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
@@ -137,6 +136,9 @@ pub fn external_torque(
 /// A set of joints (bit i = joint i).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct JointMask(pub u16);
+
+// One bit per joint.
+const _: () = assert!(MAX_JOINTS <= u16::BITS as usize);
 
 impl JointMask {
     /// No joint.

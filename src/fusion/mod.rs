@@ -33,7 +33,7 @@ pub use encoder::{
 };
 pub use external_torque::{
     CollisionConfig, CollisionDetector, CollisionStatus, ExternalTorqueError, JointMask,
-    MAX_JOINTS, external_torque, motor_current_to_joint_torque,
+    external_torque, motor_current_to_joint_torque,
 };
 pub use imu::{ImuConfig, ImuError, ImuFilter, ImuOutput, ImuSample};
 pub use wrench::{FtConfig, FtSensor, Wrench, WrenchError, WrenchReading};

@@ -10,7 +10,7 @@
 
 use nalgebra::DMatrix;
 
-use crate::control::MAX_JOINTS;
+use crate::joints::MAX_JOINTS;
 use crate::model::RobotModel;
 
 /// The momentum observer. Preallocates its matrices; `update` does not allocate.

@@ -12,7 +12,7 @@
 //!   link or joint (branches, several roots, loops, missing links, NaN, unsupported joints).
 //!
 //! No method of the [`RobotModel`] implementation allocates: scratch space is stack arrays of
-//! [`MAX_DOF`] entries.
+//! [`MAX_JOINTS`] entries.
 
 use std::path::Path;
 
@@ -21,7 +21,8 @@ use nalgebra::{
     Vector3, Vector6,
 };
 
-use super::{Friction, MAX_DOF, ModelError, RobotModel, check_len, cholesky_solve_in_place};
+use super::{Friction, ModelError, RobotModel, check_len, cholesky_solve_in_place};
+use crate::joints::MAX_JOINTS;
 
 /// Kind of a moving joint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -337,7 +338,7 @@ impl ChainModel {
                     joint_names.push(j.name.clone());
                     accums.push(Accum::zero());
                     t_acc = Isometry3::identity();
-                    if bodies.len() > MAX_DOF {
+                    if bodies.len() > MAX_JOINTS {
                         return Err(ModelError::TooManyJoints(bodies.len()));
                     }
                 }
@@ -435,10 +436,10 @@ impl ChainModel {
     /// Sizes are checked by the callers.
     fn rnea(&self, q: &[f64], qd: &[f64], qdd: &[f64], grav: &Vector3<f64>, tau: &mut [f64]) {
         let n = self.bodies.len();
-        let mut rot = [Matrix3::<f64>::identity(); MAX_DOF];
-        let mut pos = [Vector3::<f64>::zeros(); MAX_DOF];
-        let mut force = [Vector3::<f64>::zeros(); MAX_DOF];
-        let mut moment = [Vector3::<f64>::zeros(); MAX_DOF];
+        let mut rot = [Matrix3::<f64>::identity(); MAX_JOINTS];
+        let mut pos = [Vector3::<f64>::zeros(); MAX_JOINTS];
+        let mut force = [Vector3::<f64>::zeros(); MAX_JOINTS];
+        let mut moment = [Vector3::<f64>::zeros(); MAX_JOINTS];
         // Gravity enters as an upward acceleration of the base.
         let mut w = Vector3::zeros();
         let mut wd = Vector3::zeros();
@@ -494,10 +495,10 @@ impl ChainModel {
     }
 
     /// CRBA into a row-major n x n stack buffer.
-    fn crba(&self, q: &[f64], h: &mut [f64; MAX_DOF * MAX_DOF]) {
+    fn crba(&self, q: &[f64], h: &mut [f64; MAX_JOINTS * MAX_JOINTS]) {
         let n = self.bodies.len();
-        let mut xf = [Matrix6::<f64>::zeros(); MAX_DOF];
-        let mut ic = [Matrix6::<f64>::zeros(); MAX_DOF];
+        let mut xf = [Matrix6::<f64>::zeros(); MAX_JOINTS];
+        let mut ic = [Matrix6::<f64>::zeros(); MAX_JOINTS];
         for (i, b) in self.bodies.iter().enumerate() {
             let (r, p) = b.pose(q[i]);
             // Motion transform parent -> i: [[E, 0], [-E p×, E]], E = Rᵀ.
@@ -542,7 +543,7 @@ impl ChainModel {
     fn frames(
         &self,
         q: &[f64],
-        frames: &mut [(Matrix3<f64>, Vector3<f64>); MAX_DOF],
+        frames: &mut [(Matrix3<f64>, Vector3<f64>); MAX_JOINTS],
     ) -> Isometry3<f64> {
         let mut r_w = Matrix3::identity();
         let mut p_w = Vector3::zeros();
@@ -577,14 +578,14 @@ impl RobotModel for ChainModel {
 
     fn forward_kinematics(&self, q: &[f64]) -> Result<Isometry3<f64>, ModelError> {
         self.check_q("q", q)?;
-        let mut frames = [(Matrix3::identity(), Vector3::zeros()); MAX_DOF];
+        let mut frames = [(Matrix3::identity(), Vector3::zeros()); MAX_JOINTS];
         Ok(self.frames(q, &mut frames))
     }
 
     fn jacobian(&self, q: &[f64], jac: &mut Matrix6xX<f64>) -> Result<(), ModelError> {
         self.check_q("q", q)?;
         check_len("jacobian columns", self.bodies.len(), jac.ncols())?;
-        let mut frames = [(Matrix3::identity(), Vector3::zeros()); MAX_DOF];
+        let mut frames = [(Matrix3::identity(), Vector3::zeros()); MAX_JOINTS];
         let tool = self.frames(q, &mut frames);
         let pt = tool.translation.vector;
         jac.fill(0.0);
@@ -612,7 +613,7 @@ impl RobotModel for ChainModel {
         let n = self.bodies.len();
         check_len("mass matrix rows", n, b.nrows())?;
         check_len("mass matrix columns", n, b.ncols())?;
-        let mut h = [0.0; MAX_DOF * MAX_DOF];
+        let mut h = [0.0; MAX_JOINTS * MAX_JOINTS];
         self.crba(q, &mut h);
         for r in 0..n {
             for c in 0..n {
@@ -626,7 +627,7 @@ impl RobotModel for ChainModel {
         self.check_q("q", q)?;
         self.check_q("qd", qd)?;
         self.check_q("out", out)?;
-        let zeros = [0.0; MAX_DOF];
+        let zeros = [0.0; MAX_JOINTS];
         self.rnea(q, qd, &zeros[..q.len()], &Vector3::zeros(), out);
         Ok(())
     }
@@ -634,7 +635,7 @@ impl RobotModel for ChainModel {
     fn gravity(&self, q: &[f64], out: &mut [f64]) -> Result<(), ModelError> {
         self.check_q("q", q)?;
         self.check_q("out", out)?;
-        let zeros = [0.0; MAX_DOF];
+        let zeros = [0.0; MAX_JOINTS];
         let z = &zeros[..q.len()];
         self.rnea(q, z, z, &self.gravity_m_s2, out);
         Ok(())
@@ -679,15 +680,15 @@ impl RobotModel for ChainModel {
         self.check_q("tau", tau)?;
         self.check_q("qdd", qdd)?;
         let n = self.bodies.len();
-        let zeros = [0.0; MAX_DOF];
+        let zeros = [0.0; MAX_JOINTS];
         // n(q, q̇) = C q̇ + g (+ friction), then q̈ = B⁻¹ (τ − n) (book 10.9).
         self.rnea(q, qd, &zeros[..n], &self.gravity_m_s2, qdd);
-        let mut fr = [0.0; MAX_DOF];
+        let mut fr = [0.0; MAX_JOINTS];
         self.friction_into(qd, &mut fr[..n]);
         for i in 0..n {
             qdd[i] = tau[i] - qdd[i] - fr[i];
         }
-        let mut h = [0.0; MAX_DOF * MAX_DOF];
+        let mut h = [0.0; MAX_JOINTS * MAX_JOINTS];
         self.crba(q, &mut h);
         cholesky_solve_in_place(&mut h[..n * n], n, qdd)
     }
@@ -705,7 +706,7 @@ impl RobotModel for ChainModel {
                 got: link,
             });
         }
-        let mut frames = [(Matrix3::identity(), Vector3::zeros()); MAX_DOF];
+        let mut frames = [(Matrix3::identity(), Vector3::zeros()); MAX_JOINTS];
         self.frames(q, &mut frames);
         let (r, p) = frames[link - 1];
         Ok(Isometry3::from_parts(

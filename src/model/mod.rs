@@ -5,7 +5,7 @@
 //!
 //! The trait is slice-based: every method writes into caller-provided storage and none of
 //! them allocates, so a control loop can call them at 1 kHz. Models support at most
-//! [`MAX_DOF`] joints so that scratch space can live on the stack.
+//! [`MAX_JOINTS`] joints so that scratch space can live on the stack.
 //!
 //! Deviation from the first sketch of the trait: every method returns a `Result`, so a slice
 //! of the wrong length is reported as [`ModelError::Dimension`] instead of panicking.
@@ -19,6 +19,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{DMatrix, Isometry3, Matrix6xX};
 use serde::Deserialize;
 
+use crate::joints::MAX_JOINTS;
+
 pub mod chain;
 pub mod two_link;
 
@@ -27,9 +29,6 @@ mod proptests;
 
 pub use chain::ChainModel;
 pub use two_link::{TwoLinkArm, TwoLinkParams};
-
-/// Largest number of moving joints a model may have (stack scratch space is sized by it).
-pub const MAX_DOF: usize = 16;
 
 /// Errors of model construction and evaluation.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -63,8 +62,8 @@ pub enum ModelError {
     /// The URDF's structure is not a single serial chain we can model.
     #[error("URDF structure: {0}")]
     UrdfStructure(String),
-    /// More moving joints than [`MAX_DOF`].
-    #[error("model has {0} moving joints, at most {MAX_DOF} are supported")]
+    /// More moving joints than [`MAX_JOINTS`].
+    #[error("model has {0} moving joints, at most {MAX_JOINTS} are supported")]
     TooManyJoints(usize),
     /// The mass matrix could not be factorised (not positive definite).
     #[error("mass matrix is not positive definite (column {0})")]

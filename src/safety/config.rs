@@ -11,10 +11,10 @@
 
 use serde::Deserialize;
 
-use crate::config::JointLimits;
-use crate::control::MAX_JOINTS;
+use crate::joints::MAX_JOINTS;
 
 use super::StopCategory;
+use super::limits::JointLimits;
 
 /// A safety configuration or construction argument that cannot be accepted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

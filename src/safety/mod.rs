@@ -2,6 +2,7 @@
 //! frame ([`Supervisor::on_frame_event`]) and every control tick ([`Supervisor::on_tick`]).
 //!
 //! * [`config`]: [`SafetyParams`] (stop category per fault class, thresholds, SSM terms).
+//! * [`limits`]: [`JointLimits`], the per-joint limits (`[joint.limits]` of the config).
 //! * [`ssm`]: protective separation distance, book eq. 12.1 (§12.3.3).
 //! * [`pfl`]: body-region limits, book Table 12.3 and eq. 12.2 (§12.3.4).
 //! * [`supervisor`]: the state machine, the reactions, the command gate and the stop log.
@@ -19,14 +20,16 @@
 use std::fmt;
 
 use crate::can::error::{BusError, ErrorState};
-use crate::control::MAX_JOINTS;
+use crate::joints::MAX_JOINTS;
 
 pub mod config;
+pub mod limits;
 pub mod pfl;
 pub mod ssm;
 pub mod supervisor;
 
 pub use config::{Categories, SafetyError, SafetyParams, SsmParams};
+pub use limits::JointLimits;
 pub use pfl::BodyRegion;
 pub use supervisor::{CommandKind, ResetRefused, Supervisor};
 

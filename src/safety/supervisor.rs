@@ -20,10 +20,10 @@
 // Index loops over the fixed joint arrays read like the formulas.
 #![allow(clippy::needless_range_loop)]
 
-use crate::config::JointLimits;
-use crate::control::{JointCommand, MAX_JOINTS};
+use crate::joints::{JointCommand, MAX_JOINTS};
 
 use super::config::{SafetyError, SafetyParams, SsmParams, validate_limits, validate_times};
+use super::limits::JointLimits;
 use super::ssm::protective_separation;
 use super::{
     Action, Cause, FaultClass, FaultDetail, MAX_BUSES, MAX_STREAMS, STOP_LOG_LEN, SafetyInput,

@@ -57,7 +57,8 @@ use crate::dbc::Database;
 use crate::devices::DriveCtrl;
 use crate::devices::sim_side::{Command as DevCommand, CommandDecoder};
 use crate::fusion::encoder::EncoderKind;
-use crate::model::{MAX_DOF, ModelConfig, ModelError, RobotModel};
+use crate::joints::MAX_JOINTS;
+use crate::model::{ModelConfig, ModelError, RobotModel};
 
 pub use fault::{Fault, FaultKind, FaultSpecError, StreamId};
 use rng::SplitMix64;
@@ -207,10 +208,10 @@ pub struct SimRobot {
     dt_ns: u64,
     t0_ns: Option<u64>,
     t_ns: u64,
-    q: [f64; MAX_DOF],
-    qd: [f64; MAX_DOF],
+    q: [f64; MAX_JOINTS],
+    qd: [f64; MAX_JOINTS],
     /// Total joint torque of the last step (drives plus contact), N·m.
-    tau_total: [f64; MAX_DOF],
+    tau_total: [f64; MAX_JOINTS],
     gravity: Vector3<f64>,
     drives: Vec<Drive>,
     /// The gateway's frames, decoded by the device layer's sim-side decoder.
@@ -267,7 +268,7 @@ impl SimRobot {
         opts: SimOptions,
     ) -> Result<Self, SimError> {
         let n = model.dof();
-        if n != cfg.joints.len() || n == 0 || n > MAX_DOF {
+        if n != cfg.joints.len() || n == 0 || n > MAX_JOINTS {
             return Err(cfg_err(
                 "joint",
                 format!("the model has {n} joints, the config {}", cfg.joints.len()),
@@ -279,7 +280,7 @@ impl SimRobot {
                 format!("{} Hz is not in [1000, 100000]", opts.physics_hz),
             ));
         }
-        let mut q = [0.0; MAX_DOF];
+        let mut q = [0.0; MAX_JOINTS];
         if let Some(q0) = &opts.q0_rad {
             if q0.len() != n || q0.iter().any(|x| !x.is_finite()) {
                 return Err(cfg_err("q0_rad", format!("needs {n} finite values")));
@@ -542,8 +543,8 @@ impl SimRobot {
             t0_ns: None,
             t_ns: 0,
             q,
-            qd: [0.0; MAX_DOF],
-            tau_total: [0.0; MAX_DOF],
+            qd: [0.0; MAX_JOINTS],
+            tau_total: [0.0; MAX_JOINTS],
             gravity,
             drives,
             commands,
@@ -843,10 +844,10 @@ impl SimRobot {
     /// The braked joint's motion replaces the free motion the integrator gave it.
     fn apply_brakes(
         &self,
-        q0: &[f64; MAX_DOF],
-        v0: &[f64; MAX_DOF],
-        nq: &mut [f64; MAX_DOF],
-        nv: &mut [f64; MAX_DOF],
+        q0: &[f64; MAX_JOINTS],
+        v0: &[f64; MAX_JOINTS],
+        nq: &mut [f64; MAX_JOINTS],
+        nv: &mut [f64; MAX_JOINTS],
         dt: f64,
     ) {
         for j in 0..self.n {
@@ -910,7 +911,7 @@ impl SimRobot {
                 _ => None,
             })
             .sum();
-        let mut tau = [0.0; MAX_DOF];
+        let mut tau = [0.0; MAX_JOINTS];
         for j in 0..n {
             tau[j] = self.drives[j].tau_nm;
         }
@@ -948,8 +949,8 @@ impl SimRobot {
         self.tau_total = tau;
         // RK4 on (q, q̇) with τ held.
         let (q0, v0) = (self.q, self.qd);
-        let mut k_q = [[0.0; MAX_DOF]; 4];
-        let mut k_v = [[0.0; MAX_DOF]; 4];
+        let mut k_q = [[0.0; MAX_JOINTS]; 4];
+        let mut k_v = [[0.0; MAX_JOINTS]; 4];
         let mut ok = true;
         for s in 0..4 {
             let h = match s {
@@ -957,8 +958,8 @@ impl SimRobot {
                 1 | 2 => 0.5 * dt,
                 _ => dt,
             };
-            let mut qs = [0.0; MAX_DOF];
-            let mut vs = [0.0; MAX_DOF];
+            let mut qs = [0.0; MAX_JOINTS];
+            let mut vs = [0.0; MAX_JOINTS];
             for j in 0..n {
                 let (pq, pv) = if s == 0 {
                     (0.0, 0.0)
@@ -994,7 +995,7 @@ impl SimRobot {
             }
         }
         self.stats.model_errors += 1;
-        self.qd = [0.0; MAX_DOF];
+        self.qd = [0.0; MAX_JOINTS];
     }
 
     fn emit(&mut self, t: u64, rel: u64, out: &mut impl FnMut(BusEvent)) {
@@ -1229,7 +1230,7 @@ impl SimRobot {
     fn imu_truth(&self) -> Option<(Vector3<f64>, Vector3<f64>)> {
         let imu = self.imu.as_ref()?;
         let n = self.n;
-        let mut qdd = [0.0; MAX_DOF];
+        let mut qdd = [0.0; MAX_JOINTS];
         self.model
             .forward_dynamics(
                 &self.q[..n],
@@ -1241,8 +1242,8 @@ impl SimRobot {
         // Central differences along q(t ± h) = q ± q̇ h + q̈ h²/2: exact to O(h²) for the
         // acceleration of the mount point, which depends on (q, q̇, q̈) only.
         let h = 1e-4;
-        let mut qp = [0.0; MAX_DOF];
-        let mut qm = [0.0; MAX_DOF];
+        let mut qp = [0.0; MAX_JOINTS];
+        let mut qm = [0.0; MAX_JOINTS];
         for j in 0..n {
             qp[j] = self.q[j] + self.qd[j] * h + 0.5 * qdd[j] * h * h;
             qm[j] = self.q[j] - self.qd[j] * h + 0.5 * qdd[j] * h * h;

@@ -53,8 +53,8 @@ fn imu_sees_gravity_plus_the_link_points_acceleration() {
     assert!((acc - want).norm() < 1e-5, "{acc} vs {want}");
     assert!((gyro - Vector3::new(0.0, 0.0, w12)).norm() < 1e-9, "{gyro}");
     // At rest the accelerometer reads +g upwards (specific force).
-    sim.qd = [0.0; MAX_DOF];
-    sim.q = [0.0; MAX_DOF];
+    sim.qd = [0.0; MAX_JOINTS];
+    sim.q = [0.0; MAX_JOINTS];
     let mut g = [0.0; 2];
     sim.model.gravity(&[0.0, 0.0], &mut g).expect("g");
     sim.tau_total[..2].copy_from_slice(&g);

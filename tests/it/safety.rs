@@ -3,8 +3,8 @@
 //! and a property test over random event sequences.
 
 use cangate::can::error::{BusError, ErrorState};
-use cangate::config::JointLimits;
-use cangate::control::{JointCommand, MAX_JOINTS};
+use cangate::joints::{JointCommand, MAX_JOINTS};
+use cangate::safety::JointLimits;
 use cangate::safety::{
     Action, BodyRegion, CommandKind, ContactInput, E2eKind, FaultClass, HumanInput, ResetRefused,
     STOP_LOG_LEN, SafetyError, SafetyInput, SafetyParams, StopCategory, StreamKind, StreamStatus,
