@@ -13,8 +13,12 @@ use serde::Deserialize;
 
 use crate::joints::MAX_JOINTS;
 
-use super::StopCategory;
 use super::limits::JointLimits;
+use super::{FaultClass, StopCategory};
+
+// The stop category of each class, one field per configurable class of the table in
+// `class.rs` (which also derives its `Deserialize`).
+pub use super::class::Categories;
 
 /// A safety configuration or construction argument that cannot be accepted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -33,111 +37,6 @@ fn invalid(key: impl Into<String>, reason: impl Into<String>) -> SafetyError {
     SafetyError::Invalid {
         key: key.into(),
         reason: reason.into(),
-    }
-}
-
-/// The stop category (0, 1 or 2) of each fault class. Defaults and their reasons:
-///
-/// * `hard_position_limit` = 0: the restricted space (book §12.1, digest §4.1, S10) must not
-///   be exceeded; a joint already past its hard limit is not trusted to ramp.
-/// * `soft_position_limit`, `velocity_limit`, `acceleration_limit`, `torque_limit` = 1: the
-///   drives still work, so a controlled ramp (SS1) stops sooner and with less stress than
-///   coasting (an STO stop "can be slow", reliability §1.1), then power is removed.
-/// * `reduced_speed` = 1 (not 2): a person is near (book §11.1, 250 mm/s); this gateway is not
-///   a safety-rated controller (DESIGN.md "Safety model"), so we do not rely on holding under
-///   our own monitoring next to a person; after the ramp the drives' STO holds the arm safe.
-/// * `separation` = 1: same reasoning for the SSM protective stop (book §12.3.3).
-/// * `contact_force`, `pfl`, `collision` = 1: after a contact a cat 0 stop lets the arm coast
-///   or sag into the person, a cat 2 hold keeps pressing a clamped body part; a ramp and then
-///   power off lets the trapped part be freed by hand (book §12.3.4).
-/// * `stale`, `frozen`, `non_finite`, `out_of_range`, `e2e`, `bus_error_passive`,
-///   `tx_queue_full`, `loop_overrun` = 1: the command path still works, so ramp (reliability
-///   §5 goal 6: stale input → cat 1 or 2); if standstill cannot be confirmed within the ramp
-///   bound the stop escalates to 0.
-/// * `never_received` = 0: the drives were never enabled on that data (fail-safe start).
-/// * `drive_fault`, `heartbeat` = 0: a faulted or silent drive cannot be trusted to follow
-///   a ramp (ODrive disarms on such errors, reliability §3.3).
-/// * `bus_off` = 0: no ramp frame can be sent; the drive watchdogs take over.
-/// * `estop` = 1 (0 or 1 only; 2 is refused): IEC 60204-1 allows 0 or 1 by risk assessment;
-///   a bounded SS1 ramp stops sooner than coasting and escalates to 0 if it overruns.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Categories {
-    /// Joint beyond its hard position limit.
-    pub hard_position_limit: u8,
-    /// Joint beyond its soft position limit.
-    pub soft_position_limit: u8,
-    /// Joint speed above its limit.
-    pub velocity_limit: u8,
-    /// Joint acceleration above its limit.
-    pub acceleration_limit: u8,
-    /// Measured joint torque above its limit.
-    pub torque_limit: u8,
-    /// Tool speed above the reduced speed while a person is near.
-    pub reduced_speed: u8,
-    /// F/T contact force above `contact_force_limit_n`.
-    pub contact_force: u8,
-    /// Contact force or pressure above the body-region limit (Table 12.3).
-    pub pfl: u8,
-    /// Separation below the protective separation distance (SSM).
-    pub separation: u8,
-    /// External torque above the collision threshold.
-    pub collision: u8,
-    /// A stream older than its bound.
-    pub stale: u8,
-    /// A stream never received.
-    pub never_received: u8,
-    /// An encoder frozen while motion is commanded.
-    pub frozen: u8,
-    /// NaN or infinite data.
-    pub non_finite: u8,
-    /// Physically implausible data.
-    pub out_of_range: u8,
-    /// E2E check failed (CRC, alive counter, data ID).
-    pub e2e: u8,
-    /// A drive reported a fault.
-    pub drive_fault: u8,
-    /// A heartbeat is missing.
-    pub heartbeat: u8,
-    /// A bus went error-passive.
-    pub bus_error_passive: u8,
-    /// A bus went bus-off.
-    pub bus_off: u8,
-    /// The TX queue is full.
-    pub tx_queue_full: u8,
-    /// The E-stop button (0 or 1 only).
-    pub estop: u8,
-    /// `overrun_count` consecutive control-loop overruns.
-    pub loop_overrun: u8,
-}
-
-impl Default for Categories {
-    fn default() -> Self {
-        Self {
-            hard_position_limit: 0,
-            soft_position_limit: 1,
-            velocity_limit: 1,
-            acceleration_limit: 1,
-            torque_limit: 1,
-            reduced_speed: 1,
-            contact_force: 1,
-            pfl: 1,
-            separation: 1,
-            collision: 1,
-            stale: 1,
-            never_received: 0,
-            frozen: 1,
-            non_finite: 1,
-            out_of_range: 1,
-            e2e: 1,
-            drive_fault: 0,
-            heartbeat: 0,
-            bus_error_passive: 1,
-            bus_off: 0,
-            tx_queue_full: 1,
-            estop: 1,
-            loop_overrun: 1,
-        }
     }
 }
 
@@ -248,18 +147,6 @@ impl Default for SafetyParams {
     }
 }
 
-fn category(key: &str, v: u8) -> Result<StopCategory, SafetyError> {
-    match v {
-        0 => Ok(StopCategory::Cat0),
-        1 => Ok(StopCategory::Cat1),
-        2 => Ok(StopCategory::Cat2),
-        _ => Err(invalid(
-            format!("categories.{key}"),
-            format!("{v} is not a stop category (0, 1 or 2)"),
-        )),
-    }
-}
-
 fn positive(key: &str, v: f64) -> Result<(), SafetyError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -277,65 +164,16 @@ fn non_negative(key: &str, v: f64) -> Result<(), SafetyError> {
 }
 
 impl Categories {
-    /// The categories as [`StopCategory`] in [`super::FaultClass`] order; refuses numbers
-    /// other than 0, 1, 2 and an E-stop of category 2.
-    pub(crate) fn resolve(&self) -> Result<[StopCategory; super::FaultClass::COUNT], SafetyError> {
-        use super::FaultClass as F;
-        let mut out = [StopCategory::Cat0; F::COUNT];
-        let pairs: [(F, &str, u8); 23] = [
-            (
-                F::HardPositionLimit,
-                "hard_position_limit",
-                self.hard_position_limit,
-            ),
-            (
-                F::SoftPositionLimit,
-                "soft_position_limit",
-                self.soft_position_limit,
-            ),
-            (F::VelocityLimit, "velocity_limit", self.velocity_limit),
-            (
-                F::AccelerationLimit,
-                "acceleration_limit",
-                self.acceleration_limit,
-            ),
-            (F::TorqueLimit, "torque_limit", self.torque_limit),
-            (F::ReducedSpeed, "reduced_speed", self.reduced_speed),
-            (F::ContactForce, "contact_force", self.contact_force),
-            (F::Pfl, "pfl", self.pfl),
-            (F::Separation, "separation", self.separation),
-            (F::Collision, "collision", self.collision),
-            (F::Stale, "stale", self.stale),
-            (F::NeverReceived, "never_received", self.never_received),
-            (F::Frozen, "frozen", self.frozen),
-            (F::NonFinite, "non_finite", self.non_finite),
-            (F::OutOfRange, "out_of_range", self.out_of_range),
-            (F::E2e, "e2e", self.e2e),
-            (F::DriveFault, "drive_fault", self.drive_fault),
-            (F::Heartbeat, "heartbeat", self.heartbeat),
-            (
-                F::BusErrorPassive,
-                "bus_error_passive",
-                self.bus_error_passive,
-            ),
-            (F::BusOff, "bus_off", self.bus_off),
-            (F::TxQueueFull, "tx_queue_full", self.tx_queue_full),
-            (F::EStop, "estop", self.estop),
-            (F::LoopOverrun, "loop_overrun", self.loop_overrun),
-        ];
-        for (class, key, v) in pairs {
-            out[class as usize] = category(key, v)?;
-        }
-        if out[F::EStop as usize] == StopCategory::Cat2 {
+    /// The categories as [`StopCategory`] in [`FaultClass`] order; refuses an E-stop of
+    /// category 2. (A number other than 0, 1, 2 is refused when the TOML is read.)
+    pub(crate) fn resolve(&self) -> Result<[StopCategory; FaultClass::COUNT], SafetyError> {
+        if self.estop == StopCategory::Cat2 {
             return Err(invalid(
                 "categories.estop",
                 "an emergency stop must be category 0 or 1, never 2 (IEC 60204-1)",
             ));
         }
-        // The escalations are fixed at 0 (a stop that failed cannot be retried softly).
-        out[F::StopTimeout as usize] = StopCategory::Cat0;
-        out[F::StandstillLost as usize] = StopCategory::Cat0;
-        Ok(out)
+        Ok(FaultClass::ALL.map(|class| self.get(class)))
     }
 }
 
@@ -463,8 +301,10 @@ mod tests {
     #[test]
     fn unknown_keys_and_bad_numbers_are_refused_by_name() {
         assert!(toml::from_str::<SafetyParams>("nope = 1\n").is_err());
-        let p: SafetyParams = toml::from_str("[categories]\nfrozen = 3\n").expect("parses");
-        let e = p.validate().expect_err("3 refused").to_string();
+        // A number that is no stop category is refused as the TOML is read, by key.
+        let e = toml::from_str::<SafetyParams>("[categories]\nfrozen = 3\n")
+            .expect_err("3 refused")
+            .to_string();
         assert!(e.contains("categories.frozen"), "{e}");
         let p: SafetyParams = toml::from_str("[ssm]\nreaction_time_ms = -1.0\n").expect("parses");
         let e = p.validate().expect_err("refused").to_string();

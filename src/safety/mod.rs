@@ -22,12 +22,14 @@ use std::fmt;
 use crate::can::error::{BusError, ErrorState};
 use crate::joints::MAX_JOINTS;
 
+mod class;
 pub mod config;
 pub mod limits;
 pub mod pfl;
 pub mod ssm;
 pub mod supervisor;
 
+pub use class::FaultClass;
 pub use config::{Categories, SafetyError, SafetyParams, SsmParams};
 pub use limits::JointLimits;
 pub use pfl::BodyRegion;
@@ -40,7 +42,7 @@ pub const MAX_BUSES: usize = 8;
 /// Stop records kept; when full the oldest is dropped (and counted).
 pub const STOP_LOG_LEN: usize = 64;
 
-/// IEC 60204-1 stop category.
+/// IEC 60204-1 stop category; serialised as its number (0, 1, 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum StopCategory {
     /// Remove drive power now.
@@ -60,85 +62,15 @@ impl StopCategory {
             StopCategory::Cat2 => 2,
         }
     }
-}
 
-/// What caused a stop (fixed set; the stop category of each is configured, except the two
-/// escalations, which are always 0).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[allow(missing_docs)]
-pub enum FaultClass {
-    HardPositionLimit,
-    SoftPositionLimit,
-    VelocityLimit,
-    AccelerationLimit,
-    TorqueLimit,
-    /// Tool speed above the reduced speed with a person near (book §11.1).
-    ReducedSpeed,
-    /// F/T contact force above its limit.
-    ContactForce,
-    /// Body-region force or pressure limit (book Table 12.3).
-    Pfl,
-    /// Separation below S_p (book eq. 12.1).
-    Separation,
-    /// External torque above the collision threshold (book §12.2).
-    Collision,
-    Stale,
-    NeverReceived,
-    Frozen,
-    NonFinite,
-    OutOfRange,
-    E2e,
-    DriveFault,
-    Heartbeat,
-    BusErrorPassive,
-    BusOff,
-    TxQueueFull,
-    EStop,
-    LoopOverrun,
-    /// A category 1 or 2 ramp did not reach standstill within `stop_ramp_ms` (→ 0).
-    StopTimeout,
-    /// A category 2 hold moved beyond `standstill_position_rad` (→ 0).
-    StandstillLost,
-}
-
-impl FaultClass {
-    /// Number of classes.
-    pub const COUNT: usize = 25;
-
-    /// A short stable name (the config key for configurable classes).
-    pub fn name(self) -> &'static str {
-        use FaultClass as F;
-        match self {
-            F::HardPositionLimit => "hard_position_limit",
-            F::SoftPositionLimit => "soft_position_limit",
-            F::VelocityLimit => "velocity_limit",
-            F::AccelerationLimit => "acceleration_limit",
-            F::TorqueLimit => "torque_limit",
-            F::ReducedSpeed => "reduced_speed",
-            F::ContactForce => "contact_force",
-            F::Pfl => "pfl",
-            F::Separation => "separation",
-            F::Collision => "collision",
-            F::Stale => "stale",
-            F::NeverReceived => "never_received",
-            F::Frozen => "frozen",
-            F::NonFinite => "non_finite",
-            F::OutOfRange => "out_of_range",
-            F::E2e => "e2e",
-            F::DriveFault => "drive_fault",
-            F::Heartbeat => "heartbeat",
-            F::BusErrorPassive => "bus_error_passive",
-            F::BusOff => "bus_off",
-            F::TxQueueFull => "tx_queue_full",
-            F::EStop => "estop",
-            F::LoopOverrun => "loop_overrun",
-            F::StopTimeout => "stop_timeout",
-            F::StandstillLost => "standstill_lost",
+    /// The category of a [`number`](Self::number).
+    pub fn from_number(n: u8) -> Option<Self> {
+        match n {
+            0 => Some(StopCategory::Cat0),
+            1 => Some(StopCategory::Cat1),
+            2 => Some(StopCategory::Cat2),
+            _ => None,
         }
-    }
-
-    pub(crate) fn bit(self) -> u32 {
-        1 << (self as u32)
     }
 }
 

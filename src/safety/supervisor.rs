@@ -290,7 +290,7 @@ impl Supervisor {
         if m == 0 {
             return None;
         }
-        ALL_CLASSES.iter().copied().find(|c| m & c.bit() != 0)
+        FaultClass::ALL.iter().copied().find(|c| m & c.bit() != 0)
     }
 
     /// Operator reset. Accepted only when stopped or holding with no active fault; motion
@@ -1013,44 +1013,13 @@ const BLIND_MASK: u32 = (1 << FaultClass::Stale as u32)
     | (1 << FaultClass::NonFinite as u32)
     | (1 << FaultClass::OutOfRange as u32);
 
-const ALL_CLASSES: [FaultClass; FaultClass::COUNT] = {
-    use FaultClass as F;
-    [
-        F::HardPositionLimit,
-        F::SoftPositionLimit,
-        F::VelocityLimit,
-        F::AccelerationLimit,
-        F::TorqueLimit,
-        F::ReducedSpeed,
-        F::ContactForce,
-        F::Pfl,
-        F::Separation,
-        F::Collision,
-        F::Stale,
-        F::NeverReceived,
-        F::Frozen,
-        F::NonFinite,
-        F::OutOfRange,
-        F::E2e,
-        F::DriveFault,
-        F::Heartbeat,
-        F::BusErrorPassive,
-        F::BusOff,
-        F::TxQueueFull,
-        F::EStop,
-        F::LoopOverrun,
-        F::StopTimeout,
-        F::StandstillLost,
-    ]
-};
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn class_order_matches_discriminants() {
-        for (i, c) in ALL_CLASSES.iter().enumerate() {
+        for (i, c) in FaultClass::ALL.iter().enumerate() {
             assert_eq!(*c as usize, i, "{c:?}");
         }
     }

@@ -208,37 +208,8 @@ fn inject(s: &mut Supervisor, class: FaultClass) {
     }
 }
 
-const CONFIGURABLE: [FaultClass; 23] = {
-    use FaultClass as F;
-    [
-        F::HardPositionLimit,
-        F::SoftPositionLimit,
-        F::VelocityLimit,
-        F::AccelerationLimit,
-        F::TorqueLimit,
-        F::ReducedSpeed,
-        F::ContactForce,
-        F::Pfl,
-        F::Separation,
-        F::Collision,
-        F::Stale,
-        F::NeverReceived,
-        F::Frozen,
-        F::NonFinite,
-        F::OutOfRange,
-        F::E2e,
-        F::DriveFault,
-        F::Heartbeat,
-        F::BusErrorPassive,
-        F::BusOff,
-        F::TxQueueFull,
-        F::EStop,
-        F::LoopOverrun,
-    ]
-};
-
 fn all_categories(c: u8) -> SafetyParams {
-    let text: String = CONFIGURABLE
+    let text: String = FaultClass::CONFIGURABLE
         .iter()
         .map(|f| {
             let v = if *f == FaultClass::EStop { c.min(1) } else { c };
@@ -256,7 +227,7 @@ fn every_fault_class_reaches_its_configured_category() {
         all_categories(1),
         all_categories(2),
     ] {
-        for class in CONFIGURABLE {
+        for class in FaultClass::CONFIGURABLE {
             let mut s = running(&params);
             inject(&mut s, class);
             let want = s.category_of(class);

@@ -97,8 +97,8 @@ impl Facts {
         );
         let cats = &cfg.file.safety.supervisor.categories;
         Facts {
-            estop_category: cats.estop,
-            stale_category: cats.stale,
+            estop_category: cats.estop.number(),
+            stale_category: cats.stale.number(),
             enc1_stream: enc1.0,
             enc1_bound_ms: bound_ns as f64 / 1e6,
             watchdog_ms: j[0].drive.watchdog_ms,
