@@ -176,18 +176,69 @@ pub enum DriveState {
     Fault,
 }
 
-/// The drive's fault code, by the DBC's `VAL_` names.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum DriveFaultCode {
-    None,
-    OverCurrent,
-    OverTemperature,
-    CommandTimeout,
-    EncoderFault,
-    UnderVoltage,
-    TorqueLimit,
-    /// A raw value with none of the names above.
-    Unknown(u32),
+/// Expands the drive fault-code table below: the enum, its numbers and its names.
+macro_rules! drive_fault_codes {
+    ($( $(#[$doc:meta])* $Code:ident = $number:literal, )*) => {
+        /// The drive's fault code, by the DBC's `VAL_` names (the variant names); the numbers
+        /// are those of the shipped DBC's `Fault_Jn` (`dbc/robot.dbc`), which the simulated
+        /// drives send.
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+        pub enum DriveFaultCode {
+            $( $(#[$doc])* $Code, )*
+            /// A raw value with none of the names above.
+            Unknown(u32),
+        }
+
+        impl DriveFaultCode {
+            /// Every named code, in number order.
+            pub const NAMED: [DriveFaultCode; [$($number,)*].len()] =
+                [$(DriveFaultCode::$Code,)*];
+
+            /// The raw value of the DBC's `Fault_Jn` signal.
+            pub fn number(self) -> u32 {
+                match self {
+                    $( DriveFaultCode::$Code => $number, )*
+                    DriveFaultCode::Unknown(n) => n,
+                }
+            }
+
+            /// The code of a raw value (`Unknown` for a value with no name).
+            pub fn from_number(n: u32) -> Self {
+                match n {
+                    $( $number => DriveFaultCode::$Code, )*
+                    n => DriveFaultCode::Unknown(n),
+                }
+            }
+
+            /// The DBC's `VAL_` name; `None` for `Unknown`.
+            pub fn name(self) -> Option<&'static str> {
+                match self {
+                    $( DriveFaultCode::$Code => Some(stringify!($Code)), )*
+                    DriveFaultCode::Unknown(_) => None,
+                }
+            }
+
+            /// The code named `name` in a DBC's `VAL_` list.
+            pub fn from_name(name: &str) -> Option<Self> {
+                match name {
+                    $( stringify!($Code) => Some(DriveFaultCode::$Code), )*
+                    _ => None,
+                }
+            }
+        }
+    };
+}
+
+drive_fault_codes! {
+    /// No fault.
+    None = 0,
+    OverCurrent = 1,
+    OverTemperature = 2,
+    /// The drive's command watchdog expired.
+    CommandTimeout = 3,
+    EncoderFault = 4,
+    UnderVoltage = 5,
+    TorqueLimit = 6,
 }
 
 /// A drive's status frame.

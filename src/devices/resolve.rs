@@ -257,16 +257,20 @@ fn bound_ns(
 }
 
 /// Raw value → variant, from the signal's `VAL_` names, or `defaults` when it has none.
-fn choice_map<T: Copy>(s: &Signal, named: &[(&str, T)], defaults: &[(u64, T)]) -> Vec<(u64, T)> {
+fn choice_map<T: Copy>(
+    s: &Signal,
+    named: impl Fn(&str) -> Option<T>,
+    defaults: &[(u64, T)],
+) -> Vec<(u64, T)> {
     if s.choices.is_empty() {
         return defaults.to_vec();
     }
     let mut out = Vec::new();
     for c in &s.choices {
-        if let Some((_, v)) = named.iter().find(|(n, _)| *n == c.name)
+        if let Some(v) = named(&c.name)
             && let Ok(raw) = u64::try_from(c.value)
         {
-            out.push((raw, *v));
+            out.push((raw, v));
         }
     }
     out
@@ -278,15 +282,9 @@ const STATE_NAMES: [(&str, DriveState); 3] = [
     ("Fault", DriveState::Fault),
 ];
 
-const FAULT_NAMES: [(&str, DriveFaultCode); 7] = [
-    ("None", DriveFaultCode::None),
-    ("OverCurrent", DriveFaultCode::OverCurrent),
-    ("OverTemperature", DriveFaultCode::OverTemperature),
-    ("CommandTimeout", DriveFaultCode::CommandTimeout),
-    ("EncoderFault", DriveFaultCode::EncoderFault),
-    ("UnderVoltage", DriveFaultCode::UnderVoltage),
-    ("TorqueLimit", DriveFaultCode::TorqueLimit),
-];
+fn state_named(name: &str) -> Option<DriveState> {
+    STATE_NAMES.iter().find(|(n, _)| *n == name).map(|x| x.1)
+}
 
 #[allow(clippy::too_many_arguments)]
 fn push(
@@ -420,7 +418,7 @@ impl Spec {
                 temperature: opt_sig(&msg, &key, "temperature", s.temperature.as_ref())?,
                 states: choice_map(
                     &msg.signals()[state],
-                    &STATE_NAMES,
+                    state_named,
                     &[
                         (0, DriveState::Disabled),
                         (1, DriveState::Enabled),
@@ -429,8 +427,11 @@ impl Spec {
                 ),
                 faults: choice_map(
                     &msg.signals()[fault],
-                    &FAULT_NAMES,
-                    &[(0, DriveFaultCode::None)],
+                    DriveFaultCode::from_name,
+                    &[(
+                        u64::from(DriveFaultCode::None.number()),
+                        DriveFaultCode::None,
+                    )],
                 ),
             };
             push(

@@ -283,6 +283,40 @@ fn wrong_length_out_of_range_and_unknown_ids() {
     assert_eq!(dl.ignored(), 3);
 }
 
+/// The one fault-code table agrees with the shipped DBC's `VAL_` list of every drive.
+#[test]
+fn drive_fault_codes_are_the_shipped_dbc_values() {
+    let (_, db) = shipped();
+    let mut seen = 0;
+    for m in db.messages() {
+        for sig in m.signals().iter().filter(|s| s.name.starts_with("Fault_J")) {
+            let named: Vec<(i64, &str)> = sig
+                .choices
+                .iter()
+                .map(|c| (c.value, c.name.as_str()))
+                .collect();
+            let table: Vec<(i64, &str)> = DriveFaultCode::NAMED
+                .iter()
+                .map(|c| (i64::from(c.number()), c.name().unwrap_or("?")))
+                .collect();
+            assert_eq!(named, table, "{}", sig.name);
+            seen += 1;
+        }
+    }
+    assert!(seen > 0, "the DBC has drive fault signals");
+    for code in DriveFaultCode::NAMED {
+        assert_eq!(DriveFaultCode::from_number(code.number()), code);
+        assert_eq!(code.name().and_then(DriveFaultCode::from_name), Some(code));
+    }
+    assert_eq!(
+        DriveFaultCode::from_number(200),
+        DriveFaultCode::Unknown(200)
+    );
+    assert_eq!(DriveFaultCode::Unknown(200).number(), 200);
+    assert_eq!(DriveFaultCode::Unknown(200).name(), None);
+    assert_eq!(DriveFaultCode::from_name("Unknown"), None);
+}
+
 #[test]
 fn drive_status_round_trip_with_fault_codes() {
     let (mut dl, mut se) = setup();

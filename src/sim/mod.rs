@@ -54,8 +54,8 @@ use crate::can::error::{class, ctrl, prot};
 use crate::can::{BusError, BusEvent, CanId, Frame};
 use crate::config::ConfigFile;
 use crate::dbc::Database;
-use crate::devices::DriveCtrl;
 use crate::devices::sim_side::{Command as DevCommand, CommandDecoder};
+use crate::devices::{DriveCtrl, DriveFaultCode};
 use crate::fusion::encoder::EncoderKind;
 use crate::joints::MAX_JOINTS;
 use crate::model::{ModelConfig, ModelError, RobotModel};
@@ -129,13 +129,6 @@ pub enum DriveState {
     Fault = 2,
 }
 
-/// Fault codes of the status frame's `Fault_Jn`.
-pub mod drive_fault {
-    pub const NONE: u8 = 0;
-    pub const OVER_CURRENT: u8 = 1;
-    pub const COMMAND_TIMEOUT: u8 = 3;
-}
-
 /// A flat spring wall: the half-space `(p − point) · normal < 0` is solid. A tool point inside
 /// it feels `normal · (k · depth − c · (v · normal))`, never pulling.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -183,7 +176,7 @@ struct Command {
 #[derive(Clone, Debug)]
 struct Drive {
     state: DriveState,
-    fault: u8,
+    fault: DriveFaultCode,
     cmd: Command,
     last_cmd_ns: u64,
     watchdog_ns: u64,
@@ -307,7 +300,7 @@ impl SimRobot {
             }
             drives.push(Drive {
                 state: DriveState::Disabled,
-                fault: drive_fault::NONE,
+                fault: DriveFaultCode::None,
                 cmd: Command::default(),
                 last_cmd_ns: 0,
                 watchdog_ns: (wd * 1e6).round() as u64,
@@ -639,7 +632,7 @@ impl SimRobot {
     }
 
     /// State and fault code of drive `joint` (0-based).
-    pub fn drive(&self, joint: usize) -> Option<(DriveState, u8)> {
+    pub fn drive(&self, joint: usize) -> Option<(DriveState, DriveFaultCode)> {
         self.drives.get(joint).map(|d| (d.state, d.fault))
     }
 
@@ -753,7 +746,7 @@ impl SimRobot {
                     }
                     Some(DriveCtrl::ClearFault) if d.state == DriveState::Fault => {
                         d.state = DriveState::Disabled;
-                        d.fault = drive_fault::NONE;
+                        d.fault = DriveFaultCode::None;
                     }
                     _ => {}
                 }
@@ -818,7 +811,7 @@ impl SimRobot {
                 FaultKind::DriveFault { joint, code } if now => {
                     if let Some(d) = self.drives.get_mut(joint) {
                         d.state = DriveState::Fault;
-                        d.fault = code;
+                        d.fault = DriveFaultCode::from_number(u32::from(code));
                     }
                 }
                 _ => {}
@@ -867,7 +860,7 @@ impl SimRobot {
         for (j, d) in self.drives.iter_mut().enumerate() {
             if d.state == DriveState::Enabled && t.saturating_sub(d.last_cmd_ns) > d.watchdog_ns {
                 d.state = DriveState::Fault;
-                d.fault = drive_fault::COMMAND_TIMEOUT;
+                d.fault = DriveFaultCode::CommandTimeout;
             }
             d.tau_nm = if d.state == DriveState::Enabled {
                 let c = &d.cmd;
@@ -1138,7 +1131,7 @@ impl SimRobot {
             } => {
                 let d = &self.drives[j];
                 set[0] = (state, f64::from(d.state as u8));
-                set[1] = (fault, f64::from(d.fault));
+                set[1] = (fault, f64::from(d.fault.number()));
                 set[2] = (pos, self.q[j]);
                 set[3] = (vel, self.qd[j]);
                 set[4] = (

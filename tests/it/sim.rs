@@ -257,7 +257,13 @@ fn drives_start_disabled_and_time_out_without_commands() {
     r.run(2, |r| {
         r.torque_cmd(0, 1.0);
     });
-    assert_eq!(r.sim.drive(0), Some((cangate::sim::DriveState::Enabled, 0)));
+    assert_eq!(
+        r.sim.drive(0),
+        Some((
+            cangate::sim::DriveState::Enabled,
+            cangate::devices::DriveFaultCode::None
+        ))
+    );
 }
 
 fn rig_with(f: Fault) -> Rig {
