@@ -6,7 +6,7 @@
 //! the rules that hold them apart. From the leaves up (a module imports only those to its
 //! left):
 //!
-//! - leaves: [`can`] (frames, bus errors, SocketCAN and the in-process virtual bus, candump),
+//! - leaves: [`joints`] (`MAX_JOINTS`, `JointCommand`), [`can`] (frames, bus errors, SocketCAN and the in-process virtual bus, candump),
 //!   [`dbc`] (DBC files compiled into an allocation-free codec), [`model`] (the `RobotModel`
 //!   trait, the book's two-link arm, serial chains from URDF), [`clock`], [`exit`];
 //! - domain: [`control`] (trajectories, book ch. 9, and controllers, ch. 10), [`fusion`]
@@ -34,6 +34,7 @@ pub mod fusion;
 pub mod gateway;
 #[doc(hidden)]
 pub mod harness;
+pub mod joints;
 pub mod model;
 pub mod record;
 pub mod safety;

@@ -3,8 +3,8 @@
 //! allowlisted IDs ever enters the outbox.
 
 use crate::can::Frame;
-use crate::control::MAX_JOINTS;
 use crate::devices::{DriveCtrl, DriveState, NmtState};
+use crate::joints::MAX_JOINTS;
 use crate::safety::Action;
 use crate::safety::supervisor::CommandKind;
 

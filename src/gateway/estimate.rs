@@ -2,12 +2,11 @@
 //! person's distance, and, once a tick, the safety supervisor's [`TickInput`] (the momentum
 //! observer's external torque, the tool speed, every stream's age).
 
-use crate::control::{JointState, MAX_JOINTS, Reference};
-use crate::devices::{
-    DeviceEvent, DeviceLayer, DriveFaultCode, DriveState, FaultKind, Staleness, StreamId,
-};
+use crate::control::{JointState, Reference};
+use crate::devices::{DeviceEvent, DeviceLayer, DriveState, FaultKind, Staleness, StreamId};
 use crate::fusion::encoder::JointEncoder;
 use crate::fusion::momentum::MomentumObserver;
+use crate::joints::MAX_JOINTS;
 use crate::model::RobotModel;
 use crate::safety::{
     E2eKind, HumanInput, MAX_STREAMS, SafetyInput, StreamKind as SafetyStreamKind, StreamStatus,
@@ -130,7 +129,7 @@ impl Estimate {
                 if d.joint < self.n {
                     self.drive[d.joint] = d.state;
                 }
-                let fault_code = (d.state == DriveState::Fault).then_some(fault_number(d.fault));
+                let fault_code = (d.state == DriveState::Fault).then_some(d.fault.number());
                 Some(SafetyInput::DriveStatus {
                     joint: d.joint,
                     fault_code,
@@ -320,20 +319,5 @@ fn device_fault(kind: FaultKind, stream: StreamId, t_rx: u64) -> SafetyInput {
         // Implausible content (wrong length, out of range, meaningless value, a torn F/T
         // sample): the frame is refused like one that failed its E2E check.
         _ => e2e(E2eKind::DataId),
-    }
-}
-
-/// The raw number of a drive fault code (the DBC's value).
-fn fault_number(f: DriveFaultCode) -> u32 {
-    use DriveFaultCode as F;
-    match f {
-        F::None => 0,
-        F::OverCurrent => 1,
-        F::OverTemperature => 2,
-        F::CommandTimeout => 3,
-        F::EncoderFault => 4,
-        F::UnderVoltage => 5,
-        F::TorqueLimit => 6,
-        F::Unknown(n) => n,
     }
 }

@@ -4,7 +4,7 @@
 //! lateness and the tick's compute time, are measured by the driver.)
 
 use crate::can::Frame;
-use crate::control::MAX_JOINTS;
+use crate::joints::MAX_JOINTS;
 
 /// The counters of one bus.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

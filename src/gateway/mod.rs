@@ -33,10 +33,11 @@ use crate::control::joint::{
     InverseDynamicsController, InverseDynamicsGains, PdController, PdGains, PdGravityController,
 };
 use crate::control::trajectory::ViaPoints;
-use crate::control::{ControlError, Controller, JointCommand, MAX_JOINTS, Reference, Trajectory};
+use crate::control::{ControlError, Controller, Reference, Trajectory};
 use crate::dbc::Database;
 use crate::devices::{DeviceError, DeviceLayer, DriveState, StreamId, StreamKind};
 use crate::fusion::encoder::{EncoderConfigError, JointEncoder};
+use crate::joints::{JointCommand, MAX_JOINTS};
 use crate::model::RobotModel;
 use crate::safety::config::{SafetyError, SafetyParams};
 use crate::safety::supervisor::{ResetRefused, Supervisor};

@@ -3,7 +3,7 @@
 //! input is taken.
 
 use crate::can::Frame;
-use crate::control::MAX_JOINTS;
+use crate::joints::MAX_JOINTS;
 
 /// Room for the busiest input: an enable, a command and a disable frame per joint, plus the
 /// heartbeat, twice over. Reserved once, so flushing allocates nothing.

@@ -6,9 +6,10 @@
 //! stream is fresh, a reset has been accepted and its healthy interval has passed; only then
 //! are the drives enabled, and motion starts once every drive reports Enabled.
 
+use crate::control::Trajectory;
 use crate::control::trajectory::Quintic;
-use crate::control::{MAX_JOINTS, Trajectory};
 use crate::devices::DriveCtrl;
+use crate::joints::MAX_JOINTS;
 use crate::safety::supervisor::CommandKind;
 use crate::safety::{Action, FaultClass, SupervisorState};
 

@@ -54,10 +54,11 @@ use crate::can::error::{class, ctrl, prot};
 use crate::can::{BusError, BusEvent, CanId, Frame};
 use crate::config::ConfigFile;
 use crate::dbc::Database;
-use crate::devices::DriveCtrl;
 use crate::devices::sim_side::{Command as DevCommand, CommandDecoder};
+use crate::devices::{DriveCtrl, DriveFaultCode};
 use crate::fusion::encoder::EncoderKind;
-use crate::model::{MAX_DOF, ModelConfig, ModelError, RobotModel};
+use crate::joints::MAX_JOINTS;
+use crate::model::{ModelConfig, ModelError, RobotModel};
 
 pub use fault::{Fault, FaultKind, FaultSpecError, StreamId};
 use rng::SplitMix64;
@@ -128,13 +129,6 @@ pub enum DriveState {
     Fault = 2,
 }
 
-/// Fault codes of the status frame's `Fault_Jn`.
-pub mod drive_fault {
-    pub const NONE: u8 = 0;
-    pub const OVER_CURRENT: u8 = 1;
-    pub const COMMAND_TIMEOUT: u8 = 3;
-}
-
 /// A flat spring wall: the half-space `(p − point) · normal < 0` is solid. A tool point inside
 /// it feels `normal · (k · depth − c · (v · normal))`, never pulling.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -182,7 +176,7 @@ struct Command {
 #[derive(Clone, Debug)]
 struct Drive {
     state: DriveState,
-    fault: u8,
+    fault: DriveFaultCode,
     cmd: Command,
     last_cmd_ns: u64,
     watchdog_ns: u64,
@@ -207,10 +201,10 @@ pub struct SimRobot {
     dt_ns: u64,
     t0_ns: Option<u64>,
     t_ns: u64,
-    q: [f64; MAX_DOF],
-    qd: [f64; MAX_DOF],
+    q: [f64; MAX_JOINTS],
+    qd: [f64; MAX_JOINTS],
     /// Total joint torque of the last step (drives plus contact), N·m.
-    tau_total: [f64; MAX_DOF],
+    tau_total: [f64; MAX_JOINTS],
     gravity: Vector3<f64>,
     drives: Vec<Drive>,
     /// The gateway's frames, decoded by the device layer's sim-side decoder.
@@ -267,7 +261,7 @@ impl SimRobot {
         opts: SimOptions,
     ) -> Result<Self, SimError> {
         let n = model.dof();
-        if n != cfg.joints.len() || n == 0 || n > MAX_DOF {
+        if n != cfg.joints.len() || n == 0 || n > MAX_JOINTS {
             return Err(cfg_err(
                 "joint",
                 format!("the model has {n} joints, the config {}", cfg.joints.len()),
@@ -279,7 +273,7 @@ impl SimRobot {
                 format!("{} Hz is not in [1000, 100000]", opts.physics_hz),
             ));
         }
-        let mut q = [0.0; MAX_DOF];
+        let mut q = [0.0; MAX_JOINTS];
         if let Some(q0) = &opts.q0_rad {
             if q0.len() != n || q0.iter().any(|x| !x.is_finite()) {
                 return Err(cfg_err("q0_rad", format!("needs {n} finite values")));
@@ -306,7 +300,7 @@ impl SimRobot {
             }
             drives.push(Drive {
                 state: DriveState::Disabled,
-                fault: drive_fault::NONE,
+                fault: DriveFaultCode::None,
                 cmd: Command::default(),
                 last_cmd_ns: 0,
                 watchdog_ns: (wd * 1e6).round() as u64,
@@ -542,8 +536,8 @@ impl SimRobot {
             t0_ns: None,
             t_ns: 0,
             q,
-            qd: [0.0; MAX_DOF],
-            tau_total: [0.0; MAX_DOF],
+            qd: [0.0; MAX_JOINTS],
+            tau_total: [0.0; MAX_JOINTS],
             gravity,
             drives,
             commands,
@@ -638,7 +632,7 @@ impl SimRobot {
     }
 
     /// State and fault code of drive `joint` (0-based).
-    pub fn drive(&self, joint: usize) -> Option<(DriveState, u8)> {
+    pub fn drive(&self, joint: usize) -> Option<(DriveState, DriveFaultCode)> {
         self.drives.get(joint).map(|d| (d.state, d.fault))
     }
 
@@ -752,7 +746,7 @@ impl SimRobot {
                     }
                     Some(DriveCtrl::ClearFault) if d.state == DriveState::Fault => {
                         d.state = DriveState::Disabled;
-                        d.fault = drive_fault::NONE;
+                        d.fault = DriveFaultCode::None;
                     }
                     _ => {}
                 }
@@ -817,7 +811,7 @@ impl SimRobot {
                 FaultKind::DriveFault { joint, code } if now => {
                     if let Some(d) = self.drives.get_mut(joint) {
                         d.state = DriveState::Fault;
-                        d.fault = code;
+                        d.fault = DriveFaultCode::from_number(u32::from(code));
                     }
                 }
                 _ => {}
@@ -843,10 +837,10 @@ impl SimRobot {
     /// The braked joint's motion replaces the free motion the integrator gave it.
     fn apply_brakes(
         &self,
-        q0: &[f64; MAX_DOF],
-        v0: &[f64; MAX_DOF],
-        nq: &mut [f64; MAX_DOF],
-        nv: &mut [f64; MAX_DOF],
+        q0: &[f64; MAX_JOINTS],
+        v0: &[f64; MAX_JOINTS],
+        nq: &mut [f64; MAX_JOINTS],
+        nv: &mut [f64; MAX_JOINTS],
         dt: f64,
     ) {
         for j in 0..self.n {
@@ -866,7 +860,7 @@ impl SimRobot {
         for (j, d) in self.drives.iter_mut().enumerate() {
             if d.state == DriveState::Enabled && t.saturating_sub(d.last_cmd_ns) > d.watchdog_ns {
                 d.state = DriveState::Fault;
-                d.fault = drive_fault::COMMAND_TIMEOUT;
+                d.fault = DriveFaultCode::CommandTimeout;
             }
             d.tau_nm = if d.state == DriveState::Enabled {
                 let c = &d.cmd;
@@ -910,7 +904,7 @@ impl SimRobot {
                 _ => None,
             })
             .sum();
-        let mut tau = [0.0; MAX_DOF];
+        let mut tau = [0.0; MAX_JOINTS];
         for j in 0..n {
             tau[j] = self.drives[j].tau_nm;
         }
@@ -948,8 +942,8 @@ impl SimRobot {
         self.tau_total = tau;
         // RK4 on (q, q̇) with τ held.
         let (q0, v0) = (self.q, self.qd);
-        let mut k_q = [[0.0; MAX_DOF]; 4];
-        let mut k_v = [[0.0; MAX_DOF]; 4];
+        let mut k_q = [[0.0; MAX_JOINTS]; 4];
+        let mut k_v = [[0.0; MAX_JOINTS]; 4];
         let mut ok = true;
         for s in 0..4 {
             let h = match s {
@@ -957,8 +951,8 @@ impl SimRobot {
                 1 | 2 => 0.5 * dt,
                 _ => dt,
             };
-            let mut qs = [0.0; MAX_DOF];
-            let mut vs = [0.0; MAX_DOF];
+            let mut qs = [0.0; MAX_JOINTS];
+            let mut vs = [0.0; MAX_JOINTS];
             for j in 0..n {
                 let (pq, pv) = if s == 0 {
                     (0.0, 0.0)
@@ -994,7 +988,7 @@ impl SimRobot {
             }
         }
         self.stats.model_errors += 1;
-        self.qd = [0.0; MAX_DOF];
+        self.qd = [0.0; MAX_JOINTS];
     }
 
     fn emit(&mut self, t: u64, rel: u64, out: &mut impl FnMut(BusEvent)) {
@@ -1137,7 +1131,7 @@ impl SimRobot {
             } => {
                 let d = &self.drives[j];
                 set[0] = (state, f64::from(d.state as u8));
-                set[1] = (fault, f64::from(d.fault));
+                set[1] = (fault, f64::from(d.fault.number()));
                 set[2] = (pos, self.q[j]);
                 set[3] = (vel, self.qd[j]);
                 set[4] = (
@@ -1229,7 +1223,7 @@ impl SimRobot {
     fn imu_truth(&self) -> Option<(Vector3<f64>, Vector3<f64>)> {
         let imu = self.imu.as_ref()?;
         let n = self.n;
-        let mut qdd = [0.0; MAX_DOF];
+        let mut qdd = [0.0; MAX_JOINTS];
         self.model
             .forward_dynamics(
                 &self.q[..n],
@@ -1241,8 +1235,8 @@ impl SimRobot {
         // Central differences along q(t ± h) = q ± q̇ h + q̈ h²/2: exact to O(h²) for the
         // acceleration of the mount point, which depends on (q, q̇, q̈) only.
         let h = 1e-4;
-        let mut qp = [0.0; MAX_DOF];
-        let mut qm = [0.0; MAX_DOF];
+        let mut qp = [0.0; MAX_JOINTS];
+        let mut qm = [0.0; MAX_JOINTS];
         for j in 0..n {
             qp[j] = self.q[j] + self.qd[j] * h + 0.5 * qdd[j] * h * h;
             qm[j] = self.q[j] - self.qd[j] * h + 0.5 * qdd[j] * h * h;

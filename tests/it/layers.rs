@@ -96,12 +96,14 @@ fn violations() -> BTreeSet<(String, String)> {
             continue;
         }
         let text = std::fs::read_to_string(&f).expect("read");
-        let gf = group(&from).unwrap_or_else(|| panic!("{}: module `{from}` has no layer", f.display()));
+        let gf =
+            group(&from).unwrap_or_else(|| panic!("{}: module `{from}` has no layer", f.display()));
         for to in crate_refs(&text) {
             if to == from {
                 continue;
             }
-            let gt = group(&to).unwrap_or_else(|| panic!("{}: `crate::{to}` has no layer", f.display()));
+            let gt =
+                group(&to).unwrap_or_else(|| panic!("{}: `crate::{to}` has no layer", f.display()));
             let upward = gt > gf;
             let into_top = (to == "app" || to == "harness") && from != to;
             if upward || into_top {
@@ -128,7 +130,9 @@ fn no_module_imports_one_to_its_right() {
 #[test]
 fn the_checker_sees_an_upward_import() {
     // The checker itself: a reference found in code counts, one in a comment does not.
-    let refs = crate_refs("use crate::engine::Engine;\n// crate::app is fine here\nlet x = crate::gateway::Input::Tick; // crate::harness");
+    let refs = crate_refs(
+        "use crate::engine::Engine;\n// crate::app is fine here\nlet x = crate::gateway::Input::Tick; // crate::harness",
+    );
     assert_eq!(
         refs.into_iter().collect::<Vec<_>>(),
         vec!["engine".to_string(), "gateway".to_string()]
