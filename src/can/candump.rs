@@ -147,7 +147,7 @@ impl std::fmt::Display for Timestamp {
 
 /// Direction marker of `candump -x` logs.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
-pub enum Direction {
+pub enum CandumpDirection {
     Rx,
     Tx,
 }
@@ -159,7 +159,7 @@ pub struct Record<'a> {
     pub iface: &'a str,
     /// The frame or error frame; its receive timestamp is the line's timestamp in ns.
     pub event: BusEvent,
-    pub direction: Option<Direction>,
+    pub direction: Option<CandumpDirection>,
 }
 
 fn hex_val(b: u8) -> Option<u8> {
@@ -305,8 +305,8 @@ pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
     let frame_s = parts.next().ok_or(LineError::MissingFrame)?;
     let direction = match parts.next() {
         None => None,
-        Some("R") => Some(Direction::Rx),
-        Some("T") => Some(Direction::Tx),
+        Some("R") => Some(CandumpDirection::Rx),
+        Some("T") => Some(CandumpDirection::Tx),
         Some(other) => return Err(LineError::Trailing(other.to_string())),
     };
     if let Some(other) = parts.next() {
@@ -441,7 +441,7 @@ pub fn format_line(
     timestamp: &Timestamp,
     iface: &str,
     event: &BusEvent,
-    direction: Option<Direction>,
+    direction: Option<CandumpDirection>,
     out: &mut Vec<u8>,
 ) {
     out.push(b'(');
@@ -451,8 +451,8 @@ pub fn format_line(
     out.push(b' ');
     format_event(event, out);
     match direction {
-        Some(Direction::Rx) => out.extend_from_slice(b" R"),
-        Some(Direction::Tx) => out.extend_from_slice(b" T"),
+        Some(CandumpDirection::Rx) => out.extend_from_slice(b" R"),
+        Some(CandumpDirection::Tx) => out.extend_from_slice(b" T"),
         None => {}
     }
     out.push(b'\n');
@@ -483,7 +483,7 @@ impl<W: Write> Writer<W> {
         t: &Timestamp,
         iface: &str,
         event: &BusEvent,
-        direction: Option<Direction>,
+        direction: Option<CandumpDirection>,
     ) -> io::Result<()> {
         self.line.clear();
         format_line(t, iface, event, direction, &mut self.line);

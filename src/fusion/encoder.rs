@@ -82,7 +82,7 @@ pub enum QuadStep {
 /// ×4 quadrature decoder from the A/B channel levels: counts every edge of A and B, giving
 /// 4·n_c counts per revolution (§7.2.3.2). The state sequence 00→01→11→10→00 counts +1 per step
 /// (the digest's convention; which way is "clockwise" depends on wiring, so the joint-level
-/// sign lives in [`Direction`]).
+/// sign lives in [`CountDirection`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct QuadratureDecoder {
     state: Option<u8>,
@@ -181,19 +181,19 @@ pub enum Turns {
 /// Joint-level sign: whether a positive count means a positive joint angle.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Direction {
+pub enum CountDirection {
     /// Positive counts → positive joint angle.
     Normal,
     /// Positive counts → negative joint angle.
     Reversed,
 }
 
-impl Direction {
+impl CountDirection {
     /// +1.0 or −1.0.
     pub const fn sign(self) -> f64 {
         match self {
-            Direction::Normal => 1.0,
-            Direction::Reversed => -1.0,
+            CountDirection::Normal => 1.0,
+            CountDirection::Reversed => -1.0,
         }
     }
 }
@@ -247,7 +247,7 @@ pub struct EncoderConfig {
     /// joint-side sensor. Finite and non-zero; a negative value also reverses the sign.
     pub gear_ratio: f64,
     /// Joint-level sign.
-    pub direction: Direction,
+    pub direction: CountDirection,
     /// The raw (unwrapped) count at which the joint angle is zero.
     #[serde(default)]
     pub zero_offset_counts: i64,
@@ -513,7 +513,7 @@ pub enum EncoderError {
 
 /// Joint position and velocity from one encoder sample.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct JointState {
+pub struct EncoderState {
     /// Joint angle, rad (measured, not filtered).
     pub q_rad: f64,
     /// Joint velocity from the tracking observer, rad/s.
@@ -591,7 +591,7 @@ impl JointEncoder {
     /// `dt_s` after the previous one (`dt_s` is ignored on the very first sample but must still
     /// be finite and > 0). A signed hardware counter is passed as its bit pattern
     /// (`i16 as u16 as u32`).
-    pub fn update(&mut self, raw: u32, dt_s: f64) -> Result<JointState, EncoderError> {
+    pub fn update(&mut self, raw: u32, dt_s: f64) -> Result<EncoderState, EncoderError> {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return Err(EncoderError::InvalidDt { dt_s });
         }
@@ -643,7 +643,7 @@ impl JointEncoder {
             .saturating_sub(self.params.zero_offset_counts) as f64
             * self.params.rad_per_count;
         let (qd_rad_s, velocity_event) = self.observer.update(track_rad, dt_s);
-        Ok(JointState {
+        Ok(EncoderState {
             q_rad,
             qd_rad_s,
             counts: self.track_counts,
@@ -668,7 +668,7 @@ mod tests {
             gray: false,
             turns: None,
             gear_ratio: kr,
-            direction: Direction::Normal,
+            direction: CountDirection::Normal,
             zero_offset_counts: 0,
             velocity_bandwidth_hz: 20.0,
             velocity_max_dt_s: 0.1,
@@ -755,7 +755,7 @@ mod tests {
             steps in prop::collection::vec(-100_000i64..100_000, 1..100),
         ) {
             let mut cfg = incremental(lines, bits, kr);
-            if reversed { cfg.direction = Direction::Reversed; }
+            if reversed { cfg.direction = CountDirection::Reversed; }
             let mut enc = JointEncoder::new(&cfg).expect("valid");
             let half = 1i64 << (bits - 1);
             let mask = if bits == 32 { u32::MAX as u64 } else { (1u64 << bits) - 1 };
@@ -840,7 +840,7 @@ mod tests {
     fn incremental_multi_turn_through_8_bit_wrap_with_gear_and_direction() {
         // 64 lines ×4 = 256 counts per motor turn: an 8-bit counter wraps once per turn.
         let mut cfg = incremental(64, 8, 10.0);
-        cfg.direction = Direction::Reversed;
+        cfg.direction = CountDirection::Reversed;
         let mut enc = JointEncoder::new(&cfg).expect("valid");
         let mut truth: i64 = 0;
         let mut s = enc.update(0, 1e-3).expect("ok");

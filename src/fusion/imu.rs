@@ -241,7 +241,7 @@ impl ImuConfig {
 
 /// One IMU sample in the sensor frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ImuSample {
+pub struct ImuReading {
     /// Angular velocity, rad/s.
     pub gyro_rad_s: Vector3<f64>,
     /// Specific force (gravity reaction plus linear acceleration, 7.11), m/s².
@@ -379,7 +379,7 @@ impl ImuFilter {
     }
 
     /// Feeds one sample taken `dt_s` after the previous one.
-    pub fn update(&mut self, s: &ImuSample, dt_s: f64) -> Result<ImuOutput, ImuError> {
+    pub fn update(&mut self, s: &ImuReading, dt_s: f64) -> Result<ImuOutput, ImuError> {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return Err(ImuError::InvalidDt { dt_s });
         }
@@ -516,8 +516,8 @@ mod tests {
     const G: f64 = STANDARD_GRAVITY_M_S2;
 
     /// Ideal readings for a link at rest with orientation `q` (link in world).
-    fn at_rest(q: &UnitQuaternion<f64>, mag_world: Option<Vector3<f64>>) -> ImuSample {
-        ImuSample {
+    fn at_rest(q: &UnitQuaternion<f64>, mag_world: Option<Vector3<f64>>) -> ImuReading {
+        ImuReading {
             gyro_rad_s: Vector3::zeros(),
             accel_m_s2: q.inverse() * Vector3::new(0.0, 0.0, G),
             mag: mag_world.map(|m| q.inverse() * m),
@@ -766,7 +766,7 @@ mod tests {
         };
         let mut f = ImuFilter::new(cfg).expect("cfg");
         let link = at_rest(&truth, Some(field()));
-        let sensor = ImuSample {
+        let sensor = ImuReading {
             gyro_rad_s: Vector3::zeros(),
             accel_m_s2: mount.inverse() * link.accel_m_s2,
             mag: link.mag.map(|m| mount.inverse() * m),
@@ -804,7 +804,7 @@ mod tests {
             let dt = 0.005;
             let w_link = truth.inverse() * w_world;
             truth = UnitQuaternion::from_scaled_axis(w_world * dt) * truth;
-            let s = ImuSample {
+            let s = ImuReading {
                 gyro_rad_s: w_link,
                 accel_m_s2: truth.inverse() * Vector3::new(0.0, 0.0, G),
                 mag: None,
@@ -942,7 +942,7 @@ mod tests {
                 stationary_gyro_rad_s: Some(0.5), ..Default::default()
             }).expect("cfg");
             for (g, a, m, dt) in samples {
-                let s = ImuSample { gyro_rad_s: Vector3::from(g), accel_m_s2: Vector3::from(a), mag: m.map(Vector3::from) };
+                let s = ImuReading { gyro_rad_s: Vector3::from(g), accel_m_s2: Vector3::from(a), mag: m.map(Vector3::from) };
                 let o = f.update(&s, dt).expect("finite input");
                 prop_assert!((o.orientation.into_inner().norm() - 1.0).abs() < 1e-12);
                 prop_assert!(o.gyro_bias_rad_s.iter().all(|b| b.abs() <= 0.2));
@@ -964,7 +964,7 @@ mod tests {
                 kp, ki, max_dt_s: max_dt, stationary_gyro_rad_s: Some(1e300), ..Default::default()
             }).expect("cfg");
             for (g, a, dt) in samples {
-                let s = ImuSample { gyro_rad_s: Vector3::from(g), accel_m_s2: Vector3::from(a), mag: None };
+                let s = ImuReading { gyro_rad_s: Vector3::from(g), accel_m_s2: Vector3::from(a), mag: None };
                 if let Ok(o) = f.update(&s, dt) {
                     prop_assert!((o.orientation.into_inner().norm() - 1.0).abs() < 1e-12);
                     prop_assert!(o.gyro_bias_rad_s.iter().all(|b| b.is_finite()));
@@ -976,7 +976,7 @@ mod tests {
         #[test]
         fn never_panics(vals in prop::collection::vec(any::<f64>(), 10)) {
             let mut f = ImuFilter::new(ImuConfig { use_magnetometer: true, ..Default::default() }).expect("cfg");
-            let s = ImuSample {
+            let s = ImuReading {
                 gyro_rad_s: Vector3::new(vals[0], vals[1], vals[2]),
                 accel_m_s2: Vector3::new(vals[3], vals[4], vals[5]),
                 mag: Some(Vector3::new(vals[6], vals[7], vals[8])),

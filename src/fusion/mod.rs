@@ -28,12 +28,12 @@ pub mod momentum;
 pub mod wrench;
 
 pub use encoder::{
-    EncoderConfig, EncoderConfigError, EncoderError, JointEncoder, JointState, QuadratureDecoder,
+    EncoderConfig, EncoderConfigError, EncoderError, EncoderState, JointEncoder, QuadratureDecoder,
     VelocityObserver,
 };
 pub use external_torque::{
     CollisionConfig, CollisionDetector, CollisionStatus, ExternalTorqueError, JointMask,
     external_torque, motor_current_to_joint_torque,
 };
-pub use imu::{ImuConfig, ImuError, ImuFilter, ImuOutput, ImuSample};
+pub use imu::{ImuConfig, ImuError, ImuFilter, ImuOutput, ImuReading};
 pub use wrench::{FtConfig, FtSensor, Wrench, WrenchError, WrenchReading};

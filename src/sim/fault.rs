@@ -29,7 +29,7 @@ use std::fmt;
 /// A frame stream of the simulated robot, as fault targets name it. Indices are 0-based here
 /// and 1-based in text.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum StreamId {
+pub enum SimStream {
     Encoder(usize),
     Torque(usize),
     Status(usize),
@@ -40,39 +40,39 @@ pub enum StreamId {
     Distance,
 }
 
-impl fmt::Display for StreamId {
+impl fmt::Display for SimStream {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            StreamId::Encoder(i) => write!(f, "encoder{}", i + 1),
-            StreamId::Torque(i) => write!(f, "torque{}", i + 1),
-            StreamId::Status(i) => write!(f, "status{}", i + 1),
-            StreamId::Heartbeat(i) => write!(f, "heartbeat{}", i + 1),
-            StreamId::Imu => f.write_str("imu"),
-            StreamId::Ft => f.write_str("ft"),
-            StreamId::EStop => f.write_str("estop"),
-            StreamId::Distance => f.write_str("distance"),
+            SimStream::Encoder(i) => write!(f, "encoder{}", i + 1),
+            SimStream::Torque(i) => write!(f, "torque{}", i + 1),
+            SimStream::Status(i) => write!(f, "status{}", i + 1),
+            SimStream::Heartbeat(i) => write!(f, "heartbeat{}", i + 1),
+            SimStream::Imu => f.write_str("imu"),
+            SimStream::Ft => f.write_str("ft"),
+            SimStream::EStop => f.write_str("estop"),
+            SimStream::Distance => f.write_str("distance"),
         }
     }
 }
 
-impl std::str::FromStr for StreamId {
+impl std::str::FromStr for SimStream {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
-            "imu" => return Ok(StreamId::Imu),
-            "ft" => return Ok(StreamId::Ft),
-            "estop" => return Ok(StreamId::EStop),
-            "distance" => return Ok(StreamId::Distance),
+            "imu" => return Ok(SimStream::Imu),
+            "ft" => return Ok(SimStream::Ft),
+            "estop" => return Ok(SimStream::EStop),
+            "distance" => return Ok(SimStream::Distance),
             _ => {}
         }
         let split = s.find(|c: char| c.is_ascii_digit()).unwrap_or(s.len());
         let (name, num) = s.split_at(split);
-        let mk: fn(usize) -> StreamId = match name {
-            "encoder" => StreamId::Encoder,
-            "torque" => StreamId::Torque,
-            "status" => StreamId::Status,
-            "heartbeat" => StreamId::Heartbeat,
+        let mk: fn(usize) -> SimStream = match name {
+            "encoder" => SimStream::Encoder,
+            "torque" => SimStream::Torque,
+            "status" => SimStream::Status,
+            "heartbeat" => SimStream::Heartbeat,
             _ => {
                 return Err(format!(
                     "stream '{s}' is not one of encoderN, torqueN, statusN, heartbeatN, imu, ft, estop, distance"
@@ -88,21 +88,21 @@ impl std::str::FromStr for StreamId {
 
 /// What goes wrong.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum FaultKind {
+pub enum InjectedFault {
     /// The stream stops.
-    Drop(StreamId),
+    Drop(SimStream),
     /// The stream's frames are late by this many ns.
-    Delay(StreamId, u64),
+    Delay(SimStream, u64),
     /// Stuck values, counter and CRC still good.
-    Freeze(StreamId),
+    Freeze(SimStream),
     /// The invalid raw pattern in the values.
-    Nan(StreamId),
+    Nan(SimStream),
     /// Values beyond the DBC range.
-    Range(StreamId),
+    Range(SimStream),
     /// A wrong alive counter.
-    Counter(StreamId),
+    Counter(SimStream),
     /// A wrong CRC.
-    Crc(StreamId),
+    Crc(SimStream),
     /// Bus error frames at warning level.
     BusErrors,
     /// An error-passive report.
@@ -122,7 +122,7 @@ pub enum FaultKind {
 /// A fault and when it is active, relative to the start of the simulation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Fault {
-    pub kind: FaultKind,
+    pub kind: InjectedFault,
     /// Start, ns after the simulation's first step.
     pub start_ns: u64,
     /// How long, ns; `None`: until the end.
@@ -131,7 +131,7 @@ pub struct Fault {
 
 impl Fault {
     /// A fault active from the start to the end.
-    pub fn always(kind: FaultKind) -> Self {
+    pub fn always(kind: InjectedFault) -> Self {
         Fault {
             kind,
             start_ns: 0,
@@ -140,7 +140,7 @@ impl Fault {
     }
 
     /// A fault active from `start_s` on, for `duration_s` if given (seconds).
-    pub fn at(kind: FaultKind, start_s: f64, duration_s: Option<f64>) -> Self {
+    pub fn at(kind: InjectedFault, start_s: f64, duration_s: Option<f64>) -> Self {
         Fault {
             kind,
             start_ns: secs_to_ns(start_s),
@@ -157,15 +157,15 @@ impl Fault {
     }
 
     /// The stream it targets, if any.
-    pub fn stream(&self) -> Option<StreamId> {
+    pub fn stream(&self) -> Option<SimStream> {
         match self.kind {
-            FaultKind::Drop(s)
-            | FaultKind::Delay(s, _)
-            | FaultKind::Freeze(s)
-            | FaultKind::Nan(s)
-            | FaultKind::Range(s)
-            | FaultKind::Counter(s)
-            | FaultKind::Crc(s) => Some(s),
+            InjectedFault::Drop(s)
+            | InjectedFault::Delay(s, _)
+            | InjectedFault::Freeze(s)
+            | InjectedFault::Nan(s)
+            | InjectedFault::Range(s)
+            | InjectedFault::Counter(s)
+            | InjectedFault::Crc(s) => Some(s),
             _ => None,
         }
     }
@@ -234,10 +234,10 @@ pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
     if let Some(extra) = parts.next() {
         return Err(err(extra, "too many ':' parts".into()));
     }
-    let need_stream = |t: Option<&str>| -> Result<StreamId, FaultSpecError> {
+    let need_stream = |t: Option<&str>| -> Result<SimStream, FaultSpecError> {
         let t =
             t.ok_or_else(|| err(kind_s, format!("{kind_s} needs a stream: {kind_s}:STREAM")))?;
-        t.parse::<StreamId>().map_err(|e| err(t, e))
+        t.parse::<SimStream>().map_err(|e| err(t, e))
     };
     let no_arg = |a: Option<&str>| match a {
         Some(a) => Err(err(a, format!("{kind_s} takes no argument here"))),
@@ -259,12 +259,12 @@ pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
             let s = need_stream(target)?;
             no_arg(arg)?;
             match kind_s {
-                "drop" => FaultKind::Drop(s),
-                "freeze" => FaultKind::Freeze(s),
-                "nan" => FaultKind::Nan(s),
-                "range" => FaultKind::Range(s),
-                "counter" => FaultKind::Counter(s),
-                _ => FaultKind::Crc(s),
+                "drop" => InjectedFault::Drop(s),
+                "freeze" => InjectedFault::Freeze(s),
+                "nan" => InjectedFault::Nan(s),
+                "range" => InjectedFault::Range(s),
+                "counter" => InjectedFault::Counter(s),
+                _ => InjectedFault::Crc(s),
             }
         }
         "delay" => {
@@ -273,15 +273,15 @@ pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
             if ms > 60_000.0 {
                 return Err(err(arg.unwrap_or(""), "a delay of at most 60000 ms".into()));
             }
-            FaultKind::Delay(s, (ms * 1e6).round() as u64)
+            InjectedFault::Delay(s, (ms * 1e6).round() as u64)
         }
         "errors" | "passive" | "busoff" | "estop" => {
             no_target(target)?;
             match kind_s {
-                "errors" => FaultKind::BusErrors,
-                "passive" => FaultKind::ErrorPassive,
-                "busoff" => FaultKind::BusOff,
-                _ => FaultKind::EStop,
+                "errors" => InjectedFault::BusErrors,
+                "passive" => InjectedFault::ErrorPassive,
+                "busoff" => InjectedFault::BusOff,
+                _ => InjectedFault::EStop,
             }
         }
         "drivefault" => {
@@ -307,17 +307,17 @@ pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
                         })?,
                 },
             };
-            FaultKind::DriveFault { joint, code }
+            InjectedFault::DriveFault { joint, code }
         }
         "human" => {
             no_arg(arg)?;
-            FaultKind::Human {
+            InjectedFault::Human {
                 distance_m: number(target, "a distance in m (human:0.4)")?,
             }
         }
         "contact" => {
             no_arg(arg)?;
-            FaultKind::Contact {
+            InjectedFault::Contact {
                 force_n: number(target, "a force in N (contact:50)")?,
             }
         }
@@ -339,10 +339,10 @@ mod tests {
     fn design_examples_parse() {
         assert_eq!(
             parse("drop:imu@2"),
-            Ok(Fault::at(FaultKind::Drop(StreamId::Imu), 2.0, None))
+            Ok(Fault::at(InjectedFault::Drop(SimStream::Imu), 2.0, None))
         );
         let f = parse("freeze:encoder1@1.5+0.5").expect("valid");
-        assert_eq!(f.kind, FaultKind::Freeze(StreamId::Encoder(0)));
+        assert_eq!(f.kind, InjectedFault::Freeze(SimStream::Encoder(0)));
         assert_eq!(
             (f.start_ns, f.duration_ns),
             (1_500_000_000, Some(500_000_000))
@@ -351,33 +351,33 @@ mod tests {
         assert!(!f.active(1_000_000_000));
         assert_eq!(
             parse("nan:ft@3").map(|f| f.kind),
-            Ok(FaultKind::Nan(StreamId::Ft))
+            Ok(InjectedFault::Nan(SimStream::Ft))
         );
-        assert_eq!(parse("busoff@2").map(|f| f.kind), Ok(FaultKind::BusOff));
-        assert_eq!(parse("estop@4").map(|f| f.kind), Ok(FaultKind::EStop));
+        assert_eq!(parse("busoff@2").map(|f| f.kind), Ok(InjectedFault::BusOff));
+        assert_eq!(parse("estop@4").map(|f| f.kind), Ok(InjectedFault::EStop));
         assert_eq!(
             parse("human:0.4@2").map(|f| f.kind),
-            Ok(FaultKind::Human { distance_m: 0.4 })
+            Ok(InjectedFault::Human { distance_m: 0.4 })
         );
         assert_eq!(
             parse("delay:status2:30").map(|f| f.kind),
-            Ok(FaultKind::Delay(StreamId::Status(1), 30_000_000))
+            Ok(InjectedFault::Delay(SimStream::Status(1), 30_000_000))
         );
         assert_eq!(
             parse("drivefault:joint2:overtemperature").map(|f| f.kind),
-            Ok(FaultKind::DriveFault { joint: 1, code: 2 })
+            Ok(InjectedFault::DriveFault { joint: 1, code: 2 })
         );
         assert_eq!(
             parse("drivefault:joint1").map(|f| f.kind),
-            Ok(FaultKind::DriveFault { joint: 0, code: 1 })
+            Ok(InjectedFault::DriveFault { joint: 0, code: 1 })
         );
         assert_eq!(
             parse("contact:50@1").map(|f| f.kind),
-            Ok(FaultKind::Contact { force_n: 50.0 })
+            Ok(InjectedFault::Contact { force_n: 50.0 })
         );
         assert_eq!(
             parse("counter:heartbeat2").map(|f| f.kind),
-            Ok(FaultKind::Counter(StreamId::Heartbeat(1)))
+            Ok(InjectedFault::Counter(SimStream::Heartbeat(1)))
         );
     }
 
@@ -412,6 +412,6 @@ mod tests {
         ] {
             assert!(parse(s).is_err(), "{s}");
         }
-        assert_eq!(StreamId::Torque(2).to_string(), "torque3");
+        assert_eq!(SimStream::Torque(2).to_string(), "torque3");
     }
 }

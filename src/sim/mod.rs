@@ -60,7 +60,7 @@ use crate::fusion::encoder::EncoderKind;
 use crate::joints::MAX_JOINTS;
 use crate::model::{ModelConfig, ModelError, RobotModel};
 
-pub use fault::{Fault, FaultKind, FaultSpecError, StreamId};
+pub use fault::{Fault, FaultSpecError, InjectedFault, SimStream};
 use rng::SplitMix64;
 use stream::{
     Source, Stream, alive_of, beyond_range, crc_byte, dbc_bounds, invalid_value, msg, opt_sig,
@@ -123,7 +123,7 @@ pub const HUMAN_SPEED_M_S: f64 = 1.6;
 
 /// Drive states as the status frame's `State_Jn` reports them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum DriveState {
+pub enum SimDriveState {
     Disabled = 0,
     Enabled = 1,
     Fault = 2,
@@ -175,7 +175,7 @@ struct Command {
 
 #[derive(Clone, Debug)]
 struct Drive {
-    state: DriveState,
+    state: SimDriveState,
     fault: DriveFaultCode,
     cmd: Command,
     last_cmd_ns: u64,
@@ -299,7 +299,7 @@ impl SimRobot {
                 ));
             }
             drives.push(Drive {
-                state: DriveState::Disabled,
+                state: SimDriveState::Disabled,
                 fault: DriveFaultCode::None,
                 cmd: Command::default(),
                 last_cmd_ns: 0,
@@ -329,7 +329,7 @@ impl SimRobot {
             }
             .clamp(1, 32);
             streams.push(Stream::new(
-                StreamId::Encoder(j),
+                SimStream::Encoder(j),
                 Source::Encoder {
                     j,
                     counts,
@@ -357,7 +357,7 @@ impl SimRobot {
             );
             let temp = opt_sig(m, &sk, s.temperature.as_ref())?;
             streams.push(Stream::new(
-                StreamId::Status(j),
+                SimStream::Status(j),
                 Source::Status {
                     j,
                     state,
@@ -378,7 +378,7 @@ impl SimRobot {
                 let m = msg(db, &tk, &ts.message)?;
                 let torque = sig(m, &tk, &ts.torque)?;
                 streams.push(Stream::new(
-                    StreamId::Torque(j),
+                    SimStream::Torque(j),
                     Source::Torque {
                         j,
                         torque,
@@ -417,7 +417,7 @@ impl SimRobot {
                     sig(m, part, &v3.z)?,
                 ];
                 streams.push(Stream::new(
-                    StreamId::Imu,
+                    SimStream::Imu,
                     match which {
                         0 => Source::Accel(xyz),
                         1 => Source::Gyro(xyz),
@@ -445,7 +445,7 @@ impl SimRobot {
                     sig(m, part, &p.z)?,
                 ];
                 streams.push(Stream::new(
-                    StreamId::Ft,
+                    SimStream::Ft,
                     if is_force {
                         Source::FtForce(xyz)
                     } else {
@@ -466,7 +466,7 @@ impl SimRobot {
             let mut data = vec![pressed];
             data.extend(inv);
             streams.push(Stream::new(
-                StreamId::EStop,
+                SimStream::EStop,
                 Source::EStop { pressed, inv },
                 m,
                 period_ns(es.rate_hz, m, "estop")?,
@@ -483,7 +483,7 @@ impl SimRobot {
             let mut data = vec![dist];
             data.extend(speed);
             streams.push(Stream::new(
-                StreamId::Distance,
+                SimStream::Distance,
                 Source::Distance { dist, speed, valid },
                 m,
                 period_ns(ds.rate_hz, m, "distance")?,
@@ -497,7 +497,7 @@ impl SimRobot {
             let m = msg(db, &hk, &hb.message)?;
             let state = sig(m, &hk, &hb.state)?;
             streams.push(Stream::new(
-                StreamId::Heartbeat(i),
+                SimStream::Heartbeat(i),
                 Source::Heartbeat { state },
                 m,
                 period_ns(None, m, &hk)?,
@@ -575,13 +575,13 @@ impl SimRobot {
             return Err(bad(format!("this robot has no stream {s}")));
         }
         match f.kind {
-            FaultKind::DriveFault { joint, .. } if joint >= self.n => {
+            InjectedFault::DriveFault { joint, .. } if joint >= self.n => {
                 return Err(bad(format!("this robot has joints 1..={}", self.n)));
             }
-            FaultKind::Human { distance_m } if !distance_m.is_finite() || distance_m < 0.0 => {
+            InjectedFault::Human { distance_m } if !distance_m.is_finite() || distance_m < 0.0 => {
                 return Err(bad("the distance must be finite and ≥ 0".into()));
             }
-            FaultKind::Contact { force_n } if !force_n.is_finite() => {
+            InjectedFault::Contact { force_n } if !force_n.is_finite() => {
                 return Err(bad("the force must be finite".into()));
             }
             _ => {}
@@ -632,7 +632,7 @@ impl SimRobot {
     }
 
     /// State and fault code of drive `joint` (0-based).
-    pub fn drive(&self, joint: usize) -> Option<(DriveState, DriveFaultCode)> {
+    pub fn drive(&self, joint: usize) -> Option<(SimDriveState, DriveFaultCode)> {
         self.drives.get(joint).map(|d| (d.state, d.fault))
     }
 
@@ -736,16 +736,16 @@ impl SimRobot {
                 };
                 self.stats.commands += 1;
                 match ctrl {
-                    Some(DriveCtrl::Enable) if d.state == DriveState::Disabled => {
-                        d.state = DriveState::Enabled;
+                    Some(DriveCtrl::Enable) if d.state == SimDriveState::Disabled => {
+                        d.state = SimDriveState::Enabled;
                         d.cmd = Command::default();
                         d.last_cmd_ns = now_ns;
                     }
-                    Some(DriveCtrl::Disable) if d.state == DriveState::Enabled => {
-                        d.state = DriveState::Disabled;
+                    Some(DriveCtrl::Disable) if d.state == SimDriveState::Enabled => {
+                        d.state = SimDriveState::Disabled;
                     }
-                    Some(DriveCtrl::ClearFault) if d.state == DriveState::Fault => {
-                        d.state = DriveState::Disabled;
+                    Some(DriveCtrl::ClearFault) if d.state == SimDriveState::Fault => {
+                        d.state = SimDriveState::Disabled;
                         d.fault = DriveFaultCode::None;
                     }
                     _ => {}
@@ -781,7 +781,7 @@ impl SimRobot {
         }
     }
 
-    fn active(&self, rel: u64, pred: impl Fn(&FaultKind) -> bool) -> bool {
+    fn active(&self, rel: u64, pred: impl Fn(&InjectedFault) -> bool) -> bool {
         self.faults.iter().any(|f| f.active(rel) && pred(&f.kind))
     }
 
@@ -799,18 +799,18 @@ impl SimRobot {
             let now = f.active(rel);
             let was = self.was_active[i];
             match f.kind {
-                FaultKind::BusOff if now && !was => push(BusError::bus_off()),
-                FaultKind::BusOff if !now && was => {
+                InjectedFault::BusOff if now && !was => push(BusError::bus_off()),
+                InjectedFault::BusOff if !now && was => {
                     push(BusError::from_raw(class::RESTARTED, &[0; 8]));
                 }
-                FaultKind::ErrorPassive if now && !was => push(BusError::with_counters(128, 0)),
-                FaultKind::ErrorPassive | FaultKind::BusErrors if !now && was => {
+                InjectedFault::ErrorPassive if now && !was => push(BusError::with_counters(128, 0)),
+                InjectedFault::ErrorPassive | InjectedFault::BusErrors if !now && was => {
                     push(BusError::with_counters(0, 0));
                 }
-                FaultKind::BusErrors if now => errors_active = true,
-                FaultKind::DriveFault { joint, code } if now => {
+                InjectedFault::BusErrors if now => errors_active = true,
+                InjectedFault::DriveFault { joint, code } if now => {
                     if let Some(d) = self.drives.get_mut(joint) {
-                        d.state = DriveState::Fault;
+                        d.state = SimDriveState::Fault;
                         d.fault = DriveFaultCode::from_number(u32::from(code));
                     }
                 }
@@ -844,7 +844,7 @@ impl SimRobot {
         dt: f64,
     ) {
         for j in 0..self.n {
-            if self.drives[j].state == DriveState::Enabled {
+            if self.drives[j].state == SimDriveState::Enabled {
                 continue;
             }
             let v = v0[j];
@@ -858,11 +858,12 @@ impl SimRobot {
         let n = self.n;
         // Drives: MIT law on the state at the start of the step, watchdog.
         for (j, d) in self.drives.iter_mut().enumerate() {
-            if d.state == DriveState::Enabled && t.saturating_sub(d.last_cmd_ns) > d.watchdog_ns {
-                d.state = DriveState::Fault;
+            if d.state == SimDriveState::Enabled && t.saturating_sub(d.last_cmd_ns) > d.watchdog_ns
+            {
+                d.state = SimDriveState::Fault;
                 d.fault = DriveFaultCode::CommandTimeout;
             }
-            d.tau_nm = if d.state == DriveState::Enabled {
+            d.tau_nm = if d.state == SimDriveState::Enabled {
                 let c = &d.cmd;
                 let tau = c.kp * (c.p_rad - self.q[j]) + c.kd * (c.v_rad_s - self.qd[j]) + c.tff_nm;
                 if tau.is_finite() {
@@ -880,7 +881,7 @@ impl SimRobot {
             .iter()
             .filter(|f| f.active(rel))
             .filter_map(|f| match f.kind {
-                FaultKind::Human { distance_m } => Some(distance_m),
+                InjectedFault::Human { distance_m } => Some(distance_m),
                 _ => None,
             })
             .fold(self.far_m, f64::min);
@@ -900,7 +901,7 @@ impl SimRobot {
             .iter()
             .filter(|f| f.active(rel))
             .filter_map(|f| match f.kind {
-                FaultKind::Contact { force_n } => Some(force_n),
+                InjectedFault::Contact { force_n } => Some(force_n),
                 _ => None,
             })
             .sum();
@@ -992,7 +993,7 @@ impl SimRobot {
     }
 
     fn emit(&mut self, t: u64, rel: u64, out: &mut impl FnMut(BusEvent)) {
-        let bus_off = self.active(rel, |k| *k == FaultKind::BusOff);
+        let bus_off = self.active(rel, |k| *k == InjectedFault::BusOff);
         // Delayed frames whose time has come.
         let mut i = 0;
         while i < self.delayed.len() {
@@ -1027,13 +1028,13 @@ impl SimRobot {
                 .filter(|f| f.active(rel) && f.stream() == Some(id))
             {
                 match f.kind {
-                    FaultKind::Drop(_) => drop = true,
-                    FaultKind::Delay(_, d) => delay = delay.max(d),
-                    FaultKind::Freeze(_) => freeze = true,
-                    FaultKind::Nan(_) => nan = true,
-                    FaultKind::Range(_) => range = true,
-                    FaultKind::Counter(_) => counter = true,
-                    FaultKind::Crc(_) => crc = true,
+                    InjectedFault::Drop(_) => drop = true,
+                    InjectedFault::Delay(_, d) => delay = delay.max(d),
+                    InjectedFault::Freeze(_) => freeze = true,
+                    InjectedFault::Nan(_) => nan = true,
+                    InjectedFault::Range(_) => range = true,
+                    InjectedFault::Counter(_) => counter = true,
+                    InjectedFault::Crc(_) => crc = true,
                     _ => {}
                 }
             }
@@ -1191,7 +1192,7 @@ impl SimRobot {
                 }
             }
             Source::EStop { pressed, inv } => {
-                let p = self.active(rel, |k| *k == FaultKind::EStop);
+                let p = self.active(rel, |k| *k == InjectedFault::EStop);
                 set[0] = (pressed, f64::from(u8::from(p)));
                 if let Some(i) = inv {
                     set[1] = (i, f64::from(u8::from(!p)));

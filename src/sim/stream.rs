@@ -6,7 +6,7 @@ use crate::can::Frame;
 use crate::dbc::{Database, Input, Message, Signal, ValueType};
 use crate::devices::e2e::frame_crc;
 
-use super::{SimError, StreamId, cfg_err};
+use super::{SimError, SimStream, cfg_err};
 
 #[derive(Clone, Debug)]
 pub(super) enum Source {
@@ -53,7 +53,7 @@ pub(super) enum Source {
 
 #[derive(Clone, Debug)]
 pub(super) struct Stream {
-    pub(super) id: StreamId,
+    pub(super) id: SimStream,
     pub(super) src: Source,
     pub(super) msg: Message,
     pub(super) period_ns: u64,
@@ -180,7 +180,7 @@ pub(super) fn alive_of(
 
 impl Stream {
     pub(super) fn new(
-        id: StreamId,
+        id: SimStream,
         src: Source,
         msg: &Message,
         period_ns: u64,

@@ -11,7 +11,7 @@ use cangate::config::{self, ConfigFile};
 use cangate::dbc::{Database, Decoded, Input};
 use cangate::devices::e2e::frame_crc;
 use cangate::model::RobotModel;
-use cangate::sim::fault::{Fault, FaultKind, StreamId};
+use cangate::sim::fault::{Fault, InjectedFault, SimStream};
 use cangate::sim::runner::{RunStats, VirtualPort, pump};
 use cangate::sim::{SimOptions, SimRobot};
 
@@ -260,7 +260,7 @@ fn drives_start_disabled_and_time_out_without_commands() {
     assert_eq!(
         r.sim.drive(0),
         Some((
-            cangate::sim::DriveState::Enabled,
+            cangate::sim::SimDriveState::Enabled,
             cangate::devices::DriveFaultCode::None
         ))
     );
@@ -274,7 +274,7 @@ fn rig_with(f: Fault) -> Rig {
 
 #[test]
 fn dropped_and_delayed_streams() {
-    let mut r = rig_with(Fault::at(FaultKind::Drop(StreamId::Imu), 0.1, None));
+    let mut r = rig_with(Fault::at(InjectedFault::Drop(SimStream::Imu), 0.1, None));
     r.run(300, |_| {});
     for m in ["ImuAccel", "ImuGyro"] {
         let t: Vec<u64> = r.of(m).iter().map(|f| f.t_rx_ns()).collect();
@@ -283,8 +283,8 @@ fn dropped_and_delayed_streams() {
     }
     assert!(r.of("Encoder_J1").len() >= 299, "other streams go on");
 
-    let mut r = rig_with(Fault::always(FaultKind::Delay(
-        StreamId::Status(0),
+    let mut r = rig_with(Fault::always(InjectedFault::Delay(
+        SimStream::Status(0),
         30 * MS,
     )));
     r.run(200, |_| {});
@@ -297,7 +297,7 @@ fn dropped_and_delayed_streams() {
 #[test]
 fn frozen_stream_keeps_its_value_with_good_counters() {
     let mut r = rig_with(Fault::at(
-        FaultKind::Freeze(StreamId::Encoder(0)),
+        InjectedFault::Freeze(SimStream::Encoder(0)),
         0.05,
         Some(0.1),
     ));
@@ -329,19 +329,23 @@ fn frozen_stream_keeps_its_value_with_good_counters() {
 #[test]
 fn bad_counters_crcs_nan_and_range() {
     let mut r = rig_with(Fault::at(
-        FaultKind::Counter(StreamId::Encoder(1)),
+        InjectedFault::Counter(SimStream::Encoder(1)),
         0.02,
         None,
     ));
     r.sim
-        .add_fault(Fault::at(FaultKind::Crc(StreamId::Torque(0)), 0.05, None))
+        .add_fault(Fault::at(
+            InjectedFault::Crc(SimStream::Torque(0)),
+            0.05,
+            None,
+        ))
         .expect("crc");
     r.sim
-        .add_fault(Fault::at(FaultKind::Nan(StreamId::Imu), 0.05, None))
+        .add_fault(Fault::at(InjectedFault::Nan(SimStream::Imu), 0.05, None))
         .expect("nan");
     r.sim
         .add_fault(Fault::at(
-            FaultKind::Range(StreamId::Heartbeat(0)),
+            InjectedFault::Range(SimStream::Heartbeat(0)),
             0.0,
             None,
         ))
@@ -377,11 +381,11 @@ fn bad_counters_crcs_nan_and_range() {
 
 #[test]
 fn estop_human_drive_fault_and_contact() {
-    let mut r = rig_with(Fault::at(FaultKind::EStop, 0.05, None));
+    let mut r = rig_with(Fault::at(InjectedFault::EStop, 0.05, None));
     for f in [
-        Fault::at(FaultKind::Human { distance_m: 0.4 }, 0.1, None),
-        Fault::at(FaultKind::DriveFault { joint: 1, code: 2 }, 0.1, None),
-        Fault::at(FaultKind::Contact { force_n: 50.0 }, 0.2, None),
+        Fault::at(InjectedFault::Human { distance_m: 0.4 }, 0.1, None),
+        Fault::at(InjectedFault::DriveFault { joint: 1, code: 2 }, 0.1, None),
+        Fault::at(InjectedFault::Contact { force_n: 50.0 }, 0.2, None),
     ] {
         r.sim.add_fault(f).expect("fault");
     }
@@ -754,7 +758,10 @@ fn the_realtime_runner_keeps_up_on_the_virtual_bus() {
         encoder as f64 > 0.5 * elapsed_ms,
         "{encoder} encoder frames in {elapsed_ms} ms"
     );
-    assert_eq!(drive.map(|d| d.0), Some(cangate::sim::DriveState::Enabled));
+    assert_eq!(
+        drive.map(|d| d.0),
+        Some(cangate::sim::SimDriveState::Enabled)
+    );
     assert!(
         stats.commands > 100 && run.send_failures == 0,
         "{stats:?} {run:?}"
