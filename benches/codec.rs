@@ -15,8 +15,8 @@ use std::io;
 
 use cangate::can::candump::Reader;
 use cangate::can::{BusEvent, CanId};
-use cangate::cmd::decode::{Format, decode_log};
-use cangate::dbc::{Database, Input, LoadOptions};
+use cangate::cmd::decode::{DecodeFormat, decode_log};
+use cangate::dbc::{Database, EncodeValue, LoadOptions};
 
 const DBC: &str = include_str!("../tests/fixtures/dbc/bench.dbc");
 
@@ -88,11 +88,12 @@ fn encode_8_signals(bencher: divan::Bencher) {
         .message_by_name("Bench8")
         .cloned()
         .unwrap_or_else(|| panic!("Bench8 missing"));
-    let values: Vec<(usize, Input<'static>)> = [333.4, 1131.0, 62.0, 8.5, 284.0, 60.0, 10.0, 0.25]
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| (i, Input::Physical(v)))
-        .collect();
+    let values: Vec<(usize, EncodeValue<'static>)> =
+        [333.4, 1131.0, 62.0, 8.5, 284.0, 60.0, 10.0, 0.25]
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (i, EncodeValue::Physical(v)))
+            .collect();
     bencher.bench_local(|| black_box(m.encode(black_box(values.iter().copied()))));
 }
 
@@ -122,7 +123,7 @@ fn decode_json_200k(bencher: divan::Bencher) {
     bencher.bench_local(|| {
         let mut sink = io::sink();
         let mut err = io::sink();
-        let fmt = Format {
+        let fmt = DecodeFormat {
             json: true,
             choices: false,
         };
@@ -137,7 +138,7 @@ fn decode_text_200k(bencher: divan::Bencher) {
     bencher.bench_local(|| {
         let mut sink = io::sink();
         let mut err = io::sink();
-        let fmt = Format {
+        let fmt = DecodeFormat {
             json: false,
             choices: false,
         };

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use cangate::can::Frame;
 use cangate::config;
-use cangate::dbc::{Database, Input};
+use cangate::dbc::{Database, EncodeValue};
 use cangate::sim::SimRobot;
 use divan::black_box;
 
@@ -31,7 +31,7 @@ fn setup() -> (SimRobot, Vec<Frame>) {
     let frame = |name: &str, vals: &[(&str, f64)]| {
         db.message_by_name(name)
             .and_then(|m| {
-                m.encode(vals.iter().map(|&(k, v)| (k, Input::Physical(v))))
+                m.encode(vals.iter().map(|&(k, v)| (k, EncodeValue::Physical(v))))
                     .ok()
             })
             .and_then(|e| e.to_frame().ok())

@@ -60,7 +60,7 @@ pub struct DecodeArgs {
 
 /// Output options of [`decode_log`].
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Format {
+pub struct DecodeFormat {
     pub json: bool,
     pub choices: bool,
 }
@@ -83,7 +83,7 @@ pub fn run_to(args: &DecodeArgs, out: &mut impl Write, err: &mut impl Write) -> 
     for w in db.warnings() {
         let _ = writeln!(err, "warning: {w}");
     }
-    let fmt = Format {
+    let fmt = DecodeFormat {
         json: args.json,
         choices: args.choices,
     };
@@ -113,7 +113,7 @@ pub fn run_to(args: &DecodeArgs, out: &mut impl Write, err: &mut impl Write) -> 
 /// Returns the exit code (see the module docs).
 pub fn decode_log(
     db: &Database,
-    fmt: Format,
+    fmt: DecodeFormat,
     input: impl BufRead,
     log_name: &str,
     out: &mut impl Write,

@@ -14,7 +14,7 @@ use anyhow::{Context, anyhow, bail};
 
 use crate::can::BusEvent;
 use crate::can::candump::{Timestamp, format_line};
-use crate::dbc::{Database, Input, LoadOptions};
+use crate::dbc::{Database, EncodeValue, LoadOptions};
 use crate::exit;
 
 /// Arguments of `cangate encode`.
@@ -49,7 +49,7 @@ pub fn run(args: &EncodeArgs) -> anyhow::Result<u8> {
 }
 
 /// Parses a command-line value: integer, then number, then choice name.
-pub fn parse_value(text: &str) -> Input<'_> {
+pub fn parse_value(text: &str) -> EncodeValue<'_> {
     let t = text.trim();
     let (neg, body) = match t.strip_prefix('-') {
         Some(b) => (true, b),
@@ -58,15 +58,15 @@ pub fn parse_value(text: &str) -> Input<'_> {
     if let Some(hex) = body.strip_prefix("0x").or_else(|| body.strip_prefix("0X"))
         && let Ok(v) = i64::from_str_radix(hex, 16)
     {
-        return Input::Int(if neg { -v } else { v });
+        return EncodeValue::Int(if neg { -v } else { v });
     }
     if let Ok(v) = t.parse::<i64>() {
-        return Input::Int(v);
+        return EncodeValue::Int(v);
     }
     if let Ok(v) = t.parse::<f64>() {
-        return Input::Physical(v);
+        return EncodeValue::Physical(v);
     }
-    Input::Choice(text)
+    EncodeValue::Choice(text)
 }
 
 /// Runs `cangate encode` with the time given (ns since the epoch).
@@ -148,10 +148,10 @@ mod tests {
 
     #[test]
     fn values_parse_as_int_number_or_choice() {
-        assert_eq!(parse_value("12"), Input::Int(12));
-        assert_eq!(parse_value("-0x10"), Input::Int(-16));
-        assert_eq!(parse_value("1.5"), Input::Physical(1.5));
-        assert_eq!(parse_value("-2e3"), Input::Physical(-2000.0));
-        assert_eq!(parse_value("Home"), Input::Choice("Home"));
+        assert_eq!(parse_value("12"), EncodeValue::Int(12));
+        assert_eq!(parse_value("-0x10"), EncodeValue::Int(-16));
+        assert_eq!(parse_value("1.5"), EncodeValue::Physical(1.5));
+        assert_eq!(parse_value("-2e3"), EncodeValue::Physical(-2000.0));
+        assert_eq!(parse_value("Home"), EncodeValue::Choice("Home"));
     }
 }

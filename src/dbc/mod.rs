@@ -289,7 +289,7 @@ impl Signal {
     }
 
     /// Raw bits for a physical value, or why there are none.
-    fn physical_to_raw(&self, input: &Input<'_>) -> Result<u64, EncodeError> {
+    fn physical_to_raw(&self, input: &EncodeValue<'_>) -> Result<u64, EncodeError> {
         let out_of_range = |value: f64| {
             let (min, max) = self.physical_bounds();
             EncodeError::OutOfRange {
@@ -302,7 +302,7 @@ impl Signal {
         };
         let (f, o) = self.factor_offset();
         match *input {
-            Input::Choice(name) => {
+            EncodeValue::Choice(name) => {
                 let c = self
                     .choices
                     .iter()
@@ -323,7 +323,7 @@ impl Signal {
                     _ => self.int_raw_to_bits(i128::from(c.value), c.value as f64),
                 }
             }
-            Input::Int(v) => match (self.value_type, self.conv) {
+            EncodeValue::Int(v) => match (self.value_type, self.conv) {
                 (ValueType::Unsigned | ValueType::Signed, Conversion::Identity) => {
                     self.int_raw_to_bits(i128::from(v), v as f64)
                 }
@@ -335,12 +335,12 @@ impl Signal {
                     if d % fac == 0 {
                         self.int_raw_to_bits(d / fac, v as f64)
                     } else {
-                        self.physical_to_raw(&Input::Physical(v as f64))
+                        self.physical_to_raw(&EncodeValue::Physical(v as f64))
                     }
                 }
-                _ => self.physical_to_raw(&Input::Physical(v as f64)),
+                _ => self.physical_to_raw(&EncodeValue::Physical(v as f64)),
             },
-            Input::Physical(v) => {
+            EncodeValue::Physical(v) => {
                 if !v.is_finite() {
                     return Err(EncodeError::NotFinite {
                         signal: self.name.clone(),
@@ -490,7 +490,7 @@ impl<'a> From<&'a str> for SignalRef<'a> {
 
 /// A value to encode.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Input<'a> {
+pub enum EncodeValue<'a> {
     /// A physical value.
     Physical(f64),
     /// An exact integer physical value (for 64-bit signals beyond f64 precision).
@@ -499,29 +499,29 @@ pub enum Input<'a> {
     Choice(&'a str),
 }
 
-impl From<f64> for Input<'_> {
+impl From<f64> for EncodeValue<'_> {
     fn from(v: f64) -> Self {
-        Input::Physical(v)
+        EncodeValue::Physical(v)
     }
 }
 
-impl From<i64> for Input<'_> {
+impl From<i64> for EncodeValue<'_> {
     fn from(v: i64) -> Self {
-        Input::Int(v)
+        EncodeValue::Int(v)
     }
 }
 
-impl<'a> From<&'a str> for Input<'a> {
+impl<'a> From<&'a str> for EncodeValue<'a> {
     fn from(s: &'a str) -> Self {
-        Input::Choice(s)
+        EncodeValue::Choice(s)
     }
 }
 
-impl From<Value> for Input<'_> {
+impl From<Value> for EncodeValue<'_> {
     fn from(v: Value) -> Self {
         match v {
-            Value::Int(i) => Input::Int(i),
-            Value::Float(f) => Input::Physical(f),
+            Value::Int(i) => EncodeValue::Int(i),
+            Value::Float(f) => EncodeValue::Physical(f),
         }
     }
 }
@@ -661,7 +661,7 @@ impl Message {
     pub fn encode<'a, K, V, I>(&self, values: I) -> Result<Encoded, EncodeError>
     where
         K: Into<SignalRef<'a>>,
-        V: Into<Input<'a>>,
+        V: Into<EncodeValue<'a>>,
         I: IntoIterator<Item = (K, V)>,
     {
         let n = self.signals.len();

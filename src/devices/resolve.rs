@@ -2,7 +2,7 @@
 //! indices), shared by the gateway side and the simulated side so their stream ids agree.
 
 use crate::config::{ConfigFile, SafetyConfig};
-use crate::dbc::{Database, Encoded, Input, Message, Signal};
+use crate::dbc::{Database, EncodeValue, Encoded, Message, Signal};
 
 use super::{DeviceError, DriveCtrl, DriveFaultCode, DriveState, StreamKind};
 
@@ -733,7 +733,7 @@ pub(crate) fn encode_with(
         scratch[..n]
             .iter()
             .enumerate()
-            .map(|(i, v)| (i, Input::Physical(*v))),
+            .map(|(i, v)| (i, EncodeValue::Physical(*v))),
     )?)
 }
 

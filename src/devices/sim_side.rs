@@ -338,7 +338,7 @@ impl SensorEncoder {
 
 /// A command the gateway sent, decoded.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Command {
+pub enum DecodedCommand {
     /// A motion command: rad, rad/s, N·m/rad, N·m·s/rad, N·m.
     Drive {
         joint: usize,
@@ -402,7 +402,11 @@ impl CommandDecoder {
 
     /// A frame on bus `bus` (index into `cfg.buses`): `None` when it is not a command frame,
     /// else the command or why it could not be decoded.
-    pub fn decode(&mut self, bus: usize, frame: &Frame) -> Option<Result<Command, CommandError>> {
+    pub fn decode(
+        &mut self,
+        bus: usize,
+        frame: &Frame,
+    ) -> Option<Result<DecodedCommand, CommandError>> {
         let &(_, _, target) = self
             .keys
             .iter()
@@ -427,7 +431,7 @@ impl CommandDecoder {
         Some(Ok(match target {
             Target::Cmd(joint) => {
                 let s = self.spec.drives.get(joint)?.cmd_sig;
-                Command::Drive {
+                DecodedCommand::Drive {
                     joint,
                     pos_rad: f(s[0]),
                     vel_rad_s: f(s[1]),
@@ -444,7 +448,7 @@ impl CommandDecoder {
                     .iter()
                     .position(|&v| v == r)
                     .and_then(|k| DRIVE_CTRL_ORDER.get(k).copied());
-                Command::Control {
+                DecodedCommand::Control {
                     joint,
                     ctrl,
                     counter: dr.ctrl_counter.map(|c| raw(c.index) as u32),
@@ -452,7 +456,7 @@ impl CommandDecoder {
             }
             Target::Heartbeat => {
                 let h = self.spec.heartbeat.as_ref()?;
-                Command::GatewayHeartbeat {
+                DecodedCommand::GatewayHeartbeat {
                     state: NmtState::from_raw(u8::try_from(raw(h.state)).unwrap_or(u8::MAX)),
                     counter: raw(h.counter.index) as u32,
                 }

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use super::sim_side::{Command, CommandDecoder, SensorEncoder};
+use super::sim_side::{CommandDecoder, DecodedCommand, SensorEncoder};
 use super::*;
 use crate::can::{CanId, Frame};
 use crate::config::ConfigFile;
@@ -485,7 +485,7 @@ fn commands_encode_to_the_dbc_bytes() {
         ])
         .expect("enc");
     assert_eq!(f.data(), expect.data());
-    let Some(Ok(Command::Drive {
+    let Some(Ok(DecodedCommand::Drive {
         joint,
         pos_rad,
         torque_nm,
@@ -525,7 +525,7 @@ fn commands_encode_to_the_dbc_bytes() {
         let f = dl.drive_control(1, c).expect("ctrl");
         assert_eq!(
             cd.decode(0, &f),
-            Some(Ok(Command::Control {
+            Some(Ok(DecodedCommand::Control {
                 joint: 1,
                 ctrl: Some(c),
                 counter: Some(k as u32 % 16)
@@ -538,7 +538,7 @@ fn commands_encode_to_the_dbc_bytes() {
     assert_eq!(h.data(), &[127, 1]);
     assert_eq!(
         cd.decode(0, &h),
-        Some(Ok(Command::GatewayHeartbeat {
+        Some(Ok(DecodedCommand::GatewayHeartbeat {
             state: NmtState::PreOperational,
             counter: 1
         }))

@@ -54,7 +54,7 @@ use crate::can::error::{class, ctrl, prot};
 use crate::can::{BusError, BusEvent, CanId, Frame};
 use crate::config::ConfigFile;
 use crate::dbc::Database;
-use crate::devices::sim_side::{Command as DevCommand, CommandDecoder};
+use crate::devices::sim_side::{CommandDecoder, DecodedCommand};
 use crate::devices::{DriveCtrl, DriveFaultCode};
 use crate::fusion::encoder::EncoderKind;
 use crate::joints::MAX_JOINTS;
@@ -164,8 +164,9 @@ pub struct SimStats {
     pub delay_overflows: u64,
 }
 
+/// A drive's last motion command: the terms of the MIT law.
 #[derive(Clone, Copy, Debug, Default)]
-struct Command {
+struct MitCommand {
     p_rad: f64,
     v_rad_s: f64,
     kp: f64,
@@ -177,7 +178,7 @@ struct Command {
 struct Drive {
     state: SimDriveState,
     fault: DriveFaultCode,
-    cmd: Command,
+    cmd: MitCommand,
     last_cmd_ns: u64,
     watchdog_ns: u64,
     limit_nm: f64,
@@ -301,7 +302,7 @@ impl SimRobot {
             drives.push(Drive {
                 state: SimDriveState::Disabled,
                 fault: DriveFaultCode::None,
-                cmd: Command::default(),
+                cmd: MitCommand::default(),
                 last_cmd_ns: 0,
                 watchdog_ns: (wd * 1e6).round() as u64,
                 limit_nm: d.torque_limit_nm,
@@ -703,7 +704,7 @@ impl SimRobot {
             Some(Ok(c)) => c,
         };
         match cmd {
-            DevCommand::Drive {
+            DecodedCommand::Drive {
                 joint,
                 pos_rad,
                 vel_rad_s,
@@ -715,7 +716,7 @@ impl SimRobot {
                     return;
                 };
                 self.stats.commands += 1;
-                let c = Command {
+                let c = MitCommand {
                     p_rad: pos_rad,
                     v_rad_s: vel_rad_s,
                     kp,
@@ -730,7 +731,7 @@ impl SimRobot {
                     d.last_cmd_ns = now_ns;
                 }
             }
-            DevCommand::Control { joint, ctrl, .. } => {
+            DecodedCommand::Control { joint, ctrl, .. } => {
                 let Some(d) = self.drives.get_mut(joint) else {
                     return;
                 };
@@ -738,7 +739,7 @@ impl SimRobot {
                 match ctrl {
                     Some(DriveCtrl::Enable) if d.state == SimDriveState::Disabled => {
                         d.state = SimDriveState::Enabled;
-                        d.cmd = Command::default();
+                        d.cmd = MitCommand::default();
                         d.last_cmd_ns = now_ns;
                     }
                     Some(DriveCtrl::Disable) if d.state == SimDriveState::Enabled => {
@@ -751,7 +752,7 @@ impl SimRobot {
                     _ => {}
                 }
             }
-            DevCommand::GatewayHeartbeat { .. } => {}
+            DecodedCommand::GatewayHeartbeat { .. } => {}
         }
     }
 

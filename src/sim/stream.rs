@@ -3,7 +3,7 @@
 //! each signal's bits carry, then the CRC-8 of [`crate::devices::e2e::frame_crc`]).
 
 use crate::can::Frame;
-use crate::dbc::{Database, Input, Message, Signal, ValueType};
+use crate::dbc::{Database, EncodeValue, Message, Signal, ValueType};
 use crate::devices::e2e::frame_crc;
 
 use super::{SimError, SimStream, cfg_err};
@@ -211,7 +211,7 @@ impl Stream {
             .encode(self.vals.iter().zip(sigs).enumerate().map(|(i, (&v, s))| {
                 let (lo, hi) = width_bounds(s);
                 let v = if v.is_nan() { 0.0 } else { v.clamp(lo, hi) };
-                (i, Input::Physical(v))
+                (i, EncodeValue::Physical(v))
             }))
             .ok()?;
         let mut frame = enc.to_frame().ok()?;

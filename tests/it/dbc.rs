@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use cangate::can::CanId;
 use cangate::dbc::codec::{BitLayout, ByteOrder, PADDED_LEN, reference_extract};
-use cangate::dbc::{Database, DbcError, DecodeError, EncodeError, Input, LoadOptions, Value};
+use cangate::dbc::{Database, DbcError, DecodeError, EncodeError, EncodeValue, LoadOptions, Value};
 use proptest::prelude::*;
 
 fn fixture(name: &str) -> PathBuf {
@@ -133,9 +133,9 @@ fn encode_matches_cantools_golden_vectors() {
             .message_by_name(c["message"].as_str().expect("message"))
             .expect("message");
         let sigs = c["signals"].as_object().expect("signals");
-        let values: Vec<(&str, Input<'_>)> = sigs
+        let values: Vec<(&str, EncodeValue<'_>)> = sigs
             .iter()
-            .map(|(k, v)| (k.as_str(), Input::from(golden_value(v))))
+            .map(|(k, v)| (k.as_str(), EncodeValue::from(golden_value(v))))
             .collect();
         let e = m.encode(values).expect("encodes");
         assert_eq!(e.data(), &hex(enc)[..], "{} {:?}", m.name, sigs);
@@ -150,10 +150,10 @@ fn choices_encode_by_name_and_unknown_names_are_rejected() {
     let m = db.message_by_name("Command").expect("Command");
     let e = m
         .encode([
-            ("Enable", Input::Physical(1.0)),
-            ("Target", Input::Physical(-1.5)),
-            ("Gain", Input::Int(300)),
-            ("Cmd", Input::Choice("Home")),
+            ("Enable", EncodeValue::Physical(1.0)),
+            ("Target", EncodeValue::Physical(-1.5)),
+            ("Gain", EncodeValue::Int(300)),
+            ("Cmd", EncodeValue::Choice("Home")),
         ])
         .expect("encodes");
     assert_eq!(e.data(), &[0x01, 0x6A, 0xFF, 0x2C, 0x01, 0x03, 0, 0]);
@@ -167,7 +167,7 @@ fn choices_encode_by_name_and_unknown_names_are_rejected() {
         .expect_err("unknown signal");
     assert!(matches!(err, EncodeError::UnknownSignal { .. }), "{err}");
     let err = m
-        .encode([("Cmd", Input::Choice("Fly"))])
+        .encode([("Cmd", EncodeValue::Choice("Fly"))])
         .expect_err("unknown choice");
     assert!(
         err.to_string().contains("Nop, Enable, Disable, Home"),
@@ -183,10 +183,10 @@ fn encode_rejects_values_that_do_not_fit_and_non_finite_values() {
     let m = db.message_by_name("Command").expect("Command");
     let base = |target: f64| {
         m.encode([
-            ("Enable", Input::Physical(0.0)),
-            ("Target", Input::Physical(target)),
-            ("Gain", Input::Physical(0.0)),
-            ("Cmd", Input::Physical(0.0)),
+            ("Enable", EncodeValue::Physical(0.0)),
+            ("Target", EncodeValue::Physical(target)),
+            ("Gain", EncodeValue::Physical(0.0)),
+            ("Cmd", EncodeValue::Physical(0.0)),
         ])
     };
     assert!(base(327.67).is_ok());
@@ -366,7 +366,7 @@ proptest! {
             prop_assume!(signed || raw <= i64::MAX as u64);
             Value::Int(v)
         };
-        let e = m.encode([("S", Input::from(input))]).expect("fits");
+        let e = m.encode([("S", EncodeValue::from(input))]).expect("fits");
         prop_assert_eq!(e.len, m.frame_len);
         let mut d = m.new_decoded();
         m.decode(e.data(), &mut d).expect("decodes");
@@ -614,7 +614,7 @@ fn extended_ids_and_cycle_times() {
         .encode(
             fd.signals()
                 .iter()
-                .map(|s| (s.name.as_str(), Input::Int(1))),
+                .map(|s| (s.name.as_str(), EncodeValue::Int(1))),
         )
         .expect("encodes")
         .to_frame()

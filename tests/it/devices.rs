@@ -5,9 +5,9 @@ use std::path::Path;
 
 use cangate::can::{CanId, Frame};
 use cangate::config::ConfigFile;
-use cangate::dbc::{Database, Input, LoadOptions};
+use cangate::dbc::{Database, EncodeValue, LoadOptions};
 use cangate::devices::e2e::frame_crc;
-use cangate::devices::sim_side::{Command, CommandDecoder, SensorEncoder};
+use cangate::devices::sim_side::{CommandDecoder, DecodedCommand, SensorEncoder};
 use cangate::devices::{
     DeviceEvent, DeviceLayer, DriveCtrl, DriveFaultCode, DriveState, DriveStatus, FaultKind,
     NmtState, StreamId, StreamKind,
@@ -181,7 +181,7 @@ fn commands_decode_with_the_database_and_are_allowlisted() {
     }
     assert!(matches!(
         cd.decode(0, &dl.drive_command(0, 0.0, 0.0, 0.0, 0.0, 0.0).expect("c")),
-        Some(Ok(Command::Drive { joint: 0, .. }))
+        Some(Ok(DecodedCommand::Drive { joint: 0, .. }))
     ));
     // Nothing the robot sends is allowlisted.
     for s in dl.streams() {
@@ -259,8 +259,8 @@ proptest! {
                 if g.repair == 2 && payload.len() == m.len && let Some((ai, bits)) = info.alive {
                     m.decode(&payload, &mut out).expect("decode");
                     let next = reference[usize::from(s.0)].map_or(0, |r| (r + 1) % (1 << bits));
-                    let vals: Vec<(usize, Input<'_>)> = (0..m.signals().len())
-                        .map(|i| if i == ai { (i, Input::Int(next as i64)) } else { (i, Input::from(out.get(i).expect("v").value)) })
+                    let vals: Vec<(usize, EncodeValue<'_>)> = (0..m.signals().len())
+                        .map(|i| if i == ai { (i, EncodeValue::Int(next as i64)) } else { (i, EncodeValue::from(out.get(i).expect("v").value)) })
                         .collect();
                     if let Ok(e) = m.encode(vals) {
                         payload = e.data().to_vec();

@@ -8,7 +8,7 @@ use cangate::can::virtual_bus::VirtualBus;
 use cangate::can::{BusEvent, Frame};
 use cangate::clock::{Clock, ManualClock};
 use cangate::config::{self, ConfigFile};
-use cangate::dbc::{Database, Decoded, Input};
+use cangate::dbc::{Database, Decoded, EncodeValue};
 use cangate::devices::e2e::frame_crc;
 use cangate::model::RobotModel;
 use cangate::sim::fault::{Fault, InjectedFault, SimStream};
@@ -53,7 +53,7 @@ impl Rig {
 
     fn frame(&self, msg: &str, vals: &[(&str, f64)]) -> Frame {
         let m = self.db.message_by_name(msg).expect("message");
-        m.encode(vals.iter().map(|&(k, v)| (k, Input::Physical(v))))
+        m.encode(vals.iter().map(|&(k, v)| (k, EncodeValue::Physical(v))))
             .expect("encode")
             .to_frame()
             .expect("frame")
@@ -716,7 +716,7 @@ fn the_realtime_runner_keeps_up_on_the_virtual_bus() {
     let mk = |name: &str, vals: &[(&str, f64)]| {
         db.message_by_name(name)
             .expect("msg")
-            .encode(vals.iter().map(|&(k, v)| (k, Input::Physical(v))))
+            .encode(vals.iter().map(|&(k, v)| (k, EncodeValue::Physical(v))))
             .expect("encode")
             .to_frame()
             .expect("frame")
