@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use super::*;
 use crate::can::{BusError, Frame};
-use crate::devices::sim_side::{Command, CommandDecoder, SensorEncoder};
+use crate::devices::sim_side::{CommandDecoder, DecodedCommand as Command, SensorEncoder};
 use crate::devices::{DriveCtrl, DriveFaultCode, DriveState, DriveStatus, NmtState};
 use crate::safety::StopCategory;
 
