@@ -6,9 +6,9 @@ use std::path::Path;
 use std::sync::Arc;
 
 use cangate::control::{
-    Controller, InverseDynamicsController, InverseDynamicsGains, JointCommand, JointState,
-    Reference,
+    Controller, InverseDynamicsController, InverseDynamicsGains, JointState, Reference,
 };
+use cangate::joints::JointCommand;
 use cangate::model::{ChainModel, RobotModel, TwoLinkArm, TwoLinkParams};
 use divan::black_box;
 use nalgebra::{DMatrix, Matrix6xX};

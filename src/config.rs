@@ -21,7 +21,7 @@ use crate::fusion::encoder::EncoderConfig;
 use crate::fusion::imu::ImuConfig;
 use crate::model::ModelConfig;
 // `[joint.limits]` is the safety supervisor's type; re-exported for the paths through `config`.
-pub use crate::safety::limits::JointLimits;
+use crate::safety::limits::JointLimits;
 
 /// A config problem: the file, the key (dotted path) and what is wrong.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -693,10 +693,10 @@ impl ConfigFile {
             );
             check_rate(p, "imu.accel.rate_hz", imu.accel.rate_hz);
             check_rate(p, "imu.gyro.rate_hz", imu.gyro.rate_hz);
-            if let Some(f) = &imu.filter {
-                if let Err(e) = f.validate() {
-                    p.add("imu.filter", e.to_string());
-                }
+            if let Some(f) = &imu.filter
+                && let Err(e) = f.validate()
+            {
+                p.add("imu.filter", e.to_string());
             }
         }
         if let Some(ft) = &self.ft {
@@ -765,7 +765,8 @@ impl ConfigFile {
             "hold" => {}
             "trapezoid" | "via_points" => {
                 let pts = &t.points_rad;
-                let need = if t.kind == "trapezoid" { 2 } else { 2 };
+                // A trapezoid goes from its first point to its second; via points need two too.
+                let need = 2;
                 p.require(
                     pts.len() >= need,
                     "trajectory.points_rad",

@@ -1,5 +1,5 @@
 //! The command line (clap derive). Each subcommand's arguments live beside its code in
-//! [`crate::cmd`]; this file only lists the subcommands.
+//! [`crate::app`]; this file only lists the subcommands.
 
 use clap::{Parser, Subcommand};
 

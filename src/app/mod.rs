@@ -89,6 +89,16 @@ pub fn parse_filter(s: &str) -> Result<crate::can::Filter, String> {
     })
 }
 
+/// Writes a command's report to stdout; a closed stdout (`| head`) comes back as the
+/// `BrokenPipe` error the binary treats as a normal end.
+pub fn emit(text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut o = std::io::stdout().lock();
+    o.write_all(text.as_bytes())?;
+    o.flush()?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -106,14 +116,4 @@ mod tests {
         assert!(parse_filter("xyz:1").is_err());
         assert!(parse_filter("30000000:1").is_err());
     }
-}
-
-/// Writes a command's report to stdout; a closed stdout (`| head`) comes back as the
-/// `BrokenPipe` error the binary treats as a normal end.
-pub fn emit(text: &str) -> anyhow::Result<()> {
-    use std::io::Write;
-    let mut o = std::io::stdout().lock();
-    o.write_all(text.as_bytes())?;
-    o.flush()?;
-    Ok(())
 }

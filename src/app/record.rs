@@ -32,12 +32,12 @@ pub struct RecordArgs {
 }
 
 pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
-    if let Some(d) = args.duration {
-        if !d.is_finite() || d <= 0.0 {
-            return Err(usage(format!(
-                "--duration must be a positive number of seconds, not {d}"
-            )));
-        }
+    if let Some(d) = args.duration
+        && (!d.is_finite() || d <= 0.0)
+    {
+        return Err(usage(format!(
+            "--duration must be a positive number of seconds, not {d}"
+        )));
     }
     let mut attachments = Vec::new();
     for p in &args.dbc {

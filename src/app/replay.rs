@@ -77,10 +77,10 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
     if args.loops == 0 {
         return Err(usage("--loop must be at least 1"));
     }
-    if let (Some(s), Some(e)) = (args.start, args.end) {
-        if e <= s {
-            return Err(usage(format!("--end {e} is not after --start {s}")));
-        }
+    if let (Some(s), Some(e)) = (args.start, args.end)
+        && e <= s
+    {
+        return Err(usage(format!("--end {e} is not after --start {s}")));
     }
     let filters = args
         .filter

@@ -115,12 +115,12 @@ impl Default for RunOptions {
 }
 
 pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
-    if let Some(d) = args.duration {
-        if !d.is_finite() || d <= 0.0 {
-            return Err(usage(format!(
-                "--duration must be a positive number of seconds, not {d}"
-            )));
-        }
+    if let Some(d) = args.duration
+        && (!d.is_finite() || d <= 0.0)
+    {
+        return Err(usage(format!(
+            "--duration must be a positive number of seconds, not {d}"
+        )));
     }
     let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     let report = crate::config::check::check(&loaded);

@@ -30,7 +30,7 @@ pub struct SimArgs {
     /// Run on this SocketCAN interface (vcanN, canN) instead of the config's bus.
     #[arg(long, value_name = "IFACE")]
     pub bus: Option<String>,
-    /// A fault to inject: KIND[:TARGET[:ARG]][@START_S[+DURATION_S]], e.g. drop:imu@2,
+    /// A fault to inject: KIND, then optionally :TARGET, :ARG, @START_S and +DURATION_S, e.g. drop:imu@2,
     /// freeze:encoder1@1.5+0.5, busoff@2, estop@4, human:0.4@2 (repeatable).
     #[arg(long, value_name = "SPEC")]
     pub fault: Vec<String>,

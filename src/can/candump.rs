@@ -422,7 +422,7 @@ pub fn format_event(event: &BusEvent, out: &mut Vec<u8>) {
             out.push(b'#');
             if f.is_remote() {
                 out.push(b'R');
-                if f.len() > 0 {
+                if !f.is_empty() {
                     out.push(b'0' + f.len() as u8);
                 }
             } else {

@@ -127,18 +127,17 @@ impl SocketCanBus {
             }
             Err(e) => return Err(io_err(iface, "opening the CAN socket", e)),
         };
-        if opts.fd {
-            if let Some(mtu) = mtu_of(iface) {
-                if mtu < 72 {
-                    return Err(io_err(
-                        iface,
-                        "opening for CAN FD",
-                        io::Error::other(format!(
-                            "the interface has MTU {mtu}; CAN FD needs 72 (ip link set {iface} mtu 72)"
-                        )),
-                    ));
-                }
-            }
+        if opts.fd
+            && let Some(mtu) = mtu_of(iface)
+            && mtu < 72
+        {
+            return Err(io_err(
+                iface,
+                "opening for CAN FD",
+                io::Error::other(format!(
+                    "the interface has MTU {mtu}; CAN FD needs 72 (ip link set {iface} mtu 72)"
+                )),
+            ));
         }
         if !opts.filters.is_empty() {
             let filters: Vec<CanFilter> = opts.filters.iter().map(to_socketcan_filter).collect();

@@ -105,10 +105,10 @@ impl Shared {
             if Some(slot.id) == sender && !slot.opts.echo_own {
                 continue;
             }
-            if let BusEvent::Frame(f) = &event {
-                if !Filter::any_matches(&slot.opts.filters, f.id()) {
-                    continue;
-                }
+            if let BusEvent::Frame(f) = &event
+                && !Filter::any_matches(&slot.opts.filters, f.id())
+            {
+                continue;
             }
             if slot.queue.len() >= slot.opts.capacity {
                 let n = slot.overflows.fetch_add(1, Ordering::Relaxed);

@@ -211,17 +211,17 @@ fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<S
                     format!("is {bits} but signal '{}' has {} bits", e.counts, s.len),
                 );
             }
-            if let Some(b) = e.sensor.bits {
-                if let Some(s) = m.signal(&e.counts) {
-                    p.require(
-                        u32::from(b) <= s.len,
-                        format!("{ke}.bits"),
-                        format!(
-                            "{b} bits do not fit signal '{}' of {} bits",
-                            e.counts, s.len
-                        ),
-                    );
-                }
+            if let Some(b) = e.sensor.bits
+                && let Some(s) = m.signal(&e.counts)
+            {
+                p.require(
+                    u32::from(b) <= s.len,
+                    format!("{ke}.bits"),
+                    format!(
+                        "{b} bits do not fit signal '{}' of {} bits",
+                        e.counts, s.len
+                    ),
+                );
             }
         }
         stream(ke, &j.bus, &e.message, e.rate_hz);

@@ -36,7 +36,7 @@ pub use trajectory::{Quintic, SyncTrapezoid, Trajectory, Trapezoid, ViaPoints};
 
 // The joint capacity and the torque command live in the leaf `joints` (the safety
 // supervisor uses them too); re-exported here for the paths that name them through `control`.
-pub use crate::joints::{JointCommand, MAX_JOINTS};
+use crate::joints::{JointCommand, MAX_JOINTS};
 
 /// Errors of trajectory planning and control steps.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]

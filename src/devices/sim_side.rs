@@ -336,11 +336,6 @@ impl SensorEncoder {
     }
 }
 
-/// The old name of [`DecodedCommand`], kept only while `src/gateway/tests.rs` names it;
-/// remove it once that file says `DecodedCommand` (P7: no two public types share a name).
-#[doc(hidden)]
-pub use DecodedCommand as Command;
-
 /// A command the gateway sent, decoded.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum DecodedCommand {

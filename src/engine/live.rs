@@ -102,10 +102,10 @@ async fn receive<B: LiveBus>(
                     if let Some(d) = dropped.get(b) {
                         d.fetch_add(1, Ordering::Relaxed);
                     }
-                    if let Some((r, names)) = &rec {
-                        if let Some(name) = names.get(b) {
-                            r.frame_dir(name, &ev, Direction::RxDropped, clock.now_ns());
-                        }
+                    if let Some((r, names)) = &rec
+                        && let Some(name) = names.get(b)
+                    {
+                        r.frame_dir(name, &ev, Direction::RxDropped, clock.now_ns());
                     }
                 }
             }
@@ -184,13 +184,12 @@ impl Loop<'_> {
             && gw.metrics().tracking_n == 0
             && !self.stop_asked
             && !waits
+            && let Some(why) = gw.startup_blocker(self.clock.now_ns())
         {
-            if let Some(why) = gw.startup_blocker(self.clock.now_ns()) {
-                return Some(Err(LiveError::StartupTimeout {
-                    timeout_s: opts.startup_timeout_s,
-                    why,
-                }));
-            }
+            return Some(Err(LiveError::StartupTimeout {
+                timeout_s: opts.startup_timeout_s,
+                why,
+            }));
         }
         if !op.companion_alive() {
             return Some(Err(LiveError::CompanionStopped));

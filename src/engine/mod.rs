@@ -32,7 +32,7 @@ pub use port::Port;
 
 /// At most this many refusals are fed back after one input (each may make the gateway hand
 /// out more frames, which the bus may refuse again); the rest are only counted.
-const MAX_REFUSALS: usize = 64;
+pub const MAX_REFUSALS: usize = 64;
 
 /// What one flushed frame became.
 #[derive(Debug, Clone, Copy, PartialEq)]

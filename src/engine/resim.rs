@@ -342,7 +342,7 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
         let input = match input {
             Input::Frame { bus, event } => Input::Frame {
                 bus: remap(*bus),
-                event: event.clone(),
+                event: *event,
             },
             Input::Tick => {
                 report.ticks += 1;

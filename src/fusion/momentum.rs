@@ -66,13 +66,14 @@ impl MomentumObserver {
         dt_s: f64,
     ) -> Option<&[f64]> {
         let n = self.n;
-        if q.len() < n || qd.len() < n || tau.len() < n || !(dt_s > 0.0) {
+        // (`dt_s > 0` is false for NaN too.)
+        if q.len() < n || qd.len() < n || tau.len() < n || dt_s.is_nan() || dt_s <= 0.0 {
             return None;
         }
         model.mass_matrix(&q[..n], &mut self.b).ok()?;
         let mut p = [0.0; MAX_JOINTS];
-        for i in 0..n {
-            p[i] = (0..n).map(|k| self.b[(i, k)] * qd[k]).sum();
+        for (i, pi) in p.iter_mut().enumerate().take(n) {
+            *pi = (0..n).map(|k| self.b[(i, k)] * qd[k]).sum();
         }
         if !self.started {
             self.p0 = p;

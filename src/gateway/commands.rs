@@ -55,13 +55,13 @@ impl Gateway {
             return;
         }
         for j in 0..self.n {
-            if self.est.drive[j] != DriveState::Enabled {
-                if let (Ok(f), Some(bus)) = (
+            if self.est.drive[j] != DriveState::Enabled
+                && let (Ok(f), Some(bus)) = (
                     self.dev.drive_control(j, DriveCtrl::Enable),
                     self.dev.drive_bus(j),
-                ) {
-                    self.send(out, bus, f);
-                }
+                )
+            {
+                self.send(out, bus, f);
             }
         }
         self.repeats.last_enable_ns = Some(now_ns);

@@ -5,9 +5,9 @@
 //! after each input (`docs/ARCHITECTURE.md`, "One frame, one tick"). A frame the bus refuses
 //! comes back as [`Input::TxRefused`].
 //!
-//! - [`estimate`]: device events into joint state; the supervisor's per-tick input.
-//! - [`sequence`]: start-up, approach, trajectory, end of run, stops and their reaction.
-//! - [`commands`]: enable/disable, motion commands through the gate, heartbeat, allowlist.
+//! - `estimate`: device events into joint state; the supervisor's per-tick input.
+//! - `sequence`: start-up, approach, trajectory, end of run, stops and their reaction.
+//! - `commands`: enable/disable, motion commands through the gate, heartbeat, allowlist.
 //! - [`metrics`]: counters, deterministic (wall-clock figures are the driver's).
 //!
 //! Per frame: decode (device layer), estimate, and run the safety supervisor on it; a stop
@@ -172,6 +172,9 @@ fn gains(v: Option<&[f64]>) -> [f64; MAX_JOINTS] {
     g
 }
 
+/// The motion controller and the controller that holds and tracks stop ramps.
+type ControllerPair = (Box<dyn Controller>, Box<dyn Controller>);
+
 /// The controller and the stop/hold controller of a config.
 ///
 /// Stops track their ramp, and the end of a run holds, with the configured control law when
@@ -180,7 +183,7 @@ fn gains(v: Option<&[f64]>) -> [f64; MAX_JOINTS] {
 fn controllers(
     cfg: &ConfigFile,
     model: &Arc<dyn RobotModel>,
-) -> Result<(Box<dyn Controller>, Box<dyn Controller>), GatewayError> {
+) -> Result<ControllerPair, GatewayError> {
     let c = &cfg.controller;
     let n = cfg.joints.len();
     // By default the controller saturates 5 % below the torque limit the supervisor enforces,
@@ -208,33 +211,32 @@ fn controllers(
         )
     };
     let pd_gravity = || PdGravityController::new(model.clone(), &pd);
-    let built: Result<(Box<dyn Controller>, Box<dyn Controller>), ControlError> =
-        match c.kind.as_str() {
-            "pd" => PdController::new(n, &pd).and_then(|p| {
-                Ok((
-                    Box::new(p) as Box<dyn Controller>,
-                    Box::new(pd_gravity()?) as _,
-                ))
-            }),
-            "pd_gravity" => pd_gravity().and_then(|p| {
-                Ok((
-                    Box::new(p) as Box<dyn Controller>,
-                    Box::new(pd_gravity()?) as _,
-                ))
-            }),
-            "inverse_dynamics" => inverse_dynamics().and_then(|p| {
-                Ok((
-                    Box::new(p) as Box<dyn Controller>,
-                    Box::new(inverse_dynamics()?) as _,
-                ))
-            }),
-            other => {
-                return Err(GatewayError::Unsupported {
-                    key: "controller.kind",
-                    value: other.to_string(),
-                });
-            }
-        };
+    let built: Result<ControllerPair, ControlError> = match c.kind.as_str() {
+        "pd" => PdController::new(n, &pd).and_then(|p| {
+            Ok((
+                Box::new(p) as Box<dyn Controller>,
+                Box::new(pd_gravity()?) as _,
+            ))
+        }),
+        "pd_gravity" => pd_gravity().and_then(|p| {
+            Ok((
+                Box::new(p) as Box<dyn Controller>,
+                Box::new(pd_gravity()?) as _,
+            ))
+        }),
+        "inverse_dynamics" => inverse_dynamics().and_then(|p| {
+            Ok((
+                Box::new(p) as Box<dyn Controller>,
+                Box::new(inverse_dynamics()?) as _,
+            ))
+        }),
+        other => {
+            return Err(GatewayError::Unsupported {
+                key: "controller.kind",
+                value: other.to_string(),
+            });
+        }
+    };
     built.map_err(GatewayError::Controller)
 }
 

@@ -112,21 +112,19 @@ impl Gateway {
                 t_s -= a.duration_s();
             }
         }
-        if !approaching {
-            if let Some(traj) = &self.plan.traj {
-                let d = traj.duration_s();
-                let tt = if d > 0.0 && t_s < self.plan.total_s {
-                    t_s % d
-                } else {
-                    d
-                };
-                if traj
-                    .sample(tt, &mut r.q[..n], &mut r.qd[..n], &mut r.qdd[..n])
-                    .is_err()
-                {
-                    r.qd = [0.0; MAX_JOINTS];
-                    r.qdd = [0.0; MAX_JOINTS];
-                }
+        if !approaching && let Some(traj) = &self.plan.traj {
+            let d = traj.duration_s();
+            let tt = if d > 0.0 && t_s < self.plan.total_s {
+                t_s % d
+            } else {
+                d
+            };
+            if traj
+                .sample(tt, &mut r.q[..n], &mut r.qd[..n], &mut r.qdd[..n])
+                .is_err()
+            {
+                r.qd = [0.0; MAX_JOINTS];
+                r.qdd = [0.0; MAX_JOINTS];
             }
         }
         // (Still approaching counts as t = -1 s: never past the end.)

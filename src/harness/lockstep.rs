@@ -132,7 +132,7 @@ impl Lockstep {
     /// (from the frame handed in to the stop frames flushed), if one did, and whether it ticked.
     pub fn step_timing_stop(&mut self) -> (Option<u64>, bool) {
         let took = self.physics_step();
-        if self.steps % self.ticks_per_period == 0 {
+        if self.steps.is_multiple_of(self.ticks_per_period) {
             let _ = self.feed(&Input::Tick);
             return (took, true);
         }
@@ -144,7 +144,7 @@ impl Lockstep {
     pub fn advance_to_tick(&mut self) -> u64 {
         loop {
             self.physics_step();
-            if self.steps % self.ticks_per_period == 0 {
+            if self.steps.is_multiple_of(self.ticks_per_period) {
                 return self.t_ns;
             }
         }

@@ -393,14 +393,14 @@ pub fn prescan(buf: &[u8]) -> (std::borrow::Cow<'_, [u8]>, Vec<Damage>) {
             break;
         };
         let end = end as usize;
-        if op == 0x06 {
-            if let Some(what) = check_chunk(&buf[body..end]) {
-                damage.push(Damage {
-                    location: format!("chunk at byte {pos}"),
-                    what: format!("{what}; its messages are lost"),
-                });
-                cut(&mut kept, pos, end, &mut copied_to);
-            }
+        if op == 0x06
+            && let Some(what) = check_chunk(&buf[body..end])
+        {
+            damage.push(Damage {
+                location: format!("chunk at byte {pos}"),
+                what: format!("{what}; its messages are lost"),
+            });
+            cut(&mut kept, pos, end, &mut copied_to);
         }
         if op == 0x02 {
             break;

@@ -228,10 +228,10 @@ impl<W: Write + Seek> McapSink<W> {
         };
         raw_json::encode_dir(event, dir, &mut self.buf);
         self.write_on(id, log_time_ns, event.t_rx_ns(), true, &[])?;
-        if let (Some(_), BusEvent::Frame(f)) = (&self.signals, event) {
-            if !f.is_remote() {
-                self.write_signals(bus, id, f, dir == Direction::Tx, log_time_ns)?;
-            }
+        if let (Some(_), BusEvent::Frame(f)) = (&self.signals, event)
+            && !f.is_remote()
+        {
+            self.write_signals(bus, id, f, dir == Direction::Tx, log_time_ns)?;
         }
         Ok(())
     }

@@ -76,7 +76,7 @@ pub fn base64_decode(s: &str, out: &mut [u8]) -> Result<usize, String> {
         .into())
     };
     let b = s.as_bytes();
-    if b.len() % 4 != 0 {
+    if !b.len().is_multiple_of(4) {
         return Err(format!("base64 length {} is not a multiple of 4", b.len()));
     }
     let mut n = 0;

@@ -242,7 +242,7 @@ pub fn replay(
                 }
             }
             done += 1;
-            if done % 1024 == 0 {
+            if done.is_multiple_of(1024) {
                 progress(done, total);
             }
         }

@@ -118,13 +118,12 @@ async fn vcan_sim_process_follows_torque_commands_and_its_watchdog_disables() {
     let mut fault_after = None;
     while quiet.elapsed() < Duration::from_millis(600) && fault_after.is_none() {
         for (f, ev) in listen(&mut bus, &mut dev, Duration::from_millis(10)).await {
-            if let DeviceEvent::DriveStatus(s) = ev {
-                if s.joint == 0
-                    && s.fault == cangate::devices::DriveFaultCode::CommandTimeout
-                    && fault_after.is_none()
-                {
-                    fault_after = Some(f.t_rx_ns());
-                }
+            if let DeviceEvent::DriveStatus(s) = ev
+                && s.joint == 0
+                && s.fault == cangate::devices::DriveFaultCode::CommandTimeout
+                && fault_after.is_none()
+            {
+                fault_after = Some(f.t_rx_ns());
             }
         }
     }

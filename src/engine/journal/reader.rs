@@ -244,10 +244,9 @@ pub fn read_journal(buf: &[u8], path: &str) -> Result<Journaled, ResimError> {
         };
         n += 1;
         let cid = msg.header.channel_id;
-        if !chans.contains_key(&cid) {
-            let c = classify(stream.get_channel(cid).as_deref(), &mut j, &mut buses);
-            chans.insert(cid, c);
-        }
+        chans
+            .entry(cid)
+            .or_insert_with(|| classify(stream.get_channel(cid).as_deref(), &mut j, &mut buses));
         let chan = chans.get(&cid).unwrap_or(&Chan::Other);
         if let Err(what) = take(chan, &msg.data, msg.header.log_time, &mut j, &mut buses) {
             j.damage.push(Damage {
