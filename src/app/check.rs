@@ -72,7 +72,7 @@ pub fn run(args: &CheckArgs) -> anyhow::Result<u8> {
         joints.len(),
         joints.join(", "),
         cfg.buses.len(),
-        cfg.controller.kind,
+        report.config.as_ref().map_or("?", |c| c.controller.kind()),
         cfg.gateway.control_rate_hz,
         report.db.as_ref().map_or(0, |d| d.messages().len())
     );

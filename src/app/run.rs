@@ -15,7 +15,7 @@ use super::usage;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::can::virtual_bus::{NodeOptions, VirtualBus};
 use crate::clock::{Clock, SystemClock};
-use crate::config::{Interface, Loaded};
+use crate::config::{Config, Interface, Loaded};
 use crate::engine::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
 use crate::engine::live::{self, LiveError, LiveOptions, LiveStats, Operator};
 use crate::engine::port::{LiveBus, LivePorts};
@@ -124,13 +124,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     }
     let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     let report = crate::config::check::check(&loaded);
-    if !report.ok() {
-        let list: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
-        return Err(usage(format!(
-            "the config has problems (see `cangate check`):\n  {}",
-            list.join("\n  ")
-        )));
-    }
+    let config = match report.config {
+        Some(c) if report.problems.is_empty() => c,
+        _ => {
+            let list: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
+            return Err(usage(format!(
+                "the config has problems (see `cangate check`):\n  {}",
+                list.join("\n  ")
+            )));
+        }
+    };
     let stop = Arc::new(AtomicBool::new(false));
     watch_signals(stop.clone());
     let record = if args.no_record {
@@ -153,7 +156,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         ..RunOptions::default()
     };
-    let summary = run_gateway(&loaded, &opts, stop)?;
+    let summary = run_gateway(&loaded, &config, &opts, stop)?;
     // The JSON first: a closed stdout must not lose it.
     if let Some(p) = &args.summary_json {
         let json = serde_json::to_string_pretty(&summary)?;
@@ -248,15 +251,13 @@ fn watch_reset_key(flag: Arc<AtomicBool>) -> std::io::Result<()> {
 }
 
 /// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones.
-fn uses_sim(loaded: &Loaded, opts: &RunOptions) -> anyhow::Result<bool> {
-    let interfaces: Vec<Interface> = loaded
-        .file
+fn uses_sim(cfg: &Config, opts: &RunOptions) -> anyhow::Result<bool> {
+    let sim_buses = cfg
         .buses
         .iter()
-        .map(|b| b.interface().map_err(|e| anyhow!("bus {}: {e}", b.name)))
-        .collect::<Result<_, _>>()?;
-    let sim_buses = interfaces.iter().filter(|i| **i == Interface::Sim).count();
-    if sim_buses != 0 && sim_buses != interfaces.len() {
+        .filter(|b| b.interface == Interface::Sim)
+        .count();
+    if sim_buses != 0 && sim_buses != cfg.buses.len() {
         bail!("either every bus is `sim` (the built-in robot) or none is");
     }
     if sim_buses == 0 && !opts.faults.is_empty() {
@@ -273,19 +274,20 @@ fn uses_sim(loaded: &Loaded, opts: &RunOptions) -> anyhow::Result<bool> {
 /// in-process bus that carries every config bus.
 pub fn run_gateway(
     loaded: &Loaded,
+    cfg: &Config,
     opts: &RunOptions,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<Summary> {
-    let cfg = &loaded.file;
     let db = Arc::new(loaded.database()?);
-    let model: Arc<dyn crate::model::RobotModel> = Arc::from(cfg.model.build(loaded.base_dir())?);
+    let model: Arc<dyn crate::model::RobotModel> =
+        Arc::from(cfg.file.model.build(loaded.base_dir())?);
     let mut gw = Gateway::new(cfg, &db, model)?;
     gw.set_wait_for_reset(opts.wait_for_reset);
     let reset_asked = Arc::new(AtomicBool::new(false));
     if opts.wait_for_reset {
         watch_reset_key(reset_asked.clone())?;
     }
-    let sim = uses_sim(loaded, opts)?;
+    let sim = uses_sim(cfg, opts)?;
     let clock: Arc<dyn Clock> = Arc::new(SystemClock);
     let t0 = clock.now_ns();
     let recorder = match &opts.record {
@@ -301,7 +303,7 @@ pub fn run_gateway(
         None => None,
     };
     let bus_names: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
-    let joint_names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
+    let joint_names: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
     let journal = recorder
         .as_ref()
         .and_then(Recorder::handle)
@@ -312,7 +314,7 @@ pub fn run_gateway(
         .enable_all()
         .build()?;
     let live_opts = LiveOptions {
-        period: Duration::from_secs_f64(1.0 / cfg.gateway.control_rate_hz),
+        period: Duration::from_secs_f64(1.0 / cfg.control_rate_hz),
         duration_s: opts.duration_s,
         spin_us: opts.spin_us,
         startup_timeout_s: opts.startup_timeout_s,
@@ -353,9 +355,11 @@ pub fn run_gateway(
                 fd: b.fd,
                 ..SocketCanOptions::default()
             };
-            let sock =
-                SocketCanBus::open(&b.interface, &o).map_err(|e| anyhow!("bus {}: {e}", b.name))?;
-            buses.push((Arc::new(sock), b.interface.clone()));
+            let Interface::SocketCan(name) = &b.interface else {
+                bail!("bus {}: either every bus is `sim` or none is", b.name);
+            };
+            let sock = SocketCanBus::open(name, &o).map_err(|e| anyhow!("bus {}: {e}", b.name))?;
+            buses.push((Arc::new(sock), name.clone()));
         }
         go(
             &mut engine,
@@ -386,7 +390,7 @@ pub fn run_gateway(
         }
     }
     result?;
-    Ok(summarize(&engine.gw, cfg, &stats, t0))
+    Ok(summarize(&engine.gw, &cfg.file, &stats, t0))
 }
 
 fn go<B: LiveBus>(

@@ -15,7 +15,7 @@ use anyhow::Context;
 use super::usage;
 use crate::can::virtual_bus::VirtualBus;
 use crate::clock::{Clock, SystemClock};
-use crate::config::{self, Interface, Problems};
+use crate::config::{self, Interface};
 
 use crate::exit;
 use crate::sim::SimRobot;
@@ -47,19 +47,21 @@ pub fn build_robot(
     config_path: &Path,
     faults: &[String],
     seed: u64,
-) -> anyhow::Result<(SimRobot, config::Loaded)> {
+) -> anyhow::Result<(SimRobot, config::Config)> {
     let loaded = config::load(config_path).map_err(|e| usage(e.to_string()))?;
     let file_name = config_path.display().to_string();
-    let mut p = Problems::new(&file_name);
-    loaded.file.validate(&mut p);
-    if let Some(first) = p.list.first() {
-        let more = p.list.len() - 1;
-        return Err(usage(if more > 0 {
-            format!("{first} (and {more} more problems)")
-        } else {
-            first.to_string()
-        }));
-    }
+    let config = match config::validate(&loaded) {
+        Ok(c) => c,
+        Err(list) => {
+            let more = list.len().saturating_sub(1);
+            let first = list.first().map(ToString::to_string).unwrap_or_default();
+            return Err(usage(if more > 0 {
+                format!("{first} (and {more} more problems)")
+            } else {
+                first
+            }));
+        }
+    };
     let db = loaded
         .database()
         .map_err(|e| usage(format!("{file_name}: gateway.dbc: {e}")))?;
@@ -74,7 +76,7 @@ pub fn build_robot(
         sim.add_fault_spec(f)
             .map_err(|e| usage(format!("--fault {e}")))?;
     }
-    Ok((sim, loaded))
+    Ok((sim, config))
 }
 
 /// Runs `sim` in real time as a node of the in-process `bus` until `stop` or `duration_s`.
@@ -99,23 +101,22 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
             "--duration {d}: must be a number of seconds ≥ 0"
         )));
     }
-    let (mut sim, loaded) = build_robot(&args.config, &args.fault, args.seed)?;
+    let (mut sim, config) = build_robot(&args.config, &args.fault, args.seed)?;
     let iface = match &args.bus {
         Some(b) => Interface::SocketCan(b.clone()),
         None => {
-            let name = loaded
+            let name = config
                 .file
                 .joints
                 .first()
                 .map(|j| j.bus.as_str())
                 .unwrap_or("");
-            let b = loaded
-                .file
+            let b = config
                 .buses
                 .iter()
                 .find(|b| b.name == name)
                 .ok_or_else(|| usage(format!("no [[bus]] named '{name}'")))?;
-            b.interface().map_err(usage)?
+            b.interface.clone()
         }
     };
     let stop = Arc::new(AtomicBool::new(false));

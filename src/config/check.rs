@@ -1,13 +1,13 @@
 //! Checks of a config against its DBC files, and the bus-load budget.
 //!
-//! [`check`] loads the DBC files the config names, then verifies that every message and signal
+//! [`check`] runs the one validation ([`super::validate`]), then loads the DBC files the config names, then verifies that every message and signal
 //! a role refers to exists, fits the bus (no FD message on a classic bus), carries the unit the
 //! role expects, and can represent the configured limits; that the model has one joint per
 //! `[[joint]]`; that every stream has a rate; and that each bus's worst-case load, from IDs,
 //! lengths and rates with worst-case bit stuffing (`can::load`), stays at or below 70 %.
 
 use crate::can::load::frame_time_us;
-use crate::config::{ConfigError, Loaded, Problems};
+use crate::config::{Config, ConfigError, Loaded, Problems};
 use crate::dbc::{Database, Message};
 
 /// The planning ceiling for bus load (docs/ARCHITECTURE.md, "Facts we rely on").
@@ -44,6 +44,8 @@ pub struct Report {
     pub loads: Vec<BusLoad>,
     /// The loaded DBC, when it loaded.
     pub db: Option<Database>,
+    /// The validated config, when there was no problem at all.
+    pub config: Option<Config>,
 }
 
 impl Report {
@@ -138,7 +140,7 @@ pub fn check(loaded: &Loaded) -> Report {
     let mut p = Problems::new(&file);
     let mut warnings = Vec::new();
     let cfg = &loaded.file;
-    cfg.validate(&mut p);
+    let config = super::validate::build(cfg, &mut p);
 
     let db = match loaded.database() {
         Ok(db) => {
@@ -169,11 +171,13 @@ pub fn check(loaded: &Loaded) -> Report {
         let streams = check_roles(&mut p, db, loaded);
         loads = bus_loads(&mut p, db, loaded, &streams);
     }
+    let config = config.filter(|_| p.list.is_empty());
     Report {
         problems: p.list,
         warnings,
         loads,
         db,
+        config,
     }
 }
 

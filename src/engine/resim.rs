@@ -195,6 +195,10 @@ fn bus_map(j: &Journaled, loaded: &Loaded) -> Result<Vec<usize>, ResimError> {
 /// The gateway of `loaded`, set up as the recorded run had it.
 fn gateway(j: &Journaled, loaded: &Loaded) -> Result<Gateway, ResimError> {
     let config_err = |e: String| ResimError::Config(e);
+    let cfg = crate::config::validate(loaded).map_err(|list| {
+        let lines: Vec<String> = list.iter().map(ToString::to_string).collect();
+        config_err(lines.join("; "))
+    })?;
     let db = loaded.database().map_err(|e| config_err(e.to_string()))?;
     let model: Arc<dyn crate::model::RobotModel> = Arc::from(
         loaded
@@ -203,7 +207,7 @@ fn gateway(j: &Journaled, loaded: &Loaded) -> Result<Gateway, ResimError> {
             .build(loaded.base_dir())
             .map_err(|e| config_err(e.to_string()))?,
     );
-    let mut gw = Gateway::new(&loaded.file, &db, model).map_err(|e| config_err(e.to_string()))?;
+    let mut gw = Gateway::new(&cfg, &db, model).map_err(|e| config_err(e.to_string()))?;
     // The runtime options that shape the gateway's behaviour, as the live run had them.
     gw.set_wait_for_reset(j.meta(WAIT_FOR_RESET_KEY) == Some("true"));
     Ok(gw)

@@ -287,7 +287,7 @@ impl Estimate {
 }
 
 /// Joint `j`'s drive impedance as sent: kp, kd and the velocity reference. Torque mode
-/// (0, 0, 0) unless `controller.drive_kp`/`drive_kd` are set: then the drive adds its own
+/// (0, 0, 0) unless `controller.drive_kp_nm_rad`/`drive_kd_nm_s_rad` are set: then the drive adds its own
 /// kp (q_ref − q) + kd (q̇_ref − q̇) to the feed-forward torque (the supervisor's torque limit
 /// applies to the feed-forward part it sees).
 pub(super) fn impedance(

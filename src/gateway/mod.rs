@@ -28,7 +28,7 @@ mod tests;
 use std::sync::Arc;
 
 use crate::can::{BusEvent, CanId};
-use crate::config::ConfigFile;
+use crate::config::{Config, ControllerSpec, TrajectorySpec};
 use crate::control::joint::{
     InverseDynamicsController, InverseDynamicsGains, PdController, PdGains, PdGravityController,
 };
@@ -39,7 +39,7 @@ use crate::devices::{DeviceError, DeviceLayer, DriveState, StreamId, StreamKind}
 use crate::fusion::encoder::{EncoderConfigError, JointEncoder};
 use crate::joints::{JointCommand, MAX_JOINTS};
 use crate::model::RobotModel;
-use crate::safety::config::{SafetyError, SafetyParams};
+use crate::safety::config::SafetyError;
 use crate::safety::supervisor::{ResetRefused, Supervisor};
 use crate::safety::{
     FaultClass, MAX_STREAMS, SafetyInput, StopRecord, StreamKind as SafetyStreamKind,
@@ -71,12 +71,12 @@ pub enum GatewayError {
     Trajectory(ControlError),
     #[error("{0}")]
     Safety(#[from] SafetyError),
+    /// Validation counts the streams first ([`crate::config::validate`]); this is the
+    /// backstop for a device layer that counts differently.
     #[error(
         "the config has {streams} input streams; the safety supervisor watches at most {MAX_STREAMS}"
     )]
     TooManyStreams { streams: usize },
-    #[error("{key}: '{value}' is not supported")]
-    Unsupported { key: &'static str, value: String },
 }
 
 /// Where the run is.
@@ -163,10 +163,10 @@ pub struct Gateway {
     metrics: Metrics,
 }
 
-/// Per-joint gains from an optional config list (absent: zeros).
-fn gains(v: Option<&[f64]>) -> [f64; MAX_JOINTS] {
+/// Per-joint gains from a validated per-joint list (the rest zeros).
+fn gains(v: &[f64]) -> [f64; MAX_JOINTS] {
     let mut g = [0.0; MAX_JOINTS];
-    for (d, s) in g.iter_mut().zip(v.unwrap_or_default()) {
+    for (d, s) in g.iter_mut().zip(v) {
         *d = *s;
     }
     g
@@ -181,117 +181,95 @@ type ControllerPair = (Box<dyn Controller>, Box<dyn Controller>);
 /// it is model-based and with PD + gravity otherwise: an inverse-dynamics config's gains act
 /// on accelerations, and no fixed joint-torque PD suits every pose of a geared arm.
 fn controllers(
-    cfg: &ConfigFile,
+    spec: &ControllerSpec,
+    n: usize,
     model: &Arc<dyn RobotModel>,
-) -> Result<ControllerPair, GatewayError> {
-    let c = &cfg.controller;
-    let n = cfg.joints.len();
-    // By default the controller saturates 5 % below the torque limit the supervisor enforces,
-    // so a saturated command with sensor noise on it is not a limit violation.
-    let tau_max: Vec<f64> = c.tau_max_nm.clone().unwrap_or_else(|| {
-        cfg.joints
-            .iter()
-            .map(|j| 0.95 * j.limits.torque_nm)
-            .collect()
-    });
-    let pd = PdGains {
-        kp_nm_rad: c.kp.clone(),
-        kd_nm_s_rad: c.kd.clone(),
-        tau_max_nm: tau_max.clone(),
+) -> Result<ControllerPair, ControlError> {
+    let pd = |kp: &[f64], kd: &[f64], tau_max: &[f64]| PdGains {
+        kp_nm_rad: kp.to_vec(),
+        kd_nm_s_rad: kd.to_vec(),
+        tau_max_nm: tau_max.to_vec(),
         velocity_reference: true,
     };
-    let inverse_dynamics = || {
-        InverseDynamicsController::new(
-            model.clone(),
-            &InverseDynamicsGains {
-                kp_1_s2: c.kp.clone(),
-                kd_1_s: c.kd.clone(),
-                tau_max_nm: tau_max.clone(),
-            },
-        )
-    };
-    let pd_gravity = || PdGravityController::new(model.clone(), &pd);
-    let built: Result<ControllerPair, ControlError> = match c.kind.as_str() {
-        "pd" => PdController::new(n, &pd).and_then(|p| {
+    let pd_gravity = |g: &PdGains| PdGravityController::new(model.clone(), g);
+    match spec {
+        ControllerSpec::Pd {
+            kp_nm_rad,
+            kd_nm_s_rad,
+            tau_max_nm,
+        } => {
+            let g = pd(kp_nm_rad, kd_nm_s_rad, tau_max_nm);
             Ok((
-                Box::new(p) as Box<dyn Controller>,
-                Box::new(pd_gravity()?) as _,
+                Box::new(PdController::new(n, &g)?),
+                Box::new(pd_gravity(&g)?),
             ))
-        }),
-        "pd_gravity" => pd_gravity().and_then(|p| {
-            Ok((
-                Box::new(p) as Box<dyn Controller>,
-                Box::new(pd_gravity()?) as _,
-            ))
-        }),
-        "inverse_dynamics" => inverse_dynamics().and_then(|p| {
-            Ok((
-                Box::new(p) as Box<dyn Controller>,
-                Box::new(inverse_dynamics()?) as _,
-            ))
-        }),
-        other => {
-            return Err(GatewayError::Unsupported {
-                key: "controller.kind",
-                value: other.to_string(),
-            });
         }
-    };
-    built.map_err(GatewayError::Controller)
+        ControllerSpec::PdGravity {
+            kp_nm_rad,
+            kd_nm_s_rad,
+            tau_max_nm,
+        } => {
+            let g = pd(kp_nm_rad, kd_nm_s_rad, tau_max_nm);
+            Ok((Box::new(pd_gravity(&g)?), Box::new(pd_gravity(&g)?)))
+        }
+        ControllerSpec::InverseDynamics {
+            kp_1_s2,
+            kd_1_s,
+            tau_max_nm,
+        } => {
+            let g = InverseDynamicsGains {
+                kp_1_s2: kp_1_s2.clone(),
+                kd_1_s: kd_1_s.clone(),
+                tau_max_nm: tau_max_nm.clone(),
+            };
+            let id = || InverseDynamicsController::new(model.clone(), &g);
+            Ok((Box::new(id()?), Box::new(id()?)))
+        }
+    }
 }
 
 /// The motion plan of a config.
-fn plan(cfg: &ConfigFile) -> Result<Plan, GatewayError> {
-    let t = &cfg.trajectory;
-    let (traj, total_s): (Option<Box<dyn Trajectory>>, f64) = match t.kind.as_str() {
-        // Hold where the drives were enabled until told to stop (--duration, Ctrl-C).
-        "hold" => (None, f64::INFINITY),
-        "via_points" | "trapezoid" => {
-            let pts: Vec<&[f64]> = t.points_rad.iter().map(Vec::as_slice).collect();
-            let acc: Vec<f64> = if t.blend_acceleration_rad_s2.is_empty() {
-                cfg.joints
-                    .iter()
-                    .map(|j| j.limits.acceleration_rad_s2)
-                    .collect()
-            } else {
-                t.blend_acceleration_rad_s2.clone()
-            };
-            let v = ViaPoints::new(&pts, &t.times_s, &acc).map_err(GatewayError::Trajectory)?;
-            let d = v.duration_s();
-            (Some(Box::new(v)), d * f64::from(t.repeat.max(1)))
-        }
-        other => {
-            return Err(GatewayError::Unsupported {
-                key: "trajectory.kind",
-                value: other.to_string(),
-            });
-        }
-    };
+fn plan(cfg: &Config) -> Result<Plan, GatewayError> {
+    let (traj, total_s, start_q): (Option<Box<dyn Trajectory>>, f64, Vec<f64>) =
+        match &cfg.trajectory {
+            // Hold where the drives were enabled until told to stop (--duration, Ctrl-C).
+            TrajectorySpec::Hold => (None, f64::INFINITY, Vec::new()),
+            TrajectorySpec::ViaPoints {
+                points_rad,
+                times_s,
+                blend_acceleration_rad_s2,
+                repeat,
+            } => {
+                let pts: Vec<&[f64]> = points_rad.iter().map(Vec::as_slice).collect();
+                let v = ViaPoints::new(&pts, times_s, blend_acceleration_rad_s2)
+                    .map_err(GatewayError::Trajectory)?;
+                let d = v.duration_s();
+                let start = points_rad.first().cloned().unwrap_or_default();
+                (Some(Box::new(v)), d * f64::from((*repeat).max(1)), start)
+            }
+        };
     Ok(Plan {
         traj,
         total_s,
         approach: None,
-        start_q: t.points_rad.first().cloned().unwrap_or_default(),
-        vel_limit: cfg.joints.iter().map(|j| j.limits.velocity_rad_s).collect(),
+        start_q,
+        vel_limit: cfg
+            .file
+            .joints
+            .iter()
+            .map(|j| j.limits.velocity_rad_s)
+            .collect(),
     })
 }
 
-/// The safety supervisor of a config.
-fn supervisor(cfg: &ConfigFile) -> Result<Supervisor, SafetyError> {
-    let mut params: SafetyParams = cfg.safety.supervisor.clone();
-    if let Some(ft) = &cfg.ft {
-        params.contact_force_limit_n = ft.force_limit_n;
-    }
-    if !cfg.safety.collision_threshold_nm.is_empty() {
-        params.collision_threshold_nm = cfg.safety.collision_threshold_nm.clone();
-    }
-    params.reduced_speed_m_s = cfg.safety.reduced_speed_m_s;
-    let limits: Vec<_> = cfg.joints.iter().map(|j| j.limits.clone()).collect();
+/// The safety supervisor of a config (its parameters merged once, in validation).
+fn supervisor(cfg: &Config) -> Result<Supervisor, SafetyError> {
+    let limits: Vec<_> = cfg.file.joints.iter().map(|j| j.limits.clone()).collect();
     Supervisor::new(
-        &params,
+        &cfg.safety,
         &limits,
-        cfg.safety.stop_ramp_ms,
-        cfg.safety.healthy_interval_ms,
+        cfg.stop_ramp_ms,
+        cfg.healthy_interval_ms,
     )
 }
 
@@ -316,22 +294,23 @@ fn safety_streams(dev: &DeviceLayer) -> Result<Vec<(StreamId, SafetyStreamKind)>
 }
 
 impl Gateway {
-    /// Builds the gateway for `cfg` with its DBC and model.
+    /// Builds the gateway for the validated `cfg` with its DBC and model.
     pub fn new(
-        cfg: &ConfigFile,
+        cfg: &Config,
         db: &Database,
         model: Arc<dyn RobotModel>,
     ) -> Result<Self, GatewayError> {
-        let n = cfg.joints.len();
+        let n = cfg.dof();
         if model.dof() != n || n == 0 || n > MAX_JOINTS {
             return Err(GatewayError::Joints {
                 model: model.dof(),
                 config: n,
             });
         }
-        let dev = DeviceLayer::new(cfg, db)?;
+        // The device layer still reads the file's role sections (issue 11: typed roles next).
+        let dev = DeviceLayer::new(&cfg.file, db)?;
         let mut enc = Vec::with_capacity(n);
-        for j in &cfg.joints {
+        for j in &cfg.file.joints {
             enc.push(JointEncoder::new(&j.encoder.sensor).map_err(|source| {
                 GatewayError::Encoder {
                     joint: j.name.clone(),
@@ -339,7 +318,8 @@ impl Gateway {
                 }
             })?);
         }
-        let (ctrl, hold) = controllers(cfg, &model)?;
+        let (ctrl, hold) =
+            controllers(&cfg.controller, n, &model).map_err(GatewayError::Controller)?;
         let plan = plan(cfg)?;
         let sup = supervisor(cfg)?;
         let est = Estimate::new(enc, safety_streams(&dev)?);
@@ -350,7 +330,7 @@ impl Gateway {
         );
         Ok(Gateway {
             n,
-            period_s: 1.0 / cfg.gateway.control_rate_hz,
+            period_s: 1.0 / cfg.control_rate_hz,
             allow: dev.tx_allowlist().to_vec(),
             heartbeat_period_ns: dev.heartbeat_period_ns(),
             dev,
@@ -364,8 +344,8 @@ impl Gateway {
             repeats: Repeats::default(),
             reference: Reference::zeros(n).map_err(GatewayError::Controller)?,
             cmd: JointCommand::zeros(n),
-            drive_kp: gains(cfg.controller.drive_kp.as_deref()),
-            drive_kd: gains(cfg.controller.drive_kd.as_deref()),
+            drive_kp: gains(&cfg.drive_gains.kp_nm_rad),
+            drive_kd: gains(&cfg.drive_gains.kd_nm_s_rad),
             stops_seen: 0,
             shutdown: false,
             overrun: false,

@@ -34,7 +34,8 @@ impl Script {
         let db = loaded.database().expect("dbc");
         let model: Arc<dyn RobotModel> =
             Arc::from(loaded.file.model.build(loaded.base_dir()).expect("model"));
-        let gw = Gateway::new(&loaded.file, &db, model).expect("gateway");
+        let config = crate::config::validate(&loaded).expect("valid");
+        let gw = Gateway::new(&config, &db, model).expect("gateway");
         let n = gw.dof();
         Script {
             gw,

@@ -50,6 +50,8 @@ pub struct Lockstep {
 /// Why a lockstep pair could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum LockstepError {
+    #[error("{}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
+    Config(Vec<crate::config::ConfigError>),
     #[error("{0}")]
     Dbc(#[from] crate::dbc::DbcError),
     #[error("{0}")]
@@ -73,10 +75,11 @@ impl Lockstep {
         faults: &[&str],
         opts: SimOptions,
     ) -> Result<Lockstep, LockstepError> {
+        let config = crate::config::validate(cfg).map_err(LockstepError::Config)?;
         let db = cfg.database()?;
         let model: Arc<dyn crate::model::RobotModel> =
             Arc::from(cfg.file.model.build(cfg.base_dir())?);
-        let gw = Gateway::new(&cfg.file, &db, model)?;
+        let gw = Gateway::new(&config, &db, model)?;
         let mut sim = SimRobot::with_options(
             &cfg.file,
             cfg.file.model.build(cfg.base_dir())?,
@@ -88,7 +91,7 @@ impl Lockstep {
             sim.add_fault_spec(f)?;
         }
         let physics_ns = sim.dt_ns().max(1);
-        let period_ns = (1e9 / cfg.file.gateway.control_rate_hz) as u64;
+        let period_ns = (1e9 / config.control_rate_hz) as u64;
         Ok(Lockstep {
             engine: Engine::new(gw, None),
             sim,

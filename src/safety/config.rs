@@ -80,9 +80,10 @@ impl Default for SsmParams {
     }
 }
 
-/// The safety supervisor's parameters; every key optional (defaults below). Not yet part of
-/// the TOML schema in `config.rs`: the runtime wires it in. `reduced_speed_m_s` and
-/// `collision_threshold_nm` mirror the keys of the same name in `[safety]`.
+/// The safety supervisor's parameters; every key optional (defaults below). In the config file
+/// this is `[safety.supervisor]`; `reduced_speed_m_s` and `collision_threshold_nm` may be
+/// given in `[safety]` instead, and `contact_force_limit_n` as `[ft].force_limit_n`: the
+/// config's validation merges them once and refuses two different values.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyParams {

@@ -223,7 +223,7 @@ fn a_fault_during_start_up_aborts_on_an_e_stop_and_retries_on_a_gap() {
     assert!(!b.gw().ended_by_stop(), "{:?}", b.gw().supervisor().stops());
 }
 
-/// `controller.drive_kp`/`drive_kd` go out in every drive command (the drive's own impedance
+/// `controller.drive_kp_nm_rad`/`drive_kd_nm_s_rad` go out in every drive command (the drive's own impedance
 /// on top of the feed-forward torque), and the demo still runs through.
 #[test]
 fn drive_impedance_gains_are_sent_in_every_command() {
@@ -231,8 +231,8 @@ fn drive_impedance_gains_are_sent_in_every_command() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
     let base = load(&path).expect("config");
     let text = base.text.replace(
-        "kd = [40.0, 20.0]\n",
-        "kd = [40.0, 20.0]\ndrive_kp = [50.0, 20.0]\ndrive_kd = [2.0, 1.0]\n",
+        "kd_nm_s_rad = [40.0, 20.0]\n",
+        "kd_nm_s_rad = [40.0, 20.0]\ndrive_kp_nm_rad = [50.0, 20.0]\ndrive_kd_nm_s_rad = [2.0, 1.0]\n",
     );
     assert_ne!(
         text, base.text,

@@ -159,7 +159,7 @@ fn resim_with_a_changed_gain_reports_the_first_difference() {
     let base = config();
     let text = base
         .text
-        .replace("kp = [400.0, 200.0]", "kp = [400.5, 200.0]");
+        .replace("kp_nm_rad = [400.0, 200.0]", "kp_nm_rad = [400.5, 200.0]");
     assert_ne!(
         text, base.text,
         "the config's gains moved; update this test"

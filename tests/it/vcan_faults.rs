@@ -95,7 +95,7 @@ impl Facts {
                     && x.drive.status.rate_hz == j[0].drive.status.rate_hz),
             "{CONFIG}: the tests expect one watchdog time and one status rate for all drives"
         );
-        let cats = &cfg.file.safety.supervisor.categories;
+        let cats = &cfg.file.safety.supervisor.params.categories;
         Facts {
             estop_category: cats.estop.number(),
             stale_category: cats.stale.number(),

@@ -1,0 +1,329 @@
+//! The validation's messages: each names the file and the key.
+
+use std::path::Path;
+
+use super::*;
+
+fn shipped(name: &str) -> Loaded {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config")
+        .join(name);
+    load(&path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The problems of `text` (the default config edited), as `file: key: what` lines.
+fn problems(text: &str) -> Vec<String> {
+    let l = parse(text, Path::new("bad.toml")).unwrap_or_else(|e| panic!("{e}"));
+    match validate(&l) {
+        Ok(_) => Vec::new(),
+        Err(list) => list.iter().map(ToString::to_string).collect(),
+    }
+}
+
+/// The default config's text with `from` replaced by `to` (which must occur).
+fn edited(from: &str, to: &str) -> String {
+    let text = shipped("gateway.toml").text;
+    assert!(text.contains(from), "gateway.toml has no {from:?}");
+    text.replace(from, to)
+}
+
+fn has(list: &[String], needle: &str) -> bool {
+    list.iter().any(|t| t.contains(needle))
+}
+
+#[test]
+fn the_default_config_is_valid() {
+    let cfg = shipped("gateway.toml");
+    let c = validate(&cfg).unwrap_or_else(|e| panic!("{e:#?}"));
+    assert_eq!(c.dof(), 2);
+    assert_eq!(c.buses[0].interface, Interface::Sim);
+    assert_eq!(c.controller.kind(), "pd_gravity");
+    assert!(matches!(
+        c.controller,
+        ControllerSpec::PdGravity { ref kp_nm_rad, .. } if kp_nm_rad == &[400.0, 200.0]
+    ));
+    assert_eq!(c.safety.collision_threshold_nm, vec![12.0, 8.0]);
+    assert_eq!(c.safety.contact_force_limit_n, 140.0);
+    assert!(matches!(
+        c.trajectory,
+        TrajectorySpec::ViaPoints { repeat: 1, .. }
+    ));
+}
+
+#[test]
+fn unknown_keys_and_bad_values_are_named() {
+    let cfg = shipped("gateway.toml");
+    let bad = cfg
+        .text
+        .replace("watchdog_ms = 50.0", "watchdog_ms = nan")
+        .replace("freshness_factor = 3.0", "freshness_factor = 0.5");
+    let text = problems(&bad);
+    assert!(
+        text.iter().any(|t| t.starts_with(
+            "bad.toml: joint[0] (shoulder).drive.watchdog_ms: a watchdog must be finite"
+        )),
+        "{text:#?}"
+    );
+    assert!(has(&text, "safety.freshness_factor"), "{text:#?}");
+    let typo = cfg.text.replace(
+        "torque_limit_nm = 50.0\nwatchdog",
+        "torque_limt_nm = 50.0\nwatchdog",
+    );
+    let err = parse(&typo, Path::new("typo.toml")).expect_err("unknown key");
+    assert!(err.to_string().starts_with("typo.toml: line "), "{err}");
+    assert!(err.to_string().contains("torque_limt_nm"), "{err}");
+    let zero = cfg.text.replace("watchdog_ms = 50.0", "watchdog_ms = 0.0");
+    let l = parse(&zero, Path::new("zero.toml")).expect("parses");
+    let list = validate(&l).expect_err("refused");
+    assert!(
+        list.iter().any(|e| e.key.ends_with("watchdog_ms")),
+        "{list:#?}"
+    );
+}
+
+#[test]
+fn a_gain_key_of_another_unit_is_refused_naming_the_key_and_the_kind() {
+    let text = problems(&edited(
+        "kp_nm_rad = [400.0, 200.0]",
+        "kp_nm_rad = [400.0, 200.0]\nkp_1_s2 = [900.0, 900.0]",
+    ));
+    assert!(
+        has(
+            &text,
+            "bad.toml: controller.kp_1_s2: does not fit kind = \"pd_gravity\", whose gains are kp_nm_rad, kd_nm_s_rad"
+        ),
+        "{text:#?}"
+    );
+    let id = edited("kind = \"pd_gravity\"", "kind = \"inverse_dynamics\"");
+    let text = problems(&id);
+    assert!(
+        has(
+            &text,
+            "controller.kp_nm_rad: does not fit kind = \"inverse_dynamics\""
+        ),
+        "{text:#?}"
+    );
+    assert!(
+        has(
+            &text,
+            "controller.kp_1_s2: is needed for kind = \"inverse_dynamics\""
+        ),
+        "{text:#?}"
+    );
+}
+
+#[test]
+fn the_old_gain_names_are_refused_naming_the_new_key() {
+    let text = problems(&edited(
+        "kp_nm_rad = [400.0, 200.0]\nkd_nm_s_rad = [40.0, 20.0]",
+        "kp = [400.0, 200.0]\nkd_nm_s_rad = [40.0, 20.0]\ndrive_kp = [1.0, 1.0]\ndrive_kd = [0.1, 0.1]",
+    ));
+    for (old, new) in [
+        ("kp", "kp_nm_rad"),
+        ("drive_kp", "drive_kp_nm_rad"),
+        ("drive_kd", "drive_kd_nm_s_rad"),
+    ] {
+        assert!(
+            has(
+                &text,
+                &format!(
+                    "bad.toml: controller.{old}: renamed (units in the key name): use controller.{new}"
+                )
+            ),
+            "{old}: {text:#?}"
+        );
+    }
+    let id = edited(
+        "kind = \"pd_gravity\"\nkp_nm_rad = [400.0, 200.0]\nkd_nm_s_rad = [40.0, 20.0]",
+        "kind = \"inverse_dynamics\"\nkp = [900.0, 900.0]\nkd = [60.0, 60.0]",
+    );
+    let text = problems(&id);
+    assert!(
+        has(
+            &text,
+            "controller.kp: renamed (units in the key name): use controller.kp_1_s2"
+        ),
+        "{text:#?}"
+    );
+    assert!(
+        has(
+            &text,
+            "controller.kd: renamed (units in the key name): use controller.kd_1_s"
+        ),
+        "{text:#?}"
+    );
+}
+
+#[test]
+fn a_value_set_in_two_sections_is_refused_naming_both_keys_unless_equal() {
+    let both = |from: &str, to: &str| problems(&edited(from, to));
+    let text = both(
+        "[safety.supervisor]\n",
+        "[safety.supervisor]\nreduced_speed_m_s = 0.2\n",
+    );
+    assert!(
+        has(
+            &text,
+            "bad.toml: safety.reduced_speed_m_s: 0.25 conflicts with safety.supervisor.reduced_speed_m_s = 0.2"
+        ),
+        "{text:#?}"
+    );
+    let text = both(
+        "[safety.supervisor]\n",
+        "[safety.supervisor]\ncollision_threshold_nm = [10.0, 8.0]\n",
+    );
+    assert!(
+        has(
+            &text,
+            "safety.collision_threshold_nm: [12.0, 8.0] conflicts with safety.supervisor.collision_threshold_nm = [10.0, 8.0]"
+        ),
+        "{text:#?}"
+    );
+    let text = both(
+        "[safety.supervisor]\n",
+        "[safety.supervisor]\ncontact_force_limit_n = 130.0\n",
+    );
+    assert!(
+        has(
+            &text,
+            "ft.force_limit_n: 140.0 conflicts with safety.supervisor.contact_force_limit_n = 130.0"
+        ),
+        "{text:#?}"
+    );
+    // Equal values in both places are one value.
+    let same = both(
+        "[safety.supervisor]\n",
+        "[safety.supervisor]\nreduced_speed_m_s = 0.25\ncontact_force_limit_n = 140.0\n",
+    );
+    assert!(same.is_empty(), "{same:#?}");
+    // Set in one place only: that value is used.
+    let only = edited(
+        "reduced_speed_m_s = 0.25             # book §11.1: 250 mm/s with a person near\n",
+        "",
+    )
+    .replace(
+        "[safety.supervisor]\n",
+        "[safety.supervisor]\nreduced_speed_m_s = 0.2\n",
+    );
+    let l = parse(&only, Path::new("only.toml")).expect("parses");
+    let c = validate(&l).unwrap_or_else(|e| panic!("{e:#?}"));
+    assert_eq!(c.safety.reduced_speed_m_s, 0.2);
+}
+
+#[test]
+fn capacities_are_checked_with_the_count_and_the_limit() {
+    use crate::joints::MAX_JOINTS;
+    use crate::safety::{MAX_BUSES, MAX_STREAMS};
+    let base = shipped("gateway.toml");
+    let messages = |l: &Loaded| -> Vec<String> {
+        validate(l)
+            .err()
+            .unwrap_or_default()
+            .iter()
+            .map(ToString::to_string)
+            .collect()
+    };
+
+    // 11 joints with a torque sensor each: 33 streams of the joints alone.
+    let mut l = base.clone();
+    let j = l.file.joints[0].clone();
+    l.file.joints = (0..11)
+        .map(|i| {
+            let mut j = j.clone();
+            j.name = format!("j{i}");
+            j
+        })
+        .collect();
+    let streams = validate::input_streams(&l.file);
+    assert!(streams > MAX_STREAMS, "{streams}");
+    let text = messages(&l);
+    assert!(
+        has(
+            &text,
+            &format!("(input streams): the config has {streams} input streams")
+        ) && has(&text, &format!("watches at most {MAX_STREAMS}")),
+        "{text:#?}"
+    );
+
+    let mut l = base.clone();
+    l.file.joints = (0..=MAX_JOINTS).map(|_| j.clone()).collect();
+    let text = messages(&l);
+    assert!(
+        has(
+            &text,
+            &format!("joint: 1 to {MAX_JOINTS} joints, not {}", MAX_JOINTS + 1)
+        ),
+        "{text:#?}"
+    );
+
+    let mut l = base.clone();
+    let b = l.file.buses[0].clone();
+    l.file.buses.extend((1..=MAX_BUSES).map(|i| {
+        let mut b = b.clone();
+        b.name = format!("extra{i}");
+        b
+    }));
+    let text = messages(&l);
+    assert!(
+        has(
+            &text,
+            &format!(
+                "bus: {} [[bus]] sections; the gateway supports at most {MAX_BUSES}",
+                MAX_BUSES + 1
+            )
+        ),
+        "{text:#?}"
+    );
+}
+
+#[test]
+fn the_stream_count_is_the_device_layers() {
+    let l = shipped("gateway.toml");
+    let db = l.database().expect("dbc");
+    let dev = crate::devices::DeviceLayer::new(&l.file, &db).expect("devices");
+    assert_eq!(validate::input_streams(&l.file), dev.streams().count());
+    let l = shipped("examples/arm6-fd.toml");
+    let db = l.database().expect("dbc");
+    let dev = crate::devices::DeviceLayer::new(&l.file, &db).expect("devices");
+    assert_eq!(validate::input_streams(&l.file), dev.streams().count());
+}
+
+#[test]
+fn hold_refuses_the_keys_it_does_not_use_and_trapezoid_is_two_via_points() {
+    let hold = edited("kind = \"via_points\"", "kind = \"hold\"");
+    let text = problems(&hold);
+    for key in [
+        "points_rad",
+        "times_s",
+        "blend_acceleration_rad_s2",
+        "repeat",
+    ] {
+        assert!(
+            has(
+                &text,
+                &format!("trajectory.{key}: is not used by kind = \"hold\"")
+            ),
+            "{key}: {text:#?}"
+        );
+    }
+    let trap = edited("kind = \"via_points\"", "kind = \"trapezoid\"");
+    let text = problems(&trap);
+    assert!(
+        has(
+            &text,
+            "trajectory.points_rad: kind = \"trapezoid\" goes from a start to an end: 2 points, not 5"
+        ),
+        "{text:#?}"
+    );
+}
+
+#[test]
+fn an_unknown_supervisor_key_is_refused_with_its_line() {
+    let typo = edited(
+        "[safety.supervisor]\n",
+        "[safety.supervisor]\nreduced_sped_m_s = 0.2\n",
+    );
+    let err = parse(&typo, Path::new("typo.toml")).expect_err("unknown key");
+    assert!(err.to_string().starts_with("typo.toml: line "), "{err}");
+    assert!(err.to_string().contains("reduced_sped_m_s"), "{err}");
+}

@@ -1,0 +1,414 @@
+//! The one validation of a [`ConfigFile`]: every check that does not need the DBC, and the
+//! typed [`Config`] built from what passed. Every problem is collected, not just the first,
+//! and each names its key (docs/ARCHITECTURE.md, "Conventions": errors name their place).
+
+use super::motion::{controller, drive_gains, trajectory};
+use crate::config::{Bus, Config, ConfigFile, Interface, Problems};
+use crate::joints::MAX_JOINTS;
+use crate::safety::config::SafetyParams;
+use crate::safety::{MAX_BUSES, MAX_STREAMS};
+
+pub(super) fn positive(x: f64) -> bool {
+    x.is_finite() && x > 0.0
+}
+
+/// Validates `f`, adding every problem to `p`; the typed config when the parts that it is
+/// made of are valid (the caller still looks at `p`).
+pub(super) fn build(f: &ConfigFile, p: &mut Problems) -> Option<Config> {
+    gateway(f, p);
+    let buses = buses(f, p);
+    joints(f, p);
+    roles(f, p);
+    capacities(f, p);
+    let controller = controller(f, p);
+    let drive_gains = drive_gains(f, p);
+    let trajectory = trajectory(f, p);
+    let safety = safety(f, p);
+    Some(Config {
+        file: f.clone(),
+        control_rate_hz: f.gateway.control_rate_hz,
+        buses: buses?,
+        controller: controller?,
+        drive_gains,
+        trajectory: trajectory?,
+        safety: safety?,
+        stop_ramp_ms: f.safety.stop_ramp_ms,
+        healthy_interval_ms: f.safety.healthy_interval_ms,
+    })
+}
+
+fn gateway(f: &ConfigFile, p: &mut Problems) {
+    let g = &f.gateway;
+    p.require(
+        positive(g.control_rate_hz) && g.control_rate_hz <= 10_000.0,
+        "gateway.control_rate_hz",
+        format!("must be in (0, 10000] Hz, not {}", g.control_rate_hz),
+    );
+    p.require(
+        !g.dbc.is_empty(),
+        "gateway.dbc",
+        "at least one DBC file is needed",
+    );
+    if let Some(hb) = &g.heartbeat {
+        if let Some(ms) = hb.period_ms {
+            p.require(
+                positive(ms),
+                "gateway.heartbeat.period_ms",
+                format!("must be finite and > 0, not {ms}"),
+            );
+        }
+        bus_ref(f, p, "gateway.heartbeat.bus", &hb.bus);
+    }
+}
+
+fn buses(f: &ConfigFile, p: &mut Problems) -> Option<Vec<Bus>> {
+    p.require(!f.buses.is_empty(), "bus", "at least one [[bus]] is needed");
+    let mut out = Vec::with_capacity(f.buses.len());
+    let mut ok = true;
+    for (i, b) in f.buses.iter().enumerate() {
+        let k = format!("bus[{i}]");
+        let interface = match Interface::parse(&b.interface) {
+            Ok(i) => Some(i),
+            Err(e) => {
+                p.add(format!("{k}.interface"), e.to_string());
+                None
+            }
+        };
+        p.require(
+            b.bitrate >= 10_000 && b.bitrate <= 1_000_000,
+            format!("{k}.bitrate"),
+            format!(
+                "a nominal CAN bit rate is 10 kbit/s to 1 Mbit/s, not {}",
+                b.bitrate
+            ),
+        );
+        match (b.fd, b.data_bitrate) {
+            (false, Some(_)) => p.add(
+                format!("{k}.data_bitrate"),
+                "only an FD bus (fd = true) has a data bit rate",
+            ),
+            (true, Some(d)) => p.require(
+                d >= b.bitrate && d <= 12_000_000,
+                format!("{k}.data_bitrate"),
+                format!("must be between the nominal rate and 12 Mbit/s, not {d}"),
+            ),
+            _ => {}
+        }
+        if f.buses.iter().filter(|o| o.name == b.name).count() > 1 {
+            p.add(
+                format!("{k}.name"),
+                format!("bus '{}' is defined twice", b.name),
+            );
+        }
+        match interface {
+            Some(interface) => out.push(Bus {
+                name: b.name.clone(),
+                interface,
+                fd: b.fd,
+                bitrate: b.bitrate,
+                data_bitrate: b.data_bitrate,
+            }),
+            None => ok = false,
+        }
+    }
+    ok.then_some(out)
+}
+
+fn joints(f: &ConfigFile, p: &mut Problems) {
+    for (i, j) in f.joints.iter().enumerate() {
+        let k = format!("joint[{i}] ({})", j.name);
+        bus_ref(f, p, &format!("{k}.bus"), &j.bus);
+        if let Err(e) = j.encoder.sensor.validate() {
+            p.add(format!("{k}.encoder"), e.to_string());
+        }
+        check_rate(p, &format!("{k}.encoder.rate_hz"), j.encoder.rate_hz);
+        check_rate(
+            p,
+            &format!("{k}.drive.status.rate_hz"),
+            j.drive.status.rate_hz,
+        );
+        let d = &j.drive;
+        p.require(
+            positive(d.torque_limit_nm),
+            format!("{k}.drive.torque_limit_nm"),
+            format!("must be finite and > 0, not {}", d.torque_limit_nm),
+        );
+        p.require(
+            positive(d.watchdog_ms),
+            format!("{k}.drive.watchdog_ms"),
+            format!(
+                "a watchdog must be finite and > 0 ms, not {}",
+                d.watchdog_ms
+            ),
+        );
+        p.require(
+            positive(d.torque_constant_nm_a),
+            format!("{k}.drive.torque_constant_nm_a"),
+            format!("must be finite and > 0, not {}", d.torque_constant_nm_a),
+        );
+        p.require(
+            d.gear_ratio.is_finite() && d.gear_ratio != 0.0,
+            format!("{k}.drive.gear_ratio"),
+            format!("must be finite and non-zero, not {}", d.gear_ratio),
+        );
+        if let Some(ts) = &j.torque_sensor {
+            check_rate(p, &format!("{k}.torque_sensor.rate_hz"), ts.rate_hz);
+        }
+        limits(p, &k, j);
+        if f.joints.iter().filter(|o| o.name == j.name).count() > 1 {
+            p.add(
+                format!("{k}.name"),
+                format!("joint '{}' is defined twice", j.name),
+            );
+        }
+    }
+}
+
+fn limits(p: &mut Problems, k: &str, j: &crate::config::JointConfig) {
+    let l = &j.limits;
+    let [lo, hi] = l.position_rad;
+    let [slo, shi] = l.soft_position_rad;
+    p.require(
+        lo.is_finite() && hi.is_finite() && lo < hi,
+        format!("{k}.limits.position_rad"),
+        format!("needs min < max, got [{lo}, {hi}]"),
+    );
+    p.require(
+        slo.is_finite() && shi.is_finite() && lo <= slo && slo < shi && shi <= hi,
+        format!("{k}.limits.soft_position_rad"),
+        format!("[{slo}, {shi}] must lie inside the hard limits [{lo}, {hi}]"),
+    );
+    for (name, v) in [
+        ("velocity_rad_s", l.velocity_rad_s),
+        ("acceleration_rad_s2", l.acceleration_rad_s2),
+        ("torque_nm", l.torque_nm),
+    ] {
+        p.require(
+            positive(v),
+            format!("{k}.limits.{name}"),
+            format!("must be finite and > 0, not {v}"),
+        );
+    }
+    p.require(
+        l.torque_nm <= j.drive.torque_limit_nm,
+        format!("{k}.limits.torque_nm"),
+        format!(
+            "{} N·m is above the drive's own limit of {} N·m",
+            l.torque_nm, j.drive.torque_limit_nm
+        ),
+    );
+}
+
+fn roles(f: &ConfigFile, p: &mut Problems) {
+    let n = f.joints.len();
+    if let Some(imu) = &f.imu {
+        bus_ref(f, p, "imu.bus", &imu.bus);
+        p.require(
+            (1..=n.max(1)).contains(&imu.link),
+            "imu.link",
+            format!("must name a link 1..={n}, not {}", imu.link),
+        );
+        check_rate(p, "imu.accel.rate_hz", imu.accel.rate_hz);
+        check_rate(p, "imu.gyro.rate_hz", imu.gyro.rate_hz);
+        if let Some(filter) = &imu.filter
+            && let Err(e) = filter.validate()
+        {
+            p.add("imu.filter", e.to_string());
+        }
+    }
+    if let Some(ft) = &f.ft {
+        bus_ref(f, p, "ft.bus", &ft.bus);
+        p.require(
+            positive(ft.force_limit_n),
+            "ft.force_limit_n",
+            format!("must be finite and > 0, not {}", ft.force_limit_n),
+        );
+        p.require(
+            ft.tool_mass_kg.is_finite() && ft.tool_mass_kg >= 0.0,
+            "ft.tool_mass_kg",
+            format!("must be finite and ≥ 0, not {}", ft.tool_mass_kg),
+        );
+        check_rate(p, "ft.force.rate_hz", ft.force.rate_hz);
+        check_rate(p, "ft.torque.rate_hz", ft.torque.rate_hz);
+    }
+    if let Some(e) = &f.estop {
+        bus_ref(f, p, "estop.bus", &e.bus);
+        check_rate(p, "estop.rate_hz", e.rate_hz);
+    }
+    if let Some(d) = &f.distance {
+        bus_ref(f, p, "distance.bus", &d.bus);
+        check_rate(p, "distance.rate_hz", d.rate_hz);
+    }
+    for (i, h) in f.heartbeats.iter().enumerate() {
+        bus_ref(f, p, &format!("heartbeat[{i}].bus"), &h.bus);
+        if let Some(t) = h.timeout_ms {
+            p.require(
+                positive(t),
+                format!("heartbeat[{i}].timeout_ms"),
+                format!("a timeout must be finite and > 0 ms, not {t}"),
+            );
+        }
+    }
+}
+
+/// The input streams the device layer watches, counted as it builds them: per joint its
+/// encoder, its drive status and its torque sensor; the IMU's accelerometer, gyroscope and
+/// magnetometer; the F/T sensor's two halves; the E-stop; the distance sensor; each watched
+/// heartbeat.
+pub(super) fn input_streams(f: &ConfigFile) -> usize {
+    let joints: usize = f
+        .joints
+        .iter()
+        .map(|j| 2 + usize::from(j.torque_sensor.is_some()))
+        .sum();
+    let imu = f
+        .imu
+        .as_ref()
+        .map_or(0, |i| 2 + usize::from(i.mag.is_some()));
+    joints
+        + imu
+        + 2 * usize::from(f.ft.is_some())
+        + usize::from(f.estop.is_some())
+        + usize::from(f.distance.is_some())
+        + f.heartbeats.len()
+}
+
+/// The fixed capacities of the core (docs/ARCHITECTURE.md, "Layers": checked when the config
+/// is validated, never truncated).
+fn capacities(f: &ConfigFile, p: &mut Problems) {
+    let n = f.joints.len();
+    p.require(
+        (1..=MAX_JOINTS).contains(&n),
+        "joint",
+        format!("1 to {MAX_JOINTS} joints, not {n}"),
+    );
+    let buses = f.buses.len();
+    p.require(
+        buses <= MAX_BUSES,
+        "bus",
+        format!("{buses} [[bus]] sections; the gateway supports at most {MAX_BUSES}"),
+    );
+    let streams = input_streams(f);
+    p.require(
+        streams <= MAX_STREAMS,
+        "(input streams)",
+        format!(
+            "the config has {streams} input streams (encoders, drive status, torque sensors, \
+             IMU, F/T, E-stop, distance, heartbeats); the safety supervisor watches at most \
+             {MAX_STREAMS}"
+        ),
+    );
+}
+
+/// One value that two sections may set: the one that is set, or `None` (the default); both
+/// set and different is an error naming both keys.
+fn one_of<T: PartialEq + std::fmt::Debug>(
+    p: &mut Problems,
+    (key_a, a): (&str, Option<T>),
+    (key_b, b): (&str, Option<T>),
+) -> Option<T> {
+    match (a, b) {
+        (Some(a), Some(b)) if a != b => {
+            p.add(
+                key_a,
+                format!("{a:?} conflicts with {key_b} = {b:?}: set one of them"),
+            );
+            None
+        }
+        (Some(a), _) => Some(a),
+        (None, b) => b,
+    }
+}
+
+fn safety(f: &ConfigFile, p: &mut Problems) -> Option<SafetyParams> {
+    let s = &f.safety;
+    let n = f.joints.len();
+    p.require(
+        s.freshness_factor.is_finite() && s.freshness_factor >= 1.0,
+        "safety.freshness_factor",
+        format!("must be finite and ≥ 1, not {}", s.freshness_factor),
+    );
+    for (name, v) in [
+        ("freshness_floor_ms", s.freshness_floor_ms),
+        ("stop_ramp_ms", s.stop_ramp_ms),
+        ("healthy_interval_ms", s.healthy_interval_ms),
+    ] {
+        p.require(
+            positive(v),
+            format!("safety.{name}"),
+            format!("must be finite and > 0, not {v}"),
+        );
+    }
+    let sup = &s.supervisor;
+    let mut params = sup.params.clone();
+    if let Some(v) = one_of(
+        p,
+        ("safety.reduced_speed_m_s", s.reduced_speed_m_s),
+        ("safety.supervisor.reduced_speed_m_s", sup.reduced_speed_m_s),
+    ) {
+        params.reduced_speed_m_s = v;
+    }
+    if let Some(v) = one_of(
+        p,
+        (
+            "safety.collision_threshold_nm",
+            s.collision_threshold_nm.clone(),
+        ),
+        (
+            "safety.supervisor.collision_threshold_nm",
+            sup.collision_threshold_nm.clone(),
+        ),
+    ) {
+        params.collision_threshold_nm = v;
+    }
+    if let Some(v) = one_of(
+        p,
+        ("ft.force_limit_n", f.ft.as_ref().map(|ft| ft.force_limit_n)),
+        (
+            "safety.supervisor.contact_force_limit_n",
+            sup.contact_force_limit_n,
+        ),
+    ) {
+        params.contact_force_limit_n = v;
+    }
+    p.require(
+        positive(params.reduced_speed_m_s),
+        "safety.reduced_speed_m_s",
+        format!("must be finite and > 0, not {}", params.reduced_speed_m_s),
+    );
+    if !params.collision_threshold_nm.is_empty() {
+        p.require(
+            params.collision_threshold_nm.len() == n
+                && params.collision_threshold_nm.iter().all(|x| positive(*x)),
+            "safety.collision_threshold_nm",
+            format!("needs one finite value > 0 per joint ({n})"),
+        );
+    }
+    match params.validate() {
+        Ok(()) => Some(params),
+        Err(e) => {
+            p.add("safety.supervisor", e.to_string());
+            None
+        }
+    }
+}
+
+fn bus_ref(f: &ConfigFile, p: &mut Problems, key: &str, bus: &str) {
+    if !f.buses.iter().any(|b| b.name == bus) {
+        let names: Vec<&str> = f.buses.iter().map(|b| b.name.as_str()).collect();
+        p.add(
+            key,
+            format!("no [[bus]] named '{bus}' (buses: {})", names.join(", ")),
+        );
+    }
+}
+
+fn check_rate(p: &mut Problems, key: &str, rate: Option<f64>) {
+    if let Some(r) = rate {
+        p.require(
+            positive(r) && r <= 100_000.0,
+            key,
+            format!("must be in (0, 100000] Hz, not {r}"),
+        );
+    }
+}
