@@ -6,17 +6,17 @@
 //!   DBC (every message and signal index resolved up front), then [`DeviceLayer::on_frame`]
 //!   turns each received frame into at most one [`DeviceEvent`] without allocating, and the
 //!   command methods turn typed commands into frames.
-//! - [`sim_side`]: the reverse direction for the simulated robot: [`sim_side::SensorEncoder`]
-//!   (typed sensor and status values → frames with correct alive counters and CRCs) and
+//! - [`sim_side`]: the reverse direction for the simulated robot:
 //!   [`sim_side::CommandDecoder`] (drive command, control and heartbeat frames → typed values).
+//!   (The sensor side for tests, typed values → frames, is the test harness's `SensorEncoder`.)
 //!
 //! # Streams
 //!
 //! Every role message the gateway receives is a *stream* ([`StreamId`], [`StreamKind`]): one
 //! per joint encoder, drive status and joint torque sensor, one per IMU part (accel, gyro,
 //! mag), one per F/T half, the e-stop, the distance sensor and one per watched heartbeat.
-//! Stream ids are assigned in that order and are the same in [`DeviceLayer`] and
-//! [`sim_side::SensorEncoder`] built from the same config and DBC.
+//! Stream ids are assigned in that order and are the same in [`DeviceLayer`] and the test
+//! harness's `SensorEncoder` built from the same config and DBC.
 //!
 //! # Checks, in the order they are made on each frame
 //!
@@ -87,8 +87,8 @@
 //! received e-stop stream, as pressed.**
 
 pub mod e2e;
-mod layer;
-mod resolve;
+pub(crate) mod layer;
+pub(crate) mod resolve;
 pub mod sim_side;
 
 #[cfg(test)]

@@ -2,11 +2,12 @@
 
 use std::path::Path;
 
-use super::sim_side::{CommandDecoder, DecodedCommand, SensorEncoder};
+use super::sim_side::{CommandDecoder, DecodedCommand};
 use super::*;
 use crate::can::{CanId, Frame};
 use crate::config::ConfigFile;
 use crate::dbc::{Database, LoadOptions};
+use crate::harness::sensor_encoder::SensorEncoder;
 
 const MS: u64 = 1_000_000;
 

@@ -8,8 +8,9 @@ use std::sync::Arc;
 
 use super::*;
 use crate::can::{BusError, Frame};
-use crate::devices::sim_side::{CommandDecoder, DecodedCommand as Command, SensorEncoder};
+use crate::devices::sim_side::{CommandDecoder, DecodedCommand as Command};
 use crate::devices::{DriveCtrl, DriveFaultCode, DriveState, DriveStatus, NmtState};
+use crate::harness::sensor_encoder::SensorEncoder;
 use crate::safety::StopCategory;
 
 const MS: u64 = 1_000_000;

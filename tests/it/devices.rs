@@ -7,11 +7,12 @@ use cangate::can::{CanId, Frame};
 use cangate::config::ConfigFile;
 use cangate::dbc::{Database, EncodeValue, LoadOptions};
 use cangate::devices::e2e::frame_crc;
-use cangate::devices::sim_side::{CommandDecoder, DecodedCommand, SensorEncoder};
+use cangate::devices::sim_side::{CommandDecoder, DecodedCommand};
 use cangate::devices::{
     DeviceEvent, DeviceLayer, DriveCtrl, DriveFaultCode, DriveState, DriveStatus, FaultKind,
     NmtState, StreamId, StreamKind,
 };
+use cangate::harness::sensor_encoder::SensorEncoder;
 use proptest::prelude::*;
 
 const MS: u64 = 1_000_000;

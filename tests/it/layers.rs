@@ -5,7 +5,8 @@
 //! config ← gateway ← engine ← harness, app`
 //!
 //! A module may use modules of its own group or of groups to its left, never to its right;
-//! nothing in the library uses `app` or `harness` except themselves (tests and benches do).
+//! nothing in the library uses `app` or `harness` except themselves (tests and benches do, and
+//! so do the unit-test files inside `src/`).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -47,6 +48,13 @@ fn rs_files(dir: &Path, out: &mut Vec<PathBuf>) {
             out.push(p);
         }
     }
+}
+
+/// Unit-test files (`tests.rs`, `*_tests.rs`, `proptests.rs`) are test code: they may use the
+/// harness, like the integration tests.
+fn is_test_file(f: &Path) -> bool {
+    let name = f.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    name == "tests.rs" || name == "proptests.rs" || name.ends_with("_tests.rs")
 }
 
 /// The top-level module a file belongs to (`src/gateway/estimate.rs` → `gateway`).
@@ -92,7 +100,7 @@ fn violations() -> BTreeSet<(String, String)> {
         let Some(from) = module_of(&src, &f) else {
             continue;
         };
-        if from == "main" || from == "lib" {
+        if from == "main" || from == "lib" || is_test_file(&f) {
             continue;
         }
         let text = std::fs::read_to_string(&f).expect("read");
