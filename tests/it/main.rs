@@ -1,5 +1,6 @@
 //! The single integration-test binary (one link, fast CI). One module per area.
 
+mod alloc;
 mod candump;
 mod dbc;
 mod decode_cli;

@@ -1,0 +1,158 @@
+//! The gateway core allocates nothing per input once it runs (docs/ARCHITECTURE.md,
+//! "Conventions"): every frame handed in and every tick, with the outbox flushed, counted by
+//! a global allocator that counts only on the thread and only while a test asks it to.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::Path;
+
+use cangate::can::{BusEvent, BusIoError, Frame};
+use cangate::config::load;
+use cangate::engine::Port;
+use cangate::gateway::{Input, Phase};
+use cangate::harness::lockstep::Lockstep;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+struct Counting;
+
+// SAFETY: every call is passed on to the system allocator unchanged; the counter is a
+// const-initialised thread-local, which allocates nothing itself.
+#[allow(unsafe_code)]
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count();
+        // SAFETY: the caller's contract for `alloc` holds for `System.alloc`.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` was returned by `System.alloc` with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count();
+        // SAFETY: the caller's contract for `realloc` holds for `System.realloc`.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+fn count() {
+    let _ = COUNTING.try_with(|on| {
+        if on.get() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+        }
+    });
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Allocations `f` makes on this thread.
+fn allocations(f: impl FnOnce()) -> u64 {
+    COUNT.with(|c| c.set(0));
+    COUNTING.with(|on| on.set(true));
+    f();
+    COUNTING.with(|on| on.set(false));
+    COUNT.with(Cell::get)
+}
+
+/// Keeps the flushed frames (room reserved up front) to hand them to the robot afterwards.
+struct Keep(Vec<(usize, Frame)>);
+
+impl Port for Keep {
+    fn send(&mut self, bus: usize, frame: &Frame, _now_ns: u64) -> Result<(), BusIoError> {
+        self.0.push((bus, *frame));
+        Ok(())
+    }
+}
+
+/// Runs `config` through its demo in lockstep; returns the allocations of the gateway's own
+/// inputs (frames and ticks, with their flush) while it follows the trajectory, and how many
+/// inputs that was.
+fn run(config: &str, seed: u64, q0_first_point: bool) -> (u64, u64) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(config);
+    let cfg = load(&path).expect("config");
+    let opts = cangate::sim::SimOptions {
+        q0_rad: q0_first_point.then(|| cfg.file.trajectory.points_rad[0].clone()),
+        ..Default::default()
+    };
+    let mut ls = Lockstep::with_options(&cfg, seed, &[], opts).expect("lockstep");
+    assert!(
+        ls.run_until_running(5.0),
+        "{config}: the demo did not start"
+    );
+    let dt = ls.sim.dt_ns();
+    let per_tick = ((1e9 / cfg.file.gateway.control_rate_hz) as u64 / dt).max(1);
+    let mut events: Vec<BusEvent> = Vec::with_capacity(256);
+    let mut port = Keep(Vec::with_capacity(256));
+    let (mut allocs, mut inputs) = (0, 0);
+    for step in 1..=3000u64 {
+        if !matches!(ls.gw().phase(), Phase::Running { .. }) {
+            break;
+        }
+        ls.t_ns += dt;
+        let now = ls.t_ns;
+        events.clear();
+        ls.sim.step_events(now, &mut |ev| events.push(ev));
+        for ev in &events {
+            let (bus, event) = match ev {
+                BusEvent::Frame(f) => (
+                    ls.gw().devices().rx_bus(f.id()).unwrap_or(0),
+                    BusEvent::Frame(f.with_timestamp(now)),
+                ),
+                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
+            };
+            let input = Input::Frame { bus, event };
+            allocs += allocations(|| {
+                let _ = ls.engine.feed(&input, now, &mut port);
+            });
+            inputs += 1;
+        }
+        if step % per_tick == 0 {
+            allocs += allocations(|| {
+                let _ = ls.engine.feed(&Input::Tick, now, &mut port);
+            });
+            inputs += 1;
+        }
+        for (bus, f) in port.0.drain(..) {
+            ls.sim.on_frame_on(bus, &f.with_timestamp(now), now);
+        }
+    }
+    assert!(
+        ls.gw().supervisor().stops().is_empty(),
+        "{config}: {:?}",
+        ls.gw().supervisor().stops()
+    );
+    (allocs, inputs)
+}
+
+#[test]
+fn the_gateway_allocates_nothing_per_frame_or_tick() {
+    // The two-joint default (PD + gravity) and the six-joint URDF arm (inverse dynamics,
+    // momentum observer, two buses).
+    for (config, q0) in [
+        ("config/gateway.toml", false),
+        ("config/examples/arm6-fd.toml", true),
+    ] {
+        let (allocs, inputs) = run(config, 3, q0);
+        assert!(inputs > 2000, "{config}: only {inputs} inputs");
+        assert_eq!(
+            allocs, 0,
+            "{config}: {allocs} allocations in {inputs} inputs"
+        );
+    }
+}
+
+#[test]
+fn the_allocation_counter_counts() {
+    let n = allocations(|| {
+        let v: Vec<u64> = Vec::with_capacity(8);
+        std::hint::black_box(&v);
+    });
+    assert_eq!(n, 1);
+}
