@@ -198,16 +198,15 @@ impl Loop<'_> {
     }
 }
 
-/// Runs `engine` on `ports` until the trajectory is done, `duration_s` passes, a stop ends
-/// the run, or the operator asks for a shutdown (a controlled stop).
-pub fn run<B: LiveBus>(
-    engine: &mut Engine,
-    mut ports: LivePorts<B>,
+/// One receive task per link, feeding the control thread's bounded channel; returns the
+/// channel's receiving end and the per-bus counters of frames it had no room for.
+fn spawn_receivers<B: LiveBus>(
+    engine: &Engine,
+    ports: &LivePorts<B>,
     rt: &tokio::runtime::Runtime,
     opts: &LiveOptions,
-    clock: Arc<dyn Clock + Send + Sync>,
-    op: &mut dyn Operator,
-) -> (LiveStats, Result<(), LiveError>) {
+    clock: &Arc<dyn Clock + Send + Sync>,
+) -> (Receiver<Rx>, Arc<Vec<AtomicU64>>) {
     let (ftx, frx) = sync_channel::<Rx>(1 << 14);
     let dropped: Arc<Vec<AtomicU64>> =
         Arc::new((0..ports.tx.len()).map(|_| AtomicU64::new(0)).collect());
@@ -229,8 +228,20 @@ pub fn run<B: LiveBus>(
             clock.clone(),
         ));
     }
-    drop(ftx);
-    drop(rec);
+    (frx, dropped)
+}
+
+/// Runs `engine` on `ports` until the trajectory is done, `duration_s` passes, a stop ends
+/// the run, or the operator asks for a shutdown (a controlled stop).
+pub fn run<B: LiveBus>(
+    engine: &mut Engine,
+    mut ports: LivePorts<B>,
+    rt: &tokio::runtime::Runtime,
+    opts: &LiveOptions,
+    clock: Arc<dyn Clock + Send + Sync>,
+    op: &mut dyn Operator,
+) -> (LiveStats, Result<(), LiveError>) {
+    let (frx, dropped) = spawn_receivers(engine, &ports, rt, opts, &clock);
     let waits = engine.gw.waits_for_reset();
     let mut lp = Loop {
         engine,
