@@ -13,7 +13,7 @@ use anyhow::{anyhow, bail};
 use super::summary::{Summary, print_summary, summarize};
 use super::usage;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
-use crate::can::virtual_bus::{NodeOptions, VirtualBus};
+use crate::can::virtual_bus::{NodeOptions, VirtualBus, VirtualNode};
 use crate::clock::{Clock, SystemClock};
 use crate::config::{Config, Interface, Loaded};
 use crate::engine::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
@@ -290,18 +290,7 @@ pub fn run_gateway(
     let sim = uses_sim(cfg, opts)?;
     let clock: Arc<dyn Clock> = Arc::new(SystemClock);
     let t0 = clock.now_ns();
-    let recorder = match &opts.record {
-        Some(path) => {
-            let mut o = recording_options(loaded, "run", t0, db.clone(), false)?;
-            // What resim must set up the same way.
-            o.metadata.insert(
-                WAIT_FOR_RESET_KEY.to_string(),
-                opts.wait_for_reset.to_string(),
-            );
-            Some(Recorder::start_with(path, o).map_err(|e| anyhow!(e))?)
-        }
-        None => None,
-    };
+    let recorder = start_recorder(loaded, opts, t0, &db)?;
     let bus_names: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
     let joint_names: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
     let journal = recorder
@@ -329,15 +318,8 @@ pub fn run_gateway(
     let sim_stop = Arc::new(AtomicBool::new(false));
     let (stats, result) = if sim {
         let vbus = VirtualBus::new("sim");
-        let node = Arc::new(vbus.node(NodeOptions {
-            capacity: 1 << 14,
-            ..NodeOptions::default()
-        }));
         term.sim = Some(start_sim(loaded, opts, &db, &vbus, sim_stop.clone())?);
-        // Every sim bus is the one in-process bus; received frames go to the bus their ID is
-        // received on.
-        let routes = engine.gw.devices().rx_routes();
-        let ports = LivePorts::shared(node, cfg.buses.len(), routes, "sim");
+        let ports = sim_ports(&vbus, &engine, cfg);
         go(
             &mut engine,
             ports,
@@ -347,23 +329,10 @@ pub fn run_gateway(
             &mut term,
         )
     } else {
-        // Sockets register with the runtime's reactor when they open.
-        let _g = rt.enter();
-        let mut buses = Vec::with_capacity(cfg.buses.len());
-        for b in &cfg.buses {
-            let o = SocketCanOptions {
-                fd: b.fd,
-                ..SocketCanOptions::default()
-            };
-            let Interface::SocketCan(name) = &b.interface else {
-                bail!("bus {}: either every bus is `sim` or none is", b.name);
-            };
-            let sock = SocketCanBus::open(name, &o).map_err(|e| anyhow!("bus {}: {e}", b.name))?;
-            buses.push((Arc::new(sock), name.clone()));
-        }
+        let ports = socketcan_ports(cfg, &rt)?;
         go(
             &mut engine,
-            LivePorts::one_per_bus(buses),
+            ports,
             &rt,
             &live_opts,
             clock.clone(),
@@ -391,6 +360,58 @@ pub fn run_gateway(
     }
     result?;
     Ok(summarize(&engine.gw, &cfg.file, &stats, t0))
+}
+
+/// The run's recorder, when recording: metadata, attachments, and what resim must set up the
+/// same way.
+fn start_recorder(
+    loaded: &Loaded,
+    opts: &RunOptions,
+    t0: u64,
+    db: &Arc<crate::dbc::Database>,
+) -> anyhow::Result<Option<Recorder>> {
+    let Some(path) = &opts.record else {
+        return Ok(None);
+    };
+    let mut o = recording_options(loaded, "run", t0, db.clone(), false)?;
+    o.metadata.insert(
+        WAIT_FOR_RESET_KEY.to_string(),
+        opts.wait_for_reset.to_string(),
+    );
+    Ok(Some(Recorder::start_with(path, o).map_err(|e| anyhow!(e))?))
+}
+
+/// The gateway's side of the in-process bus: every sim bus is the one in-process bus, and a
+/// received frame goes to the config bus its ID is received on.
+fn sim_ports(vbus: &VirtualBus, engine: &Engine, cfg: &Config) -> LivePorts<VirtualNode> {
+    let node = Arc::new(vbus.node(NodeOptions {
+        capacity: 1 << 14,
+        ..NodeOptions::default()
+    }));
+    let routes = engine.gw.devices().rx_routes();
+    LivePorts::shared(node, cfg.buses.len(), routes, "sim")
+}
+
+/// One SocketCAN interface per config bus, opened in the runtime (sockets register with its
+/// reactor when they open).
+fn socketcan_ports(
+    cfg: &Config,
+    rt: &tokio::runtime::Runtime,
+) -> anyhow::Result<LivePorts<SocketCanBus>> {
+    let _g = rt.enter();
+    let mut buses = Vec::with_capacity(cfg.buses.len());
+    for b in &cfg.buses {
+        let o = SocketCanOptions {
+            fd: b.fd,
+            ..SocketCanOptions::default()
+        };
+        let Interface::SocketCan(name) = &b.interface else {
+            bail!("bus {}: either every bus is `sim` or none is", b.name);
+        };
+        let sock = SocketCanBus::open(name, &o).map_err(|e| anyhow!("bus {}: {e}", b.name))?;
+        buses.push((Arc::new(sock), name.clone()));
+    }
+    Ok(LivePorts::one_per_bus(buses))
 }
 
 fn go<B: LiveBus>(

@@ -266,13 +266,9 @@ fn caveats(j: &Journaled, report: &mut ResimReport, beyond: u64, new_dropped: u6
     }
 }
 
-/// Re-runs `j` through a gateway built from `loaded`, writing a new recording to `output`.
-pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimReport, ResimError> {
-    let cfg = &loaded.file;
-    let map = bus_map(j, loaded)?;
-    let remap = |bus: usize| map.get(bus).copied().unwrap_or(bus);
-    let expected: Vec<Output> = j
-        .outputs
+/// The recorded outputs, on the config's bus indices.
+fn expected_outputs(j: &Journaled, remap: &impl Fn(usize) -> usize) -> Vec<Output> {
+    j.outputs
         .iter()
         .map(|o| match o.clone() {
             Output::Sent { bus, frame } => Output::Sent {
@@ -293,7 +289,15 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
                 now_ns,
             },
         })
-        .collect();
+        .collect()
+}
+
+/// Re-runs `j` through a gateway built from `loaded`, writing a new recording to `output`.
+pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimReport, ResimError> {
+    let cfg = &loaded.file;
+    let map = bus_map(j, loaded)?;
+    let remap = |bus: usize| map.get(bus).copied().unwrap_or(bus);
+    let expected = expected_outputs(j, &remap);
     let gw = gateway(j, loaded)?;
     let t0 = j
         .inputs
