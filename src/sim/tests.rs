@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use nalgebra::UnitQuaternion;
+
 use super::*;
 use crate::config;
 use crate::devices::e2e::frame_crc;
