@@ -222,19 +222,25 @@ impl Supervisor {
             log_len: 0,
             log_dropped: 0,
         };
+        s.set_limits(params, limits);
+        Ok(s)
+    }
+
+    /// Per joint: the position, velocity, acceleration and torque limits and the collision
+    /// threshold (default 20 % of the torque limit).
+    fn set_limits(&mut self, params: &SafetyParams, limits: &[JointLimits]) {
         for (i, l) in limits.iter().enumerate() {
-            s.hard[i] = l.position_rad;
-            s.soft[i] = l.soft_position_rad;
-            s.vel[i] = l.velocity_rad_s;
-            s.acc[i] = l.acceleration_rad_s2;
-            s.tau[i] = l.torque_nm;
-            s.collision_nm[i] = params
+            self.hard[i] = l.position_rad;
+            self.soft[i] = l.soft_position_rad;
+            self.vel[i] = l.velocity_rad_s;
+            self.acc[i] = l.acceleration_rad_s2;
+            self.tau[i] = l.torque_nm;
+            self.collision_nm[i] = params
                 .collision_threshold_nm
                 .get(i)
                 .copied()
                 .unwrap_or(0.2 * l.torque_nm);
         }
-        Ok(s)
     }
 
     /// Number of joints.

@@ -3,6 +3,7 @@
 
 use nalgebra::{Matrix6xX, Vector3};
 
+use crate::can::CanId;
 use crate::config::{ConfigFile, DriveRole, EncoderRole, ImuRole, JointConfig, TorqueSensorRole};
 use crate::dbc::Database;
 use crate::devices::DriveFaultCode;
@@ -32,20 +33,7 @@ impl SimRobot {
         let mut rng = SplitMix64::new(seed);
         let noise = opts.noise;
         let mut bias = |a: f64| if noise { rng.symmetric(a) } else { 0.0 };
-        let mut drives = Vec::with_capacity(n);
-        let mut rx_ids = Vec::new();
-        let mut streams = Vec::new();
-        for (j, jc) in cfg.joints.iter().enumerate() {
-            let k = format!("joint[{j}] ({})", jc.name);
-            drives.push(drive_of(&k, &jc.drive)?);
-            for (ck, name) in [
-                (format!("{k}.drive.command"), &jc.drive.command.message),
-                (format!("{k}.drive.control"), &jc.drive.control.message),
-            ] {
-                rx_ids.push(msg(db, &ck, name)?.id);
-            }
-            joint_streams(db, j, &k, jc, &mut bias, &mut streams)?;
-        }
+        let (drives, rx_ids, mut streams) = joints(cfg, db, &mut bias)?;
         let imu = match &cfg.imu {
             Some(ic) => Some(imu_streams(
                 db,
@@ -133,6 +121,32 @@ fn check_options(
         q[..n].copy_from_slice(q0);
     }
     Ok(q)
+}
+
+/// The drives, the IDs the robot listens to, and the joints' streams.
+type JointParts = (Vec<Drive>, Vec<CanId>, Vec<Stream>);
+
+/// Per joint: the emulated drive, the IDs of its command and control frames, its streams.
+fn joints(
+    cfg: &ConfigFile,
+    db: &Database,
+    bias: &mut impl FnMut(f64) -> f64,
+) -> Result<JointParts, SimError> {
+    let mut drives = Vec::with_capacity(cfg.joints.len());
+    let mut rx_ids = Vec::new();
+    let mut streams = Vec::new();
+    for (j, jc) in cfg.joints.iter().enumerate() {
+        let k = format!("joint[{j}] ({})", jc.name);
+        drives.push(drive_of(&k, &jc.drive)?);
+        for (ck, name) in [
+            (format!("{k}.drive.command"), &jc.drive.command.message),
+            (format!("{k}.drive.control"), &jc.drive.control.message),
+        ] {
+            rx_ids.push(msg(db, &ck, name)?.id);
+        }
+        joint_streams(db, j, &k, jc, bias, &mut streams)?;
+    }
+    Ok((drives, rx_ids, streams))
 }
 
 /// The emulated drive of a joint (`k`: the joint's config key), disabled.
