@@ -100,8 +100,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
                 lossless: false,
                 database,
             },
-        )
-        .map_err(anyhow::Error::msg)?;
+        )?;
         let handle = recorder
             .handle()
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
@@ -135,7 +134,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         let bus_error = stop.await;
         tasks.abort_all();
         while tasks.join_next().await.is_some() {}
-        let stats = recorder.finish().map_err(anyhow::Error::msg)?;
+        let stats = recorder.finish()?;
         eprintln!(
             "recorded {} frames into {} ({} dropped because the writer fell behind)",
             stats.frames,

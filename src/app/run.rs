@@ -296,7 +296,7 @@ pub fn run_gateway(
                 WAIT_FOR_RESET_KEY.to_string(),
                 opts.wait_for_reset.to_string(),
             );
-            Some(Recorder::start_with(path, o).map_err(|e| anyhow!(e))?)
+            Some(Recorder::start_with(path, o)?)
         }
         None => None,
     };
@@ -377,7 +377,7 @@ pub fn run_gateway(
         let _ = t.join();
     }
     if let Some(rec) = recorder {
-        let stats = rec.finish().map_err(|e| anyhow!(e))?;
+        let stats = rec.finish()?;
         if stats.dropped > 0 {
             tracing::warn!(
                 dropped = stats.dropped,

@@ -22,7 +22,7 @@ use super::{Engine, Port};
 use crate::can::{BusIoError, Frame};
 use crate::config::Loaded;
 use crate::gateway::{Gateway, Input, TxErrorKind};
-use crate::record::recorder::Recorder;
+use crate::record::recorder::{RecordError, Recorder};
 
 /// What resim found.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -307,10 +307,10 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
     );
     let opts =
         recording_options(loaded, "resim", t0, db, true).map_err(|e| out_err(e.to_string()))?;
-    let recorder = Recorder::start_with(output, opts).map_err(out_err)?;
-    let handle = recorder
-        .handle()
-        .ok_or_else(|| out_err("the recorder closed".into()))?;
+    let recorder = Recorder::start_with(output, opts)?;
+    let handle = recorder.handle().ok_or_else(|| RecordError::Closed {
+        path: output.to_path_buf(),
+    })?;
     let bus_names: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
     let joint_names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
     let mut journal = Journal::new(handle, &bus_names, &joint_names);
@@ -365,7 +365,7 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
     report.events = produced.len() as u64;
     report.first_event_difference = compare_events(&j.events, &produced, truncated);
     drop(engine);
-    let stats = recorder.finish().map_err(out_err)?;
+    let stats = recorder.finish()?;
     caveats(j, &mut report, port.beyond, stats.dropped);
     Ok(report)
 }

@@ -17,7 +17,7 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use super::mcap_sink::McapSink;
+use super::mcap_sink::{McapSink, SinkError};
 use super::raw_json::Direction;
 use crate::can::BusEvent;
 use crate::dbc::Database;
@@ -49,12 +49,67 @@ pub struct RecordStats {
     pub dropped: u64,
 }
 
+/// Why a recording could not be made. Each failure names the file; an I/O failure keeps its
+/// cause as the [`source`](std::error::Error::source) (a full disk stays visible as
+/// [`std::io::ErrorKind::StorageFull`] at the end of the chain).
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The file could not be created.
+    #[error("{}: {source}", path.display())]
+    Create {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// Writing the header, an attachment, a message or the end metadata failed.
+    #[error("{}: {source}", path.display())]
+    Write { path: PathBuf, source: SinkError },
+    /// Closing a chunk (the once-a-second flush) failed.
+    #[error("{}: {source}", path.display())]
+    Flush { path: PathBuf, source: SinkError },
+    /// Writing the summary and the index failed.
+    #[error("{}: {source}", path.display())]
+    Finish { path: PathBuf, source: SinkError },
+    /// The last flush of the file's buffer failed.
+    #[error("{}: {source}", path.display())]
+    FinalFlush {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// The writer thread could not be started.
+    #[error("starting the recorder thread: {0}")]
+    Spawn(#[source] std::io::Error),
+    /// The writer thread panicked.
+    #[error("the recorder thread panicked")]
+    Panicked,
+    /// The recorder was finished, or its writer thread had ended, before this.
+    #[error("{}: the recorder closed", path.display())]
+    Closed { path: PathBuf },
+    /// [`Recorder::finish`] was called twice.
+    #[error("the recorder was already finished")]
+    AlreadyFinished,
+}
+
+impl RecordError {
+    /// The recording's path, when the error is about the file.
+    pub fn path(&self) -> Option<&Path> {
+        match self {
+            RecordError::Create { path, .. }
+            | RecordError::Write { path, .. }
+            | RecordError::Flush { path, .. }
+            | RecordError::Finish { path, .. }
+            | RecordError::FinalFlush { path, .. }
+            | RecordError::Closed { path } => Some(path),
+            RecordError::Spawn(_) | RecordError::Panicked | RecordError::AlreadyFinished => None,
+        }
+    }
+}
+
 /// A recording in progress.
 pub struct Recorder {
     tx: Option<SyncSender<RecMsg>>,
     lossless: bool,
     dropped: Arc<AtomicU64>,
-    thread: Option<JoinHandle<Result<RecordStats, String>>>,
+    thread: Option<JoinHandle<Result<RecordStats, RecordError>>>,
     path: PathBuf,
 }
 
@@ -148,7 +203,7 @@ impl Recorder {
         attachments: Vec<AttachmentFile>,
         queue: usize,
         t0_ns: u64,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, RecordError> {
         Self::start_with(
             path,
             RecorderOptions {
@@ -163,13 +218,20 @@ impl Recorder {
     }
 
     /// Creates `path` and starts the writer thread.
-    pub fn start_with(path: &Path, o: RecorderOptions) -> Result<Self, String> {
-        let file = File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    pub fn start_with(path: &Path, o: RecorderOptions) -> Result<Self, RecordError> {
+        let write_err = |source| RecordError::Write {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::create(path).map_err(|source| RecordError::Create {
+            path: path.to_path_buf(),
+            source,
+        })?;
         let mut sink = McapSink::create(BufWriter::with_capacity(1 << 20, file), &o.metadata)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(write_err)?;
         for a in &o.attachments {
             sink.attach(&a.name, &a.media_type, &a.data, o.t0_ns)
-                .map_err(|e| format!("{}: {e}", path.display()))?;
+                .map_err(write_err)?;
         }
         if let Some(db) = o.database {
             sink.decode_with(db);
@@ -177,14 +239,14 @@ impl Recorder {
         let lossless = o.lossless;
         let (tx, rx) = sync_channel(o.queue.max(1));
         let dropped = Arc::new(AtomicU64::new(0));
-        let p = path.display().to_string();
+        let p = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("recorder".into())
             .spawn({
                 let dropped = dropped.clone();
-                move || write_loop(sink, rx, &dropped).map_err(|e| format!("{p}: {e}"))
+                move || write_loop(sink, rx, &dropped, p)
             })
-            .map_err(|e| format!("starting the recorder thread: {e}"))?;
+            .map_err(RecordError::Spawn)?;
         Ok(Recorder {
             tx: Some(tx),
             lossless,
@@ -215,15 +277,10 @@ impl Recorder {
 
     /// Stops taking messages, writes what is queued, the summary and the index.
     /// Every handle must be dropped first, or this waits for them.
-    pub fn finish(mut self) -> Result<RecordStats, String> {
+    pub fn finish(mut self) -> Result<RecordStats, RecordError> {
         self.tx = None;
-        let t = self
-            .thread
-            .take()
-            .ok_or("the recorder was already finished")?;
-        let mut stats = t
-            .join()
-            .map_err(|_| "the recorder thread panicked".to_string())??;
+        let t = self.thread.take().ok_or(RecordError::AlreadyFinished)?;
+        let mut stats = t.join().map_err(|_| RecordError::Panicked)??;
         stats.dropped = self.dropped();
         Ok(stats)
     }
@@ -237,7 +294,12 @@ fn write_loop(
     mut sink: McapSink<BufWriter<File>>,
     rx: Receiver<RecMsg>,
     dropped: &AtomicU64,
-) -> Result<RecordStats, String> {
+    path: PathBuf,
+) -> Result<RecordStats, RecordError> {
+    let write_err = |source| RecordError::Write {
+        path: path.clone(),
+        source,
+    };
     let mut stats = RecordStats::default();
     let mut last_flush = Instant::now();
     loop {
@@ -249,7 +311,7 @@ fn write_loop(
                 log_time_ns,
             }) => {
                 sink.write_frame_dir(&bus, &event, dir, log_time_ns)
-                    .map_err(|e| e.to_string())?;
+                    .map_err(write_err)?;
                 stats.frames += 1;
             }
             Ok(RecMsg::Json {
@@ -268,13 +330,16 @@ fn write_loop(
                     publish_time_ns,
                     &json,
                 )
-                .map_err(|e| e.to_string())?;
+                .map_err(write_err)?;
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= Duration::from_secs(1) {
-            sink.flush().map_err(|e| e.to_string())?;
+            sink.flush().map_err(|source| RecordError::Flush {
+                path: path.clone(),
+                source,
+            })?;
             last_flush = Instant::now();
         }
     }
@@ -284,9 +349,79 @@ fn write_loop(
         "dropped".to_string(),
         dropped.load(Ordering::Relaxed).to_string(),
     );
-    sink.metadata(END_METADATA, &end)
-        .map_err(|e| e.to_string())?;
-    let mut w = sink.finish().map_err(|e| e.to_string())?;
-    std::io::Write::flush(&mut w).map_err(|e| e.to_string())?;
+    sink.metadata(END_METADATA, &end).map_err(write_err)?;
+    let mut w = sink.finish().map_err(|source| RecordError::Finish {
+        path: path.clone(),
+        source,
+    })?;
+    std::io::Write::flush(&mut w).map_err(|source| RecordError::FinalFlush { path, source })?;
     Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn a_file_that_cannot_be_created_is_named_with_its_io_cause() {
+        let path = std::env::temp_dir()
+            .join(format!("cangate-no-such-dir-{}", std::process::id()))
+            .join("out.mcap");
+        let Err(e) = Recorder::start(&path, BTreeMap::new(), Vec::new(), 16, 0) else {
+            panic!("created a file in a missing directory");
+        };
+        assert!(matches!(e, RecordError::Create { .. }), "{e:?}");
+        assert!(
+            e.to_string().starts_with(&format!("{}: ", path.display())),
+            "{e}"
+        );
+        assert_eq!(e.path(), Some(path.as_path()));
+        let io = e
+            .source()
+            .and_then(|s| s.downcast_ref::<std::io::Error>())
+            .expect("the io error is the source");
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+    }
+
+    #[test]
+    fn a_full_disk_stays_visible_at_the_end_of_the_chain() {
+        // /dev/full takes the file's creation and refuses every write with ENOSPC.
+        let path = Path::new("/dev/full");
+        if !path.exists() {
+            return;
+        }
+        // The header may already be flushed at the start; else the end fails.
+        let e = match Recorder::start(path, BTreeMap::new(), Vec::new(), 16, 0) {
+            Err(e) => e,
+            Ok(rec) => rec.finish().expect_err("/dev/full refuses the data"),
+        };
+        assert!(e.to_string().starts_with("/dev/full: "), "{e}");
+        let mut chain: Option<&(dyn std::error::Error + 'static)> = Some(&e);
+        let mut full = false;
+        while let Some(c) = chain {
+            full |= c
+                .downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::StorageFull);
+            chain = c.source();
+        }
+        assert!(full, "no StorageFull in the chain of {e:?}");
+    }
+
+    #[test]
+    fn the_thread_errors_are_their_own_variants() {
+        assert_eq!(
+            RecordError::Panicked.to_string(),
+            "the recorder thread panicked"
+        );
+        assert_eq!(
+            RecordError::AlreadyFinished.to_string(),
+            "the recorder was already finished"
+        );
+        let closed = RecordError::Closed {
+            path: PathBuf::from("out.mcap"),
+        };
+        assert_eq!(closed.to_string(), "out.mcap: the recorder closed");
+        assert!(closed.source().is_none());
+    }
 }

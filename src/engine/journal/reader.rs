@@ -25,6 +25,9 @@ pub enum ResimError {
     Config(String),
     #[error("{path}: {what}")]
     Output { path: String, what: String },
+    /// Writing the output recording failed (the error names the file).
+    #[error(transparent)]
+    Record(#[from] crate::record::recorder::RecordError),
 }
 
 /// One output of the gateway, as recorded.
