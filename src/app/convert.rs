@@ -18,7 +18,7 @@ use anyhow::Context;
 use super::{progress_bar, usage};
 use crate::can::candump::{Timestamp, Writer};
 use crate::exit;
-use crate::record::logfile::{Format, ReadReport, read_frames_with_progress};
+use crate::record::logfile::{Format, ReadError, ReadReport, read_frames_with_progress};
 use crate::record::mcap_sink::McapSink;
 
 #[derive(clap::Args, Debug)]
@@ -59,27 +59,15 @@ pub fn convert(
     }
     let out = File::create(output).with_context(|| format!("creating {}", output.display()))?;
     let out = BufWriter::with_capacity(1 << 20, out);
-    let read_err = |e: crate::record::logfile::ReadError| match e {
-        crate::record::logfile::ReadError::NotMcap { .. }
-        | crate::record::logfile::ReadError::Open { .. } => usage(e.to_string()),
-        other => anyhow::Error::new(other),
-    };
     match out_fmt {
         Format::Mcap => {
             let mut meta = BTreeMap::new();
             meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
             meta.insert("source".to_string(), input.display().to_string());
             let mut sink = McapSink::create(out, &meta)?;
-            let mut write_err = None;
             let report = read_frames_with_progress(
                 input,
-                |bus, ev, log_t| {
-                    sink.write_frame(bus, ev, log_t).map_err(|e| {
-                        let m = e.to_string();
-                        write_err = Some(m.clone());
-                        m
-                    })
-                },
+                |bus, ev, log_t| sink.write_frame(bus, ev, log_t),
                 progress,
             )
             .map_err(read_err)?;
@@ -94,10 +82,7 @@ pub fn convert(
             let mut w = Writer::new(out);
             let report = read_frames_with_progress(
                 input,
-                |bus, ev, _log_t| {
-                    w.write(&timestamp_for(ev.t_rx_ns()), bus, ev, None)
-                        .map_err(|e| e.to_string())
-                },
+                |bus, ev, _log_t| w.write(&timestamp_for(ev.t_rx_ns()), bus, ev, None),
                 progress,
             )
             .map_err(read_err)?;
@@ -105,6 +90,18 @@ pub fn convert(
                 .with_context(|| format!("writing {}", output.display()))?;
             Ok(report)
         }
+    }
+}
+
+/// A read that did not start is about the input (a usage error); the writer's own error
+/// stops it with that error as the source (a full disk stays visible to `main`).
+fn read_err<E>(e: ReadError<E>) -> anyhow::Error
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
+    match e {
+        ReadError::NotMcap { .. } | ReadError::Open { .. } => usage(e.to_string()),
+        other => anyhow::Error::new(other),
     }
 }
 

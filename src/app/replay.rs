@@ -101,7 +101,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
     let mut rec = Recording::default();
     let report = read_frames(&args.input, |bus, ev, t| {
         rec.push(bus, ev, t);
-        Ok(())
+        Ok::<(), std::convert::Infallible>(())
     })
     .map_err(|e| usage(e.to_string()))?;
     let damaged = report_damage(&args.input, &report);

@@ -73,9 +73,10 @@ impl ReadReport {
     }
 }
 
-/// Errors that stop a read before it starts.
+/// Errors that stop a read: before it starts, or the caller's own error `E` (which stays the
+/// [`source`](std::error::Error::source), so a full disk behind it is still visible).
 #[derive(Debug, thiserror::Error)]
-pub enum ReadError {
+pub enum ReadError<E = std::convert::Infallible> {
     #[error("{path}: {source}")]
     Open {
         path: String,
@@ -83,26 +84,26 @@ pub enum ReadError {
     },
     #[error("{path}: not an MCAP file: {what}")]
     NotMcap { path: String, what: String },
-    #[error("{path}: stopped by the caller: {what}")]
-    Stopped { path: String, what: String },
+    #[error("{path}: stopped by the caller: {source}")]
+    Stopped { path: String, source: E },
 }
 
 /// Calls `f(bus, event, log_time_ns)` for every frame in the file, in file order.
 /// `f` returning `Err` stops the read.
-pub fn read_frames(
+pub fn read_frames<E>(
     path: &Path,
-    f: impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
-) -> Result<ReadReport, ReadError> {
+    f: impl FnMut(&str, &BusEvent, u64) -> Result<(), E>,
+) -> Result<ReadReport, ReadError<E>> {
     read_frames_with_progress(path, f, &mut |_, _| {})
 }
 
 /// As [`read_frames`], calling `progress(done, total)` now and then (bytes of a candump log,
 /// messages of an MCAP file; `total` is 0 when unknown).
-pub fn read_frames_with_progress(
+pub fn read_frames_with_progress<E>(
     path: &Path,
-    mut f: impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
+    mut f: impl FnMut(&str, &BusEvent, u64) -> Result<(), E>,
     progress: &mut dyn FnMut(u64, u64),
-) -> Result<ReadReport, ReadError> {
+) -> Result<ReadReport, ReadError<E>> {
     let p = path.display().to_string();
     let open_err = |source| ReadError::Open {
         path: p.clone(),
@@ -128,22 +129,22 @@ pub fn read_frames_with_progress(
 }
 
 /// Reads a candump log, skipping (and reporting) malformed lines.
-pub fn read_candump(
+pub fn read_candump<E>(
     input: impl std::io::BufRead,
     path: &str,
-    f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
+    f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), E>,
     total_bytes: u64,
     progress: &mut dyn FnMut(u64, u64),
-) -> Result<ReadReport, ReadError> {
+) -> Result<ReadReport, ReadError<E>> {
     let mut report = ReadReport::default();
     let mut reader = Reader::new(input);
     loop {
         match reader.next_record() {
             Ok(Some(rec)) => {
-                f(rec.iface, &rec.event, rec.timestamp.as_ns()).map_err(|what| {
+                f(rec.iface, &rec.event, rec.timestamp.as_ns()).map_err(|source| {
                     ReadError::Stopped {
                         path: path.to_string(),
-                        what,
+                        source,
                     }
                 })?;
                 report.frames += 1;
@@ -177,12 +178,12 @@ pub fn read_candump(
 
 /// Reads the raw-frame channels of an MCAP file held in memory, recovering every complete
 /// record before any damage.
-pub fn read_mcap(
+pub fn read_mcap<E>(
     buf: &[u8],
     path: &str,
-    f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), String>,
+    f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), E>,
     progress: &mut dyn FnMut(u64, u64),
-) -> Result<ReadReport, ReadError> {
+) -> Result<ReadReport, ReadError<E>> {
     if buf.len() < MCAP_MAGIC.len() || &buf[..MCAP_MAGIC.len()] != MCAP_MAGIC {
         return Err(ReadError::NotMcap {
             path: path.to_string(),
@@ -250,13 +251,16 @@ pub fn read_mcap(
         };
         match raw_json::decode(&msg.data) {
             Ok(ev) => {
-                f(bus, &ev, msg.header.log_time).map_err(|what| ReadError::Stopped {
+                f(bus, &ev, msg.header.log_time).map_err(|source| ReadError::Stopped {
                     path: path.to_string(),
-                    what,
+                    source,
                 })?;
                 report.frames += 1;
             }
-            Err(what) => report.damaged(format!("{} message {}", bus, msg.header.sequence), what),
+            Err(e) => report.damaged(
+                format!("{} message {}", bus, msg.header.sequence),
+                e.to_string(),
+            ),
         }
     }
     progress(report.frames + report.other_messages, total);
@@ -282,17 +286,43 @@ fn le_u32(buf: &[u8], at: usize) -> Option<u32> {
     Some(u32::from_le_bytes(b))
 }
 
+/// What is wrong with a chunk record.
+#[derive(Debug, thiserror::Error)]
+enum ChunkError {
+    #[error("chunk header is cut short")]
+    HeaderShort,
+    #[error("chunk claims {0} bytes uncompressed")]
+    TooLarge(u64),
+    #[error("chunk records run past the chunk")]
+    RecordsPastChunk,
+    #[error("{compression} chunk does not decompress: {source}")]
+    Decompress {
+        compression: &'static str,
+        source: std::io::Error,
+    },
+    #[error("chunk compression '{0}' is not supported")]
+    Compression(String),
+    #[error("chunk holds {holds} bytes, not the {declared} it declares")]
+    Size { holds: usize, declared: u64 },
+    #[error("chunk CRC mismatch (corrupt data)")]
+    Crc,
+    #[error("a record header inside the chunk is cut short")]
+    RecordHeaderShort,
+    #[error("a record inside the chunk claims {0} bytes, past the chunk's end")]
+    RecordTooLong(u64),
+}
+
 /// Checks one chunk record body: decompresses it within its declared size, verifies its CRC
 /// and that every record inside fits. Returns what is wrong, if anything.
-fn check_chunk(body: &[u8]) -> Option<String> {
+fn check_chunk(body: &[u8]) -> Option<ChunkError> {
     check_chunk_body(body).err()
 }
 
-fn check_chunk_body(body: &[u8]) -> Result<(), String> {
-    const SHORT: &str = "chunk header is cut short";
+fn check_chunk_body(body: &[u8]) -> Result<(), ChunkError> {
+    const SHORT: ChunkError = ChunkError::HeaderShort;
     let uncompressed = le_u64(body, 16).ok_or(SHORT)?;
     if uncompressed > MAX_CHUNK_BYTES {
-        return Err(format!("chunk claims {uncompressed} bytes uncompressed"));
+        return Err(ChunkError::TooLarge(uncompressed));
     }
     let crc = le_u32(body, 24).ok_or(SHORT)?;
     let clen = le_u32(body, 28).ok_or(SHORT)? as usize;
@@ -302,51 +332,46 @@ fn check_chunk_body(body: &[u8]) -> Result<(), String> {
     let data_end = (rlen_at as u64 + 8).checked_add(rlen).ok_or(SHORT)?;
     let data = body
         .get(rlen_at + 8..usize::try_from(data_end).map_err(|_| SHORT)?)
-        .ok_or("chunk records run past the chunk")?;
+        .ok_or(ChunkError::RecordsPastChunk)?;
+    let decompress = |compression| {
+        move |source| ChunkError::Decompress {
+            compression,
+            source,
+        }
+    };
     let plain: std::borrow::Cow<'_, [u8]> = match name {
         b"" => std::borrow::Cow::Borrowed(data),
-        b"zstd" => match zstd::bulk::decompress(data, uncompressed as usize) {
-            Ok(v) => std::borrow::Cow::Owned(v),
-            Err(e) => return Err(format!("zstd chunk does not decompress: {e}")),
-        },
+        b"zstd" => std::borrow::Cow::Owned(
+            zstd::bulk::decompress(data, uncompressed as usize).map_err(decompress("zstd"))?,
+        ),
         b"lz4" => {
             let mut out = Vec::new();
-            let dec = match lz4::Decoder::new(data) {
-                Ok(d) => d,
-                Err(e) => return Err(format!("lz4 chunk does not decompress: {e}")),
-            };
-            if let Err(e) = std::io::Read::read_to_end(
-                &mut std::io::Read::take(dec, uncompressed + 1),
-                &mut out,
-            ) {
-                return Err(format!("lz4 chunk does not decompress: {e}"));
-            }
+            let dec = lz4::Decoder::new(data).map_err(decompress("lz4"))?;
+            std::io::Read::read_to_end(&mut std::io::Read::take(dec, uncompressed + 1), &mut out)
+                .map_err(decompress("lz4"))?;
             std::borrow::Cow::Owned(out)
         }
         other => {
-            return Err(format!(
-                "chunk compression '{}' is not supported",
-                String::from_utf8_lossy(other)
+            return Err(ChunkError::Compression(
+                String::from_utf8_lossy(other).into_owned(),
             ));
         }
     };
     if plain.len() as u64 != uncompressed {
-        return Err(format!(
-            "chunk holds {} bytes, not the {uncompressed} it declares",
-            plain.len()
-        ));
+        return Err(ChunkError::Size {
+            holds: plain.len(),
+            declared: uncompressed,
+        });
     }
     if crc != 0 && crc32fast::hash(&plain) != crc {
-        return Err("chunk CRC mismatch (corrupt data)".into());
+        return Err(ChunkError::Crc);
     }
     let mut pos = 0usize;
     while pos < plain.len() {
-        let len = le_u64(&plain, pos + 1).ok_or("a record header inside the chunk is cut short")?;
+        let len = le_u64(&plain, pos + 1).ok_or(ChunkError::RecordHeaderShort)?;
         let end = (pos as u64 + 9).saturating_add(len);
         if end > plain.len() as u64 {
-            return Err(format!(
-                "a record inside the chunk claims {len} bytes, past the chunk's end"
-            ));
+            return Err(ChunkError::RecordTooLong(len));
         }
         pos = end as usize;
     }
@@ -413,5 +438,71 @@ pub fn prescan(buf: &[u8]) -> (std::borrow::Cow<'_, [u8]>, Vec<Damage>) {
             k.extend_from_slice(&buf[copied_to..]);
             (std::borrow::Cow::Owned(k), damage)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    fn chunk(compression: &[u8], uncompressed: u64, data: &[u8]) -> Vec<u8> {
+        let mut b = vec![0u8; 16];
+        b.extend_from_slice(&uncompressed.to_le_bytes());
+        b.extend_from_slice(&0u32.to_le_bytes());
+        b.extend_from_slice(&(compression.len() as u32).to_le_bytes());
+        b.extend_from_slice(compression);
+        b.extend_from_slice(&(data.len() as u64).to_le_bytes());
+        b.extend_from_slice(data);
+        b
+    }
+
+    #[test]
+    fn chunk_errors_say_what_is_wrong_and_keep_the_io_cause() {
+        let e = check_chunk_body(&[0; 10]).expect_err("short");
+        assert_eq!(e.to_string(), "chunk header is cut short");
+        let e = check_chunk_body(&chunk(b"zstd", 4, b"not zstd")).expect_err("not zstd");
+        assert!(
+            e.to_string()
+                .starts_with("zstd chunk does not decompress: "),
+            "{e}"
+        );
+        assert!(
+            e.source()
+                .is_some_and(|s| s.downcast_ref::<std::io::Error>().is_some()),
+            "{e:?}"
+        );
+        let e = check_chunk_body(&chunk(b"brotli", 0, b"")).expect_err("unknown");
+        assert_eq!(e.to_string(), "chunk compression 'brotli' is not supported");
+        let e = check_chunk_body(&chunk(b"", 3, b"ab")).expect_err("size");
+        assert_eq!(e.to_string(), "chunk holds 2 bytes, not the 3 it declares");
+        assert!(check_chunk_body(&chunk(b"", 0, b"")).is_ok());
+    }
+
+    #[test]
+    fn the_callers_error_stops_the_read_as_the_source() {
+        let log = b"(1.000000) can0 123#00\n(2.000000) can0 124#01\n";
+        let mut seen = 0;
+        let e = read_candump(
+            &log[..],
+            "in.log",
+            &mut |_, _, _| {
+                seen += 1;
+                Err(std::io::Error::from(std::io::ErrorKind::StorageFull))
+            },
+            0,
+            &mut |_, _| {},
+        )
+        .expect_err("stopped");
+        assert_eq!(seen, 1);
+        assert!(
+            e.to_string().starts_with("in.log: stopped by the caller: "),
+            "{e}"
+        );
+        let io = e
+            .source()
+            .and_then(|s| s.downcast_ref::<std::io::Error>())
+            .expect("the caller's io error is the source");
+        assert_eq!(io.kind(), std::io::ErrorKind::StorageFull);
     }
 }

@@ -8,7 +8,7 @@
 
 use serde::Deserialize;
 
-use crate::can::{BusError, BusEvent, CanId, Frame};
+use crate::can::{BusError, BusEvent, CanId, Frame, FrameError};
 use crate::dbc::json::push_u64;
 
 /// Schema name of raw frame channels.
@@ -62,28 +62,82 @@ pub fn base64_encode(data: &[u8], out: &mut Vec<u8>) {
     }
 }
 
+/// Why a base64 string does not decode.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum Base64Error {
+    #[error("'{0}' is not a base64 character")]
+    BadCharacter(char),
+    #[error("base64 length {0} is not a multiple of 4")]
+    Length(usize),
+    #[error("bad base64 padding")]
+    Padding,
+    /// The decoded bytes do not fit the output (its length).
+    #[error("payload longer than {0} bytes")]
+    TooLong(usize),
+}
+
+/// Why a message is not a `cangate.CanFrame`; names the JSON field that is wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum RawJsonError {
+    /// Not JSON of this schema (serde's message names the missing or mistyped field).
+    #[error("not a cangate.CanFrame message: {0}")]
+    NotCanFrame(#[source] serde_json::Error),
+    /// `tx` and `dropped` are both true.
+    #[error("a frame cannot be both sent (tx) and dropped")]
+    TxAndDropped,
+    /// `data` is not base64 of at most 64 bytes.
+    #[error("data: {0}")]
+    Data(#[source] Base64Error),
+    /// `id` does not fit its `extended` flag.
+    #[error("id: {0}")]
+    Id(#[source] FrameError),
+    /// `field` (`len` of a remote frame, `data` of others) is no valid frame length.
+    #[error("{field}: {source}")]
+    Frame {
+        field: &'static str,
+        source: FrameError,
+    },
+    /// `len` disagrees with the bytes in `data`.
+    #[error("len is {len} but data holds {data} bytes")]
+    Len { len: usize, data: usize },
+}
+
+impl RawJsonError {
+    /// The JSON field that is wrong, when one is.
+    pub fn field(&self) -> Option<&'static str> {
+        match self {
+            RawJsonError::NotCanFrame(_) => None,
+            RawJsonError::TxAndDropped => Some("tx"),
+            RawJsonError::Data(_) => Some("data"),
+            RawJsonError::Id(_) => Some("id"),
+            RawJsonError::Frame { field, .. } => Some(field),
+            RawJsonError::Len { .. } => Some("len"),
+        }
+    }
+}
+
 /// Decodes standard base64 into `out` (at most `out.len()` bytes); returns the byte count.
-pub fn base64_decode(s: &str, out: &mut [u8]) -> Result<usize, String> {
-    let val = |c: u8| -> Result<u32, String> {
+pub fn base64_decode(s: &str, out: &mut [u8]) -> Result<usize, Base64Error> {
+    let val = |c: u8| -> Result<u32, Base64Error> {
         Ok(match c {
             b'A'..=b'Z' => c - b'A',
             b'a'..=b'z' => c - b'a' + 26,
             b'0'..=b'9' => c - b'0' + 52,
             b'+' => 62,
             b'/' => 63,
-            _ => return Err(format!("'{}' is not a base64 character", char::from(c))),
+            _ => return Err(Base64Error::BadCharacter(char::from(c))),
         }
         .into())
     };
     let b = s.as_bytes();
     if !b.len().is_multiple_of(4) {
-        return Err(format!("base64 length {} is not a multiple of 4", b.len()));
+        return Err(Base64Error::Length(b.len()));
     }
     let mut n = 0;
     for quad in b.chunks(4) {
         let pad = quad.iter().rev().take_while(|&&c| c == b'=').count();
         if pad > 2 {
-            return Err("bad base64 padding".into());
+            return Err(Base64Error::Padding);
         }
         let mut acc = 0u32;
         for (i, &c) in quad.iter().enumerate() {
@@ -94,7 +148,7 @@ pub fn base64_decode(s: &str, out: &mut [u8]) -> Result<usize, String> {
         }
         for k in 0..3 - pad {
             if n >= out.len() {
-                return Err(format!("payload longer than {} bytes", out.len()));
+                return Err(Base64Error::TooLong(out.len()));
             }
             out[n] = (acc >> (16 - 8 * k)) as u8;
             n += 1;
@@ -184,22 +238,21 @@ struct RawJson<'a> {
 }
 
 /// Parses the JSON of a raw frame message; the error says what is wrong.
-pub fn decode(json: &[u8]) -> Result<BusEvent, String> {
+pub fn decode(json: &[u8]) -> Result<BusEvent, RawJsonError> {
     decode_dir(json).map(|(ev, _)| ev)
 }
 
 /// Parses the JSON of a raw frame message with its direction.
-pub fn decode_dir(json: &[u8]) -> Result<(BusEvent, Direction), String> {
-    let r: RawJson<'_> =
-        serde_json::from_slice(json).map_err(|e| format!("not a cangate.CanFrame message: {e}"))?;
+pub fn decode_dir(json: &[u8]) -> Result<(BusEvent, Direction), RawJsonError> {
+    let r: RawJson<'_> = serde_json::from_slice(json).map_err(RawJsonError::NotCanFrame)?;
     let dir = match (r.tx, r.dropped) {
         (false, false) => Direction::Rx,
         (true, false) => Direction::Tx,
         (false, true) => Direction::RxDropped,
-        (true, true) => return Err("a frame cannot be both sent (tx) and dropped".into()),
+        (true, true) => return Err(RawJsonError::TxAndDropped),
     };
     let mut data = [0u8; 64];
-    let n = base64_decode(&r.data, &mut data)?;
+    let n = base64_decode(&r.data, &mut data).map_err(RawJsonError::Data)?;
     if r.err {
         return Ok((
             BusEvent::Error(BusError::from_raw(r.id, &data[..n.min(8)]).with_timestamp(r.t_ns)),
@@ -211,7 +264,7 @@ pub fn decode_dir(json: &[u8]) -> Result<(BusEvent, Direction), String> {
     } else {
         CanId::standard(r.id)
     }
-    .map_err(|e| e.to_string())?;
+    .map_err(RawJsonError::Id)?;
     let frame = if r.rtr {
         Frame::new_remote(id, r.len)
     } else if r.fd {
@@ -219,9 +272,15 @@ pub fn decode_dir(json: &[u8]) -> Result<(BusEvent, Direction), String> {
     } else {
         Frame::new(id, &data[..n])
     }
-    .map_err(|e| e.to_string())?;
+    .map_err(|source| RawJsonError::Frame {
+        field: if r.rtr { "len" } else { "data" },
+        source,
+    })?;
     if !r.rtr && frame.len() != r.len {
-        return Err(format!("len is {} but data holds {} bytes", r.len, n));
+        return Err(RawJsonError::Len {
+            len: r.len,
+            data: n,
+        });
     }
     Ok((BusEvent::Frame(frame.with_timestamp(r.t_ns)), dir))
 }
@@ -279,10 +338,59 @@ mod tests {
         assert!(
             decode(b"{\"x\":1}")
                 .expect_err("foreign")
+                .to_string()
                 .contains("not a cangate.CanFrame")
         );
         let bad_len =
             br#"{"t_ns":0,"id":1,"extended":false,"rtr":false,"fd":false,"len":3,"data":"AA=="}"#;
-        assert!(decode(bad_len).expect_err("bad len").contains("len is 3"));
+        assert!(
+            decode(bad_len)
+                .expect_err("bad len")
+                .to_string()
+                .contains("len is 3")
+        );
+    }
+
+    #[test]
+    fn errors_name_the_field_that_is_wrong() {
+        use std::error::Error as _;
+        let bad_data =
+            br#"{"t_ns":0,"id":1,"extended":false,"rtr":false,"fd":false,"len":1,"data":"A!=="}"#;
+        let e = decode(bad_data).expect_err("bad base64");
+        assert_eq!(e.field(), Some("data"));
+        assert_eq!(e.to_string(), "data: '!' is not a base64 character");
+        assert_eq!(
+            e.source()
+                .and_then(|s| s.downcast_ref::<Base64Error>())
+                .cloned(),
+            Some(Base64Error::BadCharacter('!'))
+        );
+
+        let bad_id =
+            br#"{"t_ns":0,"id":2048,"extended":false,"rtr":false,"fd":false,"len":1,"data":"AA=="}"#;
+        let e = decode(bad_id).expect_err("bad id");
+        assert_eq!(e.field(), Some("id"));
+        assert!(
+            e.to_string().starts_with("id: standard CAN ID 0x800"),
+            "{e}"
+        );
+
+        let long_remote =
+            br#"{"t_ns":0,"id":1,"extended":false,"rtr":true,"fd":false,"len":9,"data":""}"#;
+        let e = decode(long_remote).expect_err("long remote");
+        assert_eq!(e.field(), Some("len"));
+        assert!(e.to_string().starts_with("len: "), "{e}");
+
+        let both = br#"{"t_ns":0,"id":1,"extended":false,"rtr":false,"fd":false,"len":1,"data":"AA==","tx":true,"dropped":true}"#;
+        let e = decode(both).expect_err("tx and dropped");
+        assert_eq!(e.field(), Some("tx"));
+        assert!(e.to_string().contains("(tx) and dropped"), "{e}");
+
+        let e = decode(br#"{"t_ns":0}"#).expect_err("missing fields");
+        assert!(e.to_string().contains("missing field `id`"), "{e}");
+        assert!(
+            e.source()
+                .is_some_and(|s| s.downcast_ref::<serde_json::Error>().is_some())
+        );
     }
 }

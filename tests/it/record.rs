@@ -2,6 +2,7 @@
 //! files, foreign files refused with a reason, and nothing panics.
 
 use std::collections::BTreeMap;
+use std::convert::Infallible;
 use std::io::Cursor;
 use std::path::PathBuf;
 
@@ -101,7 +102,7 @@ fn a_crashed_recording_gives_back_its_complete_chunks() {
             "cut.mcap",
             &mut |bus: &str, ev: &BusEvent, _t| {
                 got.push((bus.to_string(), *ev));
-                Ok(())
+                Ok::<(), Infallible>(())
             },
             &mut |_, _| {},
         )
@@ -157,7 +158,7 @@ fn foreign_and_broken_files_get_clear_errors() {
     let report = read_mcap(
         &foreign,
         "foreign.mcap",
-        &mut |_: &str, _: &BusEvent, _| Ok(()),
+        &mut |_: &str, _: &BusEvent, _| Ok::<(), Infallible>(()),
         &mut |_, _| {},
     )
     .expect("opens");
@@ -174,7 +175,7 @@ fn foreign_and_broken_files_get_clear_errors() {
     let not_mcap = read_mcap(
         b"hello world, not mcap",
         "x.mcap",
-        &mut |_: &str, _: &BusEvent, _| Ok(()),
+        &mut |_: &str, _: &BusEvent, _| Ok::<(), Infallible>(()),
         &mut |_, _| {},
     );
     assert!(
@@ -194,7 +195,7 @@ fn foreign_and_broken_files_get_clear_errors() {
     let mut n = 0;
     let report = read_frames(&log, |_, _, _| {
         n += 1;
-        Ok(())
+        Ok::<(), Infallible>(())
     })
     .expect("reads");
     assert_eq!(n, 2);
@@ -213,7 +214,7 @@ proptest! {
     fn random_bytes_after_the_magic_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..2000)) {
         let mut buf = b"\x89MCAP0\r\n".to_vec();
         buf.extend_from_slice(&tail);
-        let _ = read_mcap(&buf, "fuzz.mcap", &mut |_: &str, _: &BusEvent, _| Ok(()), &mut |_, _| {});
+        let _ = read_mcap(&buf, "fuzz.mcap", &mut |_: &str, _: &BusEvent, _| Ok::<(), Infallible>(()), &mut |_, _| {});
     }
 
     #[test]
@@ -225,7 +226,7 @@ proptest! {
         let mut buf = sink.finish().expect("finish").into_inner();
         let p = pos % buf.len();
         buf[p] ^= val | 1;
-        let _ = read_mcap(&buf, "flipped.mcap", &mut |_: &str, _: &BusEvent, _| Ok(()), &mut |_, _| {});
+        let _ = read_mcap(&buf, "flipped.mcap", &mut |_: &str, _: &BusEvent, _| Ok::<(), Infallible>(()), &mut |_, _| {});
     }
 }
 

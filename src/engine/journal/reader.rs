@@ -166,6 +166,20 @@ fn classify(ch: Option<&mcap::Channel<'_>>, j: &mut Journaled, buses: &mut BusIn
     }
 }
 
+/// Why one message of a journal channel cannot be read (it becomes damage).
+#[derive(Debug, thiserror::Error)]
+enum MessageError {
+    #[error(transparent)]
+    Raw(#[from] raw_json::RawJsonError),
+    #[error("an error frame marked as sent")]
+    SentErrorFrame,
+    #[error("bad {topic} message: {source}")]
+    Json {
+        topic: &'static str,
+        source: serde_json::Error,
+    },
+}
+
 /// Takes one message of a journal channel into `j`; what cannot be read is damage.
 fn take(
     chan: &Chan,
@@ -173,7 +187,8 @@ fn take(
     log_time: u64,
     j: &mut Journaled,
     buses: &mut BusIndex,
-) -> Result<(), String> {
+) -> Result<(), MessageError> {
+    let json_err = |topic| move |source| MessageError::Json { topic, source };
     match chan {
         Chan::Raw(bus) => match raw_json::decode_dir(data)? {
             (event, Direction::Rx) => j.inputs.push((log_time, Input::Frame { bus: *bus, event })),
@@ -181,18 +196,17 @@ fn take(
                 j.outputs.push(Output::Sent { bus: *bus, frame })
             }
             (BusEvent::Error(_), Direction::Tx) => {
-                return Err("an error frame marked as sent".into());
+                return Err(MessageError::SentErrorFrame);
             }
             (_, Direction::RxDropped) => j.dropped_frames += 1,
         },
         Chan::Input => {
-            let op: OpJson = serde_json::from_slice(data)
-                .map_err(|e| format!("bad {INPUT_TOPIC} message: {e}"))?;
+            let op: OpJson = serde_json::from_slice(data).map_err(json_err(INPUT_TOPIC))?;
             j.inputs.push((op.t_ns, op.op.input()));
         }
         Chan::TxError => {
-            let t: TxErrorJson<'_> = serde_json::from_slice(data)
-                .map_err(|e| format!("bad {TX_ERROR_TOPIC} message: {e}"))?;
+            let t: TxErrorJson<'_> =
+                serde_json::from_slice(data).map_err(json_err(TX_ERROR_TOPIC))?;
             let bus = buses.of(j, t.bus);
             j.outputs.push(Output::Refused {
                 bus,
@@ -251,10 +265,10 @@ pub fn read_journal(buf: &[u8], path: &str) -> Result<Journaled, ResimError> {
             .entry(cid)
             .or_insert_with(|| classify(stream.get_channel(cid).as_deref(), &mut j, &mut buses));
         let chan = chans.get(&cid).unwrap_or(&Chan::Other);
-        if let Err(what) = take(chan, &msg.data, msg.header.log_time, &mut j, &mut buses) {
+        if let Err(e) = take(chan, &msg.data, msg.header.log_time, &mut j, &mut buses) {
             j.damage.push(Damage {
                 location: format!("message {n} (log time {} ns)", msg.header.log_time),
-                what,
+                what: e.to_string(),
             });
         }
     }
@@ -337,4 +351,30 @@ pub fn attached_config(j: &Journaled, dir: &Path) -> Result<Loaded, ResimError> 
         u.path = write(n, data)?;
     }
     Ok(loaded)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn a_bad_message_names_its_channel_or_field() {
+        let mut j = Journaled::default();
+        let mut buses = BusIndex::default();
+        let e = take(&Chan::Input, b"{\"t_ns\":1}", 0, &mut j, &mut buses).expect_err("bad op");
+        assert!(
+            e.to_string().starts_with("bad /gateway/input message: "),
+            "{e}"
+        );
+        assert!(
+            e.source()
+                .is_some_and(|s| s.downcast_ref::<serde_json::Error>().is_some())
+        );
+        let raw =
+            br#"{"t_ns":0,"id":1,"extended":false,"rtr":false,"fd":false,"len":1,"data":"A!=="}"#;
+        let e = take(&Chan::Raw(0), raw, 0, &mut j, &mut buses).expect_err("bad data");
+        assert!(e.to_string().starts_with("data: "), "{e}");
+        assert!(j.inputs.is_empty() && j.outputs.is_empty());
+    }
 }
