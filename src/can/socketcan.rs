@@ -21,7 +21,7 @@ use socketcan::{
 
 use super::bus::{BusEvent, BusIoError, CanBus, Filter};
 use super::error::BusError;
-use super::frame::{CanId, Frame};
+use super::frame::{CanId, Frame, FrameError};
 
 const CAN_EFF_FLAG: u32 = 0x8000_0000;
 const CAN_ERR_MASK: u32 = 0x1FFF_FFFF;
@@ -331,7 +331,7 @@ fn convert_id(id: Id) -> CanId {
 }
 
 /// Converts a received socketcan frame, stamped with `t_ns`.
-fn convert(any: CanAnyFrame, t_ns: u64) -> Result<BusEvent, String> {
+fn convert(any: CanAnyFrame, t_ns: u64) -> Result<BusEvent, FrameError> {
     let frame = match any {
         CanAnyFrame::Normal(f) => Frame::new(convert_id(f.id()), f.data()),
         CanAnyFrame::Remote(f) => Frame::new_remote(convert_id(f.id()), f.dlc()),
@@ -342,9 +342,7 @@ fn convert(any: CanAnyFrame, t_ns: u64) -> Result<BusEvent, String> {
             ));
         }
     };
-    frame
-        .map(|f| BusEvent::Frame(f.with_timestamp(t_ns)))
-        .map_err(|e| e.to_string())
+    frame.map(|f| BusEvent::Frame(f.with_timestamp(t_ns)))
 }
 
 impl CanBus for SocketCanBus {

@@ -56,10 +56,22 @@ impl fmt::Display for SimStream {
     }
 }
 
-impl std::str::FromStr for SimStream {
-    type Err = String;
+/// A stream name that does not parse (the name as given).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SimStreamError {
+    #[error(
+        "stream '{0}' is not one of encoderN, torqueN, statusN, heartbeatN, imu, ft, estop, distance"
+    )]
+    Unknown(String),
+    /// A numbered stream without a number from 1 (`kind` is its name without the number).
+    #[error("stream '{stream}': needs a number from 1, e.g. {kind}1")]
+    Number { stream: String, kind: String },
+}
 
-    fn from_str(s: &str) -> Result<Self, String> {
+impl std::str::FromStr for SimStream {
+    type Err = SimStreamError;
+
+    fn from_str(s: &str) -> Result<Self, SimStreamError> {
         match s {
             "imu" => return Ok(SimStream::Imu),
             "ft" => return Ok(SimStream::Ft),
@@ -74,15 +86,14 @@ impl std::str::FromStr for SimStream {
             "torque" => SimStream::Torque,
             "status" => SimStream::Status,
             "heartbeat" => SimStream::Heartbeat,
-            _ => {
-                return Err(format!(
-                    "stream '{s}' is not one of encoderN, torqueN, statusN, heartbeatN, imu, ft, estop, distance"
-                ));
-            }
+            _ => return Err(SimStreamError::Unknown(s.to_string())),
         };
         match num.parse::<usize>() {
             Ok(n) if n >= 1 => Ok(mk(n - 1)),
-            _ => Err(format!("stream '{s}': needs a number from 1, e.g. {name}1")),
+            _ => Err(SimStreamError::Number {
+                stream: s.to_string(),
+                kind: name.to_string(),
+            }),
         }
     }
 }
@@ -238,7 +249,7 @@ pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
     let need_stream = |t: Option<&str>| -> Result<SimStream, FaultSpecError> {
         let t =
             t.ok_or_else(|| err(kind_s, format!("{kind_s} needs a stream: {kind_s}:STREAM")))?;
-        t.parse::<SimStream>().map_err(|e| err(t, e))
+        t.parse::<SimStream>().map_err(|e| err(t, e.to_string()))
     };
     let no_arg = |a: Option<&str>| match a {
         Some(a) => Err(err(a, format!("{kind_s} takes no argument here"))),
@@ -379,6 +390,27 @@ mod tests {
         assert_eq!(
             parse("counter:heartbeat2").map(|f| f.kind),
             Ok(InjectedFault::Counter(SimStream::Heartbeat(1)))
+        );
+    }
+
+    #[test]
+    fn a_bad_stream_name_is_named() {
+        let e = "imux".parse::<SimStream>().expect_err("unknown");
+        assert_eq!(e, SimStreamError::Unknown("imux".into()));
+        assert!(
+            e.to_string().starts_with("stream 'imux' is not one of"),
+            "{e}"
+        );
+        let e = "torque0".parse::<SimStream>().expect_err("0");
+        assert_eq!(
+            e.to_string(),
+            "stream 'torque0': needs a number from 1, e.g. torque1"
+        );
+        let spec = parse("drop:torque0@1").expect_err("bad stream");
+        assert_eq!(spec.part, "torque0");
+        assert_eq!(
+            spec.to_string(),
+            "fault 'drop:torque0@1': torque0: stream 'torque0': needs a number from 1, e.g. torque1"
         );
     }
 

@@ -60,7 +60,7 @@ use crate::fusion::encoder::EncoderKind;
 use crate::joints::MAX_JOINTS;
 use crate::model::{ModelConfig, ModelError, RobotModel};
 
-pub use fault::{Fault, FaultSpecError, InjectedFault, SimStream};
+pub use fault::{Fault, FaultSpecError, InjectedFault, SimStream, SimStreamError};
 use rng::SplitMix64;
 use stream::{
     Source, Stream, alive_of, beyond_range, crc_byte, dbc_bounds, invalid_value, msg, opt_sig,

@@ -70,7 +70,7 @@ impl SimPort for VirtualPort {
 pub struct SocketCanPort {
     rt: tokio::runtime::Runtime,
     tx: SocketCanBus,
-    rx: mpsc::Receiver<Result<BusEvent, String>>,
+    rx: mpsc::Receiver<Result<BusEvent, BusIoError>>,
 }
 
 impl std::fmt::Debug for SocketCanPort {
@@ -127,7 +127,7 @@ impl SocketCanPort {
         let (send, rx) = mpsc::channel();
         rt.spawn(async move {
             loop {
-                let ev = rx_bus.recv().await.map_err(|e| e.to_string());
+                let ev = rx_bus.recv().await;
                 let end = ev.is_err();
                 if send.send(ev).is_err() || end {
                     break;
