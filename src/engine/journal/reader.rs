@@ -272,31 +272,42 @@ pub fn read_journal(buf: &[u8], path: &str) -> Result<Journaled, ResimError> {
             });
         }
     }
-    check_is_journal(&j).map_err(bad)?;
+    check_is_journal(&j).map_err(|e| bad(e.to_string()))?;
     Ok(j)
 }
 
+/// Why a recording is not a journal resim can re-run.
+#[derive(Debug, thiserror::Error)]
+enum NotAJournal {
+    #[error(
+        "no gateway journal in this file (no {INPUT_TOPIC} ticks or received frames): \
+         resim needs a recording made by `cangate run`; `cangate replay` plays other files"
+    )]
+    NoInputs,
+    #[error(
+        "no {INPUT_TOPIC} channel: this is a bus recording (`cangate record` or `convert`), \
+         not a gateway run; resim needs a recording made by `cangate run`"
+    )]
+    NoTicks,
+    #[error(
+        "this gateway recording has journal format {0}, and this cangate reads format \
+         {FORMAT_VERSION} only (the recording is from another version of cangate: re-run it \
+         with that version, or record it again); `cangate replay` still plays its frames"
+    )]
+    Format(String),
+}
+
 /// A recording resim can re-run: a gateway journal, of this build's format.
-fn check_is_journal(j: &Journaled) -> Result<(), String> {
+fn check_is_journal(j: &Journaled) -> Result<(), NotAJournal> {
     if j.inputs.is_empty() {
-        return Err(format!(
-            "no gateway journal in this file (no {INPUT_TOPIC} ticks or received frames): \
-             resim needs a recording made by `cangate run`; `cangate replay` plays other files"
-        ));
+        return Err(NotAJournal::NoInputs);
     }
     if !j.inputs.iter().any(|(_, i)| matches!(i, Input::Tick)) {
-        return Err(format!(
-            "no {INPUT_TOPIC} channel: this is a bus recording (`cangate record` or `convert`), \
-             not a gateway run; resim needs a recording made by `cangate run`"
-        ));
+        return Err(NotAJournal::NoTicks);
     }
     let version = j.meta(FORMAT_KEY).unwrap_or("1");
     if version != FORMAT_VERSION.to_string() {
-        return Err(format!(
-            "this gateway recording has journal format {version}, and this cangate reads format \
-             {FORMAT_VERSION} only (the recording is from another version of cangate: re-run it \
-             with that version, or record it again); `cangate replay` still plays its frames"
-        ));
+        return Err(NotAJournal::Format(version.to_string()));
     }
     Ok(())
 }
@@ -376,5 +387,28 @@ mod tests {
         let e = take(&Chan::Raw(0), raw, 0, &mut j, &mut buses).expect_err("bad data");
         assert!(e.to_string().starts_with("data: "), "{e}");
         assert!(j.inputs.is_empty() && j.outputs.is_empty());
+    }
+
+    #[test]
+    fn a_file_that_is_no_journal_says_why() {
+        let e = read_journal(b"not mcap", "in.mcap").expect_err("no magic");
+        assert_eq!(e.to_string(), "in.mcap: not an MCAP file (no MCAP magic)");
+        let mut j = Journaled::default();
+        let e = check_is_journal(&j).expect_err("empty");
+        assert!(
+            e.to_string()
+                .starts_with("no gateway journal in this file (no /gateway/input")
+        );
+        j.inputs.push((0, Input::Tick));
+        j.metadata.push((
+            "cangate".into(),
+            BTreeMap::from([(FORMAT_KEY.to_string(), "0".to_string())]),
+        ));
+        let e = check_is_journal(&j).expect_err("old format");
+        assert!(
+            e.to_string()
+                .starts_with("this gateway recording has journal format 0, "),
+            "{e}"
+        );
     }
 }
