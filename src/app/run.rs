@@ -350,7 +350,7 @@ pub fn run_gateway(
         let _ = t.join();
     }
     if let Some(rec) = recorder {
-        let stats = rec.finish().map_err(|e| anyhow!(e))?;
+        let stats = rec.finish()?;
         if stats.dropped > 0 {
             tracing::warn!(
                 dropped = stats.dropped,
@@ -378,7 +378,7 @@ fn start_recorder(
         WAIT_FOR_RESET_KEY.to_string(),
         opts.wait_for_reset.to_string(),
     );
-    Ok(Some(Recorder::start_with(path, o).map_err(|e| anyhow!(e))?))
+    Ok(Some(Recorder::start_with(path, o)?))
 }
 
 /// The gateway's side of the in-process bus: every sim bus is the one in-process bus, and a

@@ -68,7 +68,7 @@ use crate::joints::MAX_JOINTS;
 use crate::model::{ModelError, RobotModel};
 
 use drives::Drive;
-pub use fault::{Fault, FaultSpecError, InjectedFault, SimStream};
+pub use fault::{Fault, FaultSpecError, InjectedFault, SimStream, SimStreamError};
 use rng::SplitMix64;
 use sensors::Imu;
 use stream::Stream;

@@ -25,6 +25,9 @@ pub enum ResimError {
     Config(String),
     #[error("{path}: {what}")]
     Output { path: String, what: String },
+    /// Writing the output recording failed (the error names the file).
+    #[error(transparent)]
+    Record(#[from] crate::record::recorder::RecordError),
 }
 
 /// One output of the gateway, as recorded.
@@ -163,6 +166,20 @@ fn classify(ch: Option<&mcap::Channel<'_>>, j: &mut Journaled, buses: &mut BusIn
     }
 }
 
+/// Why one message of a journal channel cannot be read (it becomes damage).
+#[derive(Debug, thiserror::Error)]
+enum MessageError {
+    #[error(transparent)]
+    Raw(#[from] raw_json::RawJsonError),
+    #[error("an error frame marked as sent")]
+    SentErrorFrame,
+    #[error("bad {topic} message: {source}")]
+    Json {
+        topic: &'static str,
+        source: serde_json::Error,
+    },
+}
+
 /// Takes one message of a journal channel into `j`; what cannot be read is damage.
 fn take(
     chan: &Chan,
@@ -170,7 +187,8 @@ fn take(
     log_time: u64,
     j: &mut Journaled,
     buses: &mut BusIndex,
-) -> Result<(), String> {
+) -> Result<(), MessageError> {
+    let json_err = |topic| move |source| MessageError::Json { topic, source };
     match chan {
         Chan::Raw(bus) => match raw_json::decode_dir(data)? {
             (event, Direction::Rx) => j.inputs.push((log_time, Input::Frame { bus: *bus, event })),
@@ -178,18 +196,17 @@ fn take(
                 j.outputs.push(Output::Sent { bus: *bus, frame })
             }
             (BusEvent::Error(_), Direction::Tx) => {
-                return Err("an error frame marked as sent".into());
+                return Err(MessageError::SentErrorFrame);
             }
             (_, Direction::RxDropped) => j.dropped_frames += 1,
         },
         Chan::Input => {
-            let op: OpJson = serde_json::from_slice(data)
-                .map_err(|e| format!("bad {INPUT_TOPIC} message: {e}"))?;
+            let op: OpJson = serde_json::from_slice(data).map_err(json_err(INPUT_TOPIC))?;
             j.inputs.push((op.t_ns, op.op.input()));
         }
         Chan::TxError => {
-            let t: TxErrorJson<'_> = serde_json::from_slice(data)
-                .map_err(|e| format!("bad {TX_ERROR_TOPIC} message: {e}"))?;
+            let t: TxErrorJson<'_> =
+                serde_json::from_slice(data).map_err(json_err(TX_ERROR_TOPIC))?;
             let bus = buses.of(j, t.bus);
             j.outputs.push(Output::Refused {
                 bus,
@@ -248,38 +265,49 @@ pub fn read_journal(buf: &[u8], path: &str) -> Result<Journaled, ResimError> {
             .entry(cid)
             .or_insert_with(|| classify(stream.get_channel(cid).as_deref(), &mut j, &mut buses));
         let chan = chans.get(&cid).unwrap_or(&Chan::Other);
-        if let Err(what) = take(chan, &msg.data, msg.header.log_time, &mut j, &mut buses) {
+        if let Err(e) = take(chan, &msg.data, msg.header.log_time, &mut j, &mut buses) {
             j.damage.push(Damage {
                 location: format!("message {n} (log time {} ns)", msg.header.log_time),
-                what,
+                what: e.to_string(),
             });
         }
     }
-    check_is_journal(&j).map_err(bad)?;
+    check_is_journal(&j).map_err(|e| bad(e.to_string()))?;
     Ok(j)
 }
 
+/// Why a recording is not a journal resim can re-run.
+#[derive(Debug, thiserror::Error)]
+enum NotAJournal {
+    #[error(
+        "no gateway journal in this file (no {INPUT_TOPIC} ticks or received frames): \
+         resim needs a recording made by `cangate run`; `cangate replay` plays other files"
+    )]
+    NoInputs,
+    #[error(
+        "no {INPUT_TOPIC} channel: this is a bus recording (`cangate record` or `convert`), \
+         not a gateway run; resim needs a recording made by `cangate run`"
+    )]
+    NoTicks,
+    #[error(
+        "this gateway recording has journal format {0}, and this cangate reads format \
+         {FORMAT_VERSION} only (the recording is from another version of cangate: re-run it \
+         with that version, or record it again); `cangate replay` still plays its frames"
+    )]
+    Format(String),
+}
+
 /// A recording resim can re-run: a gateway journal, of this build's format.
-fn check_is_journal(j: &Journaled) -> Result<(), String> {
+fn check_is_journal(j: &Journaled) -> Result<(), NotAJournal> {
     if j.inputs.is_empty() {
-        return Err(format!(
-            "no gateway journal in this file (no {INPUT_TOPIC} ticks or received frames): \
-             resim needs a recording made by `cangate run`; `cangate replay` plays other files"
-        ));
+        return Err(NotAJournal::NoInputs);
     }
     if !j.inputs.iter().any(|(_, i)| matches!(i, Input::Tick)) {
-        return Err(format!(
-            "no {INPUT_TOPIC} channel: this is a bus recording (`cangate record` or `convert`), \
-             not a gateway run; resim needs a recording made by `cangate run`"
-        ));
+        return Err(NotAJournal::NoTicks);
     }
     let version = j.meta(FORMAT_KEY).unwrap_or("1");
     if version != FORMAT_VERSION.to_string() {
-        return Err(format!(
-            "this gateway recording has journal format {version}, and this cangate reads format \
-             {FORMAT_VERSION} only (the recording is from another version of cangate: re-run it \
-             with that version, or record it again); `cangate replay` still plays its frames"
-        ));
+        return Err(NotAJournal::Format(version.to_string()));
     }
     Ok(())
 }
@@ -334,4 +362,53 @@ pub fn attached_config(j: &Journaled, dir: &Path) -> Result<Loaded, ResimError> 
         u.path = write(n, data)?;
     }
     Ok(loaded)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn a_bad_message_names_its_channel_or_field() {
+        let mut j = Journaled::default();
+        let mut buses = BusIndex::default();
+        let e = take(&Chan::Input, b"{\"t_ns\":1}", 0, &mut j, &mut buses).expect_err("bad op");
+        assert!(
+            e.to_string().starts_with("bad /gateway/input message: "),
+            "{e}"
+        );
+        assert!(
+            e.source()
+                .is_some_and(|s| s.downcast_ref::<serde_json::Error>().is_some())
+        );
+        let raw =
+            br#"{"t_ns":0,"id":1,"extended":false,"rtr":false,"fd":false,"len":1,"data":"A!=="}"#;
+        let e = take(&Chan::Raw(0), raw, 0, &mut j, &mut buses).expect_err("bad data");
+        assert!(e.to_string().starts_with("data: "), "{e}");
+        assert!(j.inputs.is_empty() && j.outputs.is_empty());
+    }
+
+    #[test]
+    fn a_file_that_is_no_journal_says_why() {
+        let e = read_journal(b"not mcap", "in.mcap").expect_err("no magic");
+        assert_eq!(e.to_string(), "in.mcap: not an MCAP file (no MCAP magic)");
+        let mut j = Journaled::default();
+        let e = check_is_journal(&j).expect_err("empty");
+        assert!(
+            e.to_string()
+                .starts_with("no gateway journal in this file (no /gateway/input")
+        );
+        j.inputs.push((0, Input::Tick));
+        j.metadata.push((
+            "cangate".into(),
+            BTreeMap::from([(FORMAT_KEY.to_string(), "0".to_string())]),
+        ));
+        let e = check_is_journal(&j).expect_err("old format");
+        assert!(
+            e.to_string()
+                .starts_with("this gateway recording has journal format 0, "),
+            "{e}"
+        );
+    }
 }
