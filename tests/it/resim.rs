@@ -504,7 +504,9 @@ fn a_live_run_waits_for_the_reset_key_and_resims_with_its_resets() {
                 "the E-stop was logged: {s}"
             );
         }
-        Some(1) if stderr.contains("did not start") => {}
+        // The same case ended by the SIGTERM while still waiting for fresh streams: the summary
+        // says the run never started (exit 1).
+        Some(1) if stderr.contains("did not start") || stdout.starts_with("run not started") => {}
         other => panic!("exit {other:?}: {stdout}{stderr}"),
     }
     assert!(stderr.contains("reset"), "the key was answered: {stderr}");
