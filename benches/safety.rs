@@ -7,7 +7,7 @@
 use cangate::joints::MAX_JOINTS;
 use cangate::safety::JointLimits;
 use cangate::safety::{
-    Action, BodyRegion, ContactInput, HumanInput, SafetyParams, StreamKind, StreamStatus,
+    Action, BodyRegion, ContactInput, HumanInput, SafetyParams, StreamClass, StreamStatus,
     Supervisor, TickInput,
 };
 use divan::black_box;
@@ -65,9 +65,9 @@ fn tick() -> TickInput {
     for i in 0..8 {
         t.streams[i] = StreamStatus {
             kind: if i == 7 {
-                StreamKind::Heartbeat
+                StreamClass::Heartbeat
             } else {
-                StreamKind::Sensor
+                StreamClass::Sensor
             },
             last_rx_ns: Some(0),
             max_age_ns: 3 * MS,

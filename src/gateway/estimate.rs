@@ -9,8 +9,7 @@ use crate::fusion::momentum::MomentumObserver;
 use crate::joints::MAX_JOINTS;
 use crate::model::RobotModel;
 use crate::safety::{
-    E2eKind, HumanInput, MAX_STREAMS, SafetyInput, StreamKind as SafetyStreamKind, StreamStatus,
-    TickInput,
+    E2eKind, HumanInput, MAX_STREAMS, SafetyInput, StreamClass, StreamStatus, TickInput,
 };
 
 use super::metrics::Metrics;
@@ -39,7 +38,7 @@ pub(super) struct Estimate {
     pub powered_since_ns: Option<u64>,
     pub jac: nalgebra::Matrix6xX<f64>,
     /// The safety streams (the supervisor's order), with their kinds.
-    pub streams: Vec<(StreamId, SafetyStreamKind)>,
+    pub streams: Vec<(StreamId, StreamClass)>,
     /// Per safety stream: stale at the last tick.
     pub was_stale: [bool; MAX_STREAMS],
 }
@@ -54,7 +53,7 @@ pub(super) struct Applied<'a> {
 }
 
 impl Estimate {
-    pub fn new(enc: Vec<JointEncoder>, streams: Vec<(StreamId, SafetyStreamKind)>) -> Self {
+    pub fn new(enc: Vec<JointEncoder>, streams: Vec<(StreamId, StreamClass)>) -> Self {
         let n = enc.len();
         Estimate {
             n,

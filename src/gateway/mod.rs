@@ -41,9 +41,7 @@ use crate::joints::{JointCommand, MAX_JOINTS};
 use crate::model::RobotModel;
 use crate::safety::config::SafetyError;
 use crate::safety::supervisor::{ResetRefused, Supervisor};
-use crate::safety::{
-    FaultClass, MAX_STREAMS, SafetyInput, StopRecord, StreamKind as SafetyStreamKind,
-};
+use crate::safety::{FaultClass, MAX_STREAMS, SafetyInput, StopRecord, StreamClass};
 
 pub use input::{Input, Op, TxErrorKind};
 pub use metrics::{BusCounters, Metrics};
@@ -274,13 +272,13 @@ fn supervisor(cfg: &Config) -> Result<Supervisor, SafetyError> {
 }
 
 /// The safety streams of a device layer (the supervisor's order), with their kinds.
-fn safety_streams(dev: &DeviceLayer) -> Result<Vec<(StreamId, SafetyStreamKind)>, GatewayError> {
+fn safety_streams(dev: &DeviceLayer) -> Result<Vec<(StreamId, StreamClass)>, GatewayError> {
     let streams: Vec<_> = dev
         .streams()
         .map(|id| {
             let kind = match dev.stream_info(id).map(|i| i.kind) {
-                Some(StreamKind::Heartbeat { .. }) => SafetyStreamKind::Heartbeat,
-                _ => SafetyStreamKind::Sensor,
+                Some(StreamKind::Heartbeat { .. }) => StreamClass::Heartbeat,
+                _ => StreamClass::Sensor,
             };
             (id, kind)
         })

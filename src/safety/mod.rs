@@ -369,7 +369,7 @@ impl SafetyInput {
 
 /// What a stream is, for the fault class its staleness maps to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum StreamKind {
+pub enum StreamClass {
     /// A sensor or encoder stream (stale → [`FaultClass::Stale`]).
     Sensor,
     /// A node heartbeat (missing → [`FaultClass::Heartbeat`]).
@@ -380,7 +380,7 @@ pub enum StreamKind {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StreamStatus {
     /// What it is.
-    pub kind: StreamKind,
+    pub kind: StreamClass,
     /// Receive time of its newest good frame, ns; `None`: never received.
     pub last_rx_ns: Option<u64>,
     /// Maximum age, ns (cycle × freshness factor).
@@ -390,7 +390,7 @@ pub struct StreamStatus {
 impl StreamStatus {
     /// An unused slot.
     pub const UNUSED: Self = Self {
-        kind: StreamKind::Sensor,
+        kind: StreamClass::Sensor,
         last_rx_ns: None,
         max_age_ns: 0,
     };

@@ -7,7 +7,7 @@ use cangate::joints::{JointCommand, MAX_JOINTS};
 use cangate::safety::JointLimits;
 use cangate::safety::{
     Action, BodyRegion, CommandKind, ContactInput, E2eKind, FaultClass, HumanInput, ResetRefused,
-    STOP_LOG_LEN, SafetyError, SafetyInput, SafetyParams, StopCategory, StreamKind, StreamStatus,
+    STOP_LOG_LEN, SafetyError, SafetyInput, SafetyParams, StopCategory, StreamClass, StreamStatus,
     Supervisor, SupervisorState, TickInput,
 };
 use proptest::prelude::*;
@@ -68,7 +68,7 @@ fn tick(s: &mut Supervisor, t: TickInput) {
     s.on_tick(&t, T0 + 10_000);
 }
 
-fn with_stream(kind: StreamKind, last_rx_ns: Option<u64>) -> TickInput {
+fn with_stream(kind: StreamClass, last_rx_ns: Option<u64>) -> TickInput {
     let mut t = rest();
     t.streams[0] = StreamStatus {
         kind,
@@ -152,9 +152,9 @@ fn inject(s: &mut Supervisor, class: FaultClass) {
             t.tau_ext_nm = Some(ext);
             tick(s, t);
         }
-        F::Stale => tick(s, with_stream(StreamKind::Sensor, Some(T0 - 10 * MS))),
-        F::Heartbeat => tick(s, with_stream(StreamKind::Heartbeat, Some(T0 - 10 * MS))),
-        F::NeverReceived => tick(s, with_stream(StreamKind::Sensor, None)),
+        F::Stale => tick(s, with_stream(StreamClass::Sensor, Some(T0 - 10 * MS))),
+        F::Heartbeat => tick(s, with_stream(StreamClass::Heartbeat, Some(T0 - 10 * MS))),
+        F::NeverReceived => tick(s, with_stream(StreamClass::Sensor, None)),
         F::Frozen => {
             let mut t = rest();
             t.q_rad = [0.5; MAX_JOINTS];
@@ -464,7 +464,7 @@ fn standstill_is_not_confirmed_on_stale_data() {
     inject(&mut s, FaultClass::E2e);
     s.on_tick(&rest(), T0 + MS);
     assert_eq!(s.state(), SupervisorState::Holding);
-    s.on_tick(&with_stream(StreamKind::Sensor, Some(T0)), T0 + 10 * MS);
+    s.on_tick(&with_stream(StreamClass::Sensor, Some(T0)), T0 + 10 * MS);
     let last = s.stops().last().expect("escalation");
     assert_eq!(last.cause.class, FaultClass::StandstillLost);
     assert_eq!(s.action(T0 + 10 * MS), Action::Disable);
@@ -473,7 +473,7 @@ fn standstill_is_not_confirmed_on_stale_data() {
     s.on_tick(&moving(0.1), T0);
     inject(&mut s, FaultClass::E2e);
     s.on_tick(
-        &with_stream(StreamKind::Sensor, Some(T0 - 10 * MS)),
+        &with_stream(StreamClass::Sensor, Some(T0 - 10 * MS)),
         T0 + 50 * MS,
     );
     assert_eq!(
@@ -487,7 +487,7 @@ fn standstill_is_not_confirmed_on_stale_data() {
     s.on_tick(&moving(0.1), T0);
     inject(&mut s, FaultClass::E2e);
     s.on_tick(
-        &with_stream(StreamKind::Sensor, Some(T0 - 10 * MS)),
+        &with_stream(StreamClass::Sensor, Some(T0 - 10 * MS)),
         T0 + 50 * MS,
     );
     assert_eq!(
@@ -868,7 +868,7 @@ proptest! {
                     ti.qd_cmd_rad_s = [qd; MAX_JOINTS];
                     ti.tau_ext_nm = Some([tau_ext; MAX_JOINTS]);
                     ti.streams[0] = StreamStatus {
-                        kind: StreamKind::Sensor,
+                        kind: StreamClass::Sensor,
                         last_rx_ns: if stale { Some(0) } else { Some(t) },
                         max_age_ns: 3 * MS,
                     };

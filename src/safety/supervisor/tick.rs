@@ -4,7 +4,7 @@
 
 use super::super::ssm::protective_separation;
 use super::super::{
-    FaultClass, FaultDetail, MAX_BUSES, MAX_STREAMS, StopCategory, StreamKind, SupervisorState,
+    FaultClass, FaultDetail, MAX_BUSES, MAX_STREAMS, StopCategory, StreamClass, SupervisorState,
     TickInput,
 };
 use super::Supervisor;
@@ -227,8 +227,8 @@ impl Supervisor {
                     let age = t_ns.saturating_sub(rx);
                     if age > s.max_age_ns {
                         let class = match s.kind {
-                            StreamKind::Sensor => FaultClass::Stale,
-                            StreamKind::Heartbeat => FaultClass::Heartbeat,
+                            StreamClass::Sensor => FaultClass::Stale,
+                            StreamClass::Heartbeat => FaultClass::Heartbeat,
                         };
                         let d = FaultDetail::Stream {
                             stream,
