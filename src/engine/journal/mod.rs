@@ -154,28 +154,22 @@ pub fn recording_options(
         media_type: CONFIG_MEDIA_TYPE.into(),
         data: loaded.text.clone().into_bytes(),
     }];
-    for p in loaded.dbc_paths() {
+    let file = |p: std::path::PathBuf, media_type: &str| -> Result<AttachmentFile, OptionsError> {
         let data = std::fs::read(&p).map_err(|source| OptionsError {
             path: p.clone(),
             source,
         })?;
-        attachments.push(AttachmentFile {
+        Ok(AttachmentFile {
             name: name_of(&p),
-            media_type: DBC_MEDIA_TYPE.into(),
+            media_type: media_type.into(),
             data,
-        });
+        })
+    };
+    for p in loaded.dbc_paths() {
+        attachments.push(file(p, DBC_MEDIA_TYPE)?);
     }
     if let crate::model::ModelConfig::Urdf(u) = &loaded.file.model {
-        let p = loaded.resolve(&u.path);
-        let data = std::fs::read(&p).map_err(|source| OptionsError {
-            path: p.clone(),
-            source,
-        })?;
-        attachments.push(AttachmentFile {
-            name: name_of(&p),
-            media_type: URDF_MEDIA_TYPE.into(),
-            data,
-        });
+        attachments.push(file(loaded.resolve(&u.path), URDF_MEDIA_TYPE)?);
     }
     Ok(RecorderOptions {
         metadata: meta,
