@@ -27,7 +27,8 @@ fn setup() -> (SimRobot, Vec<Frame>) {
         .model
         .build(l.base_dir())
         .unwrap_or_else(|e| panic!("{e}"));
-    let mut sim = SimRobot::new(&l.file, model, &db, 1).unwrap_or_else(|e| panic!("{e}"));
+    let mut sim =
+        SimRobot::new(&l.file.sim_spec(), model, &db, 1).unwrap_or_else(|e| panic!("{e}"));
     let frame = |name: &str, vals: &[(&str, f64)]| {
         db.message_by_name(name)
             .and_then(|m| {

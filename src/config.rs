@@ -24,7 +24,9 @@ use std::path::{Path, PathBuf};
 
 pub use raw::*;
 
+use crate::devices::Roles;
 use crate::safety::config::SafetyParams;
+use crate::sim::SimSpec;
 
 /// A config problem: the file, the key (dotted path) and what is wrong.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -38,9 +40,11 @@ pub struct ConfigError {
 /// The validated config: built once by [`validate`], typed, no kind strings.
 #[derive(Debug, Clone)]
 pub struct Config {
-    /// The file as written. The device layer and the simulated robot are still built from its
-    /// role sections; typed role specs owned by `devices` are the next step of issue 11.
+    /// The file as written.
     pub file: ConfigFile,
+    /// The device layer's input (the roles of every joint, sensor and heartbeat, and the
+    /// freshness rule), owned by `devices`.
+    pub roles: Roles,
     /// The control loop rate, Hz.
     pub control_rate_hz: f64,
     /// The buses, in the file's order (a bus index is a position here).
@@ -64,6 +68,14 @@ impl Config {
     /// The number of joints.
     pub fn dof(&self) -> usize {
         self.file.joints.len()
+    }
+
+    /// The simulated robot's input: the roles and the `[model]` section.
+    pub fn sim_spec(&self) -> SimSpec {
+        SimSpec {
+            roles: self.roles.clone(),
+            model: self.file.model.clone(),
+        }
     }
 }
 

@@ -434,7 +434,12 @@ fn start_sim(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<std::thread::JoinHandle<Result<(), String>>> {
     let cfg = &loaded.file;
-    let mut sim = SimRobot::new(cfg, cfg.model.build(loaded.base_dir())?, db, opts.seed)?;
+    let mut sim = SimRobot::new(
+        &cfg.sim_spec(),
+        cfg.model.build(loaded.base_dir())?,
+        db,
+        opts.seed,
+    )?;
     for f in &opts.faults {
         sim.add_fault_spec(f)
             .map_err(|e| anyhow!("--fault {f}: {e}"))?;

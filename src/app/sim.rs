@@ -70,7 +70,7 @@ pub fn build_robot(
         .model
         .build(loaded.base_dir())
         .map_err(|e| usage(format!("{file_name}: model: {e}")))?;
-    let mut sim = SimRobot::new(&loaded.file, model, &db, seed)
+    let mut sim = SimRobot::new(&loaded.file.sim_spec(), model, &db, seed)
         .map_err(|e| usage(format!("{file_name}: {e}")))?;
     for f in faults {
         sim.add_fault_spec(f)

@@ -1,7 +1,7 @@
-//! The raw TOML file: what it says, as serde reads it (unknown keys refused). Nothing outside
-//! `config` should read these types except the device layer and the simulated robot, which are
-//! still built from them (docs/ARCHITECTURE.md, "Layers": their typed role specs are a later
-//! step of issue 11). [`super::validate`] turns a [`ConfigFile`] into the typed
+//! The raw TOML file: what it says, as serde reads it (unknown keys refused). The role
+//! sections are the device layer's own types ([`crate::devices::roles`]), embedded here;
+//! [`ConfigFile::roles`] and [`ConfigFile::sim_spec`] hand them to the device layer and the
+//! simulated robot. [`super::validate`] turns a [`ConfigFile`] into the typed
 //! [`super::Config`].
 
 use std::path::PathBuf;
@@ -9,12 +9,18 @@ use std::path::PathBuf;
 use serde::de::IgnoredAny;
 use serde::{Deserialize, Deserializer};
 
-use crate::fusion::encoder::EncoderConfig;
-use crate::fusion::imu::ImuConfig;
+// The role sections are the device layer's types, re-exported here.
+use crate::devices::roles::{BusRole, Freshness, JointRoles, Roles};
+pub use crate::devices::roles::{
+    DistanceRole, DriveCommandSignals, DriveControlSignals, DriveRole, DriveStatusSignals,
+    EStopRole, EncoderRole, FtPart, FtRole, GatewayHeartbeat, HeartbeatRole, ImuRole, SignalName,
+    TorqueSensorRole, Vector3Signals,
+};
 use crate::model::ModelConfig;
 use crate::safety::config::SafetyParams;
 // `[joint.limits]` is the safety supervisor's type.
 use crate::safety::limits::JointLimits;
+use crate::sim::SimSpec;
 
 /// The whole file, as written.
 #[derive(Debug, Clone, Deserialize)]
@@ -41,6 +47,42 @@ pub struct ConfigFile {
     pub safety: SafetyConfig,
 }
 
+impl ConfigFile {
+    /// The device layer's input: the buses, the joints' roles, the sensor and heartbeat
+    /// roles, the gateway's heartbeat and the freshness rule of `[safety]`.
+    pub fn roles(&self) -> Roles {
+        Roles {
+            buses: self
+                .buses
+                .iter()
+                .map(|b| BusRole {
+                    name: b.name.clone(),
+                    fd: b.fd,
+                })
+                .collect(),
+            joints: self.joints.iter().map(JointConfig::roles).collect(),
+            imu: self.imu.clone(),
+            ft: self.ft.clone(),
+            estop: self.estop.clone(),
+            distance: self.distance.clone(),
+            heartbeats: self.heartbeats.clone(),
+            gateway_heartbeat: self.gateway.heartbeat.clone(),
+            freshness: Freshness {
+                freshness_factor: self.safety.freshness_factor,
+                freshness_floor_ms: self.safety.freshness_floor_ms,
+            },
+        }
+    }
+
+    /// The simulated robot's input: the roles and the `[model]` section.
+    pub fn sim_spec(&self) -> SimSpec {
+        SimSpec {
+            roles: self.roles(),
+            model: self.model.clone(),
+        }
+    }
+}
+
 /// `[gateway]`: DBC files and the control rate.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -55,19 +97,6 @@ pub struct GatewaySection {
     /// The gateway's own heartbeat to the drives (sent at its DBC cycle time).
     #[serde(default)]
     pub heartbeat: Option<GatewayHeartbeat>,
-}
-
-/// The heartbeat the gateway sends.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct GatewayHeartbeat {
-    pub bus: String,
-    pub message: String,
-    pub state: String,
-    pub counter: String,
-    /// Period, ms; default: the message's cycle time in the DBC.
-    #[serde(default)]
-    pub period_ms: Option<f64>,
 }
 
 /// `[[bus]]`.
@@ -87,103 +116,6 @@ pub struct BusConfig {
     pub data_bitrate: Option<u32>,
 }
 
-/// A signal reference: a message and one of its signals.
-pub type SignalName = String;
-
-/// `[joint.encoder]`: the encoder frame and how counts become an angle.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EncoderRole {
-    pub message: String,
-    pub counts: SignalName,
-    /// Alive counter signal (E2E), if the frame has one.
-    #[serde(default)]
-    pub alive: Option<SignalName>,
-    /// CRC-8 signal (E2E), if the frame has one.
-    #[serde(default)]
-    pub crc: Option<SignalName>,
-    /// Stream rate, Hz; default: the message's cycle time in the DBC.
-    #[serde(default)]
-    pub rate_hz: Option<f64>,
-    /// The conversion (see [`EncoderConfig`]).
-    #[serde(flatten)]
-    pub sensor: EncoderConfig,
-}
-
-/// The MIT-style command frame's signals.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DriveCommandSignals {
-    pub message: String,
-    pub position: SignalName,
-    pub velocity: SignalName,
-    pub kp: SignalName,
-    pub kd: SignalName,
-    pub torque: SignalName,
-}
-
-/// The drive's control frame (enable, disable, clear fault).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DriveControlSignals {
-    pub message: String,
-    pub command: SignalName,
-    #[serde(default)]
-    pub counter: Option<SignalName>,
-}
-
-/// The drive's status frame.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DriveStatusSignals {
-    pub message: String,
-    pub state: SignalName,
-    pub fault: SignalName,
-    pub position: SignalName,
-    pub velocity: SignalName,
-    pub current: SignalName,
-    #[serde(default)]
-    pub temperature: Option<SignalName>,
-    #[serde(default)]
-    pub rate_hz: Option<f64>,
-}
-
-/// `[joint.drive]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DriveRole {
-    pub command: DriveCommandSignals,
-    pub control: DriveControlSignals,
-    pub status: DriveStatusSignals,
-    /// The drive's own torque limit, N·m (> 0).
-    pub torque_limit_nm: f64,
-    /// The drive disables itself when no command arrives for this long, ms (> 0).
-    pub watchdog_ms: f64,
-    /// Motor torque constant, N·m/A (> 0), for torque from current.
-    pub torque_constant_nm_a: f64,
-    /// Gear ratio between motor and joint (torque at the joint = kt · i · ratio).
-    #[serde(default = "one")]
-    pub gear_ratio: f64,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-/// `[joint.torque_sensor]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TorqueSensorRole {
-    pub message: String,
-    pub torque: SignalName,
-    #[serde(default)]
-    pub alive: Option<SignalName>,
-    #[serde(default)]
-    pub crc: Option<SignalName>,
-    #[serde(default)]
-    pub rate_hz: Option<f64>,
-}
-
 /// `[[joint]]`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -197,117 +129,17 @@ pub struct JointConfig {
     pub limits: JointLimits,
 }
 
-/// Three signals of one vector-valued frame.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Vector3Signals {
-    pub message: String,
-    pub x: SignalName,
-    pub y: SignalName,
-    pub z: SignalName,
-    #[serde(default)]
-    pub alive: Option<SignalName>,
-    #[serde(default)]
-    pub crc: Option<SignalName>,
-    #[serde(default)]
-    pub rate_hz: Option<f64>,
-}
-
-/// `[imu]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ImuRole {
-    pub bus: String,
-    /// The link it is mounted on (1 = the link after joint 1).
-    pub link: usize,
-    /// Position on the link, in the link frame, m.
-    #[serde(default)]
-    pub position_m: [f64; 3],
-    pub accel: Vector3Signals,
-    pub gyro: Vector3Signals,
-    #[serde(default)]
-    pub mag: Option<Vector3Signals>,
-    #[serde(default)]
-    pub filter: Option<ImuConfig>,
-}
-
-/// Half of a force-torque sample.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FtPart {
-    pub message: String,
-    /// The sample counter that joins the two halves.
-    pub counter: SignalName,
-    pub x: SignalName,
-    pub y: SignalName,
-    pub z: SignalName,
-    #[serde(default)]
-    pub rate_hz: Option<f64>,
-}
-
-/// `[ft]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FtRole {
-    pub bus: String,
-    pub force: FtPart,
-    pub torque: FtPart,
-    /// Contact force limit (magnitude), N (> 0).
-    pub force_limit_n: f64,
-    /// Mass of the tool below the sensor, kg (≥ 0), for weight compensation.
-    #[serde(default)]
-    pub tool_mass_kg: f64,
-}
-
-/// `[estop]`: two channels, the second inverted.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EStopRole {
-    pub bus: String,
-    pub message: String,
-    pub pressed: SignalName,
-    #[serde(default)]
-    pub pressed_inv: Option<SignalName>,
-    #[serde(default)]
-    pub alive: Option<SignalName>,
-    #[serde(default)]
-    pub crc: Option<SignalName>,
-    #[serde(default)]
-    pub rate_hz: Option<f64>,
-}
-
-/// `[distance]`: the human-distance sensor for speed and separation monitoring.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct DistanceRole {
-    pub bus: String,
-    pub message: String,
-    pub distance: SignalName,
-    #[serde(default)]
-    pub approach_speed: Option<SignalName>,
-    #[serde(default)]
-    pub valid: Option<SignalName>,
-    #[serde(default)]
-    pub alive: Option<SignalName>,
-    #[serde(default)]
-    pub crc: Option<SignalName>,
-    #[serde(default)]
-    pub rate_hz: Option<f64>,
-}
-
-/// `[[heartbeat]]`: a node whose heartbeat the gateway watches.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct HeartbeatRole {
-    pub bus: String,
-    pub node: String,
-    pub message: String,
-    pub state: SignalName,
-    #[serde(default)]
-    pub counter: Option<SignalName>,
-    /// Missing for longer than this is a fault, ms (> 0); default: freshness rule.
-    #[serde(default)]
-    pub timeout_ms: Option<f64>,
+impl JointConfig {
+    /// The joint's roles, without its limits (the safety supervisor's).
+    pub fn roles(&self) -> JointRoles {
+        JointRoles {
+            name: self.name.clone(),
+            bus: self.bus.clone(),
+            encoder: self.encoder.clone(),
+            drive: self.drive.clone(),
+            torque_sensor: self.torque_sensor.clone(),
+        }
+    }
 }
 
 /// `[controller]`: which controller and its gains (one entry per joint). The gains' units

@@ -280,11 +280,11 @@ fn capacities_are_checked_with_the_count_and_the_limit() {
 fn the_stream_count_is_the_device_layers() {
     let l = shipped("gateway.toml");
     let db = l.database().expect("dbc");
-    let dev = crate::devices::DeviceLayer::new(&l.file, &db).expect("devices");
+    let dev = crate::devices::DeviceLayer::new(&l.file.roles(), &db).expect("devices");
     assert_eq!(validate::input_streams(&l.file), dev.streams().count());
     let l = shipped("examples/arm6-fd.toml");
     let db = l.database().expect("dbc");
-    let dev = crate::devices::DeviceLayer::new(&l.file, &db).expect("devices");
+    let dev = crate::devices::DeviceLayer::new(&l.file.roles(), &db).expect("devices");
     assert_eq!(validate::input_streams(&l.file), dev.streams().count());
 }
 

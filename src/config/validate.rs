@@ -26,6 +26,7 @@ pub(super) fn build(f: &ConfigFile, p: &mut Problems) -> Option<Config> {
     let safety = safety(f, p);
     Some(Config {
         file: f.clone(),
+        roles: f.roles(),
         control_rate_hz: f.gateway.control_rate_hz,
         buses: buses?,
         controller: controller?,

@@ -1,7 +1,7 @@
 //! The gateway side of the device layer: frames → typed samples, freshness, E2E, commands.
 
+use super::roles::Roles;
 use crate::can::{CanId, Frame};
-use crate::config::ConfigFile;
 use crate::dbc::{Database, Decoded};
 
 use super::e2e::frame_crc;
@@ -58,7 +58,7 @@ impl DeviceLayer {
     /// once. A missing message or signal, an unknown bus, a CRC signal that is not one whole
     /// byte, a stream with no rate and no cycle time, or two roles on one message is an error
     /// naming the config key.
-    pub fn new(cfg: &ConfigFile, db: &Database) -> Result<DeviceLayer, DeviceError> {
+    pub fn new(cfg: &Roles, db: &Database) -> Result<DeviceLayer, DeviceError> {
         let spec = Spec::new(cfg, db)?;
         let keys = spec.streams.iter().map(|s| (s.bus, s.msg.id)).collect();
         let state = vec![StreamState::default(); spec.streams.len()];

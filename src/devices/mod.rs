@@ -89,12 +89,14 @@
 pub mod e2e;
 pub(crate) mod layer;
 pub(crate) mod resolve;
+pub mod roles;
 pub mod sim_side;
 
 #[cfg(test)]
 mod tests;
 
 pub use layer::DeviceLayer;
+pub use roles::Roles;
 
 use crate::can::{CanId, FrameError};
 use crate::dbc::EncodeError;

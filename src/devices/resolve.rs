@@ -1,7 +1,7 @@
 //! Config roles + DBC → resolved streams and transmit messages (message clones and signal
 //! indices), shared by the gateway side and the simulated side so their stream ids agree.
 
-use crate::config::{ConfigFile, SafetyConfig};
+use super::roles::{Freshness, Roles};
 use crate::dbc::{Database, EncodeValue, Encoded, Message, Signal};
 
 use super::{DeviceError, DriveCtrl, DriveFaultCode, DriveState, StreamKind};
@@ -125,7 +125,7 @@ pub(crate) const DRIVE_CTRL_ORDER: [DriveCtrl; 3] =
     [DriveCtrl::Enable, DriveCtrl::Disable, DriveCtrl::ClearFault];
 
 struct Ctx<'a> {
-    cfg: &'a ConfigFile,
+    cfg: &'a Roles,
     db: &'a Database,
 }
 
@@ -216,7 +216,7 @@ fn crc(msg: &Message, key: &str, name: Option<&String>) -> Result<Option<Crc>, D
 fn bound_ns(
     key: &str,
     msg: &Message,
-    safety: &SafetyConfig,
+    safety: &Freshness,
     rate_hz: Option<f64>,
     timeout_ms: Option<f64>,
 ) -> Result<u64, DeviceError> {
@@ -313,7 +313,7 @@ fn push(
                 .unwrap_or_default(),
         });
     }
-    let bound_ns = bound_ns(&key, &msg, &ctx.cfg.safety, rate_hz, timeout_ms)?;
+    let bound_ns = bound_ns(&key, &msg, &ctx.cfg.freshness, rate_hz, timeout_ms)?;
     let mut used: Vec<usize> = match &role {
         Role::Encoder { counts } => vec![*counts],
         Role::JointTorque { torque } => vec![*torque],
@@ -374,7 +374,7 @@ fn push(
 }
 
 impl Spec {
-    pub fn new(cfg: &ConfigFile, db: &Database) -> Result<Spec, DeviceError> {
+    pub fn new(cfg: &Roles, db: &Database) -> Result<Spec, DeviceError> {
         let ctx = Ctx { cfg, db };
         let mut streams = Vec::new();
         let mut drives = Vec::new();
@@ -658,7 +658,7 @@ impl Spec {
             )?;
         }
 
-        let heartbeat = match &cfg.gateway.heartbeat {
+        let heartbeat = match &cfg.gateway_heartbeat {
             None => None,
             Some(h) => {
                 let key = "gateway.heartbeat";

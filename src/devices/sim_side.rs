@@ -5,8 +5,8 @@
 //! `SensorEncoder`.)
 //!
 
+use super::roles::Roles;
 use crate::can::{CanId, Frame};
-use crate::config::ConfigFile;
 use crate::dbc::{Database, Decoded, Message};
 
 use super::resolve::{DRIVE_CTRL_ORDER, Spec};
@@ -59,7 +59,7 @@ pub struct CommandDecoder {
 
 impl CommandDecoder {
     /// Resolves the config's drive and heartbeat roles against the DBC.
-    pub fn new(cfg: &ConfigFile, db: &Database) -> Result<CommandDecoder, DeviceError> {
+    pub fn new(cfg: &Roles, db: &Database) -> Result<CommandDecoder, DeviceError> {
         let spec = Spec::new(cfg, db)?;
         let mut keys = Vec::new();
         for (j, d) in spec.drives.iter().enumerate() {

@@ -22,8 +22,8 @@ fn shipped() -> (ConfigFile, Database) {
 fn setup() -> (DeviceLayer, SensorEncoder) {
     let (cfg, db) = shipped();
     (
-        DeviceLayer::new(&cfg, &db).expect("layer"),
-        SensorEncoder::new(&cfg, &db).expect("encoder"),
+        DeviceLayer::new(&cfg.roles(), &db).expect("layer"),
+        SensorEncoder::new(&cfg.roles(), &db).expect("encoder"),
     )
 }
 
@@ -79,7 +79,7 @@ fn rate_hz_and_timeout_override_the_dbc_and_no_cycle_is_an_error() {
     let (mut cfg, db) = shipped();
     cfg.joints[0].encoder.rate_hz = Some(100.0); // 10 ms × 3
     cfg.heartbeats[1].timeout_ms = Some(250.0);
-    let dl = DeviceLayer::new(&cfg, &db).expect("layer");
+    let dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
     let b = |k| dl.freshness_bound_ns(dl.stream(k).expect("s")).expect("b");
     assert_eq!(b(StreamKind::Encoder { joint: 0 }), 30 * MS);
     assert_eq!(b(StreamKind::Heartbeat { node: 1 }), 250 * MS);
@@ -95,7 +95,7 @@ fn rate_hz_and_timeout_override_the_dbc_and_no_cycle_is_an_error() {
         .join("\n");
     let db2 = Database::parse(&stripped, "robot.dbc", &LoadOptions::default()).expect("parse");
     let (cfg, _) = shipped();
-    let err = DeviceLayer::new(&cfg, &db2).expect_err("no cycle");
+    let err = DeviceLayer::new(&cfg.roles(), &db2).expect_err("no cycle");
     assert!(
         matches!(&err, DeviceError::NoCycle { key, message } if key == "heartbeat[0]" && message == "Heartbeat_DRIVE1"),
         "{err}"
@@ -106,7 +106,7 @@ fn rate_hz_and_timeout_override_the_dbc_and_no_cycle_is_an_error() {
 fn missing_messages_and_signals_are_named() {
     let (mut cfg, db) = shipped();
     cfg.joints[1].encoder.counts = "Cnts_J2".into();
-    let err = DeviceLayer::new(&cfg, &db).expect_err("missing signal");
+    let err = DeviceLayer::new(&cfg.roles(), &db).expect_err("missing signal");
     assert_eq!(
         err.to_string(),
         "joint[1].encoder.counts: message Encoder_J2 has no signal 'Cnts_J2'"
@@ -115,7 +115,7 @@ fn missing_messages_and_signals_are_named() {
     if let Some(imu) = cfg.imu.as_mut() {
         imu.gyro.message = "ImuGyr".into();
     }
-    let err = DeviceLayer::new(&cfg, &db).expect_err("missing message");
+    let err = DeviceLayer::new(&cfg.roles(), &db).expect_err("missing message");
     assert_eq!(
         err.to_string(),
         "imu.gyro.message: no message 'ImuGyr' in the DBC"
@@ -124,7 +124,7 @@ fn missing_messages_and_signals_are_named() {
     if let Some(e) = cfg.estop.as_mut() {
         e.crc = Some("AliveCounter".into());
     }
-    let err = DeviceLayer::new(&cfg, &db).expect_err("crc is not a byte");
+    let err = DeviceLayer::new(&cfg.roles(), &db).expect_err("crc is not a byte");
     assert!(
         err.to_string()
             .starts_with("estop.crc: signal AliveCounter"),
@@ -469,8 +469,8 @@ fn distance_and_heartbeat_round_trip() {
 #[test]
 fn commands_encode_to_the_dbc_bytes() {
     let (cfg, db) = shipped();
-    let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
-    let mut cd = CommandDecoder::new(&cfg, &db).expect("decoder");
+    let mut dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
+    let mut cd = CommandDecoder::new(&cfg.roles(), &db).expect("decoder");
     let f = dl
         .drive_command(0, 0.5, -1.0, 100.0, 2.0, 3.0)
         .expect("cmd");
@@ -557,7 +557,7 @@ fn se_frame() -> Frame {
 #[test]
 fn unknown_drive_state_is_invalid_and_heartbeat_period() {
     let (cfg, db) = shipped();
-    let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
+    let mut dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
     assert_eq!(dl.heartbeat_period_ns(), Some(100 * MS));
     let m = db.message_by_name("DriveStatus_J2").expect("m");
     let e = m
@@ -584,7 +584,7 @@ fn unknown_drive_state_is_invalid_and_heartbeat_period() {
 fn imu_with_a_magnetometer() {
     let (mut cfg, db) = shipped();
     if let Some(imu) = cfg.imu.as_mut() {
-        imu.mag = Some(crate::config::Vector3Signals {
+        imu.mag = Some(crate::devices::roles::Vector3Signals {
             message: "ImuMag".into(),
             x: "MagX".into(),
             y: "MagY".into(),
@@ -594,8 +594,8 @@ fn imu_with_a_magnetometer() {
             rate_hz: None,
         });
     }
-    let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
-    let mut se = SensorEncoder::new(&cfg, &db).expect("encoder");
+    let mut dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
+    let mut se = SensorEncoder::new(&cfg.roles(), &db).expect("encoder");
     let a = se.imu_accel([1.0, 2.0, 3.0]).expect("f");
     let m = se.imu_mag([20.0, -5.0, 40.0]).expect("f");
     let g = se.imu_gyro([0.0; 3]).expect("f");
@@ -615,7 +615,7 @@ fn two_roles_on_one_message_is_an_error() {
     cfg.joints[1].encoder.counts = "Counts_J1".into();
     cfg.joints[1].encoder.alive = None;
     cfg.joints[1].encoder.crc = None;
-    let err = DeviceLayer::new(&cfg, &db).expect_err("duplicate");
+    let err = DeviceLayer::new(&cfg.roles(), &db).expect_err("duplicate");
     assert_eq!(
         err.to_string(),
         "joint[1].encoder: message Encoder_J1 on bus robot is already used by joint[0].encoder"

@@ -305,8 +305,7 @@ impl Gateway {
                 config: n,
             });
         }
-        // The device layer still reads the file's role sections (issue 11: typed roles next).
-        let dev = DeviceLayer::new(&cfg.file, db)?;
+        let dev = DeviceLayer::new(&cfg.roles, db)?;
         let mut enc = Vec::with_capacity(n);
         for j in &cfg.file.joints {
             enc.push(JointEncoder::new(&j.encoder.sensor).map_err(|source| {

@@ -40,8 +40,8 @@ impl Script {
         let n = gw.dof();
         Script {
             gw,
-            sensors: SensorEncoder::new(&loaded.file, &db).expect("sensors"),
-            commands: CommandDecoder::new(&loaded.file, &db).expect("commands"),
+            sensors: SensorEncoder::new(&loaded.file.roles(), &db).expect("sensors"),
+            commands: CommandDecoder::new(&loaded.file.roles(), &db).expect("commands"),
             drive: vec![DriveState::Disabled; n],
             estop: false,
             now_ns: 1_000 * MS,

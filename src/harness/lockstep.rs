@@ -81,7 +81,7 @@ impl Lockstep {
             Arc::from(cfg.file.model.build(cfg.base_dir())?);
         let gw = Gateway::new(&config, &db, model)?;
         let mut sim = SimRobot::with_options(
-            &cfg.file,
+            &config.sim_spec(),
             cfg.file.model.build(cfg.base_dir())?,
             &db,
             seed,

@@ -14,8 +14,8 @@
 //! after they are built (a changed byte breaks the CRC).
 
 use crate::can::Frame;
-use crate::config::ConfigFile;
 use crate::dbc::{Database, Encoded};
+use crate::devices::Roles;
 use crate::devices::e2e::frame_crc;
 use crate::devices::layer::info;
 use crate::devices::resolve::{Role, Spec, bit_range, encode_with};
@@ -33,7 +33,7 @@ pub struct SensorEncoder {
 
 impl SensorEncoder {
     /// Resolves the config's roles against the DBC, as [`super::DeviceLayer::new`] does.
-    pub fn new(cfg: &ConfigFile, db: &Database) -> Result<SensorEncoder, DeviceError> {
+    pub fn new(cfg: &Roles, db: &Database) -> Result<SensorEncoder, DeviceError> {
         let spec = Spec::new(cfg, db)?;
         Ok(SensorEncoder {
             next_alive: vec![0; spec.streams.len()],

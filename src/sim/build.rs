@@ -4,9 +4,9 @@
 use nalgebra::{Matrix6xX, Vector3};
 
 use crate::can::CanId;
-use crate::config::{ConfigFile, DriveRole, EncoderRole, ImuRole, JointConfig, TorqueSensorRole};
 use crate::dbc::Database;
 use crate::devices::DriveFaultCode;
+use crate::devices::roles::{DriveRole, EncoderRole, ImuRole, JointRoles, Roles, TorqueSensorRole};
 use crate::devices::sim_side::CommandDecoder;
 use crate::fusion::encoder::EncoderKind;
 use crate::joints::MAX_JOINTS;
@@ -16,17 +16,18 @@ use super::drives::{Drive, MitCommand};
 use super::rng::SplitMix64;
 use super::sensors::Imu;
 use super::stream::{Source, Stream, alive_of, crc_byte, msg, opt_sig, period_ns, sig};
-use super::{SimDriveState, SimError, SimOptions, SimRobot, SimStats, SimStream, cfg_err};
+use super::{SimDriveState, SimError, SimOptions, SimRobot, SimSpec, SimStats, SimStream, cfg_err};
 
 impl SimRobot {
-    /// A robot for `cfg` with `opts`.
+    /// A robot for `spec` with `opts`.
     pub fn with_options(
-        cfg: &ConfigFile,
+        spec: &SimSpec,
         model: Box<dyn RobotModel>,
         db: &Database,
         seed: u64,
         opts: SimOptions,
     ) -> Result<Self, SimError> {
+        let cfg = &spec.roles;
         let n = model.dof();
         let q = check_options(cfg, n, &opts)?;
         let dt_ns = (1e9 / opts.physics_hz).round() as u64;
@@ -55,7 +56,7 @@ impl SimRobot {
         let commands =
             CommandDecoder::new(cfg, db).map_err(|e| cfg_err("joint.drive", e.to_string()))?;
         let bus = robot_bus(cfg)?;
-        let gravity = gravity_of(&cfg.model);
+        let gravity = gravity_of(&spec.model);
         let far = if opts.far_distance_m.is_finite() && opts.far_distance_m >= 0.0 {
             opts.far_distance_m
         } else {
@@ -96,11 +97,7 @@ impl SimRobot {
 }
 
 /// Checks the joint count and the options; the initial joint positions.
-fn check_options(
-    cfg: &ConfigFile,
-    n: usize,
-    opts: &SimOptions,
-) -> Result<[f64; MAX_JOINTS], SimError> {
+fn check_options(cfg: &Roles, n: usize, opts: &SimOptions) -> Result<[f64; MAX_JOINTS], SimError> {
     if n != cfg.joints.len() || n == 0 || n > MAX_JOINTS {
         return Err(cfg_err(
             "joint",
@@ -128,7 +125,7 @@ type JointParts = (Vec<Drive>, Vec<CanId>, Vec<Stream>);
 
 /// Per joint: the emulated drive, the IDs of its command and control frames, its streams.
 fn joints(
-    cfg: &ConfigFile,
+    cfg: &Roles,
     db: &Database,
     bias: &mut impl FnMut(f64) -> f64,
 ) -> Result<JointParts, SimError> {
@@ -176,7 +173,7 @@ fn joint_streams(
     db: &Database,
     j: usize,
     k: &str,
-    jc: &JointConfig,
+    jc: &JointRoles,
     bias: &mut impl FnMut(f64) -> f64,
     streams: &mut Vec<Stream>,
 ) -> Result<(), SimError> {
@@ -324,7 +321,7 @@ fn imu_streams(
 }
 
 /// The F/T sensor's force and torque streams; the tool mass, kg (0 without the sensor).
-fn ft_streams(cfg: &ConfigFile, db: &Database, streams: &mut Vec<Stream>) -> Result<f64, SimError> {
+fn ft_streams(cfg: &Roles, db: &Database, streams: &mut Vec<Stream>) -> Result<f64, SimError> {
     let Some(ft) = &cfg.ft else {
         return Ok(0.0);
     };
@@ -356,11 +353,7 @@ fn ft_streams(cfg: &ConfigFile, db: &Database, streams: &mut Vec<Stream>) -> Res
 }
 
 /// The E-stop node's and the human-distance sensor's streams, when configured.
-fn safety_streams(
-    cfg: &ConfigFile,
-    db: &Database,
-    streams: &mut Vec<Stream>,
-) -> Result<(), SimError> {
+fn safety_streams(cfg: &Roles, db: &Database, streams: &mut Vec<Stream>) -> Result<(), SimError> {
     if let Some(es) = &cfg.estop {
         let m = msg(db, "estop", &es.message)?;
         let pressed = sig(m, "estop", &es.pressed)?;
@@ -399,7 +392,7 @@ fn safety_streams(
 
 /// The drive heartbeats' streams, at their DBC cycle times.
 fn heartbeat_streams(
-    cfg: &ConfigFile,
+    cfg: &Roles,
     db: &Database,
     streams: &mut Vec<Stream>,
 ) -> Result<(), SimError> {
@@ -421,7 +414,7 @@ fn heartbeat_streams(
 }
 
 /// Index into `cfg.buses` of the bus the robot is on (its first joint's).
-fn robot_bus(cfg: &ConfigFile) -> Result<usize, SimError> {
+fn robot_bus(cfg: &Roles) -> Result<usize, SimError> {
     let bus_name = cfg.joints.first().map(|j| j.bus.as_str()).unwrap_or("");
     cfg.buses
         .iter()

@@ -60,15 +60,26 @@ mod stream;
 use nalgebra::{Matrix6xX, Unit, Vector3};
 
 use crate::can::{BusEvent, CanId, Frame};
-use crate::config::ConfigFile;
 use crate::dbc::Database;
 use crate::devices::DriveFaultCode;
+use crate::devices::Roles;
 use crate::devices::sim_side::CommandDecoder;
 use crate::joints::MAX_JOINTS;
-use crate::model::{ModelError, RobotModel};
+use crate::model::{ModelConfig, ModelError, RobotModel};
 
 use drives::Drive;
 pub use fault::{Fault, FaultSpecError, InjectedFault, SimStream, SimStreamError};
+
+/// What the simulated robot is built from: the device layer's roles (the frames it sends and
+/// the commands it obeys, each drive's watchdog and torque limit, each encoder's conversion)
+/// and the robot model's parameters (for the direction of gravity). `config` builds it.
+#[derive(Debug, Clone)]
+pub struct SimSpec {
+    /// The roles, as the device layer resolves them.
+    pub roles: Roles,
+    /// The `[model]` section.
+    pub model: ModelConfig,
+}
 use rng::SplitMix64;
 use sensors::Imu;
 use stream::Stream;
@@ -218,14 +229,14 @@ impl std::fmt::Debug for SimRobot {
 }
 
 impl SimRobot {
-    /// A robot for `cfg` with the default [`SimOptions`]; `seed` fixes all noise and biases.
+    /// A robot for `spec` with the default [`SimOptions`]; `seed` fixes all noise and biases.
     pub fn new(
-        cfg: &ConfigFile,
+        spec: &SimSpec,
         model: Box<dyn RobotModel>,
         db: &Database,
         seed: u64,
     ) -> Result<Self, SimError> {
-        Self::with_options(cfg, model, db, seed, SimOptions::default())
+        Self::with_options(spec, model, db, seed, SimOptions::default())
     }
 
     /// Adds a fault; refused when it names a joint or stream the robot does not have.

@@ -6,7 +6,7 @@ use std::path::Path;
 use nalgebra::UnitQuaternion;
 
 use super::*;
-use crate::config;
+use crate::config::{self, ConfigFile};
 use crate::devices::e2e::frame_crc;
 
 fn setup(opts: SimOptions) -> (SimRobot, Database) {
@@ -21,7 +21,7 @@ fn setup(opts: SimOptions) -> (SimRobot, Database) {
         .collect();
     let db = Database::load(&paths, &Default::default()).expect("dbc");
     let model = loaded.file.model.build(loaded.base_dir()).expect("model");
-    let sim = SimRobot::with_options(&loaded.file, model, &db, 7, opts).expect("sim");
+    let sim = SimRobot::with_options(&loaded.file.sim_spec(), model, &db, 7, opts).expect("sim");
     (sim, db)
 }
 
@@ -104,7 +104,7 @@ fn same_seed_same_frames_and_no_panic_on_garbage() {
             .collect();
         let db = Database::load(&paths, &Default::default()).expect("dbc");
         let model = loaded.file.model.build(loaded.base_dir()).expect("model");
-        let mut sim = SimRobot::new(&loaded.file, model, &db, seed).expect("sim");
+        let mut sim = SimRobot::new(&loaded.file.sim_spec(), model, &db, seed).expect("sim");
         let mut out = Vec::new();
         for k in 0..200u64 {
             let t = k * 1_000_000;
@@ -161,7 +161,7 @@ fn config_problems_name_the_key() {
     let db = Database::load(&paths, &Default::default()).expect("dbc");
     let build = |f: &ConfigFile| {
         let model = f.model.build(loaded.base_dir()).expect("model");
-        SimRobot::new(f, model, &db, 1)
+        SimRobot::new(&f.sim_spec(), model, &db, 1)
     };
     let mut f = loaded.file.clone();
     f.joints[1].encoder.counts = "Count_J2".into();
@@ -184,7 +184,7 @@ fn config_problems_name_the_key() {
         ..Default::default()
     };
     let model = loaded.file.model.build(loaded.base_dir()).expect("model");
-    assert!(SimRobot::with_options(&loaded.file, model, &db, 1, opts).is_err());
+    assert!(SimRobot::with_options(&loaded.file.sim_spec(), model, &db, 1, opts).is_err());
 }
 
 #[test]
@@ -200,7 +200,7 @@ fn a_configured_magnetometer_sends_the_earth_field_in_the_link_frame() {
         .collect();
     let db = Database::load(&paths, &Default::default()).expect("dbc");
     let mut f = loaded.file.clone();
-    let mag: crate::config::Vector3Signals = toml::from_str(
+    let mag: crate::devices::roles::Vector3Signals = toml::from_str(
         "message = \"ImuMag\"\nx = \"MagX\"\ny = \"MagY\"\nz = \"MagZ\"\nalive = \"MagAlive\"\ncrc = \"MagCrc\"\n",
     )
     .expect("toml");
@@ -208,7 +208,7 @@ fn a_configured_magnetometer_sends_the_earth_field_in_the_link_frame() {
         imu.mag = Some(mag);
     }
     let model = f.model.build(loaded.base_dir()).expect("model");
-    let mut sim = SimRobot::new(&f, model, &db, 1).expect("sim");
+    let mut sim = SimRobot::new(&f.sim_spec(), model, &db, 1).expect("sim");
     let mut frames = Vec::new();
     sim.step(0, &mut |_| {});
     sim.step(100_000_000, &mut |fr| frames.push(fr));

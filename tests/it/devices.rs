@@ -36,8 +36,8 @@ fn shipped() -> (ConfigFile, Database) {
 #[test]
 fn a_simulated_robot_run_is_fault_free_and_fresh() {
     let (cfg, db) = shipped();
-    let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
-    let mut se = SensorEncoder::new(&cfg, &db).expect("encoder");
+    let mut dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
+    let mut se = SensorEncoder::new(&cfg.roles(), &db).expect("encoder");
     let mut seen = [0u32; 8];
     for t_ms in 0..200u64 {
         let now = t_ms * MS;
@@ -124,8 +124,8 @@ fn a_simulated_robot_run_is_fault_free_and_fresh() {
 #[test]
 fn commands_decode_with_the_database_and_are_allowlisted() {
     let (cfg, db) = shipped();
-    let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
-    let mut cd = CommandDecoder::new(&cfg, &db).expect("decoder");
+    let mut dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
+    let mut cd = CommandDecoder::new(&cfg.roles(), &db).expect("decoder");
     let mut out = db.new_decoded();
     let f = dl
         .drive_command(1, -0.75, 2.0, 250.0, 1.5, -10.0)
@@ -236,7 +236,7 @@ proptest! {
     #[test]
     fn random_frames_never_panic_nor_pass_bad_e2e(frames in proptest::collection::vec(gen_frame(), 1..80)) {
         let (cfg, db) = shipped();
-        let mut dl = DeviceLayer::new(&cfg, &db).expect("layer");
+        let mut dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
         let streams: Vec<StreamId> = dl.streams().collect();
         let mut reference: Vec<Option<u64>> = vec![None; streams.len()];
         let mut out = db.new_decoded();

@@ -22,18 +22,7 @@ const GROUPS: &[&[&str]] = &[
 
 /// Known edges that break the order, each with what removes it. The test fails when one of
 /// them is gone (take it off the list) as well as when a new one appears.
-const KNOWN: &[(&str, &str, &str)] = &[
-    (
-        "devices",
-        "config",
-        "the device layer is built from the raw ConfigFile: issue 11 item 1 (typed roles owned by devices)",
-    ),
-    (
-        "sim",
-        "config",
-        "the simulated robot is built from the raw ConfigFile: issue 11 item 1",
-    ),
-];
+const KNOWN: &[(&str, &str, &str)] = &[];
 
 fn group(module: &str) -> Option<usize> {
     GROUPS.iter().position(|g| g.contains(&module))

@@ -38,7 +38,7 @@ fn load() -> (ConfigFile, Database, Box<dyn RobotModel>) {
 impl Rig {
     fn new(opts: SimOptions) -> Rig {
         let (cfg, db, model) = load();
-        let sim = SimRobot::with_options(&cfg, model, &db, 11, opts).expect("sim");
+        let sim = SimRobot::with_options(&cfg.sim_spec(), model, &db, 11, opts).expect("sim");
         let dec = db.new_decoded();
         let mut r = Rig {
             sim,
@@ -486,7 +486,7 @@ fn bus_errors_and_busoff_reach_the_bus() {
     let gw = bus.node(Default::default());
     let mut port = VirtualPort::attach(&bus);
     let (cfg, db, model) = load();
-    let mut sim = SimRobot::new(&cfg, model, &db, 1).expect("sim");
+    let mut sim = SimRobot::new(&cfg.sim_spec(), model, &db, 1).expect("sim");
     for f in ["errors@0.01+0.03", "passive@0.05+0.01", "busoff@0.1+0.05"] {
         sim.add_fault_spec(f).expect(f);
     }
@@ -536,7 +536,7 @@ fn bus_errors_and_busoff_reach_the_bus() {
 #[test]
 fn fault_specs_are_checked_against_the_robot() {
     let (cfg, db, model) = load();
-    let mut sim = SimRobot::new(&cfg, model, &db, 1).expect("sim");
+    let mut sim = SimRobot::new(&cfg.sim_spec(), model, &db, 1).expect("sim");
     assert!(sim.add_fault_spec("drop:encoder3").is_err());
     assert!(sim.add_fault_spec("drivefault:joint3").is_err());
     let e = sim.add_fault_spec("drop:imux@2").expect_err("bad stream");
@@ -590,11 +590,11 @@ fn the_device_layer_reports_each_fault_kind() {
     };
     let run = |faults: &[&str], ms: u64| {
         let (cfg, db, model) = load();
-        let mut sim = SimRobot::new(&cfg, model, &db, 5).expect("sim");
+        let mut sim = SimRobot::new(&cfg.sim_spec(), model, &db, 5).expect("sim");
         for f in faults {
             sim.add_fault_spec(f).expect(f);
         }
-        let mut dl = DeviceLayer::new(&cfg, &db).expect("device layer");
+        let mut dl = DeviceLayer::new(&cfg.roles(), &db).expect("device layer");
         let mut events = Vec::new();
         sim.step(0, &mut |_| {});
         for k in 1..=ms {
@@ -703,7 +703,7 @@ fn the_realtime_runner_keeps_up_on_the_virtual_bus() {
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
     let (cfg, db, model) = load();
-    let mut sim = SimRobot::new(&cfg, model, &db, 2).expect("sim");
+    let mut sim = SimRobot::new(&cfg.sim_spec(), model, &db, 2).expect("sim");
     let bus = VirtualBus::new("sim");
     let gw = bus.node(Default::default());
     let stop = Arc::new(AtomicBool::new(false));

@@ -79,7 +79,7 @@ impl Facts {
         let path = repo(CONFIG);
         let cfg = cangate::config::load(&path).unwrap_or_else(|e| panic!("{CONFIG}: {e}"));
         let db = cfg.database().expect("the config's DBC");
-        let dev = DeviceLayer::new(&cfg.file, &db).expect("device layer");
+        let dev = DeviceLayer::new(&cfg.file.roles(), &db).expect("device layer");
         let enc1 = dev
             .streams()
             .find(|&id| {

@@ -33,7 +33,7 @@ fn layer() -> DeviceLayer {
         .map(|d| cfg.resolve(d))
         .collect();
     let db = Database::load(&dbc, &LoadOptions::default()).expect("dbc");
-    DeviceLayer::new(&cfg.file, &db).expect("device layer")
+    DeviceLayer::new(&cfg.file.roles(), &db).expect("device layer")
 }
 
 fn start_sim(faults: &[&str]) -> Background {

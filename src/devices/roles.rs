@@ -1,0 +1,284 @@
+//! The typed role specs of the device layer: which DBC message and signals carry each
+//! sensor, drive and heartbeat, as the `[[joint]]`, `[imu]`, `[ft]`, `[estop]`, `[distance]`,
+//! `[[heartbeat]]` and `[gateway.heartbeat]` sections of the config file say (serde, unknown
+//! keys refused). `config` embeds these sections in its file type and builds a [`Roles`], the
+//! one input of [`super::DeviceLayer::new`], [`super::sim_side::CommandDecoder::new`] and the
+//! simulated robot.
+
+use serde::Deserialize;
+
+use crate::fusion::encoder::EncoderConfig;
+use crate::fusion::imu::ImuConfig;
+
+/// Everything the device layer resolves against the DBC: the buses, each joint's roles, the
+/// optional sensors, the watched heartbeats, the gateway's own heartbeat and the freshness rule.
+#[derive(Debug, Clone)]
+pub struct Roles {
+    /// The buses, in the file's order (a bus index is a position here).
+    pub buses: Vec<BusRole>,
+    /// The joints, in order (a joint index is a position here).
+    pub joints: Vec<JointRoles>,
+    pub imu: Option<ImuRole>,
+    pub ft: Option<FtRole>,
+    pub estop: Option<EStopRole>,
+    pub distance: Option<DistanceRole>,
+    /// The nodes whose heartbeat the gateway watches (a node index is a position here).
+    pub heartbeats: Vec<HeartbeatRole>,
+    /// The heartbeat the gateway sends, if any.
+    pub gateway_heartbeat: Option<GatewayHeartbeat>,
+    /// When a stream is stale.
+    pub freshness: Freshness,
+}
+
+/// A bus, as the device layer sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BusRole {
+    /// The name roles refer to.
+    pub name: String,
+    /// CAN FD (else classic).
+    pub fd: bool,
+}
+
+/// One joint's roles.
+#[derive(Debug, Clone)]
+pub struct JointRoles {
+    pub name: String,
+    /// The name of the joint's bus.
+    pub bus: String,
+    pub encoder: EncoderRole,
+    pub drive: DriveRole,
+    pub torque_sensor: Option<TorqueSensorRole>,
+}
+
+/// The freshness rule (from `[safety]`): a stream is stale when older than
+/// `max(cycle × freshness_factor, freshness_floor_ms)`, unless its role gives a timeout.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Freshness {
+    /// The factor on the stream's cycle time (≥ 1).
+    pub freshness_factor: f64,
+    /// The lower bound, ms (> 0).
+    pub freshness_floor_ms: f64,
+}
+
+/// The heartbeat the gateway sends.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GatewayHeartbeat {
+    pub bus: String,
+    pub message: String,
+    pub state: String,
+    pub counter: String,
+    /// Period, ms; default: the message's cycle time in the DBC.
+    #[serde(default)]
+    pub period_ms: Option<f64>,
+}
+
+/// A signal reference: a message and one of its signals.
+pub type SignalName = String;
+
+/// `[joint.encoder]`: the encoder frame and how counts become an angle.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EncoderRole {
+    pub message: String,
+    pub counts: SignalName,
+    /// Alive counter signal (E2E), if the frame has one.
+    #[serde(default)]
+    pub alive: Option<SignalName>,
+    /// CRC-8 signal (E2E), if the frame has one.
+    #[serde(default)]
+    pub crc: Option<SignalName>,
+    /// Stream rate, Hz; default: the message's cycle time in the DBC.
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+    /// The conversion (see [`EncoderConfig`]).
+    #[serde(flatten)]
+    pub sensor: EncoderConfig,
+}
+
+/// The MIT-style command frame's signals.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveCommandSignals {
+    pub message: String,
+    pub position: SignalName,
+    pub velocity: SignalName,
+    pub kp: SignalName,
+    pub kd: SignalName,
+    pub torque: SignalName,
+}
+
+/// The drive's control frame (enable, disable, clear fault).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveControlSignals {
+    pub message: String,
+    pub command: SignalName,
+    #[serde(default)]
+    pub counter: Option<SignalName>,
+}
+
+/// The drive's status frame.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveStatusSignals {
+    pub message: String,
+    pub state: SignalName,
+    pub fault: SignalName,
+    pub position: SignalName,
+    pub velocity: SignalName,
+    pub current: SignalName,
+    #[serde(default)]
+    pub temperature: Option<SignalName>,
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+/// `[joint.drive]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveRole {
+    pub command: DriveCommandSignals,
+    pub control: DriveControlSignals,
+    pub status: DriveStatusSignals,
+    /// The drive's own torque limit, N·m (> 0).
+    pub torque_limit_nm: f64,
+    /// The drive disables itself when no command arrives for this long, ms (> 0).
+    pub watchdog_ms: f64,
+    /// Motor torque constant, N·m/A (> 0), for torque from current.
+    pub torque_constant_nm_a: f64,
+    /// Gear ratio between motor and joint (torque at the joint = kt · i · ratio).
+    #[serde(default = "one")]
+    pub gear_ratio: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// `[joint.torque_sensor]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TorqueSensorRole {
+    pub message: String,
+    pub torque: SignalName,
+    #[serde(default)]
+    pub alive: Option<SignalName>,
+    #[serde(default)]
+    pub crc: Option<SignalName>,
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+/// Three signals of one vector-valued frame.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Vector3Signals {
+    pub message: String,
+    pub x: SignalName,
+    pub y: SignalName,
+    pub z: SignalName,
+    #[serde(default)]
+    pub alive: Option<SignalName>,
+    #[serde(default)]
+    pub crc: Option<SignalName>,
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+/// `[imu]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImuRole {
+    pub bus: String,
+    /// The link it is mounted on (1 = the link after joint 1).
+    pub link: usize,
+    /// Position on the link, in the link frame, m.
+    #[serde(default)]
+    pub position_m: [f64; 3],
+    pub accel: Vector3Signals,
+    pub gyro: Vector3Signals,
+    #[serde(default)]
+    pub mag: Option<Vector3Signals>,
+    #[serde(default)]
+    pub filter: Option<ImuConfig>,
+}
+
+/// Half of a force-torque sample.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FtPart {
+    pub message: String,
+    /// The sample counter that joins the two halves.
+    pub counter: SignalName,
+    pub x: SignalName,
+    pub y: SignalName,
+    pub z: SignalName,
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+/// `[ft]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FtRole {
+    pub bus: String,
+    pub force: FtPart,
+    pub torque: FtPart,
+    /// Contact force limit (magnitude), N (> 0).
+    pub force_limit_n: f64,
+    /// Mass of the tool below the sensor, kg (≥ 0), for weight compensation.
+    #[serde(default)]
+    pub tool_mass_kg: f64,
+}
+
+/// `[estop]`: two channels, the second inverted.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EStopRole {
+    pub bus: String,
+    pub message: String,
+    pub pressed: SignalName,
+    #[serde(default)]
+    pub pressed_inv: Option<SignalName>,
+    #[serde(default)]
+    pub alive: Option<SignalName>,
+    #[serde(default)]
+    pub crc: Option<SignalName>,
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+/// `[distance]`: the human-distance sensor for speed and separation monitoring.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DistanceRole {
+    pub bus: String,
+    pub message: String,
+    pub distance: SignalName,
+    #[serde(default)]
+    pub approach_speed: Option<SignalName>,
+    #[serde(default)]
+    pub valid: Option<SignalName>,
+    #[serde(default)]
+    pub alive: Option<SignalName>,
+    #[serde(default)]
+    pub crc: Option<SignalName>,
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+}
+
+/// `[[heartbeat]]`: a node whose heartbeat the gateway watches.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeartbeatRole {
+    pub bus: String,
+    pub node: String,
+    pub message: String,
+    pub state: SignalName,
+    #[serde(default)]
+    pub counter: Option<SignalName>,
+    /// Missing for longer than this is a fault, ms (> 0); default: freshness rule.
+    #[serde(default)]
+    pub timeout_ms: Option<f64>,
+}
