@@ -1,7 +1,9 @@
 //! Config roles + DBC → resolved streams and transmit messages (message clones and signal
 //! indices), shared by the gateway side and the simulated side so their stream ids agree.
 
-use super::roles::{Freshness, Roles};
+mod table;
+
+use super::roles::{Freshness, GatewayHeartbeat, JointRoles, Roles};
 use crate::dbc::{Database, EncodeValue, Encoded, Message, Signal};
 
 use super::{DeviceError, DriveCtrl, DriveFaultCode, DriveState, StreamKind};
@@ -373,318 +375,107 @@ fn push(
     Ok(())
 }
 
+/// Joint `j`'s transmit side: the command and control frames.
+fn drive_tx(ctx: &Ctx<'_>, j: usize, jc: &JointRoles) -> Result<DriveTx, DeviceError> {
+    let jkey = format!("joint[{j}]");
+    let bus = ctx.bus(&jkey, &jc.bus)?;
+    let key = format!("{jkey}.drive.command");
+    let dc = &jc.drive.command;
+    let cmd = ctx.message(&key, &dc.message)?;
+    let cmd_sig = [
+        sig(&cmd, &key, "position", &dc.position)?,
+        sig(&cmd, &key, "velocity", &dc.velocity)?,
+        sig(&cmd, &key, "kp", &dc.kp)?,
+        sig(&cmd, &key, "kd", &dc.kd)?,
+        sig(&cmd, &key, "torque", &dc.torque)?,
+    ];
+    let key = format!("{jkey}.drive.control");
+    let cc = &jc.drive.control;
+    let ctrl = ctx.message(&key, &cc.message)?;
+    let ctrl_cmd = sig(&ctrl, &key, "command", &cc.command)?;
+    let ctrl_counter = alive(&ctrl, &key, "counter", cc.counter.as_ref())?;
+    let cs = &ctrl.signals()[ctrl_cmd];
+    let mut ctrl_values = [1u64, 2, 3];
+    if !cs.choices.is_empty() {
+        for (slot, name) in ctrl_values
+            .iter_mut()
+            .zip(["Enable", "Disable", "ClearFault"])
+        {
+            let c = cs
+                .choices
+                .iter()
+                .find(|c| c.name == name)
+                .and_then(|c| u64::try_from(c.value).ok())
+                .ok_or_else(|| DeviceError::MissingChoice {
+                    key: format!("{key}.command"),
+                    signal: cs.name.clone(),
+                    choice: name.to_string(),
+                })?;
+            *slot = c;
+        }
+    }
+    Ok(DriveTx {
+        bus,
+        cmd,
+        cmd_sig,
+        ctrl,
+        ctrl_cmd,
+        ctrl_counter,
+        ctrl_values,
+    })
+}
+
+/// The gateway heartbeat's transmit side.
+fn heartbeat_tx(ctx: &Ctx<'_>, h: &GatewayHeartbeat) -> Result<HeartbeatTx, DeviceError> {
+    let key = "gateway.heartbeat";
+    let bus = ctx.bus(key, &h.bus)?;
+    let msg = ctx.message(key, &h.message)?;
+    let state = sig(&msg, key, "state", &h.state)?;
+    let counter = alive(&msg, key, "counter", Some(&h.counter))?.ok_or_else(|| {
+        DeviceError::MissingSignal {
+            key: format!("{key}.counter"),
+            message: msg.name.clone(),
+            signal: h.counter.clone(),
+        }
+    })?;
+    let period_ms = h
+        .period_ms
+        .or(msg.cycle_time_ms.map(f64::from))
+        .filter(|p| p.is_finite() && *p > 0.0 && *p < 1e9);
+    Ok(HeartbeatTx {
+        bus,
+        msg,
+        state,
+        counter,
+        period_ns: period_ms.map(|p| (p * 1e6).round() as u64),
+    })
+}
+
 impl Spec {
+    /// Resolves every role of `cfg` against `db`, row by row of the role table (the joints'
+    /// streams and drives, then the IMU, the F/T sensor, the E-stop, the distance sensor and
+    /// the heartbeats), then the gateway heartbeat.
     pub fn new(cfg: &Roles, db: &Database) -> Result<Spec, DeviceError> {
         let ctx = Ctx { cfg, db };
         let mut streams = Vec::new();
         let mut drives = Vec::new();
         for (j, jc) in cfg.joints.iter().enumerate() {
-            let jkey = format!("joint[{j}]");
-            let bus = ctx.bus(&jkey, &jc.bus)?;
-
-            let key = format!("{jkey}.encoder");
-            let e = &jc.encoder;
-            let msg = ctx.message(&key, &e.message)?;
-            let role = Role::Encoder {
-                counts: sig(&msg, &key, "counts", &e.counts)?,
-            };
-            let a = alive(&msg, &key, "alive", e.alive.as_ref())?;
-            let c = crc(&msg, &key, e.crc.as_ref())?;
-            push(
-                &mut streams,
-                &ctx,
-                StreamKind::Encoder { joint: j },
-                key,
-                bus,
-                msg,
-                role,
-                a,
-                c,
-                e.rate_hz,
-                None,
-            )?;
-
-            let key = format!("{jkey}.drive.status");
-            let s = &jc.drive.status;
-            let msg = ctx.message(&key, &s.message)?;
-            let state = sig(&msg, &key, "state", &s.state)?;
-            let fault = sig(&msg, &key, "fault", &s.fault)?;
-            let role = Role::DriveStatus {
-                state,
-                fault,
-                position: sig(&msg, &key, "position", &s.position)?,
-                velocity: sig(&msg, &key, "velocity", &s.velocity)?,
-                current: sig(&msg, &key, "current", &s.current)?,
-                temperature: opt_sig(&msg, &key, "temperature", s.temperature.as_ref())?,
-                states: choice_map(
-                    &msg.signals()[state],
-                    state_named,
-                    &[
-                        (0, DriveState::Disabled),
-                        (1, DriveState::Enabled),
-                        (2, DriveState::Fault),
-                    ],
-                ),
-                faults: choice_map(
-                    &msg.signals()[fault],
-                    DriveFaultCode::from_name,
-                    &[(
-                        u64::from(DriveFaultCode::None.number()),
-                        DriveFaultCode::None,
-                    )],
-                ),
-            };
-            push(
-                &mut streams,
-                &ctx,
-                StreamKind::DriveStatus { joint: j },
-                key,
-                bus,
-                msg,
-                role,
-                None,
-                None,
-                s.rate_hz,
-                None,
-            )?;
-
-            if let Some(t) = &jc.torque_sensor {
-                let key = format!("{jkey}.torque_sensor");
-                let msg = ctx.message(&key, &t.message)?;
-                let role = Role::JointTorque {
-                    torque: sig(&msg, &key, "torque", &t.torque)?,
-                };
-                let a = alive(&msg, &key, "alive", t.alive.as_ref())?;
-                let c = crc(&msg, &key, t.crc.as_ref())?;
-                push(
-                    &mut streams,
-                    &ctx,
-                    StreamKind::JointTorque { joint: j },
-                    key,
-                    bus,
-                    msg,
-                    role,
-                    a,
-                    c,
-                    t.rate_hz,
-                    None,
-                )?;
+            for row in table::joint_rows(j, jc) {
+                table::resolve_row(&ctx, &mut streams, row)?;
             }
-
-            // Transmit side.
-            let key = format!("{jkey}.drive.command");
-            let dc = &jc.drive.command;
-            let cmd = ctx.message(&key, &dc.message)?;
-            let cmd_sig = [
-                sig(&cmd, &key, "position", &dc.position)?,
-                sig(&cmd, &key, "velocity", &dc.velocity)?,
-                sig(&cmd, &key, "kp", &dc.kp)?,
-                sig(&cmd, &key, "kd", &dc.kd)?,
-                sig(&cmd, &key, "torque", &dc.torque)?,
-            ];
-            let key = format!("{jkey}.drive.control");
-            let cc = &jc.drive.control;
-            let ctrl = ctx.message(&key, &cc.message)?;
-            let ctrl_cmd = sig(&ctrl, &key, "command", &cc.command)?;
-            let ctrl_counter = alive(&ctrl, &key, "counter", cc.counter.as_ref())?;
-            let cs = &ctrl.signals()[ctrl_cmd];
-            let mut ctrl_values = [1u64, 2, 3];
-            if !cs.choices.is_empty() {
-                for (slot, name) in ctrl_values
-                    .iter_mut()
-                    .zip(["Enable", "Disable", "ClearFault"])
-                {
-                    let c = cs
-                        .choices
-                        .iter()
-                        .find(|c| c.name == name)
-                        .and_then(|c| u64::try_from(c.value).ok())
-                        .ok_or_else(|| DeviceError::MissingChoice {
-                            key: format!("{key}.command"),
-                            signal: cs.name.clone(),
-                            choice: name.to_string(),
-                        })?;
-                    *slot = c;
-                }
-            }
-            drives.push(DriveTx {
-                bus,
-                cmd,
-                cmd_sig,
-                ctrl,
-                ctrl_cmd,
-                ctrl_counter,
-                ctrl_values,
-            });
+            drives.push(drive_tx(&ctx, j, jc)?);
         }
-
-        if let Some(imu) = &cfg.imu {
-            let bus = ctx.bus("imu", &imu.bus)?;
-            let parts = [
-                ("imu.accel", Some(&imu.accel), StreamKind::ImuAccel),
-                ("imu.gyro", Some(&imu.gyro), StreamKind::ImuGyro),
-                ("imu.mag", imu.mag.as_ref(), StreamKind::ImuMag),
-            ];
-            for (key, part, kind) in parts {
-                let Some(v) = part else { continue };
-                let msg = ctx.message(key, &v.message)?;
-                let role = Role::Vector {
-                    xyz: [
-                        sig(&msg, key, "x", &v.x)?,
-                        sig(&msg, key, "y", &v.y)?,
-                        sig(&msg, key, "z", &v.z)?,
-                    ],
-                };
-                let a = alive(&msg, key, "alive", v.alive.as_ref())?;
-                let c = crc(&msg, key, v.crc.as_ref())?;
-                push(
-                    &mut streams,
-                    &ctx,
-                    kind,
-                    key.to_string(),
-                    bus,
-                    msg,
-                    role,
-                    a,
-                    c,
-                    v.rate_hz,
-                    None,
-                )?;
-            }
+        for row in table::imu_ft_rows(cfg)
+            .into_iter()
+            .chain(table::safety_rows(cfg))
+        {
+            table::resolve_row(&ctx, &mut streams, row)?;
         }
-
-        if let Some(ft) = &cfg.ft {
-            let bus = ctx.bus("ft", &ft.bus)?;
-            for (key, part, kind) in [
-                ("ft.force", &ft.force, StreamKind::FtForce),
-                ("ft.torque", &ft.torque, StreamKind::FtTorque),
-            ] {
-                let msg = ctx.message(key, &part.message)?;
-                let role = Role::FtPart {
-                    counter: sig(&msg, key, "counter", &part.counter)?,
-                    xyz: [
-                        sig(&msg, key, "x", &part.x)?,
-                        sig(&msg, key, "y", &part.y)?,
-                        sig(&msg, key, "z", &part.z)?,
-                    ],
-                };
-                push(
-                    &mut streams,
-                    &ctx,
-                    kind,
-                    key.to_string(),
-                    bus,
-                    msg,
-                    role,
-                    None,
-                    None,
-                    part.rate_hz,
-                    None,
-                )?;
-            }
-        }
-
-        if let Some(e) = &cfg.estop {
-            let key = "estop";
-            let bus = ctx.bus(key, &e.bus)?;
-            let msg = ctx.message(key, &e.message)?;
-            let role = Role::EStop {
-                pressed: sig(&msg, key, "pressed", &e.pressed)?,
-                pressed_inv: opt_sig(&msg, key, "pressed_inv", e.pressed_inv.as_ref())?,
-            };
-            let a = alive(&msg, key, "alive", e.alive.as_ref())?;
-            let c = crc(&msg, key, e.crc.as_ref())?;
-            push(
-                &mut streams,
-                &ctx,
-                StreamKind::EStop,
-                key.to_string(),
-                bus,
-                msg,
-                role,
-                a,
-                c,
-                e.rate_hz,
-                None,
-            )?;
-        }
-
-        if let Some(d) = &cfg.distance {
-            let key = "distance";
-            let bus = ctx.bus(key, &d.bus)?;
-            let msg = ctx.message(key, &d.message)?;
-            let role = Role::Distance {
-                distance: sig(&msg, key, "distance", &d.distance)?,
-                approach_speed: opt_sig(&msg, key, "approach_speed", d.approach_speed.as_ref())?,
-                valid: opt_sig(&msg, key, "valid", d.valid.as_ref())?,
-            };
-            let a = alive(&msg, key, "alive", d.alive.as_ref())?;
-            let c = crc(&msg, key, d.crc.as_ref())?;
-            push(
-                &mut streams,
-                &ctx,
-                StreamKind::Distance,
-                key.to_string(),
-                bus,
-                msg,
-                role,
-                a,
-                c,
-                d.rate_hz,
-                None,
-            )?;
-        }
-
-        for (n, h) in cfg.heartbeats.iter().enumerate() {
-            let key = format!("heartbeat[{n}]");
-            let bus = ctx.bus(&key, &h.bus)?;
-            let msg = ctx.message(&key, &h.message)?;
-            let role = Role::Heartbeat {
-                state: sig(&msg, &key, "state", &h.state)?,
-            };
-            let a = alive(&msg, &key, "counter", h.counter.as_ref())?;
-            push(
-                &mut streams,
-                &ctx,
-                StreamKind::Heartbeat { node: n },
-                key,
-                bus,
-                msg,
-                role,
-                a,
-                None,
-                None,
-                h.timeout_ms,
-            )?;
-        }
-
-        let heartbeat = match &cfg.gateway_heartbeat {
-            None => None,
-            Some(h) => {
-                let key = "gateway.heartbeat";
-                let bus = ctx.bus(key, &h.bus)?;
-                let msg = ctx.message(key, &h.message)?;
-                let state = sig(&msg, key, "state", &h.state)?;
-                let counter = alive(&msg, key, "counter", Some(&h.counter))?.ok_or_else(|| {
-                    DeviceError::MissingSignal {
-                        key: format!("{key}.counter"),
-                        message: msg.name.clone(),
-                        signal: h.counter.clone(),
-                    }
-                })?;
-                let period_ms = h
-                    .period_ms
-                    .or(msg.cycle_time_ms.map(f64::from))
-                    .filter(|p| p.is_finite() && *p > 0.0 && *p < 1e9);
-                Some(HeartbeatTx {
-                    bus,
-                    msg,
-                    state,
-                    counter,
-                    period_ns: period_ms.map(|p| (p * 1e6).round() as u64),
-                })
-            }
-        };
+        let heartbeat = cfg
+            .gateway_heartbeat
+            .as_ref()
+            .map(|h| heartbeat_tx(&ctx, h))
+            .transpose()?;
 
         let max_signals = streams
             .iter()
