@@ -327,3 +327,19 @@ fn an_unknown_supervisor_key_is_refused_with_its_line() {
     assert!(err.to_string().starts_with("typo.toml: line "), "{err}");
     assert!(err.to_string().contains("reduced_sped_m_s"), "{err}");
 }
+
+#[test]
+fn an_imu_filter_that_the_gateway_would_not_run_is_refused() {
+    // A key that is accepted is used, or it is an error: the orientation filter is not wired
+    // into the gateway, so `[imu.filter]` is refused instead of ignored.
+    let with_filter = edited(
+        "position_m = [0.5, 0.0, 0.0]\n",
+        "position_m = [0.5, 0.0, 0.0]\nfilter = { kp = 1.0, ki = 0.0 }\n",
+    );
+    let text = problems(&with_filter);
+    assert!(
+        has(&text, "imu.filter: the gateway does not fuse the IMU yet"),
+        "{text:#?}"
+    );
+    assert!(problems(&shipped("gateway.toml").text).is_empty());
+}

@@ -211,10 +211,15 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
         );
         check_rate(p, "imu.accel.rate_hz", imu.accel.rate_hz);
         check_rate(p, "imu.gyro.rate_hz", imu.gyro.rate_hz);
-        if let Some(filter) = &imu.filter
-            && let Err(e) = filter.validate()
-        {
-            p.add("imu.filter", e.to_string());
+        // A key that is accepted is used, or it is an error: the gateway does not run the
+        // orientation filter yet, so a `[imu.filter]` would be silently ignored.
+        if imu.filter.is_some() {
+            p.add(
+                "imu.filter",
+                "the gateway does not fuse the IMU yet (its frames are checked for freshness and \
+                 E2E only), so this filter would never run; remove the key"
+                    .to_string(),
+            );
         }
     }
     if let Some(ft) = &f.ft {
