@@ -165,17 +165,24 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     }
     let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
     let mut out = std::io::stdout().lock();
-    print_summary(&mut out, &summary, &names)?;
-    if let Some(r) = &record {
-        use std::io::Write as _;
-        writeln!(
-            out,
-            "  recorded into {} (`cangate resim {}` re-runs it)",
-            r.display(),
-            r.display()
-        )?;
+    let printed = print_summary(&mut out, &summary, &names).and_then(|()| match &record {
+        Some(r) => {
+            use std::io::Write as _;
+            writeln!(
+                out,
+                "  recorded into {} (`cangate resim {}` re-runs it)",
+                r.display(),
+                r.display()
+            )
+        }
+        None => Ok(()),
+    });
+    // A reader that went away (`cangate run | head -1`) does not change how the run ended:
+    // the exit code stays the outcome's (an E-stop is still 4).
+    match printed {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(summary.exit_code()),
     }
-    Ok(summary.exit_code())
 }
 
 /// The operator at the terminal: signals, the reset key, the status line.

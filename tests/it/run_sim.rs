@@ -37,3 +37,48 @@ fn two_sim_buses_each_receive_their_own_streams_under_run() {
     assert!(a / b > 0.3 && a / b < 3.0, "{:?}", summary.frames);
     assert_eq!(summary.device_faults, 0, "{summary:?}");
 }
+
+/// `cangate run | head -1`: a reader that goes away neither panics the run nor changes its
+/// exit code, and the JSON summary is written all the same (it is written before the text).
+#[test]
+fn a_closed_stdout_keeps_the_exit_code_and_the_json_summary() {
+    let dir = std::env::temp_dir().join(format!("cangate-it-pipe-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let json = dir.join("summary.json");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    // 0.3 s is shorter than the healthy interval: the run ends not started (exit 1), which a
+    // broken pipe must not turn into 0.
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_cangate"))
+        .args([
+            "run",
+            "--no-record",
+            "--duration",
+            "0.3",
+            "--spin-us",
+            "0",
+            "--config",
+        ])
+        .arg(&config)
+        .arg("--summary-json")
+        .arg(&json)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("run");
+    // Close the reading end at once: every line of the summary meets a broken pipe.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("wait");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(out.status.code(), Some(101), "panicked: {stderr}");
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&json).expect("summary written")).expect("json");
+    let expected = match s["result"].as_str().expect("result") {
+        "completed" => 0,
+        "not_started" => 1,
+        "protective_stop" => 3,
+        "emergency_stop" => 4,
+        other => panic!("result {other}"),
+    };
+    assert_eq!(out.status.code(), Some(expected), "{s} {stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
