@@ -15,7 +15,8 @@ use can_dbc::{
 
 use super::codec::{BitLayout, ByteOrder};
 use super::error::{DbcError, Diagnostic};
-use super::{Choice, Conversion, Database, LoadOptions, Message, MuxCondition, Signal, ValueType};
+use super::message::Conversion;
+use super::{Choice, Database, LoadOptions, Message, MuxCondition, Signal, ValueType};
 use crate::can::CanId;
 use crate::can::frame::fd_len_for;
 
