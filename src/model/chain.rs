@@ -1,4 +1,5 @@
-//! A serial chain of rigid bodies loaded from a URDF.
+//! A serial chain of rigid bodies: its kinematics and dynamics (the chain is built from a URDF
+//! in `model/urdf.rs`).
 //!
 //! * Joints: revolute, continuous (= revolute without limits), prismatic, fixed. Fixed joints
 //!   are merged into the moving body they hang from (their links' inertias are added to it);
@@ -8,13 +9,9 @@
 //! * Dynamics: recursive Newton–Euler (RNEA) for τ(q, q̇, q̈), g(q) and C(q, q̇) q̇; the
 //!   composite-rigid-body algorithm (CRBA, spatial 6-vectors, Featherstone ordering
 //!   [angular; linear]) for B(q). Both correspond to the book's τ = B q̈ + C q̇ + g (5.56).
-//! * Structure: anything but a single unbranched chain is refused with an error naming the
-//!   link or joint (branches, several roots, loops, missing links, NaN, unsupported joints).
 //!
 //! No method of the [`RobotModel`] implementation allocates: scratch space is stack arrays of
 //! [`MAX_JOINTS`] entries.
-
-use std::path::Path;
 
 use nalgebra::{
     DMatrix, Isometry3, Matrix3, Matrix6, Matrix6xX, Rotation3, Translation3, Unit, UnitQuaternion,
@@ -35,22 +32,22 @@ pub enum JointKind {
 
 /// One moving body: the joint that moves it and its (merged) inertia, in its joint frame.
 #[derive(Debug, Clone)]
-struct Body {
-    kind: JointKind,
+pub(super) struct Body {
+    pub(super) kind: JointKind,
     /// Unit joint axis in the joint frame.
-    axis: Vector3<f64>,
+    pub(super) axis: Vector3<f64>,
     /// Rotation of the joint frame at q = 0 relative to the parent body frame.
-    r_tree: Matrix3<f64>,
+    pub(super) r_tree: Matrix3<f64>,
     /// Origin of the joint frame in the parent body frame, m.
-    p_tree: Vector3<f64>,
-    mass_kg: f64,
+    pub(super) p_tree: Vector3<f64>,
+    pub(super) mass_kg: f64,
     /// Centre of mass in the body frame, m.
-    com_m: Vector3<f64>,
+    pub(super) com_m: Vector3<f64>,
     /// Rotational inertia about the centre of mass, body axes, kg·m².
-    i_com: Matrix3<f64>,
+    pub(super) i_com: Matrix3<f64>,
     /// Spatial inertia at the body origin (Featherstone ordering).
-    spatial_inertia: Matrix6<f64>,
-    friction: Friction,
+    pub(super) spatial_inertia: Matrix6<f64>,
+    pub(super) friction: Friction,
 }
 
 impl Body {
@@ -83,22 +80,22 @@ impl Body {
 /// Serial-chain robot model from a URDF.
 #[derive(Debug, Clone)]
 pub struct ChainModel {
-    bodies: Vec<Body>,
-    joint_names: Vec<String>,
+    pub(super) bodies: Vec<Body>,
+    pub(super) joint_names: Vec<String>,
     /// Body the tool is rigidly attached to (`None`: the base).
-    tool_body: Option<usize>,
+    pub(super) tool_body: Option<usize>,
     /// Tool frame relative to that body's frame.
-    tool_offset: Isometry3<f64>,
-    tool_link: String,
-    gravity_m_s2: Vector3<f64>,
-    has_friction: bool,
+    pub(super) tool_offset: Isometry3<f64>,
+    pub(super) tool_link: String,
+    pub(super) gravity_m_s2: Vector3<f64>,
+    pub(super) has_friction: bool,
 }
 
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+pub(super) fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }
 
-fn finite3(what: &str, v: &[f64; 3]) -> Result<(), ModelError> {
+pub(super) fn finite3(what: &str, v: &[f64; 3]) -> Result<(), ModelError> {
     if v.iter().all(|x| x.is_finite()) {
         Ok(())
     } else {
@@ -109,303 +106,7 @@ fn finite3(what: &str, v: &[f64; 3]) -> Result<(), ModelError> {
     }
 }
 
-fn pose_to_iso(what: &str, p: &urdf_rs::Pose) -> Result<Isometry3<f64>, ModelError> {
-    finite3(&format!("{what}: origin xyz"), &p.xyz.0)?;
-    finite3(&format!("{what}: origin rpy"), &p.rpy.0)?;
-    let [x, y, z] = p.xyz.0;
-    let [r, pi, ya] = p.rpy.0;
-    Ok(Isometry3::from_parts(
-        Translation3::new(x, y, z),
-        UnitQuaternion::from_euler_angles(r, pi, ya),
-    ))
-}
-
-/// Inertia accumulated on one body: mass, first moment m·c and rotational inertia about the
-/// body origin, all in the body frame.
-#[derive(Debug, Clone, Copy)]
-struct Accum {
-    mass: f64,
-    first_moment: Vector3<f64>,
-    i_origin: Matrix3<f64>,
-}
-
-impl Accum {
-    fn zero() -> Self {
-        Self {
-            mass: 0.0,
-            first_moment: Vector3::zeros(),
-            i_origin: Matrix3::zeros(),
-        }
-    }
-
-    /// Add a link inertial given in the link frame, whose pose in the body frame is `t`.
-    fn add(&mut self, link: &urdf_rs::Link, t: &Isometry3<f64>) -> Result<(), ModelError> {
-        let inl = &link.inertial;
-        let what = format!("link {}: inertial", link.name);
-        let m = inl.mass.value;
-        if !m.is_finite() || m < 0.0 {
-            return Err(ModelError::InvalidParam {
-                field: format!("{what} mass"),
-                reason: format!("must be finite and >= 0, got {m}"),
-            });
-        }
-        let i = &inl.inertia;
-        let vals = [i.ixx, i.ixy, i.ixz, i.iyy, i.iyz, i.izz];
-        if vals.iter().any(|v| !v.is_finite()) || i.ixx < 0.0 || i.iyy < 0.0 || i.izz < 0.0 {
-            return Err(ModelError::InvalidParam {
-                field: format!("{what} inertia"),
-                reason: format!("must be finite with non-negative diagonal, got {vals:?}"),
-            });
-        }
-        let com_pose = pose_to_iso(&what, &inl.origin)?;
-        let t_com = t * com_pose;
-        let rot = t_com.rotation.to_rotation_matrix();
-        let r = rot.matrix();
-        let ic_local = Matrix3::new(
-            i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
-        );
-        let ic = r * ic_local * r.transpose();
-        let c = t_com.translation.vector;
-        // Parallel-axis theorem: I_o = I_c + m (|c|² 1 − c cᵀ).
-        self.i_origin += ic + (Matrix3::identity() * c.norm_squared() - c * c.transpose()) * m;
-        self.first_moment += c * m;
-        self.mass += m;
-        Ok(())
-    }
-}
-
 impl ChainModel {
-    /// Load a URDF file. `tool`: the tool link; `None` means the last link of the chain.
-    pub fn from_urdf_file(path: &Path, tool: Option<&str>) -> Result<Self, ModelError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ModelError::UrdfParse {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })?;
-        Self::from_urdf_str_named(&text, tool, &path.display().to_string())
-    }
-
-    /// Parse a URDF document held in a string.
-    pub fn from_urdf_str(text: &str, tool: Option<&str>) -> Result<Self, ModelError> {
-        Self::from_urdf_str_named(text, tool, "<string>")
-    }
-
-    fn from_urdf_str_named(text: &str, tool: Option<&str>, name: &str) -> Result<Self, ModelError> {
-        let robot = urdf_rs::read_from_string(text).map_err(|e| ModelError::UrdfParse {
-            path: name.to_string(),
-            reason: e.to_string(),
-        })?;
-        Self::from_urdf(&robot, tool)
-    }
-
-    /// Build from a parsed URDF.
-    pub fn from_urdf(robot: &urdf_rs::Robot, tool: Option<&str>) -> Result<Self, ModelError> {
-        use std::collections::HashMap;
-        let structure = |s: String| ModelError::UrdfStructure(s);
-
-        let mut links: HashMap<&str, &urdf_rs::Link> = HashMap::new();
-        for l in &robot.links {
-            if links.insert(l.name.as_str(), l).is_some() {
-                return Err(structure(format!("link {} is defined twice", l.name)));
-            }
-        }
-        if links.is_empty() {
-            return Err(structure("the URDF has no links".to_string()));
-        }
-        let mut parent_of: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
-        let mut child_of: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
-        let mut joint_seen: HashMap<&str, ()> = HashMap::new();
-        for j in &robot.joints {
-            if joint_seen.insert(j.name.as_str(), ()).is_some() {
-                return Err(structure(format!("joint {} is defined twice", j.name)));
-            }
-            for (role, l) in [("parent", &j.parent.link), ("child", &j.child.link)] {
-                if !links.contains_key(l.as_str()) {
-                    return Err(structure(format!(
-                        "joint {}: {role} link {l} is not defined",
-                        j.name
-                    )));
-                }
-            }
-            if j.parent.link == j.child.link {
-                return Err(structure(format!(
-                    "joint {}: link {} is its own parent (joint loop)",
-                    j.name, j.child.link
-                )));
-            }
-            if let Some(other) = parent_of.insert(j.child.link.as_str(), j) {
-                return Err(structure(format!(
-                    "link {} has two parent joints ({} and {}): joint loop or not a tree",
-                    j.child.link, other.name, j.name
-                )));
-            }
-            if let Some(other) = child_of.insert(j.parent.link.as_str(), j) {
-                return Err(structure(format!(
-                    "link {} has several child joints ({} and {}): branched trees are not supported",
-                    j.parent.link, other.name, j.name
-                )));
-            }
-        }
-        let roots: Vec<&str> = robot
-            .links
-            .iter()
-            .map(|l| l.name.as_str())
-            .filter(|n| !parent_of.contains_key(n))
-            .collect();
-        let root = match roots.as_slice() {
-            [r] => *r,
-            [] => {
-                return Err(structure(
-                    "no root link: the joints form a loop".to_string(),
-                ));
-            }
-            many => {
-                return Err(structure(format!(
-                    "several root links ({}): the URDF is not one connected chain",
-                    many.join(", ")
-                )));
-            }
-        };
-
-        let mut bodies: Vec<Body> = Vec::new();
-        let mut joint_names = Vec::new();
-        let mut accums: Vec<Accum> = Vec::new();
-        // Per link in chain order: (owning body, pose of the link frame in that body's frame).
-        let mut link_frames: Vec<(String, Option<usize>, Isometry3<f64>)> = Vec::new();
-        let mut base_acc = Accum::zero();
-        let mut cur: &str = root;
-        let mut t_acc = Isometry3::identity();
-        let mut visited = 0usize;
-        loop {
-            visited += 1;
-            if visited > robot.links.len() {
-                return Err(structure(format!("joint loop through link {cur}")));
-            }
-            let link = links[cur];
-            match accums.last_mut() {
-                Some(a) => a.add(link, &t_acc)?,
-                None => base_acc.add(link, &t_acc)?,
-            }
-            link_frames.push((cur.to_string(), bodies.len().checked_sub(1), t_acc));
-            let Some(j) = child_of.get(cur) else { break };
-            let what = format!("joint {}", j.name);
-            if j.mimic.is_some() {
-                return Err(structure(format!("{what}: mimic joints are not supported")));
-            }
-            let origin = pose_to_iso(&what, &j.origin)?;
-            let kind = match j.joint_type {
-                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => {
-                    Some(JointKind::Revolute)
-                }
-                urdf_rs::JointType::Prismatic => Some(JointKind::Prismatic),
-                urdf_rs::JointType::Fixed => None,
-                ref other => {
-                    return Err(structure(format!(
-                        "{what}: joint type {other:?} is not supported (revolute, continuous, prismatic, fixed)"
-                    )));
-                }
-            };
-            match kind {
-                None => t_acc *= origin,
-                Some(kind) => {
-                    finite3(&format!("{what}: axis"), &j.axis.xyz.0)?;
-                    let [ax, ay, az] = j.axis.xyz.0;
-                    let axis = Vector3::new(ax, ay, az);
-                    let norm = axis.norm();
-                    if norm < 1e-9 {
-                        return Err(ModelError::InvalidParam {
-                            field: format!("{what}: axis"),
-                            reason: "must be a non-zero vector".to_string(),
-                        });
-                    }
-                    let mut friction = Friction::default();
-                    if let Some(d) = &j.dynamics {
-                        friction.viscous_nm_s_rad = d.damping;
-                        friction.coulomb_nm = d.friction;
-                        friction.validate(&format!("{what}: dynamics"))?;
-                    }
-                    let t_tree = t_acc * origin;
-                    bodies.push(Body {
-                        kind,
-                        axis: axis / norm,
-                        r_tree: *t_tree.rotation.to_rotation_matrix().matrix(),
-                        p_tree: t_tree.translation.vector,
-                        mass_kg: 0.0,
-                        com_m: Vector3::zeros(),
-                        i_com: Matrix3::zeros(),
-                        spatial_inertia: Matrix6::zeros(),
-                        friction,
-                    });
-                    joint_names.push(j.name.clone());
-                    accums.push(Accum::zero());
-                    t_acc = Isometry3::identity();
-                    if bodies.len() > MAX_JOINTS {
-                        return Err(ModelError::TooManyJoints(bodies.len()));
-                    }
-                }
-            }
-            cur = j.child.link.as_str();
-        }
-        if visited != robot.links.len() {
-            let on_chain: std::collections::HashSet<&str> =
-                link_frames.iter().map(|(n, _, _)| n.as_str()).collect();
-            let off: Vec<&str> = robot
-                .links
-                .iter()
-                .map(|l| l.name.as_str())
-                .filter(|n| !on_chain.contains(n))
-                .collect();
-            return Err(structure(format!(
-                "links not connected to the root {root} (joint loop?): {}",
-                off.join(", ")
-            )));
-        }
-        if bodies.is_empty() {
-            return Err(structure("the chain has no moving joints".to_string()));
-        }
-        for (b, a) in bodies.iter_mut().zip(&accums) {
-            b.mass_kg = a.mass;
-            b.com_m = if a.mass > 0.0 {
-                a.first_moment / a.mass
-            } else {
-                Vector3::zeros()
-            };
-            let c = b.com_m;
-            b.i_com =
-                a.i_origin - (Matrix3::identity() * c.norm_squared() - c * c.transpose()) * a.mass;
-            let h = skew(&a.first_moment);
-            let mut si = Matrix6::zeros();
-            si.fixed_view_mut::<3, 3>(0, 0).copy_from(&a.i_origin);
-            si.fixed_view_mut::<3, 3>(0, 3).copy_from(&h);
-            si.fixed_view_mut::<3, 3>(3, 0).copy_from(&h.transpose());
-            si.fixed_view_mut::<3, 3>(3, 3)
-                .copy_from(&(Matrix3::identity() * a.mass));
-            b.spatial_inertia = si;
-        }
-        let (tool_link, tool_body, tool_offset) = match tool {
-            None => link_frames
-                .last()
-                .cloned()
-                .ok_or_else(|| structure("empty chain".to_string()))?,
-            Some(name) => link_frames
-                .iter()
-                .find(|(n, _, _)| n == name)
-                .cloned()
-                .ok_or_else(|| structure(format!("tool link {name} is not a link of the chain")))?,
-        };
-        let has_friction = bodies
-            .iter()
-            .any(|b| b.friction.viscous_nm_s_rad != 0.0 || b.friction.coulomb_nm != 0.0);
-        Ok(Self {
-            bodies,
-            joint_names,
-            tool_body,
-            tool_offset,
-            tool_link,
-            gravity_m_s2: Vector3::new(0.0, 0.0, -9.81),
-            has_friction,
-        })
-    }
-
     /// Replace the gravity vector (base frame, m/s²; default (0, 0, −9.81)).
     pub fn with_gravity(mut self, g_m_s2: Vector3<f64>) -> Result<Self, ModelError> {
         finite3("gravity_m_s2", &[g_m_s2.x, g_m_s2.y, g_m_s2.z])?;
@@ -718,6 +419,8 @@ impl RobotModel for ChainModel {
 
 #[cfg(test)]
 mod tests {
+    use std::path::Path;
+
     use super::*;
     use crate::model::{TwoLinkArm, TwoLinkParams};
 
@@ -857,71 +560,6 @@ mod tests {
                 assert!((dr[r] - j[(r + 3, k)]).abs() < 1e-5);
             }
         }
-    }
-
-    const GOOD_HEAD: &str = r#"<robot name="t">
-  <link name="a"/><link name="b"/><link name="c"/>"#;
-
-    fn err_of(xml: &str) -> String {
-        match ChainModel::from_urdf_str(xml, None) {
-            Ok(_) => "ok".to_string(),
-            Err(e) => e.to_string(),
-        }
-    }
-
-    #[test]
-    fn refuses_bad_structures() {
-        let branched = format!(
-            "{GOOD_HEAD}<joint name=\"j1\" type=\"revolute\"><parent link=\"a\"/><child link=\"b\"/></joint>\
-             <joint name=\"j2\" type=\"revolute\"><parent link=\"a\"/><child link=\"c\"/></joint></robot>"
-        );
-        let e = err_of(&branched);
-        assert!(e.contains("branched") && e.contains("link a"), "{e}");
-        let missing = format!(
-            "{GOOD_HEAD}<joint name=\"j1\" type=\"revolute\"><parent link=\"a\"/><child link=\"zz\"/></joint></robot>"
-        );
-        let e = err_of(&missing);
-        assert!(e.contains("joint j1") && e.contains("zz"), "{e}");
-        let lp = format!(
-            "{GOOD_HEAD}<joint name=\"j1\" type=\"revolute\"><parent link=\"a\"/><child link=\"b\"/></joint>\
-             <joint name=\"j2\" type=\"revolute\"><parent link=\"b\"/><child link=\"c\"/></joint>\
-             <joint name=\"j3\" type=\"revolute\"><parent link=\"c\"/><child link=\"a\"/></joint></robot>"
-        );
-        let e = err_of(&lp);
-        assert!(e.contains("loop"), "{e}");
-        let two_roots = format!(
-            "{GOOD_HEAD}<joint name=\"j1\" type=\"revolute\"><parent link=\"a\"/><child link=\"b\"/></joint></robot>"
-        );
-        assert!(err_of(&two_roots).contains("several root links"));
-        let nan = format!(
-            "{GOOD_HEAD}<joint name=\"j1\" type=\"revolute\"><origin xyz=\"0 NaN 0\"/><parent link=\"a\"/><child link=\"b\"/></joint>\
-             <joint name=\"j2\" type=\"revolute\"><parent link=\"b\"/><child link=\"c\"/></joint></robot>"
-        );
-        let e = err_of(&nan);
-        assert!(e.contains("joint j1") && e.contains("finite"), "{e}");
-        let badmass = r#"<robot name="t"><link name="a"/><link name="b"><inertial><mass value="-1"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
-            <joint name="j1" type="revolute"><parent link="a"/><child link="b"/></joint></robot>"#;
-        let e = err_of(badmass);
-        assert!(e.contains("link b"), "{e}");
-        let floating = r#"<robot name="t"><link name="a"/><link name="b"/>
-            <joint name="j1" type="floating"><parent link="a"/><child link="b"/></joint></robot>"#;
-        assert!(err_of(floating).contains("joint j1"));
-        let zero_axis = r#"<robot name="t"><link name="a"/><link name="b"/>
-            <joint name="j1" type="revolute"><axis xyz="0 0 0"/><parent link="a"/><child link="b"/></joint></robot>"#;
-        assert!(err_of(zero_axis).contains("axis"));
-        assert!(err_of("<robot").starts_with("URDF <string>"));
-        assert!(err_of("not xml at all").contains("URDF"));
-        let good = format!(
-            "{GOOD_HEAD}<joint name=\"j1\" type=\"revolute\"><parent link=\"a\"/><child link=\"b\"/></joint>\
-             <joint name=\"j2\" type=\"prismatic\"><parent link=\"b\"/><child link=\"c\"/></joint></robot>"
-        );
-        assert_eq!(err_of(&good), "ok");
-        assert!(
-            ChainModel::from_urdf_str(&good, Some("nope"))
-                .err()
-                .map(|e| e.to_string().contains("nope"))
-                .unwrap_or(false)
-        );
     }
 
     #[test]

@@ -23,6 +23,7 @@ use crate::joints::MAX_JOINTS;
 
 pub mod chain;
 pub mod two_link;
+mod urdf;
 
 #[cfg(test)]
 mod proptests;
