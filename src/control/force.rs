@@ -15,7 +15,7 @@
 
 use std::sync::Arc;
 
-use nalgebra::Matrix6xX;
+use nalgebra::{Isometry3, Matrix6xX};
 use serde::Deserialize;
 
 use super::{
@@ -151,7 +151,34 @@ impl ForceController {
         let f = s.wrench.ok_or(ControlError::MissingInput("state.wrench"))?;
         let f_r = r.wrench.unwrap_or([0.0; 6]);
         let x = self.model.forward_kinematics(s.q())?;
-        let xd_target = match (r.task, self.hold) {
+        let xd_target = self.pose_target(r, x);
+        let xcdd = self.outer_loop(&f_r, &f, dt_s);
+        let q = s.q();
+        let qd = s.qd();
+        self.jacobians(q, qd)?;
+        let a = self.task_accel(&xd_target, &x, qd, &xcdd);
+        // y = J⁻¹ (...) (10.40).
+        let (rows, m) = selected_axes(&self.gains.axes);
+        let mut y = [0.0; 6];
+        solve_selected(&self.jac, &rows[..m], &a, self.gains.min_pivot, &mut y[..n])?;
+        out.n = n;
+        self.model
+            .inverse_dynamics(q, qd, &y[..n], &mut out.tau_nm[..n])?;
+        // + Jᵀ f (10.46).
+        for j in 0..n {
+            let mut t = 0.0;
+            for k in 0..6 {
+                t += self.jac[(k, j)] * f[k];
+            }
+            out.tau_nm[j] += t;
+        }
+        Ok(())
+    }
+
+    /// The pose target x_d: the reference's, else the held one (the pose `x` at the first
+    /// step without a reference).
+    fn pose_target(&mut self, r: &Reference, x: Isometry3<f64>) -> TaskTarget {
+        match (r.task, self.hold) {
             (Some(t), _) => t,
             (None, Some(h)) => h,
             (None, None) => {
@@ -159,8 +186,11 @@ impl ForceController {
                 self.hold = Some(h);
                 h
             }
-        };
-        // Outer loop (10.47)–(10.49).
+        }
+    }
+
+    /// Outer loop (10.47)–(10.49): integrates x_c', x_c on the force axes; returns x_c''.
+    fn outer_loop(&mut self, f_r: &[f64; 6], f: &[f64; 6], dt_s: f64) -> [f64; 6] {
         let mut xcdd = [0.0; 6];
         for k in 0..6 {
             if self.gains.force_axes[k] {
@@ -170,17 +200,33 @@ impl ForceController {
                 self.xc[k] += self.xcd[k] * dt_s;
             }
         }
-        // J and J' q' (finite difference along q').
-        let q = s.q();
-        let qd = s.qd();
+        xcdd
+    }
+
+    /// J at q and J at q + q'·h, for J' q' by a finite difference along q'.
+    fn jacobians(&mut self, q: &[f64], qd: &[f64]) -> Result<(), ControlError> {
+        let n = self.n;
         self.model.jacobian(q, &mut self.jac)?;
         let mut q_ahead = [0.0; MAX_JOINTS];
         for j in 0..n {
             q_ahead[j] = q[j] + qd[j] * JDOT_H_S;
         }
         self.model.jacobian(&q_ahead[..n], &mut self.jac_ahead)?;
+        Ok(())
+    }
+
+    /// The task-space acceleration x_r'' + K_d (x_r' − J q') + K_p x~ − J' q' of (10.40) on the
+    /// controlled axes, with x_r = x_d + x_c (10.50).
+    fn task_accel(
+        &self,
+        xd_target: &TaskTarget,
+        x: &Isometry3<f64>,
+        qd: &[f64],
+        xcdd: &[f64; 6],
+    ) -> [f64; 6] {
+        let n = self.n;
         // x~ for x_r = x_d + x_c (10.50): the pose error to x_d plus the offset.
-        let e = pose_error(&xd_target.pose, &x);
+        let e = pose_error(&xd_target.pose, x);
         let mut a = [0.0; 6];
         for k in 0..6 {
             if !self.gains.axes[k] {
@@ -198,22 +244,7 @@ impl ForceController {
             a[k] =
                 xr_dd + self.gains.kd_1_s[k] * (xr_d - xdot) + self.gains.kp_1_s2[k] * ex - jdot_qd;
         }
-        // y = J⁻¹ (...) (10.40).
-        let (rows, m) = selected_axes(&self.gains.axes);
-        let mut y = [0.0; 6];
-        solve_selected(&self.jac, &rows[..m], &a, self.gains.min_pivot, &mut y[..n])?;
-        out.n = n;
-        self.model
-            .inverse_dynamics(q, qd, &y[..n], &mut out.tau_nm[..n])?;
-        // + Jᵀ f (10.46).
-        for j in 0..n {
-            let mut t = 0.0;
-            for k in 0..6 {
-                t += self.jac[(k, j)] * f[k];
-            }
-            out.tau_nm[j] += t;
-        }
-        Ok(())
+        a
     }
 }
 

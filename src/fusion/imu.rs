@@ -303,6 +303,24 @@ pub struct ImuOutput {
     pub event: ImuEvent,
 }
 
+/// One sample checked and in the link frame; `omega` = ω_gyro − b̂.
+struct Inputs {
+    gyro: Vector3<f64>,
+    accel: Vector3<f64>,
+    mag: Option<Vector3<f64>>,
+    omega: Vector3<f64>,
+}
+
+/// The bias clamped to ±`max_b` per axis. Non-finite only with absurd gains (overflow); then
+/// the old estimate is kept.
+fn clamp_bias(b: Vector3<f64>, old: Vector3<f64>, max_b: f64) -> Vector3<f64> {
+    if b.iter().all(|x| x.is_finite()) {
+        b.map(|x| x.clamp(-max_b, max_b))
+    } else {
+        old
+    }
+}
+
 /// Mahony orientation filter for one IMU.
 ///
 /// Per step (Mahony et al. 2008, passive complementary filter on SO(3)), all in the link frame:
@@ -380,6 +398,33 @@ impl ImuFilter {
 
     /// Feeds one sample taken `dt_s` after the previous one.
     pub fn update(&mut self, s: &ImuReading, dt_s: f64) -> Result<ImuOutput, ImuError> {
+        let Inputs {
+            gyro,
+            accel,
+            mag,
+            omega,
+        } = self.checked_inputs(s, dt_s)?;
+
+        if dt_s > self.cfg.max_dt_s {
+            self.valid = false;
+            return Ok(self.output(false, false, false, ImuEvent::Gap));
+        }
+
+        let (a_norm, accel_ok, mag_dir) = self.gates(&accel, &omega, mag);
+
+        if !self.valid {
+            return Ok(self.initialise(&accel, accel_ok, mag_dir, &omega, dt_s));
+        }
+
+        let (err, mag_used) = self.correction(&accel, a_norm, accel_ok, mag_dir);
+        let stationary = self.learn_bias(&gyro, &err, accel_ok, dt_s);
+        let omega = gyro - self.bias + self.cfg.kp * err;
+        self.integrate(&omega, dt_s);
+        Ok(self.output(accel_ok, mag_used, stationary, ImuEvent::Tracked))
+    }
+
+    /// Checks `dt_s` and the sample, and rotates it into the link frame; ω = ω_gyro − b̂.
+    fn checked_inputs(&self, s: &ImuReading, dt_s: f64) -> Result<Inputs, ImuError> {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return Err(ImuError::InvalidDt { dt_s });
         }
@@ -412,13 +457,22 @@ impl ImuFilter {
                 field: "gyro_rad_s·dt_s",
             });
         }
+        Ok(Inputs {
+            gyro,
+            accel,
+            mag,
+            omega,
+        })
+    }
 
-        if dt_s > self.cfg.max_dt_s {
-            self.valid = false;
-            return Ok(self.output(false, false, false, ImuEvent::Gap));
-        }
-
-        // Accelerometer gate (§7.2.6, book caveat; 7.11).
+    /// |a|, whether the accelerometer passes its gate (§7.2.6, book caveat; 7.11), and the
+    /// magnetometer direction if it is used.
+    fn gates(
+        &self,
+        accel: &Vector3<f64>,
+        omega: &Vector3<f64>,
+        mag: Option<Vector3<f64>>,
+    ) -> (f64, bool, Option<Vector3<f64>>) {
         let a_norm = accel.norm();
         let accel_ok = a_norm.is_finite()
             && a_norm > 0.0
@@ -438,21 +492,39 @@ impl ImuFilter {
             }
             _ => None,
         };
+        (a_norm, accel_ok, mag_dir)
+    }
 
-        if !self.valid {
-            if !accel_ok {
-                self.integrate(&omega, dt_s);
-                return Ok(self.output(false, false, false, ImuEvent::WaitingForGravity));
-            }
-            // Snap the tilt from gravity (7.8); heading from the magnetometer, else keep yaw.
-            let (roll, pitch) = tilt_from_accel(&accel).unwrap_or((0.0, 0.0));
-            let mag_yaw = mag_dir.and_then(|m| tilt_compensated_heading(&m, roll, pitch));
-            let yaw = mag_yaw.unwrap_or_else(|| self.q.euler_angles().2);
-            self.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
-            self.valid = true;
-            return Ok(self.output(true, mag_yaw.is_some(), false, ImuEvent::Initialised));
+    /// No orientation yet: integrate the gyro until the accelerometer passes its gate, then
+    /// snap the tilt from gravity (7.8); heading from the magnetometer, else keep yaw.
+    fn initialise(
+        &mut self,
+        accel: &Vector3<f64>,
+        accel_ok: bool,
+        mag_dir: Option<Vector3<f64>>,
+        omega: &Vector3<f64>,
+        dt_s: f64,
+    ) -> ImuOutput {
+        if !accel_ok {
+            self.integrate(omega, dt_s);
+            return self.output(false, false, false, ImuEvent::WaitingForGravity);
         }
+        let (roll, pitch) = tilt_from_accel(accel).unwrap_or((0.0, 0.0));
+        let mag_yaw = mag_dir.and_then(|m| tilt_compensated_heading(&m, roll, pitch));
+        let yaw = mag_yaw.unwrap_or_else(|| self.q.euler_angles().2);
+        self.q = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+        self.valid = true;
+        self.output(true, mag_yaw.is_some(), false, ImuEvent::Initialised)
+    }
 
+    /// The error e = e_a + w_m·e_m and whether the magnetometer contributed.
+    fn correction(
+        &self,
+        accel: &Vector3<f64>,
+        a_norm: f64,
+        accel_ok: bool,
+        mag_dir: Option<Vector3<f64>>,
+    ) -> (Vector3<f64>, bool) {
         let mut err = Vector3::zeros();
         if accel_ok {
             let v_est = self.q.inverse() * Vector3::z();
@@ -470,17 +542,21 @@ impl ImuFilter {
                 mag_used = true;
             }
         }
+        (err, mag_used)
+    }
+
+    /// Bias learning: the integral term along the observed directions, then (when stationary)
+    /// a low-pass of the raw rate towards the bias. Returns whether the sample was stationary.
+    fn learn_bias(
+        &mut self,
+        gyro: &Vector3<f64>,
+        err: &Vector3<f64>,
+        accel_ok: bool,
+        dt_s: f64,
+    ) -> bool {
         // Integral term: learns the bias along the observed directions.
         let max_b = self.cfg.max_bias_rad_s;
-        let clamp = |b: Vector3<f64>, old: Vector3<f64>| {
-            // Non-finite only with absurd gains (overflow); then keep the old estimate.
-            if b.iter().all(|x| x.is_finite()) {
-                b.map(|x| x.clamp(-max_b, max_b))
-            } else {
-                old
-            }
-        };
-        self.bias = clamp(self.bias - self.cfg.ki * dt_s * err, self.bias);
+        self.bias = clamp_bias(self.bias - self.cfg.ki * dt_s * err, self.bias, max_b);
         // Stationary learning: low-pass the raw rate towards the bias.
         let mut stationary = false;
         if let Some(thr) = self.cfg.stationary_gyro_rad_s
@@ -488,12 +564,10 @@ impl ImuFilter {
             && (gyro - self.bias).norm() < thr
         {
             let k = (dt_s / self.cfg.bias_learn_time_s).min(1.0);
-            self.bias = clamp(self.bias + k * (gyro - self.bias), self.bias);
+            self.bias = clamp_bias(self.bias + k * (gyro - self.bias), self.bias, max_b);
             stationary = true;
         }
-        let omega = gyro - self.bias + self.cfg.kp * err;
-        self.integrate(&omega, dt_s);
-        Ok(self.output(accel_ok, mag_used, stationary, ImuEvent::Tracked))
+        stationary
     }
 
     /// q ← q ⊗ exp(ω dt), renormalised (7.12 as a quaternion integral). Keeps the old q if the
