@@ -6,35 +6,14 @@
 //! `[[joint]]`; that every stream has a rate; and that each bus's worst-case load, from IDs,
 //! lengths and rates with worst-case bit stuffing (`can::load`), stays at or below 70 %.
 
-use crate::can::load::frame_time_us;
+mod bus_load;
+
+use bus_load::bus_loads;
+pub use bus_load::{BusLoad, LoadItem, MAX_BUS_LOAD};
+
 use crate::config::{Config, ConfigError, Loaded, Problems};
+use crate::config::{ConfigFile, JointConfig};
 use crate::dbc::{Database, Message};
-
-/// The planning ceiling for bus load (docs/ARCHITECTURE.md, "Facts we rely on").
-pub const MAX_BUS_LOAD: f64 = 0.70;
-
-/// One message's share of a bus.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LoadItem {
-    pub message: String,
-    pub frames_per_s: f64,
-    /// Fraction of the bus time (0..1).
-    pub load: f64,
-}
-
-/// The worst-case load of one bus.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BusLoad {
-    pub bus: String,
-    pub bitrate: u32,
-    pub data_bitrate: Option<u32>,
-    pub fd: bool,
-    pub frames_per_s: f64,
-    /// Fraction of the bus time (0..1).
-    pub load: f64,
-    /// Contributions, largest first.
-    pub items: Vec<LoadItem>,
-}
 
 /// What `check` found.
 #[derive(Debug)]
@@ -184,145 +163,191 @@ pub fn check(loaded: &Loaded) -> Report {
 fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<Stream<'a>> {
     let cfg = &loaded.file;
     let mut streams: Vec<Stream<'a>> = Vec::new();
-    let mut stream = |key: String, bus: &'a str, message: &'a str, rate_hz: Option<f64>| {
-        streams.push(Stream {
-            key,
-            bus,
-            message,
-            rate_hz,
-        });
-    };
-    let control = cfg.gateway.control_rate_hz;
     for (i, j) in cfg.joints.iter().enumerate() {
-        let k = format!("joint[{i}] ({})", j.name);
-        let e = &j.encoder;
-        let ke = format!("{k}.encoder");
-        if let Some(m) = check_signals(
-            p,
-            db,
-            &ke,
-            &e.message,
-            &[
-                ("counts", Some(&e.counts), COUNTS),
-                ("alive", e.alive.as_ref(), NONE),
-                ("crc", e.crc.as_ref(), NONE),
-            ],
-        ) {
-            if let (Some(bits), Some(s)) = (e.sensor.counter_bits, m.signal(&e.counts)) {
-                p.require(
-                    u32::from(bits) == s.len,
-                    format!("{ke}.counter_bits"),
-                    format!("is {bits} but signal '{}' has {} bits", e.counts, s.len),
-                );
-            }
-            if let Some(b) = e.sensor.bits
-                && let Some(s) = m.signal(&e.counts)
-            {
-                p.require(
-                    u32::from(b) <= s.len,
-                    format!("{ke}.bits"),
-                    format!(
-                        "{b} bits do not fit signal '{}' of {} bits",
-                        e.counts, s.len
-                    ),
-                );
-            }
-        }
-        stream(ke, &j.bus, &e.message, e.rate_hz);
-
-        let d = &j.drive;
-        let kc = format!("{k}.drive.command");
-        let c = &d.command;
-        if let Some(m) = check_signals(
-            p,
-            db,
-            &kc,
-            &c.message,
-            &[
-                ("position", Some(&c.position), RAD),
-                ("velocity", Some(&c.velocity), RAD_S),
-                ("kp", Some(&c.kp), NONE),
-                ("kd", Some(&c.kd), NONE),
-                ("torque", Some(&c.torque), NM),
-            ],
-        ) {
-            let l = &j.limits;
-            if let Some((lo, hi)) = signal_span(m, &c.position) {
-                p.require(
-                    lo <= l.position_rad[0] && l.position_rad[1] <= hi,
-                    format!("{k}.limits.position_rad"),
-                    format!(
-                        "[{}, {}] rad is beyond what '{}' can carry [{lo}, {hi}]",
-                        l.position_rad[0], l.position_rad[1], c.position
-                    ),
-                );
-            }
-            if let Some((lo, hi)) = signal_span(m, &c.velocity) {
-                p.require(
-                    -lo >= l.velocity_rad_s && hi >= l.velocity_rad_s,
-                    format!("{k}.limits.velocity_rad_s"),
-                    format!(
-                        "{} rad/s is beyond what '{}' can carry [{lo}, {hi}]",
-                        l.velocity_rad_s, c.velocity
-                    ),
-                );
-            }
-            if let Some((lo, hi)) = signal_span(m, &c.torque) {
-                p.require(
-                    -lo >= d.torque_limit_nm && hi >= d.torque_limit_nm,
-                    format!("{k}.drive.torque_limit_nm"),
-                    format!(
-                        "{} N·m is beyond what '{}' can carry [{lo}, {hi}]",
-                        d.torque_limit_nm, c.torque
-                    ),
-                );
-            }
-        }
-        stream(kc, &j.bus, &c.message, Some(control));
-        let kk = format!("{k}.drive.control");
-        check_signals(
-            p,
-            db,
-            &kk,
-            &d.control.message,
-            &[
-                ("command", Some(&d.control.command), NONE),
-                ("counter", d.control.counter.as_ref(), NONE),
-            ],
-        );
-        let s = &d.status;
-        let ks = format!("{k}.drive.status");
-        check_signals(
-            p,
-            db,
-            &ks,
-            &s.message,
-            &[
-                ("state", Some(&s.state), NONE),
-                ("fault", Some(&s.fault), NONE),
-                ("position", Some(&s.position), RAD),
-                ("velocity", Some(&s.velocity), RAD_S),
-                ("current", Some(&s.current), AMP),
-                ("temperature", s.temperature.as_ref(), NONE),
-            ],
-        );
-        stream(ks, &j.bus, &s.message, s.rate_hz);
-        if let Some(t) = &j.torque_sensor {
-            let kt = format!("{k}.torque_sensor");
-            check_signals(
-                p,
-                db,
-                &kt,
-                &t.message,
-                &[
-                    ("torque", Some(&t.torque), NM),
-                    ("alive", t.alive.as_ref(), NONE),
-                    ("crc", t.crc.as_ref(), NONE),
-                ],
-            );
-            stream(kt, &j.bus, &t.message, t.rate_hz);
-        }
+        check_joint(p, db, cfg, i, j, &mut streams);
     }
+    check_sensors(p, db, cfg, &mut streams);
+    check_heartbeats(p, db, cfg, &mut streams);
+    streams
+}
+
+/// A stream the config expects: `key` names it in messages.
+fn stream<'a>(key: String, bus: &'a str, message: &'a str, rate_hz: Option<f64>) -> Stream<'a> {
+    Stream {
+        key,
+        bus,
+        message,
+        rate_hz,
+    }
+}
+
+/// Joint `i`'s roles: encoder, drive command, control and status, torque sensor.
+fn check_joint<'a>(
+    p: &mut Problems,
+    db: &Database,
+    cfg: &ConfigFile,
+    i: usize,
+    j: &'a JointConfig,
+    streams: &mut Vec<Stream<'a>>,
+) {
+    let k = format!("joint[{i}] ({})", j.name);
+    let e = &j.encoder;
+    let ke = format!("{k}.encoder");
+    check_encoder(p, db, &ke, j);
+    streams.push(stream(ke, &j.bus, &e.message, e.rate_hz));
+
+    let d = &j.drive;
+    let kc = format!("{k}.drive.command");
+    let c = &d.command;
+    check_drive_command(p, db, &k, &kc, j);
+    streams.push(stream(
+        kc,
+        &j.bus,
+        &c.message,
+        Some(cfg.gateway.control_rate_hz),
+    ));
+    let kk = format!("{k}.drive.control");
+    check_signals(
+        p,
+        db,
+        &kk,
+        &d.control.message,
+        &[
+            ("command", Some(&d.control.command), NONE),
+            ("counter", d.control.counter.as_ref(), NONE),
+        ],
+    );
+    let s = &d.status;
+    let ks = format!("{k}.drive.status");
+    check_signals(
+        p,
+        db,
+        &ks,
+        &s.message,
+        &[
+            ("state", Some(&s.state), NONE),
+            ("fault", Some(&s.fault), NONE),
+            ("position", Some(&s.position), RAD),
+            ("velocity", Some(&s.velocity), RAD_S),
+            ("current", Some(&s.current), AMP),
+            ("temperature", s.temperature.as_ref(), NONE),
+        ],
+    );
+    streams.push(stream(ks, &j.bus, &s.message, s.rate_hz));
+    if let Some(t) = &j.torque_sensor {
+        let kt = format!("{k}.torque_sensor");
+        check_signals(
+            p,
+            db,
+            &kt,
+            &t.message,
+            &[
+                ("torque", Some(&t.torque), NM),
+                ("alive", t.alive.as_ref(), NONE),
+                ("crc", t.crc.as_ref(), NONE),
+            ],
+        );
+        streams.push(stream(kt, &j.bus, &t.message, t.rate_hz));
+    }
+}
+
+/// The encoder's signals, and its counter width against the counts signal (`ke` is its key).
+fn check_encoder(p: &mut Problems, db: &Database, ke: &str, j: &JointConfig) {
+    let e = &j.encoder;
+    let Some(m) = check_signals(
+        p,
+        db,
+        ke,
+        &e.message,
+        &[
+            ("counts", Some(&e.counts), COUNTS),
+            ("alive", e.alive.as_ref(), NONE),
+            ("crc", e.crc.as_ref(), NONE),
+        ],
+    ) else {
+        return;
+    };
+    if let (Some(bits), Some(s)) = (e.sensor.counter_bits, m.signal(&e.counts)) {
+        p.require(
+            u32::from(bits) == s.len,
+            format!("{ke}.counter_bits"),
+            format!("is {bits} but signal '{}' has {} bits", e.counts, s.len),
+        );
+    }
+    if let Some(b) = e.sensor.bits
+        && let Some(s) = m.signal(&e.counts)
+    {
+        p.require(
+            u32::from(b) <= s.len,
+            format!("{ke}.bits"),
+            format!(
+                "{b} bits do not fit signal '{}' of {} bits",
+                e.counts, s.len
+            ),
+        );
+    }
+}
+
+/// The drive command's signals, and whether they can carry the joint's limits (`k` is the
+/// joint's key, `kc` the command's).
+fn check_drive_command(p: &mut Problems, db: &Database, k: &str, kc: &str, j: &JointConfig) {
+    let d = &j.drive;
+    let c = &d.command;
+    let Some(m) = check_signals(
+        p,
+        db,
+        kc,
+        &c.message,
+        &[
+            ("position", Some(&c.position), RAD),
+            ("velocity", Some(&c.velocity), RAD_S),
+            ("kp", Some(&c.kp), NONE),
+            ("kd", Some(&c.kd), NONE),
+            ("torque", Some(&c.torque), NM),
+        ],
+    ) else {
+        return;
+    };
+    let l = &j.limits;
+    if let Some((lo, hi)) = signal_span(m, &c.position) {
+        p.require(
+            lo <= l.position_rad[0] && l.position_rad[1] <= hi,
+            format!("{k}.limits.position_rad"),
+            format!(
+                "[{}, {}] rad is beyond what '{}' can carry [{lo}, {hi}]",
+                l.position_rad[0], l.position_rad[1], c.position
+            ),
+        );
+    }
+    if let Some((lo, hi)) = signal_span(m, &c.velocity) {
+        p.require(
+            -lo >= l.velocity_rad_s && hi >= l.velocity_rad_s,
+            format!("{k}.limits.velocity_rad_s"),
+            format!(
+                "{} rad/s is beyond what '{}' can carry [{lo}, {hi}]",
+                l.velocity_rad_s, c.velocity
+            ),
+        );
+    }
+    if let Some((lo, hi)) = signal_span(m, &c.torque) {
+        p.require(
+            -lo >= d.torque_limit_nm && hi >= d.torque_limit_nm,
+            format!("{k}.drive.torque_limit_nm"),
+            format!(
+                "{} N·m is beyond what '{}' can carry [{lo}, {hi}]",
+                d.torque_limit_nm, c.torque
+            ),
+        );
+    }
+}
+
+/// The IMU and F/T sensor roles.
+fn check_sensors<'a>(
+    p: &mut Problems,
+    db: &Database,
+    cfg: &'a ConfigFile,
+    streams: &mut Vec<Stream<'a>>,
+) {
     if let Some(imu) = &cfg.imu {
         let parts = [
             ("imu.accel", Some(&imu.accel), M_S2),
@@ -344,7 +369,7 @@ fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<S
                     ("crc", v.crc.as_ref(), NONE),
                 ],
             );
-            stream(key.to_string(), &imu.bus, &v.message, v.rate_hz);
+            streams.push(stream(key.to_string(), &imu.bus, &v.message, v.rate_hz));
         }
     }
     if let Some(ft) = &cfg.ft {
@@ -364,9 +389,24 @@ fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<S
                     ("z", Some(&part.z), unit),
                 ],
             );
-            stream(key.to_string(), &ft.bus, &part.message, part.rate_hz);
+            streams.push(stream(
+                key.to_string(),
+                &ft.bus,
+                &part.message,
+                part.rate_hz,
+            ));
         }
     }
+    check_safety_sensors(p, db, cfg, streams);
+}
+
+/// The e-stop and distance sensor roles.
+fn check_safety_sensors<'a>(
+    p: &mut Problems,
+    db: &Database,
+    cfg: &'a ConfigFile,
+    streams: &mut Vec<Stream<'a>>,
+) {
     if let Some(e) = &cfg.estop {
         check_signals(
             p,
@@ -380,7 +420,7 @@ fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<S
                 ("crc", e.crc.as_ref(), NONE),
             ],
         );
-        stream("estop".into(), &e.bus, &e.message, e.rate_hz);
+        streams.push(stream("estop".into(), &e.bus, &e.message, e.rate_hz));
     }
     if let Some(d) = &cfg.distance {
         check_signals(
@@ -396,8 +436,17 @@ fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<S
                 ("crc", d.crc.as_ref(), NONE),
             ],
         );
-        stream("distance".into(), &d.bus, &d.message, d.rate_hz);
+        streams.push(stream("distance".into(), &d.bus, &d.message, d.rate_hz));
     }
+}
+
+/// The watched heartbeats and the gateway's own.
+fn check_heartbeats<'a>(
+    p: &mut Problems,
+    db: &Database,
+    cfg: &'a ConfigFile,
+    streams: &mut Vec<Stream<'a>>,
+) {
     for (i, h) in cfg.heartbeats.iter().enumerate() {
         let k = format!("heartbeat[{i}]");
         check_signals(
@@ -410,7 +459,7 @@ fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<S
                 ("counter", h.counter.as_ref(), NONE),
             ],
         );
-        stream(k, &h.bus, &h.message, None);
+        streams.push(stream(k, &h.bus, &h.message, None));
     }
     if let Some(hb) = &cfg.gateway.heartbeat {
         check_signals(
@@ -423,114 +472,13 @@ fn check_roles<'a>(p: &mut Problems, db: &Database, loaded: &'a Loaded) -> Vec<S
                 ("counter", Some(&hb.counter), NONE),
             ],
         );
-        stream(
+        streams.push(stream(
             "gateway.heartbeat".into(),
             &hb.bus,
             &hb.message,
             hb.period_ms.map(|ms| 1000.0 / ms),
-        );
+        ));
     }
-    streams
-}
-
-fn bus_loads(
-    p: &mut Problems,
-    db: &Database,
-    loaded: &Loaded,
-    streams: &[Stream<'_>],
-) -> Vec<BusLoad> {
-    let cfg = &loaded.file;
-    let mut out = Vec::new();
-    for (bi, bus) in cfg.buses.iter().enumerate() {
-        let mut items: Vec<LoadItem> = Vec::new();
-        for s in streams.iter().filter(|s| s.bus == bus.name) {
-            let Some(m) = db.message_by_name(s.message) else {
-                continue;
-            };
-            if m.is_fd && !bus.fd {
-                p.add(
-                    format!("{}.message", s.key),
-                    format!(
-                        "'{}' is a CAN FD message but bus '{}' is classic (fd = false)",
-                        m.name, bus.name
-                    ),
-                );
-            }
-            let rate = match s
-                .rate_hz
-                .or_else(|| m.cycle_time_ms.map(|ms| 1000.0 / f64::from(ms)))
-            {
-                Some(r) => r,
-                None => {
-                    p.add(
-                        format!("{}.rate_hz", s.key),
-                        format!(
-                            "message '{}' has no GenMsgCycleTime in the DBC: give rate_hz",
-                            m.name
-                        ),
-                    );
-                    continue;
-                }
-            };
-            let fd = bus.fd;
-            let brs = fd && bus.data_bitrate.is_some();
-            let t_us = frame_time_us(
-                m.id.is_extended(),
-                fd,
-                brs,
-                m.frame_len,
-                bus.bitrate,
-                bus.data_bitrate.unwrap_or(bus.bitrate),
-            );
-            match items.iter_mut().find(|it| it.message == m.name) {
-                // The same message used by two roles (e.g. a shared status frame) is sent once.
-                Some(_) => {}
-                None => items.push(LoadItem {
-                    message: m.name.clone(),
-                    frames_per_s: rate,
-                    load: rate * t_us / 1e6,
-                }),
-            }
-        }
-        items.sort_by(|a, b| b.load.total_cmp(&a.load));
-        let load: f64 = items.iter().map(|i| i.load).sum();
-        let frames_per_s: f64 = items.iter().map(|i| i.frames_per_s).sum();
-        if load > MAX_BUS_LOAD {
-            let top: Vec<String> = items
-                .iter()
-                .take(4)
-                .map(|i| {
-                    format!(
-                        "{} {:.0}/s = {:.1} %",
-                        i.message,
-                        i.frames_per_s,
-                        i.load * 100.0
-                    )
-                })
-                .collect();
-            p.add(
-                format!("bus[{bi}] ({})", bus.name),
-                format!(
-                    "worst-case load {:.1} % is above the {:.0} % budget at {} bit/s{} (largest: {}); use CAN FD, a second bus or lower rates",
-                    load * 100.0,
-                    MAX_BUS_LOAD * 100.0,
-                    bus.bitrate,
-                    bus.data_bitrate.map(|d| format!(" / {d} bit/s data")).unwrap_or_default(),
-                    top.join(", ")
-                ),
-            );
-        }
-        out.push(BusLoad {
-            bus: bus.name.clone(),
-            bitrate: bus.bitrate,
-            data_bitrate: bus.data_bitrate,
-            fd: bus.fd,
-            frames_per_s,
-            load,
-            items,
-        });
-    }
-    out
 }
 
 #[cfg(test)]
