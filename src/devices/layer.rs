@@ -208,65 +208,30 @@ impl DeviceLayer {
         self.keys.iter().find(|k| k.1 == id).map(|k| k.0)
     }
 
+    /// The checks of the [module docs](super), in their order: length, CRC, alive counter,
+    /// physical values, then the sample (and assembly).
     fn check_and_build(
         &mut self,
         i: usize,
         frame: &Frame,
         now_ns: u64,
     ) -> Result<Option<DeviceEvent>, FaultKind> {
-        let (Some(spec), Some(st)) = (self.spec.streams.get(i), self.state.get(i)) else {
+        let (Some(spec), Some(st)) = (self.spec.streams.get(i), self.state.get_mut(i)) else {
             return Ok(None);
         };
-        let data = frame.data();
-        let msg = &spec.msg;
-        let wrong_length = FaultKind::WrongLength {
-            expected: u8::try_from(msg.frame_len).unwrap_or(u8::MAX),
-            got: u8::try_from(data.len()).unwrap_or(u8::MAX),
+        check_payload(spec, frame, &mut self.decoded)?;
+        check_alive(spec, st, &self.decoded, now_ns)?;
+        check_values(spec, &self.decoded)?;
+        self.build(i, now_ns)
+    }
+
+    /// The sample of a frame that passed every check (checks 5 and 6 that need the role: known
+    /// enumeration values, the e-stop channels, the assemblies).
+    fn build(&mut self, i: usize, now_ns: u64) -> Result<Option<DeviceEvent>, FaultKind> {
+        let Some(spec) = self.spec.streams.get(i) else {
+            return Ok(None);
         };
-        if data.len() != msg.len && data.len() != msg.frame_len {
-            return Err(wrong_length);
-        }
-        if let Some(c) = spec.crc {
-            let got = data.get(c.byte).copied();
-            if got != Some(frame_crc(msg.id.raw(), data, c.byte)) {
-                return Err(FaultKind::Corrupted);
-            }
-        }
-        if msg.decode(data, &mut self.decoded).is_err() {
-            return Err(wrong_length);
-        }
         let d = &self.decoded;
-        // Alive counter.
-        let mut new_alive = st.last_alive;
-        if let Some(a) = spec.alive {
-            let raw = d.get(a.index).map_or(0, |v| v.raw) & a.mask();
-            if let Some(prev) = st.last_alive {
-                let delta = raw.wrapping_sub(prev) & a.mask();
-                let half = 1u64 << a.bits.saturating_sub(1).min(63);
-                match delta {
-                    0 => return Err(FaultKind::Repeated),
-                    1 => {}
-                    _ => {
-                        let gap = staleness(spec, st, now_ns).is_some();
-                        if delta <= half || gap {
-                            self.state[i].last_alive = Some(raw);
-                            return Err(FaultKind::Skipped);
-                        }
-                        return Err(FaultKind::Reordered);
-                    }
-                }
-            }
-            new_alive = Some(raw);
-        }
-        // The sequence is good from here on: the reference follows this frame even if its
-        // values are refused below.
-        self.state[i].last_alive = new_alive;
-        for &s in &spec.used {
-            match d.get(s) {
-                Some(v) if v.present && !v.out_of_range && v.value.as_f64().is_finite() => {}
-                _ => return Err(FaultKind::OutOfRange { signal: s }),
-            }
-        }
         let f = |s: usize| d.get(s).map_or(0.0, |v| v.value.as_f64());
         let raw = |s: usize| d.get(s).map_or(0, |v| v.raw);
         let t_ns = now_ns;
@@ -285,85 +250,18 @@ impl DeviceLayer {
                     t_ns,
                 }))
             }
-            (
-                Role::DriveStatus {
-                    state,
-                    fault,
-                    position,
-                    velocity,
-                    current,
-                    temperature,
-                    states,
-                    faults,
-                },
-                StreamKind::DriveStatus { joint },
-            ) => {
-                let sraw = raw(*state);
-                let Some(&(_, st_v)) = states.iter().find(|(r, _)| *r == sraw) else {
-                    return Err(FaultKind::InvalidValue { signal: *state });
-                };
-                let fraw = raw(*fault);
-                let fault_v = faults.iter().find(|(r, _)| *r == fraw).map_or(
-                    DriveFaultCode::Unknown(u32::try_from(fraw).unwrap_or(u32::MAX)),
-                    |x| x.1,
-                );
-                Some(DeviceEvent::DriveStatus(DriveStatus {
-                    joint,
-                    state: st_v,
-                    fault: fault_v,
-                    position_rad: f(*position),
-                    velocity_rad_s: f(*velocity),
-                    current_a: f(*current),
-                    temperature_c: temperature.map(f),
-                    t_ns,
-                }))
+            (role @ Role::DriveStatus { .. }, StreamKind::DriveStatus { joint }) => {
+                drive_status(d, role, joint, t_ns)?
             }
             (Role::Vector { xyz }, kind) => {
                 let v = [f(xyz[0]), f(xyz[1]), f(xyz[2])];
-                self.state[i].vec = v;
-                if kind == StreamKind::ImuGyro {
-                    let fresh_vec = |id: Option<StreamId>| {
-                        let j = usize::from(id?.0);
-                        let (sp, st) = (self.spec.streams.get(j)?, self.state.get(j)?);
-                        staleness(sp, st, now_ns).is_none().then_some(st.vec)
-                    };
-                    fresh_vec(self.imu_accel).map(|accel| {
-                        DeviceEvent::Imu(ImuSample {
-                            accel_m_s2: accel,
-                            gyro_rad_s: v,
-                            mag_ut: fresh_vec(self.imu_mag),
-                            t_ns,
-                        })
-                    })
-                } else {
-                    None
-                }
+                self.imu_part(i, kind, v, now_ns)
             }
             (Role::FtPart { counter, xyz }, kind) => {
                 let v = [f(xyz[0]), f(xyz[1]), f(xyz[2])];
                 let c = raw(*counter);
-                if kind == StreamKind::FtForce {
-                    let had = self.ft_pending.replace(PendingForce {
-                        counter: c,
-                        force_n: v,
-                    });
-                    self.ft_seen_force = true;
-                    // The new force half is good and pending: the stream is fresh.
-                    self.mark_good(i, now_ns);
-                    return match had {
-                        Some(_) => Err(FaultKind::Incomplete),
-                        None => Ok(None),
-                    };
-                }
-                match self.ft_pending.take() {
-                    Some(p) if p.counter == c => Some(DeviceEvent::Wrench(WrenchSample {
-                        force_n: p.force_n,
-                        torque_nm: v,
-                        sample: c as u8,
-                        t_ns,
-                    })),
-                    Some(_) => return Err(FaultKind::Incomplete),
-                    None if self.ft_seen_force => return Err(FaultKind::Incomplete),
+                match self.ft_part(i, kind, c, v, now_ns)? {
+                    Some(ev) => Some(ev),
                     None => return Ok(None),
                 }
             }
@@ -373,15 +271,7 @@ impl DeviceLayer {
                     pressed_inv,
                 },
                 _,
-            ) => {
-                let p = raw(*pressed) != 0;
-                if let Some(inv) = pressed_inv
-                    && (raw(*inv) != 0) == p
-                {
-                    return Err(FaultKind::EStopChannelsDisagree);
-                }
-                Some(DeviceEvent::EStop(EStop { pressed: p, t_ns }))
-            }
+            ) => Some(estop(d, *pressed, *pressed_inv, t_ns)?),
             (
                 Role::Distance {
                     distance,
@@ -408,6 +298,72 @@ impl DeviceLayer {
         };
         self.mark_good(i, now_ns);
         Ok(ev)
+    }
+
+    /// An IMU part's good vector `v` is kept; the gyro completes a sample with a fresh accel
+    /// (and mag, when fresh).
+    fn imu_part(
+        &mut self,
+        i: usize,
+        kind: StreamKind,
+        v: [f64; 3],
+        now_ns: u64,
+    ) -> Option<DeviceEvent> {
+        self.state[i].vec = v;
+        if kind == StreamKind::ImuGyro {
+            let fresh_vec = |id: Option<StreamId>| {
+                let j = usize::from(id?.0);
+                let (sp, st) = (self.spec.streams.get(j)?, self.state.get(j)?);
+                staleness(sp, st, now_ns).is_none().then_some(st.vec)
+            };
+            fresh_vec(self.imu_accel).map(|accel| {
+                DeviceEvent::Imu(ImuSample {
+                    accel_m_s2: accel,
+                    gyro_rad_s: v,
+                    mag_ut: fresh_vec(self.imu_mag),
+                    t_ns: now_ns,
+                })
+            })
+        } else {
+            None
+        }
+    }
+
+    /// An F/T half with sample counter `c` and vector `v`: the force half waits (it is marked
+    /// good here), the torque half with the same counter completes the wrench. `Ok(None)` is
+    /// a frame that delivers nothing and is not marked good by the caller.
+    fn ft_part(
+        &mut self,
+        i: usize,
+        kind: StreamKind,
+        c: u64,
+        v: [f64; 3],
+        now_ns: u64,
+    ) -> Result<Option<DeviceEvent>, FaultKind> {
+        if kind == StreamKind::FtForce {
+            let had = self.ft_pending.replace(PendingForce {
+                counter: c,
+                force_n: v,
+            });
+            self.ft_seen_force = true;
+            // The new force half is good and pending: the stream is fresh.
+            self.mark_good(i, now_ns);
+            return match had {
+                Some(_) => Err(FaultKind::Incomplete),
+                None => Ok(None),
+            };
+        }
+        match self.ft_pending.take() {
+            Some(p) if p.counter == c => Ok(Some(DeviceEvent::Wrench(WrenchSample {
+                force_n: p.force_n,
+                torque_nm: v,
+                sample: c as u8,
+                t_ns: now_ns,
+            }))),
+            Some(_) => Err(FaultKind::Incomplete),
+            None if self.ft_seen_force => Err(FaultKind::Incomplete),
+            None => Ok(None),
+        }
     }
 
     fn mark_good(&mut self, i: usize, now_ns: u64) {
@@ -533,6 +489,136 @@ impl DeviceLayer {
         self.hb_counter = c.wrapping_add(1) & h.counter.mask();
         Ok(frame)
     }
+}
+
+/// Checks 2 and 3: the length, the CRC; then the frame is decoded into `decoded` (a length the
+/// message cannot decode is a wrong length too).
+fn check_payload(spec: &StreamSpec, frame: &Frame, decoded: &mut Decoded) -> Result<(), FaultKind> {
+    let data = frame.data();
+    let msg = &spec.msg;
+    let wrong_length = FaultKind::WrongLength {
+        expected: u8::try_from(msg.frame_len).unwrap_or(u8::MAX),
+        got: u8::try_from(data.len()).unwrap_or(u8::MAX),
+    };
+    if data.len() != msg.len && data.len() != msg.frame_len {
+        return Err(wrong_length);
+    }
+    if let Some(c) = spec.crc {
+        let got = data.get(c.byte).copied();
+        if got != Some(frame_crc(msg.id.raw(), data, c.byte)) {
+            return Err(FaultKind::Corrupted);
+        }
+    }
+    if msg.decode(data, decoded).is_err() {
+        return Err(wrong_length);
+    }
+    Ok(())
+}
+
+/// Check 4: the alive counter. The reference follows OK and Skipped frames only.
+fn check_alive(
+    spec: &StreamSpec,
+    st: &mut StreamState,
+    d: &Decoded,
+    now_ns: u64,
+) -> Result<(), FaultKind> {
+    let mut new_alive = st.last_alive;
+    if let Some(a) = spec.alive {
+        let raw = d.get(a.index).map_or(0, |v| v.raw) & a.mask();
+        if let Some(prev) = st.last_alive {
+            let delta = raw.wrapping_sub(prev) & a.mask();
+            let half = 1u64 << a.bits.saturating_sub(1).min(63);
+            match delta {
+                0 => return Err(FaultKind::Repeated),
+                1 => {}
+                _ => {
+                    let gap = staleness(spec, st, now_ns).is_some();
+                    if delta <= half || gap {
+                        st.last_alive = Some(raw);
+                        return Err(FaultKind::Skipped);
+                    }
+                    return Err(FaultKind::Reordered);
+                }
+            }
+        }
+        new_alive = Some(raw);
+    }
+    // The sequence is good from here on: the reference follows this frame even if its
+    // values are refused below.
+    st.last_alive = new_alive;
+    Ok(())
+}
+
+/// Check 5, first part: every used signal is present, finite and inside its DBC range.
+fn check_values(spec: &StreamSpec, d: &Decoded) -> Result<(), FaultKind> {
+    for &s in &spec.used {
+        match d.get(s) {
+            Some(v) if v.present && !v.out_of_range && v.value.as_f64().is_finite() => {}
+            _ => return Err(FaultKind::OutOfRange { signal: s }),
+        }
+    }
+    Ok(())
+}
+
+/// An e-stop sample: the two channels, when there are two, must disagree.
+fn estop(
+    d: &Decoded,
+    pressed: usize,
+    pressed_inv: Option<usize>,
+    t_ns: u64,
+) -> Result<DeviceEvent, FaultKind> {
+    let raw = |s: usize| d.get(s).map_or(0, |v| v.raw);
+    let p = raw(pressed) != 0;
+    if let Some(inv) = pressed_inv
+        && (raw(inv) != 0) == p
+    {
+        return Err(FaultKind::EStopChannelsDisagree);
+    }
+    Ok(DeviceEvent::EStop(EStop { pressed: p, t_ns }))
+}
+
+/// A drive status sample: the state must be a known value, an unknown fault code is kept as
+/// `Unknown`.
+fn drive_status(
+    d: &Decoded,
+    role: &Role,
+    joint: usize,
+    t_ns: u64,
+) -> Result<Option<DeviceEvent>, FaultKind> {
+    let Role::DriveStatus {
+        state,
+        fault,
+        position,
+        velocity,
+        current,
+        temperature,
+        states,
+        faults,
+    } = role
+    else {
+        return Ok(None);
+    };
+    let f = |s: usize| d.get(s).map_or(0.0, |v| v.value.as_f64());
+    let raw = |s: usize| d.get(s).map_or(0, |v| v.raw);
+    let sraw = raw(*state);
+    let Some(&(_, st_v)) = states.iter().find(|(r, _)| *r == sraw) else {
+        return Err(FaultKind::InvalidValue { signal: *state });
+    };
+    let fraw = raw(*fault);
+    let fault_v = faults.iter().find(|(r, _)| *r == fraw).map_or(
+        DriveFaultCode::Unknown(u32::try_from(fraw).unwrap_or(u32::MAX)),
+        |x| x.1,
+    );
+    Ok(Some(DeviceEvent::DriveStatus(DriveStatus {
+        joint,
+        state: st_v,
+        fault: fault_v,
+        position_rad: f(*position),
+        velocity_rad_s: f(*velocity),
+        current_a: f(*current),
+        temperature_c: temperature.map(f),
+        t_ns,
+    })))
 }
 
 pub(crate) fn info(s: &StreamSpec) -> StreamInfo<'_> {

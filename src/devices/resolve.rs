@@ -316,7 +316,25 @@ fn push(
         });
     }
     let bound_ns = bound_ns(&key, &msg, &ctx.cfg.freshness, rate_hz, timeout_ms)?;
-    let mut used: Vec<usize> = match &role {
+    let used = used_signals(&role, alive);
+    out.push(StreamSpec {
+        kind,
+        key,
+        bus,
+        msg,
+        role,
+        alive,
+        crc,
+        used,
+        bound_ns,
+    });
+    Ok(())
+}
+
+/// The signals a role uses (its values and its alive counter), sorted, each once: they are
+/// range-checked on every frame.
+fn used_signals(role: &Role, alive: Option<Alive>) -> Vec<usize> {
+    let mut used: Vec<usize> = match role {
         Role::Encoder { counts } => vec![*counts],
         Role::JointTorque { torque } => vec![*torque],
         Role::DriveStatus {
@@ -361,18 +379,7 @@ fn push(
     used.extend(alive.map(|a| a.index));
     used.sort_unstable();
     used.dedup();
-    out.push(StreamSpec {
-        kind,
-        key,
-        bus,
-        msg,
-        role,
-        alive,
-        crc,
-        used,
-        bound_ns,
-    });
-    Ok(())
+    used
 }
 
 /// Joint `j`'s transmit side: the command and control frames.
