@@ -184,12 +184,7 @@ pub fn read_mcap<E>(
     f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), E>,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<ReadReport, ReadError<E>> {
-    if buf.len() < MCAP_MAGIC.len() || &buf[..MCAP_MAGIC.len()] != MCAP_MAGIC {
-        return Err(ReadError::NotMcap {
-            path: path.to_string(),
-            what: "the file does not start with the MCAP magic".into(),
-        });
-    }
+    check_magic::<E>(buf, path)?;
     let mut report = ReadReport::default();
     let (clean, damage) = prescan(buf);
     let cut = !damage.is_empty();
@@ -231,19 +226,8 @@ pub fn read_mcap<E>(
             raw_channels.resize(cid + 1, None);
         }
         if raw_channels[cid].is_none() {
-            let bus = stream.get_channel(msg.header.channel_id).and_then(|ch| {
-                let ours = ch
-                    .schema
-                    .as_ref()
-                    .is_some_and(|s| s.name == raw_json::SCHEMA_NAME);
-                if ours {
-                    bus_of_raw_topic(&ch.topic).map(str::to_string)
-                } else {
-                    None
-                }
-            });
             saw_any_channel = true;
-            raw_channels[cid] = Some(bus);
+            raw_channels[cid] = Some(raw_channel_bus(&stream, msg.header.channel_id));
         }
         let Some(Some(bus)) = &raw_channels[cid] else {
             report.other_messages += 1;
@@ -271,6 +255,33 @@ pub fn read_mcap<E>(
         );
     }
     Ok(report)
+}
+
+/// Refuses a buffer that does not start with the MCAP magic.
+fn check_magic<E>(buf: &[u8], path: &str) -> Result<(), ReadError<E>> {
+    if buf.len() < MCAP_MAGIC.len() || &buf[..MCAP_MAGIC.len()] != MCAP_MAGIC {
+        return Err(ReadError::NotMcap {
+            path: path.to_string(),
+            what: "the file does not start with the MCAP magic".into(),
+        });
+    }
+    Ok(())
+}
+
+/// The bus of a channel when it is one of ours (a `cangate.CanFrame` channel on
+/// `/can/<bus>/raw`), else `None`.
+fn raw_channel_bus(stream: &mcap::read::RawMessageStream<'_>, channel_id: u16) -> Option<String> {
+    stream.get_channel(channel_id).and_then(|ch| {
+        let ours = ch
+            .schema
+            .as_ref()
+            .is_some_and(|s| s.name == raw_json::SCHEMA_NAME);
+        if ours {
+            bus_of_raw_topic(&ch.topic).map(str::to_string)
+        } else {
+            None
+        }
+    })
 }
 
 /// Largest uncompressed chunk we let the MCAP reader allocate for.

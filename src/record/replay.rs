@@ -219,28 +219,7 @@ pub fn replay(
                 lateness.push(late);
                 last_err = late;
             }
-            let mut retry_since: Option<Instant> = None;
-            loop {
-                match sink.send(item.bus, &item.frame) {
-                    Ok(true) => {
-                        summary.sent += 1;
-                        break;
-                    }
-                    Ok(false) => {
-                        summary.skipped += 1;
-                        break;
-                    }
-                    Err(BusIoError::TxQueueFull(_) | BusIoError::WouldBlock(_)) => {
-                        summary.tx_full_retries += 1;
-                        let since = *retry_since.get_or_insert_with(Instant::now);
-                        if since.elapsed() > Duration::from_secs(2) {
-                            return Err(ReplayError::Stuck(Duration::from_secs(2), summary.sent));
-                        }
-                        std::thread::sleep(Duration::from_micros(50));
-                    }
-                    Err(e) => return Err(e.into()),
-                }
-            }
+            send_one(sink, item, &mut summary)?;
             done += 1;
             if done.is_multiple_of(1024) {
                 progress(done, total);
@@ -254,6 +233,43 @@ pub fn replay(
     } else {
         0.0
     };
+    lateness_stats(&mut summary, lateness, last_err);
+    Ok(summary)
+}
+
+/// Sends one frame, retrying a full TX queue every 50 µs for up to 2 s.
+fn send_one(
+    sink: &mut impl ReplaySink,
+    item: &ReplayItem,
+    summary: &mut ReplaySummary,
+) -> Result<(), ReplayError> {
+    let mut retry_since: Option<Instant> = None;
+    loop {
+        match sink.send(item.bus, &item.frame) {
+            Ok(true) => {
+                summary.sent += 1;
+                return Ok(());
+            }
+            Ok(false) => {
+                summary.skipped += 1;
+                return Ok(());
+            }
+            Err(BusIoError::TxQueueFull(_) | BusIoError::WouldBlock(_)) => {
+                summary.tx_full_retries += 1;
+                let since = *retry_since.get_or_insert_with(Instant::now);
+                if since.elapsed() > Duration::from_secs(2) {
+                    return Err(ReplayError::Stuck(Duration::from_secs(2), summary.sent));
+                }
+                std::thread::sleep(Duration::from_micros(50));
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+}
+
+/// The lateness figures of the summary, from every frame's lateness in ns (in send order)
+/// and the last one's.
+fn lateness_stats(summary: &mut ReplaySummary, mut lateness: Vec<u64>, last_err: u64) {
     let tail_from = lateness.len().saturating_sub(100);
     let mut tail = lateness[tail_from..].to_vec();
     tail.sort_unstable();
@@ -263,7 +279,6 @@ pub fn replay(
     summary.error_p50_us = quantile(&lateness, 0.50) as f64 / 1e3;
     summary.error_p99_us = quantile(&lateness, 0.99) as f64 / 1e3;
     summary.error_max_us = lateness.last().copied().unwrap_or(0) as f64 / 1e3;
-    Ok(summary)
 }
 
 #[cfg(test)]

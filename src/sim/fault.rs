@@ -209,67 +209,110 @@ pub const DRIVE_FAULT_NAMES: [(&str, u8); 6] = [
 
 /// Parses one SPEC (grammar in the module docs).
 pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
-    let err = |part: &str, what: String| FaultSpecError {
-        spec: spec.to_string(),
-        part: part.to_string(),
-        what,
-    };
     let (head, time) = match spec.split_once('@') {
         Some((h, t)) => (h, Some(t)),
         None => (spec, None),
     };
     let (start_s, duration_s) = match time {
         None => (0.0, None),
-        Some(t) => {
-            let (st, du) = match t.split_once('+') {
-                Some((a, b)) => (a, Some(b)),
-                None => (t, None),
-            };
-            let secs = |x: &str, what: &str| -> Result<f64, FaultSpecError> {
-                match x.parse::<f64>() {
-                    Ok(v) if (0.0..1e9).contains(&v) => Ok(v),
-                    _ => Err(err(
-                        x,
-                        format!("{what} must be a number of seconds ≥ 0, e.g. @2 or @1.5+0.5"),
-                    )),
-                }
-            };
-            let s = secs(st, "the start")?;
-            let d = du.map(|d| secs(d, "the duration")).transpose()?;
-            (s, d)
-        }
+        Some(t) => parse_time(spec, t)?,
     };
     let mut parts = head.split(':');
     let kind_s = parts.next().unwrap_or("");
     let target = parts.next();
     let arg = parts.next();
+    let p = Parts { spec, kind_s };
     if let Some(extra) = parts.next() {
-        return Err(err(extra, "too many ':' parts".into()));
+        return Err(p.err(extra, "too many ':' parts".into()));
     }
-    let need_stream = |t: Option<&str>| -> Result<SimStream, FaultSpecError> {
-        let t =
-            t.ok_or_else(|| err(kind_s, format!("{kind_s} needs a stream: {kind_s}:STREAM")))?;
-        t.parse::<SimStream>().map_err(|e| err(t, e.to_string()))
+    let kind = parse_kind(&p, target, arg)?;
+    Ok(Fault::at(kind, start_s, duration_s))
+}
+
+/// An error in `part` of `spec`.
+fn spec_err(spec: &str, part: &str, what: String) -> FaultSpecError {
+    FaultSpecError {
+        spec: spec.to_string(),
+        part: part.to_string(),
+        what,
+    }
+}
+
+/// The time part `t` of `spec` (after the '@'): start and duration in seconds.
+fn parse_time(spec: &str, t: &str) -> Result<(f64, Option<f64>), FaultSpecError> {
+    let (st, du) = match t.split_once('+') {
+        Some((a, b)) => (a, Some(b)),
+        None => (t, None),
     };
-    let no_arg = |a: Option<&str>| match a {
-        Some(a) => Err(err(a, format!("{kind_s} takes no argument here"))),
-        None => Ok(()),
-    };
-    let no_target = |t: Option<&str>| match t {
-        Some(t) => Err(err(t, format!("{kind_s} takes no target"))),
-        None => Ok(()),
-    };
-    let number = |t: Option<&str>, what: &str| -> Result<f64, FaultSpecError> {
-        let t = t.ok_or_else(|| err(kind_s, format!("{kind_s} needs {what}")))?;
-        match t.parse::<f64>() {
-            Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-            _ => Err(err(t, format!("{what} must be a finite number ≥ 0"))),
+    let secs = |x: &str, what: &str| -> Result<f64, FaultSpecError> {
+        match x.parse::<f64>() {
+            Ok(v) if (0.0..1e9).contains(&v) => Ok(v),
+            _ => Err(spec_err(
+                spec,
+                x,
+                format!("{what} must be a number of seconds ≥ 0, e.g. @2 or @1.5+0.5"),
+            )),
         }
     };
-    let kind = match kind_s {
+    let s = secs(st, "the start")?;
+    let d = du.map(|d| secs(d, "the duration")).transpose()?;
+    Ok((s, d))
+}
+
+/// A SPEC and its kind, for the error messages of its target and argument.
+struct Parts<'a> {
+    spec: &'a str,
+    kind_s: &'a str,
+}
+
+impl Parts<'_> {
+    fn err(&self, part: &str, what: String) -> FaultSpecError {
+        spec_err(self.spec, part, what)
+    }
+
+    fn need_stream(&self, t: Option<&str>) -> Result<SimStream, FaultSpecError> {
+        let kind_s = self.kind_s;
+        let t =
+            t.ok_or_else(|| self.err(kind_s, format!("{kind_s} needs a stream: {kind_s}:STREAM")))?;
+        t.parse::<SimStream>()
+            .map_err(|e| self.err(t, e.to_string()))
+    }
+
+    fn no_arg(&self, a: Option<&str>) -> Result<(), FaultSpecError> {
+        match a {
+            Some(a) => Err(self.err(a, format!("{} takes no argument here", self.kind_s))),
+            None => Ok(()),
+        }
+    }
+
+    fn no_target(&self, t: Option<&str>) -> Result<(), FaultSpecError> {
+        match t {
+            Some(t) => Err(self.err(t, format!("{} takes no target", self.kind_s))),
+            None => Ok(()),
+        }
+    }
+
+    fn number(&self, t: Option<&str>, what: &str) -> Result<f64, FaultSpecError> {
+        let kind_s = self.kind_s;
+        let t = t.ok_or_else(|| self.err(kind_s, format!("{kind_s} needs {what}")))?;
+        match t.parse::<f64>() {
+            Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+            _ => Err(self.err(t, format!("{what} must be a finite number ≥ 0"))),
+        }
+    }
+}
+
+/// The fault of a kind with its target and argument.
+fn parse_kind(
+    p: &Parts<'_>,
+    target: Option<&str>,
+    arg: Option<&str>,
+) -> Result<InjectedFault, FaultSpecError> {
+    let kind_s = p.kind_s;
+    Ok(match kind_s {
         "drop" | "freeze" | "nan" | "range" | "counter" | "crc" => {
-            let s = need_stream(target)?;
-            no_arg(arg)?;
+            let s = p.need_stream(target)?;
+            p.no_arg(arg)?;
             match kind_s {
                 "drop" => InjectedFault::Drop(s),
                 "freeze" => InjectedFault::Freeze(s),
@@ -280,15 +323,15 @@ pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
             }
         }
         "delay" => {
-            let s = need_stream(target)?;
-            let ms = number(arg, "a delay in ms (delay:STREAM:MS)")?;
+            let s = p.need_stream(target)?;
+            let ms = p.number(arg, "a delay in ms (delay:STREAM:MS)")?;
             if ms > 60_000.0 {
-                return Err(err(arg.unwrap_or(""), "a delay of at most 60000 ms".into()));
+                return Err(p.err(arg.unwrap_or(""), "a delay of at most 60000 ms".into()));
             }
             InjectedFault::Delay(s, (ms * 1e6).round() as u64)
         }
         "errors" | "passive" | "busoff" | "estop" => {
-            no_target(target)?;
+            p.no_target(target)?;
             match kind_s {
                 "errors" => InjectedFault::BusErrors,
                 "passive" => InjectedFault::ErrorPassive,
@@ -296,51 +339,62 @@ pub fn parse(spec: &str) -> Result<Fault, FaultSpecError> {
                 _ => InjectedFault::EStop,
             }
         }
-        "drivefault" => {
-            let t = target
-                .ok_or_else(|| err(kind_s, "drivefault needs a joint: drivefault:joint1".into()))?;
-            let joint = match t.strip_prefix("joint").map(str::parse::<usize>) {
-                Some(Ok(n)) if n >= 1 => n - 1,
-                _ => return Err(err(t, "the target must be jointN, N from 1".into())),
-            };
-            let code = match arg {
-                None => 1,
-                Some(a) => match a.parse::<u8>() {
-                    Ok(c) if c >= 1 => c,
-                    _ => DRIVE_FAULT_NAMES
-                        .iter()
-                        .find(|(n, _)| n.eq_ignore_ascii_case(a))
-                        .map(|&(_, c)| c)
-                        .ok_or_else(|| {
-                            err(
-                                a,
-                                "the fault code must be 1..=255 or one of OverCurrent, OverTemperature, CommandTimeout, EncoderFault, UnderVoltage, TorqueLimit".into(),
-                            )
-                        })?,
-                },
-            };
-            InjectedFault::DriveFault { joint, code }
-        }
+        "drivefault" => drive_fault(p, target, arg)?,
         "human" => {
-            no_arg(arg)?;
+            p.no_arg(arg)?;
             InjectedFault::Human {
-                distance_m: number(target, "a distance in m (human:0.4)")?,
+                distance_m: p.number(target, "a distance in m (human:0.4)")?,
             }
         }
         "contact" => {
-            no_arg(arg)?;
+            p.no_arg(arg)?;
             InjectedFault::Contact {
-                force_n: number(target, "a force in N (contact:50)")?,
+                force_n: p.number(target, "a force in N (contact:50)")?,
             }
         }
         other => {
-            return Err(err(
+            return Err(p.err(
                 other,
                 "unknown kind; one of drop, delay, freeze, nan, range, counter, crc, errors, passive, busoff, drivefault, estop, human, contact".into(),
             ));
         }
+    })
+}
+
+/// `drivefault:jointN[:CODE]`: the joint (1-based in the SPEC) and the code, a number or a
+/// name of [`DRIVE_FAULT_NAMES`] (1 when omitted).
+fn drive_fault(
+    p: &Parts<'_>,
+    target: Option<&str>,
+    arg: Option<&str>,
+) -> Result<InjectedFault, FaultSpecError> {
+    let t = target.ok_or_else(|| {
+        p.err(
+            p.kind_s,
+            "drivefault needs a joint: drivefault:joint1".into(),
+        )
+    })?;
+    let joint = match t.strip_prefix("joint").map(str::parse::<usize>) {
+        Some(Ok(n)) if n >= 1 => n - 1,
+        _ => return Err(p.err(t, "the target must be jointN, N from 1".into())),
     };
-    Ok(Fault::at(kind, start_s, duration_s))
+    let code = match arg {
+        None => 1,
+        Some(a) => match a.parse::<u8>() {
+            Ok(c) if c >= 1 => c,
+            _ => DRIVE_FAULT_NAMES
+                .iter()
+                .find(|(n, _)| n.eq_ignore_ascii_case(a))
+                .map(|&(_, c)| c)
+                .ok_or_else(|| {
+                    p.err(
+                        a,
+                        "the fault code must be 1..=255 or one of OverCurrent, OverTemperature, CommandTimeout, EncoderFault, UnderVoltage, TorqueLimit".into(),
+                    )
+                })?,
+        },
+    };
+    Ok(InjectedFault::DriveFault { joint, code })
 }
 
 #[cfg(test)]
