@@ -12,7 +12,7 @@ use crate::can::CanBus;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::clock::{Clock, SystemClock};
 use crate::exit;
-use crate::record::recorder::{AttachmentFile, Recorder, RecorderOptions};
+use crate::record::recorder::{AttachmentFile, Recorder, RecorderHandle, RecorderOptions};
 
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
@@ -39,26 +39,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
             "--duration must be a positive number of seconds, not {d}"
         )));
     }
-    let mut attachments = Vec::new();
-    for p in &args.dbc {
-        let data = std::fs::read(p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
-        let name = p.file_name().map_or_else(
-            || p.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        );
-        attachments.push(AttachmentFile {
-            name,
-            media_type: "text/x-dbc".into(),
-            data,
-        });
-    }
-    let database = if args.dbc.is_empty() {
-        None
-    } else {
-        let db = crate::dbc::Database::load(&args.dbc, &crate::dbc::LoadOptions::default())
-            .map_err(|e| usage(e.to_string()))?;
-        Some(Arc::new(db))
-    };
+    let (attachments, database) = load_dbc(&args.dbc)?;
     let t0 = SystemClock.now_ns();
     let output = args
         .output
@@ -69,23 +50,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         .enable_all()
         .build()?;
     rt.block_on(async {
-        let mut buses = Vec::new();
-        for name in &args.bus {
-            let opts = SocketCanOptions {
-                fd: true,
-                ..SocketCanOptions::default()
-            };
-            let bus = match SocketCanBus::open(name, &opts) {
-                Ok(b) => b,
-                // A classic interface (MTU 16) is recorded as classic.
-                Err(crate::can::BusIoError::Io { .. }) => {
-                    SocketCanBus::open(name, &SocketCanOptions::default())
-                        .map_err(|e| usage(e.to_string()))?
-                }
-                Err(e) => return Err(usage(e.to_string())),
-            };
-            buses.push(bus);
-        }
+        let buses = open_buses(&args.bus)?;
         let mut meta = BTreeMap::new();
         meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
         meta.insert("buses".to_string(), args.bus.join(","));
@@ -104,19 +69,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         let handle = recorder
             .handle()
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
-        let mut tasks: tokio::task::JoinSet<Result<(), String>> = tokio::task::JoinSet::new();
-        for mut bus in buses {
-            let h = handle.clone();
-            let name: Arc<str> = Arc::from(bus.name());
-            tasks.spawn(async move {
-                loop {
-                    match bus.recv().await {
-                        Ok(ev) => h.frame(&name, &ev, SystemClock.now_ns()),
-                        Err(e) => return Err(e.to_string()),
-                    }
-                }
-            });
-        }
+        let mut tasks = spawn_readers(buses, &handle);
         drop(handle);
         let stop = async {
             let dur = async {
@@ -151,4 +104,76 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
             exit::OK
         })
     })
+}
+
+/// The DBC files `paths`, as recording attachments and loaded (none: no database).
+fn load_dbc(
+    paths: &[PathBuf],
+) -> anyhow::Result<(Vec<AttachmentFile>, Option<Arc<crate::dbc::Database>>)> {
+    let mut attachments = Vec::new();
+    for p in paths {
+        let data = std::fs::read(p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+        let name = p.file_name().map_or_else(
+            || p.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        attachments.push(AttachmentFile {
+            name,
+            media_type: "text/x-dbc".into(),
+            data,
+        });
+    }
+    let database = if paths.is_empty() {
+        None
+    } else {
+        let db = crate::dbc::Database::load(paths, &crate::dbc::LoadOptions::default())
+            .map_err(|e| usage(e.to_string()))?;
+        Some(Arc::new(db))
+    };
+    Ok((attachments, database))
+}
+
+/// Opens each interface as CAN FD, or as classic when it is a classic interface (inside the
+/// runtime).
+fn open_buses(names: &[String]) -> anyhow::Result<Vec<SocketCanBus>> {
+    let mut buses = Vec::new();
+    for name in names {
+        let opts = SocketCanOptions {
+            fd: true,
+            ..SocketCanOptions::default()
+        };
+        let bus = match SocketCanBus::open(name, &opts) {
+            Ok(b) => b,
+            // A classic interface (MTU 16) is recorded as classic.
+            Err(crate::can::BusIoError::Io { .. }) => {
+                SocketCanBus::open(name, &SocketCanOptions::default())
+                    .map_err(|e| usage(e.to_string()))?
+            }
+            Err(e) => return Err(usage(e.to_string())),
+        };
+        buses.push(bus);
+    }
+    Ok(buses)
+}
+
+/// One task per bus, each handing every frame to the recorder; a task ends with its bus's
+/// error.
+fn spawn_readers(
+    buses: Vec<SocketCanBus>,
+    handle: &RecorderHandle,
+) -> tokio::task::JoinSet<Result<(), String>> {
+    let mut tasks: tokio::task::JoinSet<Result<(), String>> = tokio::task::JoinSet::new();
+    for mut bus in buses {
+        let h = handle.clone();
+        let name: Arc<str> = Arc::from(bus.name());
+        tasks.spawn(async move {
+            loop {
+                match bus.recv().await {
+                    Ok(ev) => h.frame(&name, &ev, SystemClock.now_ns()),
+                    Err(e) => return Err(e.to_string()),
+                }
+            }
+        });
+    }
+    tasks
 }

@@ -88,13 +88,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
         .map(|f| parse_filter(f))
         .collect::<Result<Vec<_>, _>>()
         .map_err(usage)?;
-    let mut maps = Vec::new();
-    for m in &args.map {
-        let (a, b) = m
-            .split_once('=')
-            .ok_or_else(|| usage(format!("--map '{m}': expected RECORDED=IFACE")))?;
-        maps.push((a.to_string(), b.to_string()));
-    }
+    let maps = parse_maps(&args.map)?;
     if !args.input.exists() {
         return Err(usage(format!("{}: no such file", args.input.display())));
     }
@@ -111,6 +105,43 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
         .enable_all()
         .build()?;
     let _guard = rt.enter();
+    let mut sink = open_routes(args, &maps, &rec)?;
+    let opts = ReplayOptions {
+        rate: args.rate,
+        loops: args.loops,
+        start_s: args.start,
+        end_s: args.end,
+        filters,
+    };
+    let pb = progress_bar(0, "replaying");
+    let summary = replay(&rec, &opts, &mut sink, |done, total| {
+        pb.set_length(total);
+        pb.set_position(done);
+    })?;
+    pb.finish_and_clear();
+    print_summary(&summary);
+    Ok(if damaged { exit::RUNTIME } else { exit::OK })
+}
+
+/// The `--map A=B` pairs.
+fn parse_maps(map: &[String]) -> anyhow::Result<Vec<(String, String)>> {
+    let mut maps = Vec::new();
+    for m in map {
+        let (a, b) = m
+            .split_once('=')
+            .ok_or_else(|| usage(format!("--map '{m}': expected RECORDED=IFACE")))?;
+        maps.push((a.to_string(), b.to_string()));
+    }
+    Ok(maps)
+}
+
+/// Routes each recorded bus to an interface (`--bus`, `--map` or its own name), opening each
+/// interface once, as CAN FD when an FD frame is routed to it (inside the runtime).
+fn open_routes(
+    args: &ReplayArgs,
+    maps: &[(String, String)],
+    rec: &Recording,
+) -> anyhow::Result<Buses> {
     let mut names: Vec<String> = Vec::new();
     let mut route = Vec::new();
     for (idx, recorded) in rec.buses.iter().enumerate() {
@@ -144,20 +175,5 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
         };
         out.push(SocketCanBus::open(name, &opts).map_err(|e| usage(e.to_string()))?);
     }
-    let mut sink = Buses { route, out };
-    let opts = ReplayOptions {
-        rate: args.rate,
-        loops: args.loops,
-        start_s: args.start,
-        end_s: args.end,
-        filters,
-    };
-    let pb = progress_bar(0, "replaying");
-    let summary = replay(&rec, &opts, &mut sink, |done, total| {
-        pb.set_length(total);
-        pb.set_position(done);
-    })?;
-    pb.finish_and_clear();
-    print_summary(&summary);
-    Ok(if damaged { exit::RUNTIME } else { exit::OK })
+    Ok(Buses { route, out })
 }

@@ -279,10 +279,7 @@ pub fn run_gateway(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<Summary> {
     let db = Arc::new(loaded.database()?);
-    let model: Arc<dyn crate::model::RobotModel> =
-        Arc::from(cfg.file.model.build(loaded.base_dir())?);
-    let mut gw = Gateway::new(cfg, &db, model)?;
-    gw.set_wait_for_reset(opts.wait_for_reset);
+    let gw = new_gateway(loaded, cfg, opts, &db)?;
     let reset_asked = Arc::new(AtomicBool::new(false));
     if opts.wait_for_reset {
         watch_reset_key(reset_asked.clone())?;
@@ -302,13 +299,7 @@ pub fn run_gateway(
         .worker_threads(1)
         .enable_all()
         .build()?;
-    let live_opts = LiveOptions {
-        period: Duration::from_secs_f64(1.0 / cfg.control_rate_hz),
-        duration_s: opts.duration_s,
-        spin_us: opts.spin_us,
-        startup_timeout_s: opts.startup_timeout_s,
-        bus_names,
-    };
+    let live_opts = live_options(cfg, opts, bus_names);
     let mut term = Terminal {
         stop,
         reset_asked,
@@ -349,6 +340,38 @@ pub fn run_gateway(
     if let Some(t) = term.sim.take() {
         let _ = t.join();
     }
+    finish_recorder(recorder)?;
+    result?;
+    Ok(summarize(&engine.gw, &cfg.file, &stats, t0))
+}
+
+/// The gateway of the config, with its model, waiting for a reset when asked to.
+fn new_gateway(
+    loaded: &Loaded,
+    cfg: &Config,
+    opts: &RunOptions,
+    db: &Arc<crate::dbc::Database>,
+) -> anyhow::Result<Gateway> {
+    let model: Arc<dyn crate::model::RobotModel> =
+        Arc::from(cfg.file.model.build(loaded.base_dir())?);
+    let mut gw = Gateway::new(cfg, db, model)?;
+    gw.set_wait_for_reset(opts.wait_for_reset);
+    Ok(gw)
+}
+
+/// The live loop's options: the control period, the run's limits, the bus names.
+fn live_options(cfg: &Config, opts: &RunOptions, bus_names: Vec<String>) -> LiveOptions {
+    LiveOptions {
+        period: Duration::from_secs_f64(1.0 / cfg.control_rate_hz),
+        duration_s: opts.duration_s,
+        spin_us: opts.spin_us,
+        startup_timeout_s: opts.startup_timeout_s,
+        bus_names,
+    }
+}
+
+/// Closes the recording (summary and index), warning when frames are missing from it.
+fn finish_recorder(recorder: Option<Recorder>) -> anyhow::Result<()> {
     if let Some(rec) = recorder {
         let stats = rec.finish()?;
         if stats.dropped > 0 {
@@ -358,8 +381,7 @@ pub fn run_gateway(
             );
         }
     }
-    result?;
-    Ok(summarize(&engine.gw, &cfg.file, &stats, t0))
+    Ok(())
 }
 
 /// The run's recorder, when recording: metadata, attachments, and what resim must set up the

@@ -102,43 +102,9 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
         )));
     }
     let (mut sim, config) = build_robot(&args.config, &args.fault, args.seed)?;
-    let iface = match &args.bus {
-        Some(b) => Interface::SocketCan(b.clone()),
-        None => {
-            let name = config
-                .file
-                .joints
-                .first()
-                .map(|j| j.bus.as_str())
-                .unwrap_or("");
-            let b = config
-                .buses
-                .iter()
-                .find(|b| b.name == name)
-                .ok_or_else(|| usage(format!("no [[bus]] named '{name}'")))?;
-            b.interface.clone()
-        }
-    };
+    let iface = sim_interface(args, &config)?;
     let stop = Arc::new(AtomicBool::new(false));
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the signal runtime")?;
-    let s = stop.clone();
-    let signals = std::thread::spawn(move || {
-        rt.block_on(async {
-            let poll = async {
-                while !s.load(Ordering::Relaxed) {
-                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-                }
-            };
-            tokio::select! {
-                () = super::shutdown_signal() => {}
-                () = poll => {}
-            }
-            s.store(true, Ordering::Relaxed);
-        });
-    });
+    let signals = spawn_signal_thread(stop.clone())?;
     let clock = SystemClock;
     let d = args.duration.map(|s| (s * 1e9) as u64);
     let result = match &iface {
@@ -180,4 +146,47 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
             Ok(exit::RUNTIME)
         }
     }
+}
+
+/// The interface to run on: `--bus`, else the interface of the first joint's bus.
+fn sim_interface(args: &SimArgs, config: &config::Config) -> anyhow::Result<Interface> {
+    Ok(match &args.bus {
+        Some(b) => Interface::SocketCan(b.clone()),
+        None => {
+            let name = config
+                .file
+                .joints
+                .first()
+                .map(|j| j.bus.as_str())
+                .unwrap_or("");
+            let b = config
+                .buses
+                .iter()
+                .find(|b| b.name == name)
+                .ok_or_else(|| usage(format!("no [[bus]] named '{name}'")))?;
+            b.interface.clone()
+        }
+    })
+}
+
+/// A thread that sets `s` on Ctrl-C or SIGTERM, and ends when `s` is set.
+fn spawn_signal_thread(s: Arc<AtomicBool>) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the signal runtime")?;
+    Ok(std::thread::spawn(move || {
+        rt.block_on(async {
+            let poll = async {
+                while !s.load(Ordering::Relaxed) {
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            };
+            tokio::select! {
+                () = super::shutdown_signal() => {}
+                () = poll => {}
+            }
+            s.store(true, Ordering::Relaxed);
+        });
+    }))
 }

@@ -292,18 +292,14 @@ fn expected_outputs(j: &Journaled, remap: &impl Fn(usize) -> usize) -> Vec<Outpu
         .collect()
 }
 
-/// Re-runs `j` through a gateway built from `loaded`, writing a new recording to `output`.
-pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimReport, ResimError> {
+/// The new recording of a resim of `loaded` into `output` (the run's first tick at `t0`) and
+/// its journal, which keeps the safety events for the comparison; with the config's bus names.
+fn start_journal(
+    loaded: &Loaded,
+    output: &Path,
+    t0: u64,
+) -> Result<(Recorder, Journal, Vec<String>), ResimError> {
     let cfg = &loaded.file;
-    let map = bus_map(j, loaded)?;
-    let remap = |bus: usize| map.get(bus).copied().unwrap_or(bus);
-    let expected = expected_outputs(j, &remap);
-    let gw = gateway(j, loaded)?;
-    let t0 = j
-        .inputs
-        .iter()
-        .find_map(|(t, i)| matches!(i, Input::Tick).then_some(*t))
-        .unwrap_or(0);
     let out_err = |what: String| ResimError::Output {
         path: output.display().to_string(),
         what,
@@ -323,6 +319,21 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
     let joint_names: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
     let mut journal = Journal::new(handle, &bus_names, &joint_names);
     journal.kept_events = Some(Vec::new());
+    Ok((recorder, journal, bus_names))
+}
+
+/// Re-runs `j` through a gateway built from `loaded`, writing a new recording to `output`.
+pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimReport, ResimError> {
+    let map = bus_map(j, loaded)?;
+    let remap = |bus: usize| map.get(bus).copied().unwrap_or(bus);
+    let expected = expected_outputs(j, &remap);
+    let gw = gateway(j, loaded)?;
+    let t0 = j
+        .inputs
+        .iter()
+        .find_map(|(t, i)| matches!(i, Input::Tick).then_some(*t))
+        .unwrap_or(0);
+    let (recorder, journal, bus_names) = start_journal(loaded, output, t0)?;
     let mut engine = Engine::new(gw, Some(journal));
     // No end record: the run was killed or crashed, and its last chunk may be missing. The
     // comparison then covers what the file holds.
