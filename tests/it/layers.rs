@@ -6,7 +6,7 @@
 //!
 //! A module may use modules of its own group or of groups to its left, never to its right;
 //! nothing in the library uses `app` or `harness` except themselves (tests and benches do, and
-//! so do the unit-test files inside `src/`).
+//! so do the unit-test files inside `src/`); and neither `gateway` nor `engine` uses `sim`.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -23,6 +23,10 @@ const GROUPS: &[&[&str]] = &[
 /// Known edges that break the order, each with what removes it. The test fails when one of
 /// them is gone (take it off the list) as well as when a new one appears.
 const KNOWN: &[(&str, &str, &str)] = &[];
+
+/// Edges the order would allow but the design forbids: the gateway core and the engine never
+/// build or name the simulated robot; the composition root (`app`) attaches it.
+const FORBIDDEN: &[(&str, &str)] = &[("gateway", "sim"), ("engine", "sim")];
 
 fn group(module: &str) -> Option<usize> {
     GROUPS.iter().position(|g| g.contains(&module))
@@ -103,7 +107,8 @@ fn violations() -> BTreeSet<(String, String)> {
                 group(&to).unwrap_or_else(|| panic!("{}: `crate::{to}` has no layer", f.display()));
             let upward = gt > gf;
             let into_top = (to == "app" || to == "harness") && from != to;
-            if upward || into_top {
+            let forbidden = FORBIDDEN.contains(&(from.as_str(), to.as_str()));
+            if upward || into_top || forbidden {
                 bad.insert((from.clone(), to));
             }
         }
