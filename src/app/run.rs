@@ -463,11 +463,18 @@ fn start_sim(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<std::thread::JoinHandle<Result<(), String>>> {
     let cfg = &loaded.file;
-    let mut sim = SimRobot::new(
+    // The robot starts at rest at its home pose: the trajectory's first point (the 6-joint
+    // arm's q = 0 is stretched out level, more than its shoulder can hold).
+    let sim_opts = crate::sim::SimOptions {
+        q0_rad: cfg.trajectory.points_rad.first().cloned(),
+        ..Default::default()
+    };
+    let mut sim = SimRobot::with_options(
         &cfg.sim_spec(),
         cfg.model.build(loaded.base_dir())?,
         db,
         opts.seed,
+        sim_opts,
     )?;
     for f in &opts.faults {
         sim.add_fault_spec(f)

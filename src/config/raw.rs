@@ -67,10 +67,7 @@ impl ConfigFile {
             distance: self.distance.clone(),
             heartbeats: self.heartbeats.clone(),
             gateway_heartbeat: self.gateway.heartbeat.clone(),
-            freshness: Freshness {
-                freshness_factor: self.safety.freshness_factor,
-                freshness_floor_ms: self.safety.freshness_floor_ms,
-            },
+            freshness: self.safety.freshness(),
         }
     }
 
@@ -208,10 +205,20 @@ pub struct TrajectoryConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// A stream is stale when older than `cycle × freshness_factor` (≥ 1).
-    pub freshness_factor: f64,
-    /// ... but never before this, ms (> 0).
-    pub freshness_floor_ms: f64,
+    /// A sensor stream is stale when older than `cycle × freshness_factor` (≥ 1; default 20)
+    /// ...
+    #[serde(default)]
+    pub freshness_factor: Option<f64>,
+    /// ... but never before this, ms (> 0; default 20) ...
+    #[serde(default)]
+    pub freshness_floor_ms: Option<f64>,
+    /// ... and never after this, ms, or two cycles if longer (> 0; default 50: the drives'
+    /// command watchdog).
+    #[serde(default)]
+    pub freshness_ceiling_ms: Option<f64>,
+    /// A heartbeat is lost when older than `cycle × heartbeat_factor` (≥ 1; default 3).
+    #[serde(default)]
+    pub heartbeat_factor: Option<f64>,
     /// Category-1 stops ramp to standstill within this, ms (> 0).
     pub stop_ramp_ms: f64,
     /// After a reset, inputs must stay healthy this long before motion resumes, ms (> 0).
@@ -228,6 +235,19 @@ pub struct SafetyConfig {
     /// every key has a default a safety engineer would choose: see `safety::config`).
     #[serde(default)]
     pub supervisor: SupervisorSection,
+}
+
+impl SafetyConfig {
+    /// The freshness rule, with the defaults for the keys not given.
+    pub fn freshness(&self) -> Freshness {
+        let d = Freshness::default();
+        Freshness {
+            freshness_factor: self.freshness_factor.unwrap_or(d.freshness_factor),
+            freshness_floor_ms: self.freshness_floor_ms.unwrap_or(d.freshness_floor_ms),
+            freshness_ceiling_ms: self.freshness_ceiling_ms.unwrap_or(d.freshness_ceiling_ms),
+            heartbeat_factor: self.heartbeat_factor.unwrap_or(d.heartbeat_factor),
+        }
+    }
 }
 
 /// `[safety.supervisor]`: the supervisor's parameters as written, and which of the keys that

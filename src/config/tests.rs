@@ -20,9 +20,16 @@ fn problems(text: &str) -> Vec<String> {
     }
 }
 
-/// The default config's text with `from` replaced by `to` (which must occur).
+/// The default controller, and a PD with gravity compensation in its place.
+const ID: &str = "kind = \"inverse_dynamics\"\nkp_1_s2 = [1600.0, 1600.0]\nkd_1_s = [80.0, 80.0]";
+const PDG: &str = "kind = \"pd_gravity\"\nkp_nm_rad = [400.0, 200.0]\nkd_nm_s_rad = [40.0, 20.0]";
+
+/// The default config's text, with a PD+g controller in place of its own, and `from`
+/// replaced by `to` (which must occur).
 fn edited(from: &str, to: &str) -> String {
     let text = shipped("gateway.toml").text;
+    assert!(text.contains(ID), "gateway.toml's controller moved");
+    let text = text.replace(ID, PDG);
     assert!(text.contains(from), "gateway.toml has no {from:?}");
     text.replace(from, to)
 }
@@ -37,10 +44,10 @@ fn the_default_config_is_valid() {
     let c = validate(&cfg).unwrap_or_else(|e| panic!("{e:#?}"));
     assert_eq!(c.dof(), 2);
     assert_eq!(c.buses[0].interface, Interface::Sim);
-    assert_eq!(c.controller.kind(), "pd_gravity");
+    assert_eq!(c.controller.kind(), "inverse_dynamics");
     assert!(matches!(
         c.controller,
-        ControllerSpec::PdGravity { ref kp_nm_rad, .. } if kp_nm_rad == &[400.0, 200.0]
+        ControllerSpec::InverseDynamics { ref kp_1_s2, .. } if kp_1_s2 == &[1600.0, 1600.0]
     ));
     assert_eq!(c.safety.collision_threshold_nm, vec![12.0, 8.0]);
     assert_eq!(c.safety.contact_force_limit_n, 140.0);
@@ -56,7 +63,7 @@ fn unknown_keys_and_bad_values_are_named() {
     let bad = cfg
         .text
         .replace("watchdog_ms = 50.0", "watchdog_ms = nan")
-        .replace("freshness_factor = 3.0", "freshness_factor = 0.5");
+        .replace("freshness_factor = 20.0", "freshness_factor = 0.5");
     let text = problems(&bad);
     assert!(
         text.iter().any(|t| t.starts_with(

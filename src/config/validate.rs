@@ -329,13 +329,20 @@ fn one_of<T: PartialEq + std::fmt::Debug>(
 fn safety(f: &ConfigFile, p: &mut Problems) -> Option<SafetyParams> {
     let s = &f.safety;
     let n = f.joints.len();
-    p.require(
-        s.freshness_factor.is_finite() && s.freshness_factor >= 1.0,
-        "safety.freshness_factor",
-        format!("must be finite and ≥ 1, not {}", s.freshness_factor),
-    );
+    let fr = s.freshness();
     for (name, v) in [
-        ("freshness_floor_ms", s.freshness_floor_ms),
+        ("freshness_factor", fr.freshness_factor),
+        ("heartbeat_factor", fr.heartbeat_factor),
+    ] {
+        p.require(
+            v.is_finite() && v >= 1.0,
+            format!("safety.{name}"),
+            format!("must be finite and ≥ 1, not {v}"),
+        );
+    }
+    for (name, v) in [
+        ("freshness_floor_ms", fr.freshness_floor_ms),
+        ("freshness_ceiling_ms", fr.freshness_ceiling_ms),
         ("stop_ramp_ms", s.stop_ramp_ms),
         ("healthy_interval_ms", s.healthy_interval_ms),
     ] {

@@ -221,6 +221,7 @@ fn bound_ns(
     safety: &Freshness,
     rate_hz: Option<f64>,
     timeout_ms: Option<f64>,
+    heartbeat: bool,
 ) -> Result<u64, DeviceError> {
     let bad = |what: String| DeviceError::BadFreshness {
         key: key.to_string(),
@@ -242,13 +243,26 @@ fn bound_ns(
                     }
                 },
             };
-            let (f, floor) = (safety.freshness_factor, safety.freshness_floor_ms);
-            if !(f.is_finite() && f > 0.0 && floor.is_finite() && floor > 0.0) {
+            let f = if heartbeat {
+                safety.heartbeat_factor
+            } else {
+                safety.freshness_factor
+            };
+            let (floor, ceiling) = (safety.freshness_floor_ms, safety.freshness_ceiling_ms);
+            if !([f, floor, ceiling]
+                .iter()
+                .all(|v| v.is_finite() && *v > 0.0))
+            {
                 return Err(bad(format!(
-                    "safety.freshness_factor ({f}) and freshness_floor_ms ({floor}) must be finite and > 0"
+                    "safety.freshness_factor/heartbeat_factor ({f}), freshness_floor_ms \
+                     ({floor}) and freshness_ceiling_ms ({ceiling}) must be finite and > 0"
                 )));
             }
-            (cycle_ms * f).max(floor)
+            if heartbeat {
+                (cycle_ms * f).max(floor)
+            } else {
+                (cycle_ms * f).min(ceiling.max(2.0 * cycle_ms)).max(floor)
+            }
         }
     };
     // At most about 11 days; beyond that something is wrong with the config.
@@ -315,7 +329,15 @@ fn push(
                 .unwrap_or_default(),
         });
     }
-    let bound_ns = bound_ns(&key, &msg, &ctx.cfg.freshness, rate_hz, timeout_ms)?;
+    let heartbeat = matches!(kind, StreamKind::Heartbeat { .. });
+    let bound_ns = bound_ns(
+        &key,
+        &msg,
+        &ctx.cfg.freshness,
+        rate_hz,
+        timeout_ms,
+        heartbeat,
+    )?;
     let used = used_signals(&role, alive);
     out.push(StreamSpec {
         kind,

@@ -51,13 +51,33 @@ pub struct JointRoles {
 }
 
 /// The freshness rule (from `[safety]`): a stream is stale when older than
-/// `max(cycle × freshness_factor, freshness_floor_ms)`, unless its role gives a timeout.
+/// `clamp(cycle × freshness_factor, freshness_floor_ms, max(freshness_ceiling_ms, 2 cycles))`
+/// for sensor streams, `cycle × heartbeat_factor` (at least the floor) for heartbeats, unless
+/// the heartbeat gives a timeout.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Freshness {
-    /// The factor on the stream's cycle time (≥ 1).
+    /// Sensor streams: the tolerance in the stream's own cycles (≥ 1).
     pub freshness_factor: f64,
-    /// The lower bound, ms (> 0).
+    /// Sensor streams: never stale sooner than this, ms (> 0).
     pub freshness_floor_ms: f64,
+    /// Sensor streams: never later than this, ms, but at least two cycles.
+    pub freshness_ceiling_ms: f64,
+    /// Heartbeats: the tolerance in their cycles (≥ 1), unless the heartbeat gives a timeout.
+    pub heartbeat_factor: f64,
+}
+
+impl Default for Freshness {
+    /// The defaults (docs/ARCHITECTURE.md, "Safety model"): 20 cycles (Franka's FCI tolerates
+    /// about 20 consecutive lost packets at 1 kHz), at least 20 ms, at most 50 ms (the drives'
+    /// own command watchdog); heartbeats 3 cycles (a CANopen consumer's usual timeout).
+    fn default() -> Self {
+        Freshness {
+            freshness_factor: 20.0,
+            freshness_floor_ms: 20.0,
+            freshness_ceiling_ms: 50.0,
+            heartbeat_factor: 3.0,
+        }
+    }
 }
 
 /// The heartbeat the gateway sends.

@@ -61,27 +61,29 @@ fn freshness_bounds_follow_the_rule() {
         dl.freshness_bound_ns(dl.stream(k).expect("stream"))
             .expect("bound")
     };
-    // 1 ms × 3 = 3 ms < floor 5 ms.
-    assert_eq!(b(StreamKind::Encoder { joint: 0 }), 5 * MS);
-    // 10 ms × 3.
-    assert_eq!(b(StreamKind::JointTorque { joint: 0 }), 30 * MS);
-    assert_eq!(b(StreamKind::ImuAccel), 30 * MS);
-    assert_eq!(b(StreamKind::EStop), 30 * MS);
-    // 20 ms × 3.
-    assert_eq!(b(StreamKind::DriveStatus { joint: 1 }), 60 * MS);
-    assert_eq!(b(StreamKind::Distance), 60 * MS);
-    // 100 ms × 3.
+    // 1 ms × 20 = 20 ms, the floor.
+    assert_eq!(b(StreamKind::Encoder { joint: 0 }), 20 * MS);
+    // 10 ms × 20 = 200 ms, cut to the 50 ms ceiling (the drives' watchdog).
+    assert_eq!(b(StreamKind::JointTorque { joint: 0 }), 50 * MS);
+    assert_eq!(b(StreamKind::ImuAccel), 50 * MS);
+    assert_eq!(b(StreamKind::EStop), 50 * MS);
+    // 20 ms × 20, cut to the ceiling (still more than two cycles).
+    assert_eq!(b(StreamKind::DriveStatus { joint: 1 }), 50 * MS);
+    assert_eq!(b(StreamKind::Distance), 50 * MS);
+    // Heartbeats: 100 ms × 3.
     assert_eq!(b(StreamKind::Heartbeat { node: 0 }), 300 * MS);
 }
 
 #[test]
 fn rate_hz_and_timeout_override_the_dbc_and_no_cycle_is_an_error() {
     let (mut cfg, db) = shipped();
-    cfg.joints[0].encoder.rate_hz = Some(100.0); // 10 ms × 3
+    cfg.joints[0].encoder.rate_hz = Some(100.0); // 10 ms × 20, cut to 50 ms
+    cfg.joints[1].encoder.rate_hz = Some(10.0); // 100 ms: the ceiling gives way to 2 cycles
     cfg.heartbeats[1].timeout_ms = Some(250.0);
     let dl = DeviceLayer::new(&cfg.roles(), &db).expect("layer");
     let b = |k| dl.freshness_bound_ns(dl.stream(k).expect("s")).expect("b");
-    assert_eq!(b(StreamKind::Encoder { joint: 0 }), 30 * MS);
+    assert_eq!(b(StreamKind::Encoder { joint: 0 }), 50 * MS);
+    assert_eq!(b(StreamKind::Encoder { joint: 1 }), 200 * MS);
     assert_eq!(b(StreamKind::Heartbeat { node: 1 }), 250 * MS);
 
     // A message without GenMsgCycleTime: the gateway's own heartbeat has one, so point a
@@ -147,13 +149,15 @@ fn never_received_then_fresh_then_stale() {
     assert!(dl.on_frame(0, &f, 100 * MS).is_some());
     assert_eq!(dl.staleness(enc, 100 * MS), None);
     assert_eq!(
-        dl.staleness(enc, 105 * MS),
+        dl.staleness(enc, 120 * MS),
         None,
-        "5 ms is within the bound"
+        "20 ms is within the bound"
     );
     assert_eq!(
-        dl.staleness(enc, 105 * MS + 1),
-        Some(Staleness::Stale { age_ns: 5 * MS + 1 })
+        dl.staleness(enc, 120 * MS + 1),
+        Some(Staleness::Stale {
+            age_ns: 20 * MS + 1
+        })
     );
     assert_eq!(dl.stale(100 * MS).count(), n - 1);
     assert!(
@@ -364,9 +368,9 @@ fn imu_is_assembled_on_the_gyro_frame() {
     assert!((s.gyro_rad_s[1] + 0.2).abs() < 1e-3);
     assert_eq!(s.mag_ut, None);
     assert_eq!(s.t_ns, 2 * MS);
-    // The accel goes stale (30 ms): no more samples.
+    // The accel goes stale (50 ms): no more samples.
     let g = se.imu_gyro([0.0; 3]).expect("f");
-    assert_eq!(dl.on_frame(0, &g, 40 * MS), None);
+    assert_eq!(dl.on_frame(0, &g, 60 * MS), None);
 }
 
 #[test]

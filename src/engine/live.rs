@@ -78,7 +78,10 @@ pub struct LiveStats {
     pub lateness: Histogram,
     /// Compute time of the ticks that followed the trajectory.
     pub compute: Histogram,
+    /// Missed deadlines.
     pub overruns: u64,
+    /// The stalls: how long past the first deadline it missed each late tick ran.
+    pub stall: Histogram,
     /// Per bus: received frames the control thread could not take in time (channel full).
     pub rx_dropped: Vec<u64>,
 }
@@ -127,6 +130,8 @@ struct Loop<'a> {
     engine: &'a mut Engine,
     clock: &'a dyn Clock,
     lateness: Histogram,
+    /// The stalls: how late the ticks that missed deadlines ran.
+    stall: Histogram,
     overruns: u64,
     stop_asked: bool,
     started: Instant,
@@ -247,6 +252,7 @@ pub fn run<B: LiveBus>(
         engine,
         clock: clock.as_ref(),
         lateness: Histogram::new(),
+        stall: Histogram::new(),
         overruns: 0,
         stop_asked: false,
         started: Instant::now(),
@@ -254,6 +260,7 @@ pub fn run<B: LiveBus>(
         last_timing: Instant::now(),
     };
     let spin = Duration::from_micros(opts.spin_us);
+    let period_ns = u64::try_from(opts.period.as_nanos()).unwrap_or(u64::MAX);
     let mut periodic = Periodic::new(opts.period, spin);
     let result = loop {
         receive_until(&mut lp, &frx, periodic.next_deadline(), spin, &mut ports);
@@ -263,14 +270,13 @@ pub fn run<B: LiveBus>(
         }
         lp.lateness.record(tick.lateness_ns);
         if tick.missed > 0 {
+            // The loop stalled: this tick serves the first deadline it missed.
             lp.overruns += tick.missed;
-            let _ = lp.feed(&Input::Overrun, &mut ports);
+            let late_ns = tick.missed.saturating_mul(period_ns) + tick.lateness_ns;
+            lp.stall.record(late_ns);
+            let _ = lp.feed(&Input::Late { late_ns }, &mut ports);
         }
         let _ = lp.feed(&Input::Tick, &mut ports);
-        if periodic.time_left().is_zero() {
-            lp.overruns += 1;
-            let _ = lp.feed(&Input::Overrun, &mut ports);
-        }
         if op.take_reset() {
             let r = lp.feed(&Input::Reset, &mut ports);
             op.reset_outcome(r);
@@ -295,6 +301,7 @@ pub fn run<B: LiveBus>(
         lateness: lp.lateness,
         compute: lp.engine.compute().clone(),
         overruns: lp.overruns,
+        stall: lp.stall,
         rx_dropped: dropped.iter().map(|d| d.load(Ordering::Relaxed)).collect(),
     };
     (stats, result)

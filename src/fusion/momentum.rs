@@ -1,8 +1,9 @@
 //! External joint torque by a generalized-momentum observer (De Luca et al.; the residual
 //! τ_meas − τ_model of book §7.3.4 and §12.2 without the joint accelerations).
 //!
-//! With p = B(q) q̇, the dynamics give ṗ = τ + Cᵀ(q, q̇) q̇ − g(q) + τ_ext. The residual
-//! r = K_O (p − p(0) − ∫ (τ + Cᵀq̇ − g + r) dt) obeys ṙ = K_O (τ_ext − r): a first-order
+//! With p = B(q) q̇, the dynamics give ṗ = τ − τ_f(q̇) + Cᵀ(q, q̇) q̇ − g(q) + τ_ext, with the
+//! model's joint friction τ_f (book eq. 10.5; zero when the model has none). The residual
+//! r = K_O (p − p(0) − ∫ (τ − τ_f + Cᵀq̇ − g + r) dt) obeys ṙ = K_O (τ_ext − r): a first-order
 //! low-pass estimate of τ_ext that needs no q̈ (differentiated velocities are noise, and the
 //! reference acceleration is not the actual one while a controller tracks it).
 //! Cᵀq̇ is computed as Ḃ q̇ − C q̇ (Ḃ = C + Cᵀ for the Christoffel factorisation; C q̇ is the
@@ -85,15 +86,17 @@ impl MomentumObserver {
         }
         let mut cqd = [0.0; MAX_JOINTS];
         let mut g = [0.0; MAX_JOINTS];
+        let mut fr = [0.0; MAX_JOINTS];
         model.coriolis(&q[..n], &qd[..n], &mut cqd[..n]).ok()?;
         model.gravity(&q[..n], &mut g[..n]).ok()?;
+        model.friction(&qd[..n], &mut fr[..n]).ok()?;
         for i in 0..n {
             // (Ḃ q̇)_i with Ḃ ≈ (B − B_prev) / dt.
             let bdot_qd: f64 = (0..n)
                 .map(|k| (self.b[(i, k)] - self.b_prev[(i, k)]) / dt_s * qd[k])
                 .sum();
             let ct_qd = bdot_qd - cqd[i];
-            self.integral[i] += (tau[i] + ct_qd - g[i] + self.r[i]) * dt_s;
+            self.integral[i] += (tau[i] - fr[i] + ct_qd - g[i] + self.r[i]) * dt_s;
             self.r[i] = self.gain * (p[i] - self.p0[i] - self.integral[i]);
         }
         self.b_prev.copy_from(&self.b);

@@ -16,6 +16,8 @@ use super::metrics::Metrics;
 
 /// The external-torque estimate starts this long after every drive is enabled, ns.
 const TORQUE_SETTLE_NS: u64 = 100_000_000;
+/// The longest interval between ticks the momentum observer integrates over, s.
+const MOMENTUM_MAX_DT_S: f64 = 0.05;
 /// Bandwidth of the external-torque (momentum) observer, 1/s.
 pub(super) const MOMENTUM_GAIN_1_S: f64 = 30.0;
 
@@ -41,6 +43,8 @@ pub(super) struct Estimate {
     pub streams: Vec<(StreamId, StreamClass)>,
     /// Per safety stream: stale at the last tick.
     pub was_stale: [bool; MAX_STREAMS],
+    /// When the last tick ran, ns (the momentum observer integrates over the real interval).
+    pub last_tick_ns: Option<u64>,
 }
 
 /// The torque the drives apply, for the momentum observer: the torque command, plus the
@@ -72,6 +76,7 @@ impl Estimate {
             jac: nalgebra::Matrix6xX::zeros(n),
             streams,
             was_stale: [false; MAX_STREAMS],
+            last_tick_ns: None,
         }
     }
 
@@ -175,10 +180,13 @@ impl Estimate {
         })
     }
 
-    /// The supervisor's view of this tick at `now_ns`.
+    /// The supervisor's view of this tick at `now_ns`, which runs `late_ns` past the first
+    /// deadline it missed (0: on time; stream ages are judged at that deadline).
+    #[allow(clippy::too_many_arguments)]
     pub fn tick_input(
         &mut self,
         now_ns: u64,
+        late_ns: u64,
         model: &dyn RobotModel,
         applied: &Applied<'_>,
         dev: &DeviceLayer,
@@ -188,7 +196,13 @@ impl Estimate {
         let n = self.n;
         let mut t = TickInput::at_rest(&self.q[..n]);
         t.qd_rad_s[..n].copy_from_slice(&self.qd[..n]);
-        self.external_torque(&mut t, now_ns, model, applied, period_s);
+        // The observer integrates over the time since the last tick: after a stall of the
+        // loop that is several periods, during which the drives held the last command.
+        let dt_s = self
+            .last_tick_ns
+            .map_or(period_s, |t0| now_ns.saturating_sub(t0) as f64 * 1e-9);
+        self.last_tick_ns = Some(now_ns);
+        self.external_torque(&mut t, now_ns, model, applied, dt_s);
         t.qd_cmd_rad_s[..n].copy_from_slice(&applied.reference.qd[..n]);
         t.t_sample_ns = self.t_sample_ns;
         if model.jacobian(&self.q[..n], &mut self.jac).is_ok() {
@@ -201,7 +215,8 @@ impl Estimate {
             t.tool_speed_m_s = Some((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt());
         }
         t.human = self.human;
-        self.stream_ages(&mut t, now_ns, dev, metrics);
+        t.late_ns = late_ns;
+        self.stream_ages(&mut t, now_ns.saturating_sub(late_ns), dev, metrics);
         t
     }
 
@@ -212,7 +227,7 @@ impl Estimate {
         now_ns: u64,
         model: &dyn RobotModel,
         a: &Applied<'_>,
-        period_s: f64,
+        dt_s: f64,
     ) {
         let n = self.n;
         // The estimate means something only while every drive carries its joint: with a drive
@@ -227,7 +242,9 @@ impl Estimate {
         let settled = self
             .powered_since_ns
             .is_some_and(|t| now_ns.saturating_sub(t) >= TORQUE_SETTLE_NS);
-        if !(settled && self.have_tau[..n].iter().all(|&h| h)) {
+        // A gap longer than the observer can bridge (the drives' watchdog would have acted):
+        // start over rather than integrate a guess.
+        if !(settled && self.have_tau[..n].iter().all(|&h| h)) || dt_s > MOMENTUM_MAX_DT_S {
             self.momentum.reset();
             return;
         }
@@ -246,7 +263,7 @@ impl Estimate {
         }
         if let Some(r) = self
             .momentum
-            .update(model, &q[..n], &qd[..n], &tau[..n], period_s)
+            .update(model, &q[..n], &qd[..n], &tau[..n], dt_s)
         {
             let mut ext = [0.0; MAX_JOINTS];
             ext[..n].copy_from_slice(r);
@@ -254,8 +271,8 @@ impl Estimate {
         }
     }
 
-    /// Every safety stream's last receive time and freshness bound; counts streams that went
-    /// stale since the last tick.
+    /// Every safety stream's last receive time and freshness bound at `now_ns` (the deadline
+    /// the tick was due); counts streams that went stale since the last tick.
     fn stream_ages(&mut self, t: &mut TickInput, now_ns: u64, dev: &DeviceLayer, m: &mut Metrics) {
         let mut k = 0;
         for &(id, kind) in &self.streams {

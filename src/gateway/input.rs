@@ -13,8 +13,11 @@ pub enum Input {
     Frame { bus: usize, event: BusEvent },
     /// A control tick.
     Tick,
-    /// The previous tick overran its deadline (the next tick's safety check sees it).
-    Overrun,
+    /// The next tick runs late: its loop missed at least one deadline, and the first deadline
+    /// it missed was `late_ns` ago. The tick judges stream ages at that deadline (a stall of
+    /// the gateway's own loop is not stale input) and the supervisor weighs the lateness
+    /// against its overrun tolerance (docs/ARCHITECTURE.md, "Safety model").
+    Late { late_ns: u64 },
     /// A controlled stop was asked for (the end of `--duration`, Ctrl-C, SIGTERM).
     Shutdown,
     /// The operator's reset.
@@ -29,11 +32,19 @@ pub enum Input {
 }
 
 impl Input {
+    /// The lateness a [`Input::Late`] carries (the journal writes it beside the op).
+    pub fn late_ns(&self) -> Option<u64> {
+        match self {
+            Input::Late { late_ns } => Some(*late_ns),
+            _ => None,
+        }
+    }
+
     /// The journal's name of an input that is not a frame (frames have topics of their own).
     pub fn op(&self) -> Option<Op> {
         match self {
             Input::Tick => Some(Op::Tick),
-            Input::Overrun => Some(Op::Overrun),
+            Input::Late { .. } => Some(Op::Late),
             Input::Shutdown => Some(Op::Shutdown),
             Input::Reset => Some(Op::Reset),
             Input::Frame { .. } | Input::TxRefused { .. } => None,
@@ -46,17 +57,17 @@ impl Input {
 #[serde(rename_all = "snake_case")]
 pub enum Op {
     Tick,
-    Overrun,
+    Late,
     Shutdown,
     Reset,
 }
 
 impl Op {
-    /// The input this names.
-    pub fn input(self) -> Input {
+    /// The input this names; `late_ns` is the lateness a [`Op::Late`] record carries.
+    pub fn input(self, late_ns: u64) -> Input {
         match self {
             Op::Tick => Input::Tick,
-            Op::Overrun => Input::Overrun,
+            Op::Late => Input::Late { late_ns },
             Op::Shutdown => Input::Shutdown,
             Op::Reset => Input::Reset,
         }

@@ -150,7 +150,8 @@ pub struct Gateway {
     /// Stops (the supervisor's log length) already reacted to.
     stops_seen: usize,
     shutdown: bool,
-    overrun: bool,
+    /// The lateness the next tick runs with ([`Input::Late`]), ns.
+    late_ns: u64,
     /// After a stop, stay stopped waiting for an operator reset instead of ending the run.
     wait_for_reset: bool,
     startup_abort: Option<StartupAbort>,
@@ -345,7 +346,7 @@ impl Gateway {
             drive_kd: gains(&cfg.drive_gains.kd_nm_s_rad),
             stops_seen: 0,
             shutdown: false,
-            overrun: false,
+            late_ns: 0,
             wait_for_reset: false,
             startup_abort: None,
             ended_by_stop: false,
@@ -366,7 +367,7 @@ impl Gateway {
         match input {
             Input::Frame { bus, event } => self.on_event(*bus, event, now_ns, out),
             Input::Tick => self.tick(now_ns, out),
-            Input::Overrun => self.overrun = true,
+            Input::Late { late_ns } => self.late_ns = self.late_ns.max(*late_ns),
             Input::Shutdown => self.shutdown = true,
             Input::Reset => return self.reset(now_ns),
             Input::TxRefused { bus, frame, kind } => {
@@ -396,7 +397,14 @@ impl Gateway {
             }
             BusEvent::Frame(f) => {
                 self.metrics.received(bus, f);
-                let Some(dev_ev) = self.dev.on_frame(bus, f, now_ns) else {
+                // Freshness counts from when the frame reached the bus (its receive stamp),
+                // not from when this thread got to it; a stamp from the future (or none) is
+                // taken as now.
+                let t_dev = match ev.t_rx_ns() {
+                    t @ 1.. if t <= now_ns => t,
+                    _ => now_ns,
+                };
+                let Some(dev_ev) = self.dev.on_frame(bus, f, t_dev) else {
                     return;
                 };
                 let inp = self

@@ -68,15 +68,16 @@ impl Gateway {
             drive_kp: &self.drive_kp,
             drive_kd: &self.drive_kd,
         };
-        let mut input = self.est.tick_input(
+        let late_ns = std::mem::take(&mut self.late_ns);
+        let input = self.est.tick_input(
             now_ns,
+            late_ns,
             self.model.as_ref(),
             &applied,
             &self.dev,
             self.period_s,
             &mut self.metrics,
         );
-        input.overrun = std::mem::take(&mut self.overrun);
         let action = self.sup.on_tick(&input, now_ns);
         // A stop decided on the tick (stale data, limits seen on the tick) is handled now.
         self.react(None, now_ns, out);

@@ -14,17 +14,23 @@ use crate::engine::{Engine, Journal, Port};
 use crate::gateway::{Gateway, GatewayError, Input, Phase};
 use crate::sim::{SimOptions, SimRobot};
 
-/// Frames from the gateway, straight into the robot.
+/// Frames from the gateway into the robot: at once, or after [`Lockstep::command_delay_ns`].
 struct ToSim<'a> {
     sim: &'a mut SimRobot,
     sent: &'a mut Vec<Frame>,
     keep: bool,
+    delay_ns: u64,
+    pending: &'a mut Vec<(u64, usize, Frame)>,
 }
 
 impl Port for ToSim<'_> {
     fn send(&mut self, bus: usize, frame: &Frame, now_ns: u64) -> Result<(), BusIoError> {
         let f = frame.with_timestamp(now_ns);
-        self.sim.on_frame_on(bus, &f, now_ns);
+        if self.delay_ns == 0 {
+            self.sim.on_frame_on(bus, &f, now_ns);
+        } else {
+            self.pending.push((now_ns + self.delay_ns, bus, f));
+        }
         if self.keep {
             self.sent.push(f);
         }
@@ -41,6 +47,10 @@ pub struct Lockstep {
     /// Every frame the gateway sent, when `keep_sent` is set.
     pub sent: Vec<Frame>,
     pub keep_sent: bool,
+    /// Gateway frames reach the robot this long after they were sent, ns (0: at once): the
+    /// transport and the drive's own cycle, for testing the loop's margins.
+    pub command_delay_ns: u64,
+    pending: Vec<(u64, usize, Frame)>,
     physics_ns: u64,
     ticks_per_period: u64,
     steps: u64,
@@ -98,6 +108,8 @@ impl Lockstep {
             t_ns: 1_000_000_000,
             sent: Vec::new(),
             keep_sent: false,
+            command_delay_ns: 0,
+            pending: Vec::new(),
             physics_ns,
             ticks_per_period: (period_ns / physics_ns).max(1),
             steps: 0,
@@ -121,6 +133,8 @@ impl Lockstep {
             sim: &mut self.sim,
             sent: &mut self.sent,
             keep: self.keep_sent,
+            delay_ns: self.command_delay_ns,
+            pending: &mut self.pending,
         };
         self.engine.feed(input, self.t_ns, &mut port)
     }
@@ -159,8 +173,71 @@ impl Lockstep {
         self.t_ns += self.physics_ns;
         self.steps += 1;
         let now = self.t_ns;
+        self.deliver_pending(now);
         let mut events = std::mem::take(&mut self.events);
         self.sim.step_events(now, &mut |ev| events.push(ev));
+        let took = self.hand_in(&mut events, now);
+        self.events = events;
+        took
+    }
+
+    /// The delayed gateway frames due by `now`, into the robot (in the order sent).
+    fn deliver_pending(&mut self, now: u64) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let mut i = 0;
+        while i < self.pending.len() {
+            if self.pending[i].0 <= now {
+                let (due, bus, f) = self.pending.remove(i);
+                self.sim.on_frame_on(bus, &f, due);
+            } else {
+                i += 1;
+            }
+        }
+    }
+
+    /// The gateway's loop stalls for `ns`: the robot runs on (it keeps the drives' last
+    /// commands), its frames queue up unread, and no tick runs; then the queued frames are
+    /// handed in with their receive times and the late tick runs, as the live loop does after a
+    /// host stall.
+    pub fn stall(&mut self, ns: u64) {
+        let end = self.t_ns + ns;
+        let mut queued = Vec::new();
+        // The first deadline missed: the next one after the stall starts.
+        let k = self.ticks_per_period;
+        let first_missed = self.t_ns + (k - self.steps % k) * self.physics_ns;
+        while self.t_ns + self.physics_ns <= end {
+            self.t_ns += self.physics_ns;
+            self.steps += 1;
+            let now = self.t_ns;
+            self.deliver_pending(now);
+            self.sim.step_events(now, &mut |ev| {
+                queued.push(match ev {
+                    BusEvent::Frame(f) => BusEvent::Frame(f.with_timestamp(now)),
+                    BusEvent::Error(e) => BusEvent::Error(e.with_timestamp(now)),
+                })
+            });
+        }
+        let now = self.t_ns;
+        for event in queued {
+            let bus = match &event {
+                BusEvent::Frame(f) => self.engine.gw.devices().rx_bus(f.id()).unwrap_or(0),
+                BusEvent::Error(_) => 0,
+            };
+            let _ = self.feed(&Input::Frame { bus, event });
+        }
+        if now > first_missed {
+            let _ = self.feed(&Input::Late {
+                late_ns: now - first_missed,
+            });
+        }
+        let _ = self.feed(&Input::Tick);
+    }
+
+    /// Hands the robot's frames of the step at `now` to the gateway; the wall time of the frame
+    /// that started a stop, if one did.
+    fn hand_in(&mut self, events: &mut Vec<BusEvent>, now: u64) -> Option<u64> {
         let mut took = None;
         for ev in events.drain(..) {
             let (bus, event) = match ev {
@@ -178,7 +255,6 @@ impl Lockstep {
                 took = Some(ns);
             }
         }
-        self.events = events;
         took
     }
 

@@ -122,9 +122,13 @@ pub struct SafetyParams {
     pub frozen_cycles: u32,
     /// Reference speed above which a joint is "commanded to move", rad/s.
     pub frozen_min_speed_rad_s: f64,
-    /// This many consecutive control-loop overruns make a fault (default 3 periods, as the
-    /// default freshness bound is 3 cycles, docs/ARCHITECTURE.md, "Safety model").
+    /// This many consecutive late control ticks (each missed at least one deadline) make a
+    /// fault: the loop no longer keeps its rate (default 10).
     pub overrun_count: u32,
+    /// One stall of the control loop longer than this is a fault, ms (default 20: Franka's
+    /// FCI tolerates about 20 lost commands at 1 kHz, and it is well inside the drives' own
+    /// 50 ms command watchdog; docs/ARCHITECTURE.md, "Safety model").
+    pub overrun_tolerance_ms: f64,
 }
 
 impl Default for SafetyParams {
@@ -144,7 +148,8 @@ impl Default for SafetyParams {
             max_separation_m: 100.0,
             frozen_cycles: 20,
             frozen_min_speed_rad_s: 0.05,
-            overrun_count: 3,
+            overrun_count: 10,
+            overrun_tolerance_ms: 20.0,
         }
     }
 }
@@ -214,6 +219,13 @@ impl SafetyParams {
         positive("frozen_min_speed_rad_s", self.frozen_min_speed_rad_s)?;
         if self.overrun_count == 0 {
             return Err(invalid("overrun_count", "must be ≥ 1"));
+        }
+        positive("overrun_tolerance_ms", self.overrun_tolerance_ms)?;
+        if self.overrun_tolerance_ms > 3_600_000.0 {
+            return Err(invalid(
+                "overrun_tolerance_ms",
+                format!("{} ms is more than an hour", self.overrun_tolerance_ms),
+            ));
         }
         Ok(())
     }

@@ -449,8 +449,10 @@ pub struct TickInput {
     pub streams: [StreamStatus; MAX_STREAMS],
     /// Streams in use.
     pub n_streams: usize,
-    /// The previous control cycle missed its deadline.
-    pub overrun: bool,
+    /// How late this tick runs: the first deadline its loop missed was this long ago, ns (0:
+    /// on time). Stream ages are judged at that deadline, and the lateness itself against
+    /// the overrun tolerance.
+    pub late_ns: u64,
 }
 
 impl TickInput {
@@ -473,7 +475,7 @@ impl TickInput {
             contact: None,
             streams: [StreamStatus::UNUSED; MAX_STREAMS],
             n_streams: 0,
-            overrun: false,
+            late_ns: 0,
         }
     }
 }

@@ -117,6 +117,7 @@ pub struct Supervisor {
     frozen_cycles: u32,
     frozen_min_speed: f64,
     overrun_count: u32,
+    overrun_tolerance_ns: u64,
     stop_ramp_ns: u64,
     healthy_ns: u64,
 
@@ -193,6 +194,7 @@ impl Supervisor {
             frozen_cycles: params.frozen_cycles,
             frozen_min_speed: params.frozen_min_speed_rad_s,
             overrun_count: params.overrun_count,
+            overrun_tolerance_ns: ms_to_ns(params.overrun_tolerance_ms),
             stop_ramp_ns: ms_to_ns(stop_ramp_ms),
             healthy_ns: ms_to_ns(healthy_interval_ms),
             state: SupervisorState::Stopped {

@@ -180,22 +180,51 @@ pub struct RunStats {
     pub max_pump_ns: u64,
 }
 
-/// One iteration: every received frame goes to the robot, then the robot steps to `now_ns`
-/// and what is due is sent. A full TX queue is counted, not fatal; a closed bus is an error.
+/// One iteration: every received frame goes to the robot at the time it reached the bus,
+/// with the physics stepped up to that time first, then the robot steps to `now_ns` and what
+/// is due is sent. After a stall of this thread the robot so catches up in physical time: each
+/// command acts from when it was sent, not from when the thread woke (a real arm does not stop
+/// for its simulator's scheduling). A receive time outside [robot time, `now_ns`] (another
+/// clock's, or none) is taken as `now_ns`. A full TX queue is counted, not fatal; a closed bus
+/// is an error.
 pub fn pump(
     sim: &mut SimRobot,
     port: &mut impl SimPort,
     now_ns: u64,
     stats: &mut RunStats,
 ) -> Result<(), BusIoError> {
+    let mut fatal = None;
     while let Some(ev) = port.try_recv()? {
         if let BusEvent::Frame(f) = ev {
             stats.received += 1;
-            sim.on_frame(&f, now_ns);
+            let t = f.t_rx_ns();
+            let started = sim.time_ns() > 0;
+            let at = if started && t >= sim.time_ns() && t <= now_ns {
+                step_sending(sim, port, t, stats, &mut fatal);
+                t
+            } else {
+                now_ns
+            };
+            sim.on_frame(&f, at);
         }
     }
-    let mut fatal = None;
-    sim.step_events(now_ns, &mut |ev| {
+    step_sending(sim, port, now_ns, stats, &mut fatal);
+    stats.iterations += 1;
+    match fatal {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// Steps the robot to `t_ns`, sending what falls due; the first fatal send error is kept.
+fn step_sending(
+    sim: &mut SimRobot,
+    port: &mut impl SimPort,
+    t_ns: u64,
+    stats: &mut RunStats,
+    fatal: &mut Option<BusIoError>,
+) {
+    sim.step_events(t_ns, &mut |ev| {
         let r = match &ev {
             BusEvent::Frame(f) => port.send(f),
             BusEvent::Error(e) => port.send_error(e),
@@ -207,16 +236,11 @@ pub fn pump(
             }
             Err(e) => {
                 if fatal.is_none() {
-                    fatal = Some(e);
+                    *fatal = Some(e);
                 }
             }
         }
     });
-    stats.iterations += 1;
-    match fatal {
-        Some(e) => Err(e),
-        None => Ok(()),
-    }
 }
 
 /// Runs the robot in real time on `port` until `stop` is set or `duration_ns` has passed

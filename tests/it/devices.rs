@@ -109,9 +109,21 @@ fn a_simulated_robot_run_is_fault_free_and_fresh() {
     let stale: Vec<_> = dl.stale(199 * MS).collect();
     assert!(stale.is_empty(), "{stale:?}");
     assert_eq!(dl.ignored(), 0);
-    // Then the IMU stops: after 30 ms its streams are stale, the encoders are not yet.
+    // Then everything stops: 20 ms on, the encoders are stale (20 × 1 ms), the IMU not yet;
+    // 50 ms on (its ceiling), the IMU too; the heartbeats (3 × 100 ms) not yet.
+    let stale_at = |t: u64| -> Vec<StreamKind> {
+        dl.stale(t)
+            .filter_map(|(s, _)| dl.stream_info(s).map(|i| i.kind))
+            .collect()
+    };
+    let early = stale_at(199 * MS + 20 * MS + 1);
+    assert!(
+        early.contains(&StreamKind::Encoder { joint: 0 }),
+        "{early:?}"
+    );
+    assert!(!early.contains(&StreamKind::ImuAccel), "{early:?}");
     let stale: Vec<StreamKind> = dl
-        .stale(190 * MS + 30 * MS + 1)
+        .stale(190 * MS + 50 * MS + 1)
         .filter_map(|(s, _)| dl.stream_info(s).map(|i| i.kind))
         .collect();
     assert!(stale.contains(&StreamKind::ImuAccel) && stale.contains(&StreamKind::ImuGyro));

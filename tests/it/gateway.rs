@@ -231,8 +231,8 @@ fn drive_impedance_gains_are_sent_in_every_command() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
     let base = load(&path).expect("config");
     let text = base.text.replace(
-        "kd_nm_s_rad = [40.0, 20.0]\n",
-        "kd_nm_s_rad = [40.0, 20.0]\ndrive_kp_nm_rad = [50.0, 20.0]\ndrive_kd_nm_s_rad = [2.0, 1.0]\n",
+        "kd_1_s = [80.0, 80.0]\n",
+        "kd_1_s = [80.0, 80.0]\ndrive_kp_nm_rad = [50.0, 20.0]\ndrive_kd_nm_s_rad = [2.0, 1.0]\n",
     );
     assert_ne!(
         text, base.text,

@@ -7,6 +7,7 @@ mod decode_cli;
 mod devices;
 mod gateway;
 mod layers;
+mod margins;
 mod model;
 mod record;
 mod resim;

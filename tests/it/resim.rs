@@ -159,7 +159,7 @@ fn resim_with_a_changed_gain_reports_the_first_difference() {
     let base = config();
     let text = base
         .text
-        .replace("kp_nm_rad = [400.0, 200.0]", "kp_nm_rad = [400.5, 200.0]");
+        .replace("kp_1_s2 = [1600.0, 1600.0]", "kp_1_s2 = [1600.5, 1600.0]");
     assert_ne!(
         text, base.text,
         "the config's gains moved; update this test"
@@ -537,6 +537,7 @@ fn a_recording_of_another_journal_format_is_refused_with_a_clear_message() {
     for (name, version) in [
         ("old.mcap", None),
         ("future.mcap", Some("99")),
+        ("v2.mcap", Some("2")),
         ("now.mcap", Some("")),
     ] {
         let path = tmp(name);
@@ -579,7 +580,8 @@ fn a_recording_of_another_journal_format_is_refused_with_a_clear_message() {
                 let e = r.expect_err("refused").to_string();
                 let shown = version.unwrap_or("1");
                 assert!(
-                    e.contains(&format!("journal format {shown}")) && e.contains("reads format 2"),
+                    e.contains(&format!("journal format {shown}"))
+                        && e.contains(&format!("reads format {FORMAT_VERSION}")),
                     "{e}"
                 );
             }

@@ -198,11 +198,10 @@ fn inject(s: &mut Supervisor, class: FaultClass) {
             },
         ),
         F::LoopOverrun => {
+            // One stall past the default 20 ms tolerance.
             let mut t = rest();
-            t.overrun = true;
-            for k in 0..3 {
-                s.on_tick(&t, T0 + k * MS);
-            }
+            t.late_ns = 25 * MS;
+            s.on_tick(&t, T0 + 25 * MS);
         }
         F::StopTimeout | F::StandstillLost => unreachable!("escalations are tested apart"),
     }
@@ -618,17 +617,28 @@ fn frozen_after_more_than_n_cycles_while_commanded_and_overrun_count() {
     assert_eq!(frozen(1.0, 7), Some(FaultClass::Frozen));
     assert_eq!(frozen(0.0, 100), None, "not commanded to move");
 
-    let overrun = |pattern: &[bool]| {
+    // Late ticks (ms past their first missed deadline): three in a row trip `overrun_count`,
+    // and one stall past `overrun_tolerance_ms` (default 20) trips on its own.
+    let overrun = |pattern: &[u64]| {
         let mut s = running(&p);
-        for (k, &o) in pattern.iter().enumerate() {
+        for (k, &late_ms) in pattern.iter().enumerate() {
             let mut t = rest();
-            t.overrun = o;
-            s.on_tick(&t, T0 + k as u64 * MS);
+            t.late_ns = late_ms * MS;
+            s.on_tick(&t, T0 + k as u64 * 30 * MS);
         }
-        s.stops().first().map(|r| r.cause.class)
+        s.stops().first().map(|r| (r.cause.class, r.latency_ns))
     };
-    assert_eq!(overrun(&[true, true, false, true, true, false]), None);
-    assert_eq!(overrun(&[true, true, true]), Some(FaultClass::LoopOverrun));
+    assert_eq!(overrun(&[2, 2, 0, 5, 19, 0]), None);
+    assert_eq!(
+        overrun(&[2, 2, 2]).map(|s| s.0),
+        Some(FaultClass::LoopOverrun)
+    );
+    assert_eq!(overrun(&[20]), None, "at the tolerance");
+    assert_eq!(
+        overrun(&[0, 25]),
+        Some((FaultClass::LoopOverrun, 5 * MS)),
+        "past it, with the latency from when the tolerance ran out"
+    );
 }
 
 #[test]

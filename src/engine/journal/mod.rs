@@ -8,7 +8,7 @@
 //! | --- | --- | --- |
 //! | `/can/<bus>/raw` | `cangate.CanFrame` | every frame handed to the gateway (log time = the `now` it was given), every frame it sent (`"tx":true`), and frames its input queue had no room for (`"dropped":true`) |
 //! | `/can/<bus>/<Message>` | `cangate.dbc.<Message>` | the same frames decoded (when the recorder has the database) |
-//! | `/gateway/input` | `cangate.GatewayInput` | the control ticks and the other inputs (overrun, shutdown, reset) |
+//! | `/gateway/input` | `cangate.GatewayInput` | the control ticks and the other inputs (late, shutdown, reset) |
 //! | `/gateway/tx_error` | `cangate.TxError` | a frame the bus refused (the [`Input::TxRefused`] the engine fed back follows from it) |
 //! | `/gateway/joint_state` | `cangate.JointState` | per tick: fused position and velocity, reference, error |
 //! | `/gateway/command` | `cangate.JointCommand` | per tick: the torque command, the phase and the safety state |
@@ -37,8 +37,11 @@ use crate::record::recorder::Schema;
 /// Metadata key (in the "cangate" record) of the journal's format version.
 pub const FORMAT_KEY: &str = "journal_format";
 /// The journal format this build writes and reads. 2: the gateway's one input vocabulary;
-/// stable names for the phase, the safety state and refusals. (1: before, no key.)
-pub const FORMAT_VERSION: u32 = 2;
+/// stable names for the phase, the safety state and refusals. 3: `late` (with its `late_ns`)
+/// replaces `overrun`, and the stop policies changed (stream tolerances, overrun tolerance,
+/// the momentum observer's step), so a version-2 recording would not re-run to its own
+/// outputs. (1: before, no key.)
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Topic of the gateway's inputs other than frames.
 pub const INPUT_TOPIC: &str = "/gateway/input";
@@ -59,7 +62,7 @@ pub const TIMING_TOPIC: &str = "/gateway/timing";
 
 pub static INPUT_SCHEMA: Schema = Schema {
     name: "cangate.GatewayInput",
-    text: r#"{"title":"cangate.GatewayInput","description":"An input of the gateway other than a received frame","type":"object","properties":{"t_ns":{"type":"integer","description":"the gateway's now, ns"},"op":{"type":"string","enum":["tick","overrun","shutdown","reset"]}},"required":["t_ns","op"]}"#,
+    text: r#"{"title":"cangate.GatewayInput","description":"An input of the gateway other than a received frame","type":"object","properties":{"t_ns":{"type":"integer","description":"the gateway's now, ns"},"op":{"type":"string","enum":["tick","late","shutdown","reset"]},"late_ns":{"type":"integer","description":"late: the first deadline the next tick missed was this long ago, ns"}},"required":["t_ns","op"]}"#,
 };
 
 pub static TX_ERROR_SCHEMA: Schema = Schema {

@@ -90,6 +90,8 @@ impl Journaled {
 struct OpJson {
     t_ns: u64,
     op: Op,
+    #[serde(default)]
+    late_ns: u64,
 }
 
 #[derive(serde::Deserialize)]
@@ -202,7 +204,7 @@ fn take(
         },
         Chan::Input => {
             let op: OpJson = serde_json::from_slice(data).map_err(json_err(INPUT_TOPIC))?;
-            j.inputs.push((op.t_ns, op.op.input()));
+            j.inputs.push((op.t_ns, op.op.input(op.late_ns)));
         }
         Chan::TxError => {
             let t: TxErrorJson<'_> =

@@ -135,6 +135,8 @@ struct TransformsMsg<'a> {
 struct InputMsg {
     t_ns: u64,
     op: Op,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    late_ns: Option<u64>,
 }
 
 #[derive(Serialize)]
@@ -190,7 +192,11 @@ impl Journal {
             Input::TxRefused { .. } => {}
             _ => {
                 if let Some(op) = input.op() {
-                    let msg = InputMsg { t_ns: now_ns, op };
+                    let msg = InputMsg {
+                        t_ns: now_ns,
+                        op,
+                        late_ns: input.late_ns(),
+                    };
                     self.rec
                         .json(&self.topics.input, &INPUT_SCHEMA, now_ns, to_json(&msg));
                 }

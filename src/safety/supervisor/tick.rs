@@ -21,18 +21,7 @@ impl Supervisor {
         self.check_tool_and_human(tick, lat, t_ns);
         self.check_contact(tick, lat, t_ns);
         self.check_streams(tick, t_ns);
-        if tick.overrun {
-            self.overruns = self.overruns.saturating_add(1);
-        } else {
-            self.overruns = 0;
-        }
-        if self.overruns >= self.overrun_count {
-            let d = FaultDetail::Value {
-                value: f64::from(self.overruns),
-                limit: f64::from(self.overrun_count),
-            };
-            self.fault(FaultClass::LoopOverrun, d, 0, t_ns, true);
-        }
+        self.check_lateness(tick, t_ns);
         // Standing conditions stay faults (and keep the healthy interval from starting).
         if self.estop_pressed {
             self.fault(FaultClass::EStop, FaultDetail::None, 0, t_ns, true);
@@ -111,6 +100,30 @@ impl Supervisor {
                 self.frozen_n[i] = 0;
                 self.frozen_q[i] = q;
             }
+        }
+    }
+
+    /// A stall of the loop itself: one longer than the overrun tolerance, or too many late
+    /// ticks in a row. Its latency counts from the moment the tolerance ran out.
+    fn check_lateness(&mut self, tick: &TickInput, t_ns: u64) {
+        if tick.late_ns > 0 {
+            self.overruns = self.overruns.saturating_add(1);
+        } else {
+            self.overruns = 0;
+        }
+        if tick.late_ns > self.overrun_tolerance_ns {
+            let d = FaultDetail::Value {
+                value: tick.late_ns as f64 * 1e-6,
+                limit: self.overrun_tolerance_ns as f64 * 1e-6,
+            };
+            let lat = tick.late_ns - self.overrun_tolerance_ns;
+            self.fault(FaultClass::LoopOverrun, d, lat, t_ns, true);
+        } else if self.overruns >= self.overrun_count {
+            let d = FaultDetail::Value {
+                value: f64::from(self.overruns),
+                limit: f64::from(self.overrun_count),
+            };
+            self.fault(FaultClass::LoopOverrun, d, 0, t_ns, true);
         }
     }
 
@@ -211,7 +224,10 @@ impl Supervisor {
         }
     }
 
+    /// Stream ages, judged at the deadline the tick was due (`t_ns − late_ns`): frames that
+    /// a stalled loop had not yet taken do not make a stream stale.
     fn check_streams(&mut self, tick: &TickInput, t_ns: u64) {
+        let due_ns = t_ns.saturating_sub(tick.late_ns);
         for i in 0..tick.n_streams.min(MAX_STREAMS) {
             let s = tick.streams[i];
             let stream = i as u8;
@@ -224,7 +240,7 @@ impl Supervisor {
                     self.fault(FaultClass::NeverReceived, d, 0, t_ns, true);
                 }
                 Some(rx) => {
-                    let age = t_ns.saturating_sub(rx);
+                    let age = due_ns.saturating_sub(rx);
                     if age > s.max_age_ns {
                         let class = match s.kind {
                             StreamClass::Sensor => FaultClass::Stale,
