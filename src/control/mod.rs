@@ -22,6 +22,7 @@ use crate::model::ModelError;
 
 pub mod force;
 pub mod joint;
+pub mod margin;
 pub mod task;
 pub mod trajectory;
 

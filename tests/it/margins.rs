@@ -10,14 +10,10 @@ use cangate::harness::lockstep::Lockstep;
 
 const MS: u64 = 1_000_000;
 
-/// Runs `config` with `delay_ns` of command delay and a `stall_ns` stall of the gateway's
-/// loop every `every_ms`; returns (done, stops, max RMS tracking error, rad).
-fn run_delayed(
-    config: &str,
-    delay_ns: u64,
-    stall_ns: u64,
-    every_ms: u64,
-) -> (bool, Vec<String>, f64) {
+/// Runs `config`'s demo with `delay_ns` of command delay and, for each `(stall_ns, every_ms)`,
+/// a stall of the gateway's loop that long every so often; returns (done, stops, the worst
+/// joint's RMS tracking error in rad).
+fn run_delayed(config: &str, delay_ns: u64, stalls: &[(u64, u64)]) -> (bool, Vec<String>, f64) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(config);
     let cfg = load(&path).expect("config");
     let opts = cangate::sim::SimOptions {
@@ -27,16 +23,19 @@ fn run_delayed(
     let mut ls = Lockstep::with_options(&cfg, 7, &[], opts).expect("lockstep");
     ls.command_delay_ns = delay_ns;
     let start = ls.t_ns;
-    let mut next_stall = start + every_ms * MS;
+    let mut next: Vec<u64> = stalls.iter().map(|s| start + s.1 * MS).collect();
     for _ in 0..(20 * 4000) {
         if ls.gw().phase() == Phase::Done {
             break;
         }
-        if stall_ns > 0 && ls.t_ns >= next_stall {
-            ls.stall(stall_ns);
-            next_stall += every_ms * MS;
-        } else {
-            ls.step();
+        match (0..stalls.len()).find(|&i| ls.t_ns >= next[i]) {
+            Some(i) => {
+                ls.stall(stalls[i].0);
+                next[i] += stalls[i].1 * MS;
+            }
+            None => {
+                ls.step();
+            }
         }
     }
     let stops: Vec<String> = ls
@@ -56,53 +55,53 @@ fn run_delayed(
     (ls.gw().phase() == Phase::Done, stops, rms)
 }
 
+const SHIPPED: [&str; 4] = [
+    "config/gateway.toml",
+    "config/vcan.toml",
+    "config/examples/arm6-classic.toml",
+    "config/examples/arm6-fd.toml",
+];
+
+/// The linearised loop of every joint of every shipped config keeps 45° of phase margin with
+/// 1.5 periods of delay plus a 3 ms stall, at both ends of the joint's inertia range; the
+/// default's former PD + gravity gains do not (the analysis sees the oscillation the issue
+/// reported).
 #[test]
-#[ignore]
-fn explore() {
-    for config in [
-        "config/gateway.toml",
-        "config/examples/arm6-classic.toml",
-        "config/examples/arm6-fd.toml",
-    ] {
-        for (d, s, e) in [
-            (0, 0, 100),
-            (MS, 0, 100),
-            (MS, 3 * MS, 100),
-            (MS, 5 * MS, 50),
-            (2 * MS, 10 * MS, 200),
-        ] {
-            let r = run_delayed(config, d, s, e);
-            println!("{config} delay {d} stall {s} every {e} ms: {r:?}");
+fn every_shipped_loop_keeps_45_degrees_with_the_real_delay() {
+    use cangate::app::check::{MIN_PHASE_MARGIN_DEG, loop_margins};
+    for config in SHIPPED {
+        let loaded = load(&Path::new(env!("CARGO_MANIFEST_DIR")).join(config)).expect("config");
+        let cfg = cangate::config::validate(&loaded).expect("valid");
+        for m in loop_margins(&loaded, &cfg).expect("margins") {
+            let w = m.worst_deg().expect("every joint has a loop");
+            assert!(w >= MIN_PHASE_MARGIN_DEG, "{config}: {m:?}");
         }
     }
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let text = std::fs::read_to_string(&path).expect("read").replace(
+        "kind = \"inverse_dynamics\"\nkp_1_s2 = [1600.0, 1600.0]\nkd_1_s = [80.0, 80.0]",
+        "kind = \"pd_gravity\"\nkp_nm_rad = [400.0, 200.0]\nkd_nm_s_rad = [40.0, 20.0]",
+    );
+    let loaded = cangate::config::parse(&text, &path).expect("config");
+    let cfg = cangate::config::validate(&loaded).expect("valid");
+    let m = loop_margins(&loaded, &cfg).expect("margins");
+    assert_eq!(cfg.controller.kind(), "pd_gravity");
+    assert!(m[1].worst_deg().expect("elbow") < 0.0, "{m:?}");
 }
 
+/// Simulation with injected delay: each shipped config's demo (in lockstep) with the commands
+/// reaching the drives 1 ms late, a 5 ms stall of the gateway's loop every 50 ms and a 12 ms
+/// one every 500 ms, runs through without a stop and tracks as it does without them.
 #[test]
-#[ignore]
-fn trace() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join(std::env::var("TRACE_CONFIG").unwrap_or("config/gateway.toml".into()));
-    let cfg = load(&path).expect("config");
-    let mut ls = Lockstep::new(&cfg, 7, &[]).expect("lockstep");
-    let start = ls.t_ns;
-    for k in 0..(4 * 1200) {
-        let ticked = ls.step();
-        if ticked && (k / 4) % 5 == 0 && ls.t_ns - start > 300 * MS {
-            let q = ls.sim.q();
-            let qd = ls.sim.qd();
-            let j: usize = std::env::var("TRACE_J")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0);
-            println!(
-                "{:.3} {:?} q {:.4} ref {:.4} qd {:.3} tau {:.2}",
-                (ls.t_ns - start) as f64 * 1e-9,
-                ls.gw().phase(),
-                q[j],
-                ls.gw().q_ref()[j],
-                qd[j],
-                ls.sim.drive_torque_nm(j).unwrap_or(0.0)
-            );
-        }
+fn every_shipped_demo_runs_through_host_stalls() {
+    for config in SHIPPED {
+        let (done, stops, rms) = run_delayed(config, 0, &[]);
+        assert!(done && stops.is_empty(), "{config}: {stops:?}");
+        let (done, stops, rms_delayed) = run_delayed(config, MS, &[(5 * MS, 50), (12 * MS, 500)]);
+        assert!(done && stops.is_empty(), "{config} with stalls: {stops:?}");
+        assert!(
+            rms_delayed < 2.0 * rms + 1e-3,
+            "{config}: RMS tracking {rms_delayed} rad with stalls vs {rms} without"
+        );
     }
 }
