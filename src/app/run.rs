@@ -58,6 +58,10 @@ pub struct RunArgs {
     /// with a single or emulated CPU, where spinning starves the other processes).
     #[arg(long, default_value_t = 200)]
     pub spin_us: u64,
+    /// Put the built-in simulated robot on every bus instead of the config's interfaces: try
+    /// a real robot's config (say config/examples/arm6-fd.toml) with no robot and no CAN.
+    #[arg(long)]
+    pub sim: bool,
 }
 
 /// Sets `flag` on Ctrl-C or SIGTERM (a controlled stop follows).
@@ -124,7 +128,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     }
     let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     let report = crate::config::check::check(&loaded);
-    let config = match report.config {
+    let mut config = match report.config {
         Some(c) if report.problems.is_empty() => c,
         _ => {
             let list: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
@@ -134,6 +138,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
             )));
         }
     };
+    if args.sim {
+        for b in &mut config.buses {
+            b.interface = Interface::Sim;
+        }
+    }
     let stop = Arc::new(AtomicBool::new(false));
     watch_signals(stop.clone());
     let record = if args.no_record {

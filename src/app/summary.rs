@@ -77,11 +77,19 @@ pub struct Summary {
     pub duration_s: f64,
     pub tracking_rms_rad: Vec<f64>,
     pub tracking_max_rad: Vec<f64>,
+    /// Per joint, the largest |external torque| the momentum observer estimated while
+    /// running, N·m, and the collision threshold it is checked against (empty: none set).
+    pub residual_max_nm: Vec<f64>,
+    pub collision_threshold_nm: Vec<f64>,
     /// Lateness of each control tick past its deadline.
     pub jitter_us: Quantiles,
     /// Control step compute time.
     pub compute_us: Quantiles,
+    /// Missed deadlines.
     pub overruns: u64,
+    /// The longest stall of the control loop: how long past the first deadline it missed a
+    /// late tick ran, ms (0: none).
+    pub stall_max_ms: f64,
     pub frames: BTreeMap<String, BusFrames>,
     pub stops: Vec<StopSummary>,
     /// E2E and plausibility faults the device layer reported.
@@ -155,9 +163,12 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         duration_s: d,
         tracking_rms_rad: (0..n).map(|j| m.tracking_rms(j)).collect(),
         tracking_max_rad: m.tracking_max[..n].to_vec(),
+        residual_max_nm: m.residual_max_nm[..n].to_vec(),
+        collision_threshold_nm: gw.supervisor().collision_threshold_nm().to_vec(),
         jitter_us: Quantiles::of(&stats.lateness),
         compute_us: Quantiles::of(&stats.compute),
         overruns: stats.overruns,
+        stall_max_ms: stats.stall.max_ns() as f64 / 1e6,
         frames,
         stops,
         device_faults: m.device_faults,
@@ -181,15 +192,31 @@ pub fn print_summary(
             s.tracking_max_rad.get(j).copied().unwrap_or(0.0)
         )?;
     }
+    if !s.collision_threshold_nm.is_empty() {
+        let pair = |j: usize| {
+            format!(
+                "{:.2}/{:.1}",
+                s.residual_max_nm.get(j).copied().unwrap_or(0.0),
+                s.collision_threshold_nm.get(j).copied().unwrap_or(0.0)
+            )
+        };
+        let all: Vec<String> = (0..joint_names.len()).map(pair).collect();
+        writeln!(
+            out,
+            "  external torque estimate, largest while running / collision threshold: {} N·m",
+            all.join(", ")
+        )?;
+    }
     writeln!(
         out,
-        "  control loop: lateness p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; compute p50 {:.1} µs, p99 {:.1} µs; overruns {}",
+        "  control loop: lateness p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; compute p50 {:.1} µs, p99 {:.1} µs; overruns {}, longest stall {:.1} ms",
         s.jitter_us.p50,
         s.jitter_us.p99,
         s.jitter_us.max,
         s.compute_us.p50,
         s.compute_us.p99,
-        s.overruns
+        s.overruns,
+        s.stall_max_ms
     )?;
     for (bus, f) in &s.frames {
         writeln!(

@@ -78,6 +78,11 @@ impl CommandDecoder {
 
     /// A frame on bus `bus` (index into `cfg.buses`): `None` when it is not a command frame,
     /// else the command or why it could not be decoded.
+    /// The bus on which commands with `id` are expected (the first, if several).
+    pub fn bus_of(&self, id: CanId) -> Option<usize> {
+        self.keys.iter().find(|(_, i, _)| *i == id).map(|k| k.0)
+    }
+
     pub fn decode(
         &mut self,
         bus: usize,

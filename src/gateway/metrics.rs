@@ -63,6 +63,9 @@ pub struct Metrics {
     pub tracking_sq_sum: [f64; MAX_JOINTS],
     /// Per joint, the largest tracking error while following the trajectory, rad.
     pub tracking_max: [f64; MAX_JOINTS],
+    /// Per joint, the largest |external torque| the momentum observer estimated while the
+    /// supervisor was running (the residual the collision threshold is set against), N·m.
+    pub residual_max_nm: [f64; MAX_JOINTS],
     /// Ticks spent following the trajectory (0: the drives were never enabled for motion).
     pub tracking_n: u64,
     /// Handing time of each stop: from the violating frame's receive time to the first stop
@@ -82,6 +85,7 @@ impl Metrics {
             stale_events: 0,
             tracking_sq_sum: [0.0; MAX_JOINTS],
             tracking_max: [0.0; MAX_JOINTS],
+            residual_max_nm: [0.0; MAX_JOINTS],
             tracking_n: 0,
             stop_latency_ns: Vec::with_capacity(64),
             ticks: 0,

@@ -78,6 +78,13 @@ impl Gateway {
             self.period_s,
             &mut self.metrics,
         );
+        if let Some(r) = &input.tau_ext_nm
+            && self.sup.state() == crate::safety::SupervisorState::Running
+        {
+            for (m, x) in self.metrics.residual_max_nm.iter_mut().zip(r) {
+                *m = m.max(x.abs());
+            }
+        }
         let action = self.sup.on_tick(&input, now_ns);
         // A stop decided on the tick (stale data, limits seen on the tick) is handled now.
         self.react(None, now_ns, out);

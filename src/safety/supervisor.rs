@@ -250,6 +250,12 @@ impl Supervisor {
         self.n
     }
 
+    /// The collision threshold per joint, N·m (the configured one, else 20 % of the joint's
+    /// torque limit).
+    pub fn collision_threshold_nm(&self) -> &[f64] {
+        &self.collision_nm[..self.n]
+    }
+
     /// The current state.
     pub fn state(&self) -> SupervisorState {
         self.state

@@ -360,10 +360,12 @@ impl SimRobot {
         }
     }
 
-    /// Takes a frame the gateway sent, received at `now_ns` (on the robot's bus). Frames of
-    /// other IDs, and the gateway's heartbeat, are ignored.
+    /// Takes a frame the gateway sent, received at `now_ns` on the robot's bus, or, for a
+    /// robot whose config buses share one link (the in-process bus), on the bus that expects
+    /// its ID. Frames of other IDs, and the gateway's heartbeat, are ignored.
     pub fn on_frame(&mut self, frame: &Frame, now_ns: u64) {
-        self.on_frame_on(self.bus, frame, now_ns);
+        let bus = self.commands.bus_of(frame.id()).unwrap_or(self.bus);
+        self.on_frame_on(bus, frame, now_ns);
     }
 
     /// [`SimRobot::on_frame`] for a frame received on bus `bus` (an index into `cfg.buses`),
