@@ -59,7 +59,9 @@ fn one_run(bin: &Path, config: &Path, out: &Path, seed: u32, t: &mut Tally) {
         .stderr(Stdio::piped())
         .output();
     t.runs += 1;
-    let code = status.as_ref().map_or(-1, |o| o.status.code().unwrap_or(-1));
+    let code = status
+        .as_ref()
+        .map_or(-1, |o| o.status.code().unwrap_or(-1));
     let json: Option<serde_json::Value> = std::fs::read(out)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok());
@@ -136,7 +138,10 @@ fn main() {
         .filter_map(|s| s.parse().ok())
         .collect();
     let out = std::env::temp_dir().join(format!("cangate-avail-{}.json", std::process::id()));
-    println!("availability: {runs} runs per config and load ({})", bin.display());
+    println!(
+        "availability: {runs} runs per config and load ({})",
+        bin.display()
+    );
     for &k in &loads {
         for config in &configs {
             let mut children = hogs(k);

@@ -114,11 +114,46 @@ mod tests {
     use crate::model::two_link::{TwoLinkArm, TwoLinkParams};
 
     fn arm() -> TwoLinkArm {
-        let p: TwoLinkParams = toml::from_str(
-            "l1_m = 1.0\nl2_m = 1.0\nm1_kg = 1.0\nm2_kg = 1.0\nr1_m = 0.5\nr2_m = 0.5",
-        )
+        arm_with("")
+    }
+
+    fn arm_with(extra: &str) -> TwoLinkArm {
+        let p: TwoLinkParams = toml::from_str(&format!(
+            "l1_m = 1.0\nl2_m = 1.0\nm1_kg = 1.0\nm2_kg = 1.0\nr1_m = 0.5\nr2_m = 0.5\n{extra}"
+        ))
         .expect("params");
         TwoLinkArm::new(p).expect("arm")
+    }
+
+    /// With joint friction in the model (and in the motion), the residual still reads ~0
+    /// without contact: friction is the model's, not an external torque.
+    #[test]
+    fn friction_in_the_model_is_not_an_external_torque() {
+        let arm = arm_with(
+            "friction = [{ viscous_nm_s_rad = 0.8, coulomb_nm = 1.5, smoothing_rad_s = 0.01 }, \
+             { viscous_nm_s_rad = 0.4, coulomb_nm = 0.7, smoothing_rad_s = 0.01 }]",
+        );
+        let mut obs = MomentumObserver::new(2, 50.0);
+        let (mut q, mut qd) = ([0.3, -0.5], [0.0, 0.0]);
+        let dt = 1e-4;
+        let mut worst: f64 = 0.0;
+        for k in 0..20_000 {
+            let t = k as f64 * dt;
+            let mut g = [0.0; 2];
+            arm.gravity(&q, &mut g).expect("g");
+            let tau = [g[0] + 5.0 * (7.0 * t).sin(), g[1] + 2.0 * (11.0 * t).cos()];
+            let mut qdd = [0.0; 2];
+            arm.forward_dynamics(&q, &qd, &tau, &mut qdd).expect("fd");
+            for j in 0..2 {
+                qd[j] += qdd[j] * dt;
+                q[j] += qd[j] * dt;
+            }
+            let r = obs.update(&arm, &q, &qd, &tau, dt).expect("update");
+            if k > 2000 {
+                worst = r.iter().fold(worst, |w, x| w.max(x.abs()));
+            }
+        }
+        assert!(worst < 0.1, "residual up to {worst} N·m with no contact");
     }
 
     /// Integrates the arm under a torque (and an external torque) and checks the residual:

@@ -30,8 +30,15 @@ struct Script {
 
 impl Script {
     fn new() -> Script {
+        Script::edited(|t| t)
+    }
+
+    /// The script on the default config's text as `edit` changes it.
+    fn edited(edit: impl Fn(String) -> String) -> Script {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let loaded = crate::config::load(&root.join("config/gateway.toml")).expect("config");
+        let path = root.join("config/gateway.toml");
+        let text = edit(std::fs::read_to_string(&path).expect("read"));
+        let loaded = crate::config::parse(&text, &path).expect("config");
         let db = loaded.database().expect("dbc");
         let model: Arc<dyn RobotModel> =
             Arc::from(loaded.file.model.build(loaded.base_dir()).expect("model"));
@@ -63,8 +70,13 @@ impl Script {
     }
 
     fn frame(&mut self, f: Frame) -> Vec<Command> {
+        self.frame_at(f, self.now_ns)
+    }
+
+    /// A frame that reached the bus at `t_rx_ns`, handed in now.
+    fn frame_at(&mut self, f: Frame, t_rx_ns: u64) -> Vec<Command> {
         let bus = self.gw.devices().rx_bus(f.id()).unwrap_or(0);
-        let event = BusEvent::Frame(f.with_timestamp(self.now_ns));
+        let event = BusEvent::Frame(f.with_timestamp(t_rx_ns));
         self.input(&Input::Frame { bus, event })
     }
 
@@ -338,4 +350,100 @@ fn a_bus_off_error_frame_stops_at_once() {
     assert_eq!(stop.cause.class, FaultClass::BusOff);
     assert!(!cmds.is_empty());
     assert_eq!(s.gw.metrics().buses[0].errors, 1);
+}
+
+/// The default config holding its start pose (nothing commanded to move, so a silent or
+/// frozen encoder is judged by its age alone).
+fn holding() -> Script {
+    Script::edited(|t| {
+        let i = t.find("[trajectory]").expect("trajectory");
+        let j = t[i..].find("repeat = 1\n").expect("repeat") + i + "repeat = 1\n".len();
+        format!("{}[trajectory]\nkind = \"hold\"\n{}", &t[..i], &t[j..])
+    })
+}
+
+/// A stall of the gateway's own loop: for `stall_ms` the robot's frames reach the bus each
+/// millisecond but nobody reads them; then they are handed in with their receive times and
+/// the late tick runs, as the live loop does (with `rx_behind`, the receive path is still
+/// behind: the late tick runs first, the frames come after it). Returns the stops.
+fn stall(s: &mut Script, stall_ms: u64, rx_behind: bool) -> Vec<crate::safety::StopRecord> {
+    let first_missed = s.now_ns + MS;
+    let mut queued = Vec::new();
+    for _ in 0..stall_ms {
+        s.now_ns += MS;
+        let t = s.now_ns;
+        queued.extend(s.sensor_frames().into_iter().map(|f| (f, t)));
+    }
+    s.now_ns += 300_000;
+    if !rx_behind {
+        for (f, t) in queued.drain(..) {
+            s.frame_at(f, t);
+        }
+    }
+    s.input(&Input::Late {
+        late_ns: s.now_ns - first_missed,
+    });
+    s.input(&Input::Tick);
+    for (f, t) in queued {
+        s.frame_at(f, t);
+    }
+    s.gw.supervisor().stops().to_vec()
+}
+
+/// A 5 ms (and a 15 ms) stall of the host, with the robot's fresh frames queued meanwhile,
+/// is not a stop: the frames count from when they reached the bus and the late tick judges
+/// ages at the deadline it was due. The same run goes on without a stop afterwards.
+#[test]
+fn a_host_stall_with_fresh_frames_queued_is_not_a_stop() {
+    for (stall_ms, rx_behind) in [(5, false), (15, false), (5, true), (19, true)] {
+        let mut s = holding();
+        s.run_until_running();
+        assert_eq!(stall(&mut s, stall_ms, rx_behind), vec![], "{stall_ms} ms");
+        for _ in 0..100 {
+            s.ms();
+        }
+        assert_eq!(s.gw.supervisor().stops(), &[], "{stall_ms} ms, after");
+        assert!(matches!(s.gw.phase(), Phase::Running { .. }));
+    }
+}
+
+/// A stall longer than the overrun tolerance (20 ms) is the loop's own fault, `loop_overrun`,
+/// not stale input, even when the receive path is behind too and the newest frames the late
+/// tick has are older than their bound.
+#[test]
+fn a_stall_past_the_overrun_tolerance_is_an_overrun_not_stale_input() {
+    for rx_behind in [false, true] {
+        let mut s = holding();
+        s.run_until_running();
+        let stops = stall(&mut s, 30, rx_behind);
+        let classes: Vec<FaultClass> = stops.iter().map(|r| r.cause.class).collect();
+        assert_eq!(classes, vec![FaultClass::LoopOverrun], "{stops:?}");
+    }
+}
+
+/// 25 ms of silence from one encoder, with the loop on time and every other stream fresh, is
+/// a stale stop on that encoder's stream, decided 20 ms (its bound: 20 cycles) after its last
+/// frame, within a tick.
+#[test]
+fn silence_from_one_encoder_for_25_ms_is_a_stale_stop() {
+    let mut s = holding();
+    s.run_until_running();
+    let enc0 = s.sensors.encoder(0, 0).expect("frame").id();
+    let last = s.now_ns;
+    for _ in 0..25 {
+        s.now_ns += MS;
+        for f in s.sensor_frames() {
+            if f.id() != enc0 {
+                s.frame(f);
+            }
+        }
+        s.input(&Input::Tick);
+    }
+    let stop = *s.gw.supervisor().stops().first().expect("a stop");
+    assert_eq!(stop.cause.class, FaultClass::Stale, "{stop:?}");
+    let waited = stop.t_ns - last;
+    assert!(
+        (20 * MS..=22 * MS).contains(&waited),
+        "stopped {waited} ns after"
+    );
 }

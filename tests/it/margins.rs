@@ -12,8 +12,13 @@ const MS: u64 = 1_000_000;
 
 /// Runs `config`'s demo with `delay_ns` of command delay and, for each `(stall_ns, every_ms)`,
 /// a stall of the gateway's loop that long every so often; returns (done, stops, the worst
-/// joint's RMS tracking error in rad).
-fn run_delayed(config: &str, delay_ns: u64, stalls: &[(u64, u64)]) -> (bool, Vec<String>, f64) {
+/// joint's RMS tracking error in rad, and per joint the largest external-torque estimate
+/// over its collision threshold).
+fn run_delayed(
+    config: &str,
+    delay_ns: u64,
+    stalls: &[(u64, u64)],
+) -> (bool, Vec<String>, f64, Vec<f64>) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(config);
     let cfg = load(&path).expect("config");
     let opts = cangate::sim::SimOptions {
@@ -52,7 +57,13 @@ fn run_delayed(config: &str, delay_ns: u64, stalls: &[(u64, u64)]) -> (bool, Vec
         .iter()
         .map(|s| (s / n).sqrt())
         .fold(0.0, f64::max);
-    (ls.gw().phase() == Phase::Done, stops, rms)
+    let th = ls.gw().supervisor().collision_threshold_nm();
+    let ratio = th
+        .iter()
+        .zip(&m.residual_max_nm)
+        .map(|(t, r)| r / t)
+        .collect();
+    (ls.gw().phase() == Phase::Done, stops, rms, ratio)
 }
 
 const SHIPPED: [&str; 4] = [
@@ -95,13 +106,20 @@ fn every_shipped_loop_keeps_45_degrees_with_the_real_delay() {
 #[test]
 fn every_shipped_demo_runs_through_host_stalls() {
     for config in SHIPPED {
-        let (done, stops, rms) = run_delayed(config, 0, &[]);
+        let (done, stops, rms, _) = run_delayed(config, 0, &[]);
         assert!(done && stops.is_empty(), "{config}: {stops:?}");
-        let (done, stops, rms_delayed) = run_delayed(config, MS, &[(5 * MS, 50), (12 * MS, 500)]);
+        let (done, stops, rms_delayed, residual) =
+            run_delayed(config, MS, &[(5 * MS, 50), (12 * MS, 500)]);
         assert!(done && stops.is_empty(), "{config} with stalls: {stops:?}");
         assert!(
             rms_delayed < 2.0 * rms + 1e-3,
             "{config}: RMS tracking {rms_delayed} rad with stalls vs {rms} without"
+        );
+        // The collision thresholds keep a factor of 3 over the momentum observer's residual
+        // on this nominal run (docs/ARCHITECTURE.md, "Safety model").
+        assert!(
+            residual.iter().all(|r| *r < 1.0 / 3.0),
+            "{config}: residual / threshold per joint {residual:?}"
         );
     }
 }
