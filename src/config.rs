@@ -9,13 +9,15 @@
 //! first. Every error names the file and the key.
 //!
 //! Sections (see `config/gateway.toml` for a commented example):
-//! `[gateway]`, `[[bus]]`, `[model]`, `[[joint]]` (with `encoder`, `drive`, `torque_sensor`,
-//! `limits`), `[imu]`, `[ft]`, `[estop]`, `[distance]`, `[[heartbeat]]`, `[controller]`,
-//! `[trajectory]`, `[safety]`.
+//! `[gateway]` (with `[gateway.realtime]`), `[[bus]]`, `[model]`, `[[joint]]` (with
+//! `encoder`, `drive`, `torque_sensor`, `limits`), `[imu]`, `[ft]`, `[estop]`, `[distance]`,
+//! `[[heartbeat]]`, `[controller]`, `[trajectory]`, `[safety]`.
 
 pub mod check;
 mod motion;
 pub mod raw;
+#[cfg(test)]
+mod realtime_tests;
 #[cfg(test)]
 mod tests;
 mod validate;
@@ -62,6 +64,32 @@ pub struct Config {
     pub stop_ramp_ms: f64,
     /// After a reset, inputs stay healthy this long before motion resumes, ms.
     pub healthy_interval_ms: f64,
+    /// How the threads that keep time are scheduled (`[gateway.realtime]`); `None` when
+    /// `enabled = false`: nothing is applied.
+    pub realtime: Option<Realtime>,
+}
+
+/// `[gateway.realtime]`, validated, defaults filled in (docs/ARCHITECTURE.md, "Threads").
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Realtime {
+    /// SCHED_FIFO priority of the control thread and of the simulated robot's thread, 1..=99.
+    pub priority: u8,
+    /// SCHED_FIFO priority of the bus receive thread, 1..=99.
+    pub rx_priority: u8,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` for the process.
+    pub lock_memory: bool,
+    /// The CPUs the real-time threads run on (sorted, no duplicates); `None`: where the
+    /// process may run.
+    pub cpus: Option<Vec<usize>>,
+    /// A setting that could not be applied ends the run before anything is sent.
+    pub required: bool,
+}
+
+impl Realtime {
+    /// The default SCHED_FIFO priority: the one ros2_control's controller manager uses.
+    pub const DEFAULT_PRIORITY: u8 = 50;
+    /// The highest CPU number a CPU set can hold, plus one (glibc's `CPU_SETSIZE`).
+    pub const MAX_CPUS: usize = 1024;
 }
 
 impl Config {

@@ -97,6 +97,39 @@ pub struct GatewaySection {
     /// The gateway's own heartbeat to the drives (sent at its DBC cycle time).
     #[serde(default)]
     pub heartbeat: Option<GatewayHeartbeat>,
+    /// `[gateway.realtime]`: how the threads that keep time are scheduled (every key has a
+    /// default; the section may be left out).
+    #[serde(default)]
+    pub realtime: RealtimeSection,
+}
+
+/// `[gateway.realtime]` as written: SCHED_FIFO priorities, memory locking and CPU affinity of
+/// the control thread, the bus receive thread and the in-process simulated robot. Numbers are
+/// read wide so that validation can name a bad one; the defaults are filled in there
+/// ([`super::Realtime`]).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSection {
+    /// Apply the settings below (default true); false applies nothing.
+    #[serde(default)]
+    pub enabled: Option<bool>,
+    /// SCHED_FIFO priority of the control thread (and the simulated robot), 1 to 99 (default
+    /// 50).
+    #[serde(default)]
+    pub priority: Option<i64>,
+    /// SCHED_FIFO priority of the bus receive thread, 1 to 99 (default: `priority`).
+    #[serde(default)]
+    pub rx_priority: Option<i64>,
+    /// Lock the process's memory, `mlockall(MCL_CURRENT | MCL_FUTURE)` (default true).
+    #[serde(default)]
+    pub lock_memory: Option<bool>,
+    /// Run the real-time threads on these CPUs only (default: wherever the process may run).
+    #[serde(default)]
+    pub cpus: Option<Vec<i64>>,
+    /// End the run, before anything is sent, when a setting could not be applied (default
+    /// false: say so on stderr and go on).
+    #[serde(default)]
+    pub required: Option<bool>,
 }
 
 /// `[[bus]]`.

@@ -3,7 +3,7 @@
 //! and each names its key (docs/ARCHITECTURE.md, "Conventions": errors name their place).
 
 use super::motion::{controller, drive_gains, trajectory};
-use crate::config::{Bus, Config, ConfigFile, Interface, Problems};
+use crate::config::{Bus, Config, ConfigFile, Interface, Problems, Realtime};
 use crate::joints::MAX_JOINTS;
 use crate::safety::config::SafetyParams;
 use crate::safety::{MAX_BUSES, MAX_STREAMS};
@@ -24,6 +24,7 @@ pub(super) fn build(f: &ConfigFile, p: &mut Problems) -> Option<Config> {
     let drive_gains = drive_gains(f, p);
     let trajectory = trajectory(f, p);
     let safety = safety(f, p);
+    let realtime = realtime(f, p);
     Some(Config {
         file: f.clone(),
         roles: f.roles(),
@@ -35,7 +36,73 @@ pub(super) fn build(f: &ConfigFile, p: &mut Problems) -> Option<Config> {
         safety: safety?,
         stop_ramp_ms: f.safety.stop_ramp_ms,
         healthy_interval_ms: f.safety.healthy_interval_ms,
+        realtime,
     })
+}
+
+/// `[gateway.realtime]`: the defaults filled in, priorities in SCHED_FIFO's 1..=99, CPU
+/// numbers a CPU set can hold (whether this machine has them is checked when the run starts,
+/// by `app::realtime`). `None` when disabled.
+fn realtime(f: &ConfigFile, p: &mut Problems) -> Option<Realtime> {
+    let r = &f.gateway.realtime;
+    let enabled = r.enabled.unwrap_or(true);
+    let mut prio = |key: &str, v: Option<i64>, default: u8| match v {
+        None => default,
+        Some(x) => match u8::try_from(x) {
+            Ok(x) if (1..=99).contains(&x) => x,
+            _ => {
+                p.add(
+                    format!("gateway.realtime.{key}"),
+                    format!("a SCHED_FIFO priority is 1 to 99, not {x}"),
+                );
+                default
+            }
+        },
+    };
+    let priority = prio("priority", r.priority, Realtime::DEFAULT_PRIORITY);
+    let rx_priority = prio("rx_priority", r.rx_priority, priority);
+    let cpus = r.cpus.as_ref().map(|list| realtime_cpus(list, p));
+    let required = r.required.unwrap_or(false);
+    p.require(
+        enabled || !required,
+        "gateway.realtime.required",
+        "required = true asks for settings that enabled = false turns off",
+    );
+    enabled.then_some(Realtime {
+        priority,
+        rx_priority,
+        lock_memory: r.lock_memory.unwrap_or(true),
+        cpus,
+        required,
+    })
+}
+
+/// `gateway.realtime.cpus`: at least one, each below [`Realtime::MAX_CPUS`], none twice.
+fn realtime_cpus(list: &[i64], p: &mut Problems) -> Vec<usize> {
+    let key = "gateway.realtime.cpus";
+    p.require(
+        !list.is_empty(),
+        key,
+        "an empty CPU list leaves nowhere to run: give at least one CPU, or leave the key out",
+    );
+    let mut cpus = Vec::with_capacity(list.len());
+    for &c in list {
+        match usize::try_from(c) {
+            Ok(c) if c < Realtime::MAX_CPUS => {
+                if cpus.contains(&c) {
+                    p.add(key, format!("CPU {c} is listed twice"));
+                } else {
+                    cpus.push(c);
+                }
+            }
+            _ => p.add(
+                key,
+                format!("CPU numbers are 0 to {}, not {c}", Realtime::MAX_CPUS - 1),
+            ),
+        }
+    }
+    cpus.sort_unstable();
+    cpus
 }
 
 fn gateway(f: &ConfigFile, p: &mut Problems) {
