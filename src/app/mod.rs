@@ -1,6 +1,7 @@
 //! The command layer (the composition root): one file per subcommand, the thin shells that
 //! read files and open buses, decide whether the simulated robot is attached, and call the
-//! pure cores; [`cli`] holds the clap definitions and [`summary`] the run summary.
+//! pure cores; [`cli`] holds the clap definitions, [`summary`] the run summary and
+//! [`realtime`] the real-time setup of the threads that keep time.
 //!
 //! Each `run` returns the exit code (see [`crate::exit`]); an error wrapped in [`UsageError`]
 //! means the user's input was wrong (exit 2, nothing was sent to any bus), any other error is
@@ -12,6 +13,7 @@ pub mod convert;
 pub mod decode;
 pub mod encode;
 pub mod model;
+pub mod realtime;
 pub mod record;
 pub mod replay;
 pub mod resim;

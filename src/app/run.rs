@@ -10,6 +10,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, bail};
 
+use super::realtime::{Realtime, Role};
 use super::summary::{Summary, print_summary, summarize};
 use super::usage;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
@@ -285,6 +286,11 @@ pub fn run_gateway(
     opts: &RunOptions,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<Summary> {
+    let realtime = Realtime::new(cfg.realtime.as_ref());
+    realtime
+        .check_cpus()
+        .map_err(|e| usage(format!("{}: {e}", loaded.path.display())))?;
+    realtime.lock_memory();
     let db = Arc::new(loaded.database()?);
     let gw = new_gateway(loaded, cfg, opts, &db)?;
     let reset_asked = Arc::new(AtomicBool::new(false));
@@ -302,8 +308,11 @@ pub fn run_gateway(
         .and_then(Recorder::handle)
         .map(|h| Journal::new(h, &bus_names, &joint_names));
     let mut engine = Engine::new(gw, journal);
+    // The bus receive thread: the runtime's one worker, real-time as it starts.
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
+        .thread_name("cangate-rx")
+        .on_thread_start(realtime.hook(Role::Rx))
         .enable_all()
         .build()?;
     let live_opts = live_options(cfg, opts, bus_names);
@@ -314,28 +323,28 @@ pub fn run_gateway(
         sim: None,
     };
     let sim_stop = Arc::new(AtomicBool::new(false));
-    let (stats, result) = if sim {
+    let control = Control {
+        realtime: &realtime,
+        rt: &rt,
+        opts: &live_opts,
+        clock: clock.clone(),
+    };
+    let ran = if sim {
         let vbus = VirtualBus::new("sim");
-        term.sim = Some(start_sim(loaded, opts, &db, &vbus, sim_stop.clone())?);
+        let rt_sim = realtime.clone();
+        term.sim = Some(start_sim(
+            loaded,
+            opts,
+            &db,
+            &vbus,
+            sim_stop.clone(),
+            rt_sim,
+        )?);
         let ports = sim_ports(&vbus, &engine, cfg);
-        go(
-            &mut engine,
-            ports,
-            &rt,
-            &live_opts,
-            clock.clone(),
-            &mut term,
-        )
+        control.run(&mut engine, ports, &mut term, &[Role::Rx, Role::Sim])
     } else {
         let ports = socketcan_ports(cfg, &rt)?;
-        go(
-            &mut engine,
-            ports,
-            &rt,
-            &live_opts,
-            clock.clone(),
-            &mut term,
-        )
+        control.run(&mut engine, ports, &mut term, &[Role::Rx])
     };
     if opts.status_line {
         eprintln!();
@@ -348,8 +357,11 @@ pub fn run_gateway(
         let _ = t.join();
     }
     finish_recorder(recorder)?;
+    let (stats, result) = ran?;
     result?;
-    Ok(summarize(&engine.gw, &cfg.file, &stats, t0))
+    let mut summary = summarize(&engine.gw, &cfg.file, &stats, t0);
+    summary.realtime = Some(realtime.report());
+    Ok(summary)
 }
 
 /// The gateway of the config, with its model, waiting for a reset when asked to.
@@ -443,15 +455,43 @@ fn socketcan_ports(
     Ok(LivePorts::one_per_bus(buses))
 }
 
-fn go<B: LiveBus>(
-    engine: &mut Engine,
-    ports: LivePorts<B>,
-    rt: &tokio::runtime::Runtime,
-    opts: &LiveOptions,
+/// What the control thread runs on.
+struct Control<'a> {
+    realtime: &'a Realtime,
+    rt: &'a tokio::runtime::Runtime,
+    opts: &'a LiveOptions,
     clock: Arc<dyn Clock>,
-    op: &mut Terminal,
-) -> (LiveStats, Result<(), LiveError>) {
-    live::run(engine, ports, rt, opts, clock, op)
+}
+
+impl Control<'_> {
+    /// The live loop on a thread of its own, `control`, which applies its real-time setting
+    /// first (so that no other thread inherits it), waits for the other real-time threads
+    /// (`others`) to have applied theirs, and says in one line what was not applied. With
+    /// `required = true` and something not applied it ends there, before anything is sent.
+    fn run<B: LiveBus>(
+        &self,
+        engine: &mut Engine,
+        ports: LivePorts<B>,
+        op: &mut Terminal,
+        others: &[Role],
+    ) -> anyhow::Result<(LiveStats, Result<(), LiveError>)> {
+        std::thread::scope(|s| {
+            let control = std::thread::Builder::new()
+                .name("control".into())
+                .spawn_scoped(s, || {
+                    self.realtime.apply_here(Role::Control);
+                    self.realtime.wait_for(others, Duration::from_secs(1));
+                    if self.realtime.announce().is_err() {
+                        bail!("the real-time setup is required and was not applied");
+                    }
+                    let clock = self.clock.clone();
+                    Ok(live::run(engine, ports, self.rt, self.opts, clock, op))
+                })?;
+            control
+                .join()
+                .map_err(|_| anyhow!("the control thread panicked"))?
+        })
+    }
 }
 
 /// The simulated robot on its own thread, on the in-process bus.
@@ -461,6 +501,7 @@ fn start_sim(
     db: &crate::dbc::Database,
     vbus: &VirtualBus,
     stop: Arc<AtomicBool>,
+    realtime: Arc<Realtime>,
 ) -> anyhow::Result<std::thread::JoinHandle<Result<(), String>>> {
     let cfg = &loaded.file;
     let mut sim = SimRobot::new(
@@ -477,6 +518,8 @@ fn start_sim(
     Ok(std::thread::Builder::new()
         .name("sim".into())
         .spawn(move || {
+            realtime.apply_here(Role::Sim);
+            drop(realtime);
             let r = run_realtime(&mut sim, &mut port, &SystemClock, &stop, None);
             r.map(|_| ()).map_err(|e| e.to_string())
         })?)

@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
 
+use super::realtime::{Realtime, Role};
 use super::usage;
 use crate::can::virtual_bus::VirtualBus;
 use crate::clock::{Clock, SystemClock};
@@ -103,6 +104,11 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
     }
     let (mut sim, config) = build_robot(&args.config, &args.fault, args.seed)?;
     let iface = sim_interface(args, &config)?;
+    let realtime = Realtime::new(config.realtime.as_ref());
+    realtime
+        .check_cpus()
+        .map_err(|e| usage(format!("{}: {e}", args.config.display())))?;
+    realtime.lock_memory();
     let stop = Arc::new(AtomicBool::new(false));
     let signals = spawn_signal_thread(stop.clone())?;
     let clock = SystemClock;
@@ -113,13 +119,20 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
                 "sim: the config's bus is the in-process one; running on a private in-process bus (give --bus vcan0 to reach other programs)"
             );
             let bus = VirtualBus::new("sim");
-            run_on_virtual(&mut sim, &bus, &clock, &stop, args.duration)
+            // This thread is the robot's from here on (the signal thread started before).
+            realtime.apply_here(Role::Sim);
+            realtime_ready(&realtime, &[Role::Sim])
+                .and_then(|()| run_on_virtual(&mut sim, &bus, &clock, &stop, args.duration))
         }
         Interface::SocketCan(name) => {
             let ids: Vec<_> = sim.rx_ids().collect();
-            match SocketCanPort::open(name, &ids) {
+            match SocketCanPort::open_with(name, &ids, realtime.hook(Role::SimRx)) {
                 Ok(mut port) => {
-                    run_realtime(&mut sim, &mut port, &clock, &stop, d).map_err(anyhow::Error::from)
+                    realtime.apply_here(Role::Sim);
+                    realtime_ready(&realtime, &[Role::Sim, Role::SimRx]).and_then(|()| {
+                        run_realtime(&mut sim, &mut port, &clock, &stop, d)
+                            .map_err(anyhow::Error::from)
+                    })
                 }
                 Err(e) => Err(anyhow::Error::from(e)),
             }
@@ -146,6 +159,15 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
             Ok(exit::RUNTIME)
         }
     }
+}
+
+/// Once every thread of `roles` has applied its real-time setting: the one line about what
+/// was not applied, and an error when `required = true` asks for it.
+fn realtime_ready(realtime: &Realtime, roles: &[Role]) -> anyhow::Result<()> {
+    realtime.wait_for(roles, std::time::Duration::from_secs(1));
+    realtime
+        .announce()
+        .map_err(|_| anyhow::anyhow!("the real-time setup is required and was not applied"))
 }
 
 /// The interface to run on: `--bus`, else the interface of the first joint's bus.

@@ -89,6 +89,8 @@ pub struct Summary {
     /// Times an input stream went stale.
     pub stale_events: u64,
     pub result: Outcome,
+    /// The real-time setup: what each thread that keeps time got (set by `run_gateway`).
+    pub realtime: Option<super::realtime::RealtimeReport>,
 }
 
 impl Summary {
@@ -163,6 +165,7 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         device_faults: m.device_faults,
         stale_events: m.stale_events,
         result: outcome(gw),
+        realtime: None,
     }
 }
 
@@ -197,6 +200,9 @@ pub fn print_summary(
             "  bus {bus}: {} frames in, {} out ({:.0} frames/s, load {:.1} %), {} TX-full, {} error frames, {} dropped in",
             f.rx, f.tx, f.frames_per_s, f.load_pct, f.tx_full, f.errors, f.rx_dropped
         )?;
+    }
+    if let Some(r) = &s.realtime {
+        super::realtime::print(out, r)?;
     }
     if s.device_faults > 0 {
         writeln!(

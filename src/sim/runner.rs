@@ -82,8 +82,20 @@ impl std::fmt::Debug for SocketCanPort {
 impl SocketCanPort {
     /// Opens `iface`, receiving only `rx_ids`.
     pub fn open(iface: &str, rx_ids: &[CanId]) -> Result<Self, BusIoError> {
+        Self::open_with(iface, rx_ids, || {})
+    }
+
+    /// [`SocketCanPort::open`], with `on_thread_start` run first on each thread of the
+    /// receive runtime (the caller's real-time setup: scheduling, CPU affinity).
+    pub fn open_with(
+        iface: &str,
+        rx_ids: &[CanId],
+        on_thread_start: impl Fn() + Send + Sync + 'static,
+    ) -> Result<Self, BusIoError> {
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
+            .thread_name("sim-rx")
+            .on_thread_start(on_thread_start)
             .enable_all()
             .build()
             .map_err(|source| BusIoError::Io {
