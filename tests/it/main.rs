@@ -8,6 +8,7 @@ mod devices;
 mod gateway;
 mod layers;
 mod model;
+mod realtime;
 mod record;
 mod resim;
 mod run_sim;
