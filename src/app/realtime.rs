@@ -104,7 +104,7 @@ pub struct RealtimeReport {
 enum Memory {
     NotAsked,
     Locked,
-    Refused(Errno),
+    Refused(why::MemoryRefused),
 }
 
 /// What one thread asked and got.
@@ -172,7 +172,8 @@ impl Realtime {
     }
 
     /// Locks the process's memory when asked (`mlockall(MCL_CURRENT | MCL_FUTURE)`): every page
-    /// mapped now and later stays in RAM, so the loop never waits for a page fault.
+    /// mapped now and later stays in RAM, so the loop never waits for a page fault. Not tried
+    /// where a later allocation could be refused for it (`why::may_lock_memory`).
     pub fn lock_memory(&self) {
         if !self.spec.as_ref().is_some_and(|s| s.lock_memory) {
             return;
@@ -185,7 +186,10 @@ impl Realtime {
         let r = if *held > 0 {
             Ok(())
         } else {
-            mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)
+            why::may_lock_memory(&Limits::of_this_process()).and_then(|()| {
+                mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)
+                    .map_err(why::MemoryRefused::Errno)
+            })
         };
         st.memory = match r {
             Ok(()) => {

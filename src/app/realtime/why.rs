@@ -48,6 +48,26 @@ impl Limits {
     }
 }
 
+/// Why the process's memory was not locked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MemoryRefused {
+    /// Not tried: without CAP_IPC_LOCK, `MCL_FUTURE` counts every later mapping (a thread's
+    /// stack, a large allocation) against this RLIMIT_MEMLOCK, bytes, and the kernel refuses
+    /// one beyond it: a thread or an allocation would fail in the middle of the run.
+    FiniteLimit(u64),
+    /// `mlockall` failed.
+    Errno(Errno),
+}
+
+/// Whether to call `mlockall(MCL_CURRENT | MCL_FUTURE)` at all: only when no later mapping
+/// can be refused because of it (CAP_IPC_LOCK, or an unlimited RLIMIT_MEMLOCK).
+pub fn may_lock_memory(lim: &Limits) -> Result<(), MemoryRefused> {
+    match (lim.cap_ipc_lock, lim.memlock) {
+        (true, _) | (false, None) => Ok(()),
+        (false, Some(n)) => Err(MemoryRefused::FiniteLimit(n)),
+    }
+}
+
 /// The effective user id and the effective capability mask of a `/proc/PID/status` text.
 pub fn parse_status(text: &str) -> (Option<u32>, Option<u64>) {
     let field = |name: &str| {
@@ -158,8 +178,8 @@ pub struct Refused {
     pub sched: Vec<(&'static str, u8, Errno)>,
     /// CPU affinity: (thread, errno).
     pub affinity: Vec<(&'static str, Errno)>,
-    /// `mlockall`.
-    pub memory: Option<Errno>,
+    /// The memory lock.
+    pub memory: Option<MemoryRefused>,
     /// The CPUs asked for.
     pub cpus: Option<Vec<usize>>,
 }
@@ -195,11 +215,10 @@ fn and_list(items: &[String]) -> String {
     }
 }
 
-/// "RLIMIT_RTPRIO is 0" / "unlimited".
-fn limit_words(name: &str, v: Option<u64>, unit: &str) -> String {
+/// "RLIMIT_RTPRIO is 0" / "is unlimited".
+fn limit_words(name: &str, v: Option<u64>) -> String {
     match v {
         None => format!("{name} is unlimited"),
-        Some(n) if unit == "bytes" => format!("{name} is {} KiB", n / 1024),
         Some(n) => format!("{name} is {n}"),
     }
 }
@@ -215,7 +234,7 @@ fn sched_why(errno: Errno, needed: u8, lim: &Limits) -> (String, bool) {
             } else {
                 "not root, no CAP_SYS_NICE"
             };
-            let rt = limit_words("RLIMIT_RTPRIO", lim.rtprio, "");
+            let rt = limit_words("RLIMIT_RTPRIO", lim.rtprio);
             (format!("EPERM: {who}, and {rt}, below {needed}"), true)
         }
         Errno::EPERM => (
@@ -228,23 +247,27 @@ fn sched_why(errno: Errno, needed: u8, lim: &Limits) -> (String, bool) {
     }
 }
 
-/// Why `mlockall` was refused, and whether raising the limit (or the capability) would allow
-/// it.
-fn memory_why(errno: Errno, lim: &Limits) -> (String, bool) {
-    match errno {
-        Errno::ENOMEM | Errno::EPERM if !lim.cap_ipc_lock => {
-            let who = if lim.root {
-                "root without CAP_IPC_LOCK"
-            } else {
-                "no CAP_IPC_LOCK"
-            };
-            let ml = limit_words("RLIMIT_MEMLOCK", lim.memlock, "bytes");
-            (
-                format!("{errno:?}: {who}, and {ml}, less than the process maps"),
-                true,
-            )
+/// Why the memory was not locked, and whether raising the limit (or the capability) would
+/// allow it.
+fn memory_why(m: MemoryRefused, lim: &Limits) -> (String, bool) {
+    let who = if lim.root {
+        "root without CAP_IPC_LOCK"
+    } else {
+        "no CAP_IPC_LOCK"
+    };
+    match m {
+        MemoryRefused::FiniteLimit(n) => (
+            format!(
+                "not tried: {who}, and RLIMIT_MEMLOCK is {} KiB, not unlimited: every later \
+                 allocation would count against it, and one beyond it would fail mid-run",
+                n / 1024
+            ),
+            true,
+        ),
+        MemoryRefused::Errno(e @ (Errno::ENOMEM | Errno::EPERM)) if !lim.cap_ipc_lock => {
+            (format!("{e:?}: {who}"), true)
         }
-        e => (e.to_string(), false),
+        MemoryRefused::Errno(e) => (e.to_string(), false),
     }
 }
 
@@ -286,8 +309,8 @@ pub fn explain(r: &Refused, lim: &Limits) -> Option<Explanation> {
         ));
         other.push("check gateway.realtime.cpus against taskset and the cgroup's cpuset");
     }
-    if let Some(errno) = r.memory {
-        let (why, by_limits) = memory_why(errno, lim);
+    if let Some(m) = r.memory {
+        let (why, by_limits) = memory_why(m, lim);
         reasons.push(format!("memory locking ({why})"));
         if by_limits {
             ulimit.push("-l unlimited".to_string());
@@ -338,9 +361,44 @@ mod tests {
                 ("sim", 50, Errno::EPERM),
             ],
             affinity: vec![],
-            memory: Some(Errno::ENOMEM),
+            memory: may_lock_memory(&USER).err(),
             cpus: None,
         }
+    }
+
+    #[test]
+    fn memory_is_locked_only_where_no_later_allocation_can_be_refused_for_it() {
+        assert_eq!(
+            may_lock_memory(&USER),
+            Err(MemoryRefused::FiniteLimit(8 << 20))
+        );
+        let zero = Limits {
+            memlock: Some(0),
+            ..USER
+        };
+        assert_eq!(may_lock_memory(&zero), Err(MemoryRefused::FiniteLimit(0)));
+        let unlimited = Limits {
+            memlock: None,
+            ..USER
+        };
+        assert_eq!(may_lock_memory(&unlimited), Ok(()));
+        let cap = Limits {
+            cap_ipc_lock: true,
+            ..USER
+        };
+        assert_eq!(may_lock_memory(&cap), Ok(()));
+        // Refused although allowed: the kernel's word, nothing to raise.
+        let r = Refused {
+            memory: Some(MemoryRefused::Errno(Errno::EAGAIN)),
+            ..Refused::default()
+        };
+        let e = explain(&r, &cap).expect("refused");
+        assert!(
+            e.reason.starts_with("memory locking (EAGAIN"),
+            "{}",
+            e.reason
+        );
+        assert!(!e.hint.contains("ulimit"), "{}", e.hint);
     }
 
     #[test]
@@ -349,8 +407,9 @@ mod tests {
         assert_eq!(
             e.reason,
             "SCHED_FIFO priority 50 for the control, rx and sim threads (EPERM: not root, no \
-             CAP_SYS_NICE, and RLIMIT_RTPRIO is 0, below 50) and memory locking (ENOMEM: no \
-             CAP_IPC_LOCK, and RLIMIT_MEMLOCK is 8192 KiB, less than the process maps)"
+             CAP_SYS_NICE, and RLIMIT_RTPRIO is 0, below 50) and memory locking (not tried: no \
+             CAP_IPC_LOCK, and RLIMIT_MEMLOCK is 8192 KiB, not unlimited: every later \
+             allocation would count against it, and one beyond it would fail mid-run)"
         );
         assert_eq!(
             e.hint,
