@@ -9,6 +9,7 @@ mod gateway;
 mod layers;
 mod margins;
 mod model;
+mod realtime;
 mod record;
 mod resim;
 mod run_sim;
