@@ -229,6 +229,11 @@ fault_classes! {
     ///   `tx_queue_full`, `loop_overrun` = 1: the command path still works, so ramp (stale input →
     ///   cat 1 or 2, docs/ARCHITECTURE.md, "Safety model"); if standstill cannot be confirmed
     ///   within the ramp bound the stop escalates to 0.
+    /// * `plausibility` = 1: an encoder that disagrees with its drive is implausible input, and
+    ///   implausible input stops in category 1 or 2 because the command path still works (the
+    ///   drive reports the motion it makes; docs/ARCHITECTURE.md, "Safety model"), like
+    ///   `frozen`. Standstill cannot be confirmed on that encoder, so the ramp ends disabled
+    ///   (a category 2 hold would escalate to 0).
     /// * `never_received` = 0: the drives were never enabled on that data (fail-safe start).
     /// * `drive_fault`, `heartbeat` = 0: a faulted or silent drive cannot be trusted to follow
     ///   a ramp (ODrive disarms its axis on such errors, docs/ARCHITECTURE.md, "Facts we rely
@@ -286,6 +291,9 @@ fault_classes! {
         EStop => estop = Cat1,
         /// `overrun_count` consecutive control-loop overruns.
         LoopOverrun => loop_overrun = Cat1,
+        /// An encoder that stands still while its drive reports motion: the two position
+        /// sources of one joint disagree.
+        Plausibility => plausibility = Cat1,
     }
     // The escalations: a stop that failed cannot be retried softly.
     fixed {
@@ -300,7 +308,8 @@ fault_classes! {
 mod tests {
     use super::*;
 
-    /// The names are recorded and are config keys: this list changes only by appending.
+    /// The names are recorded and are config keys: this list changes only by appending (a new
+    /// configurable class at the end of the configurable ones).
     #[test]
     fn names_and_defaults_are_stable() {
         use StopCategory::{Cat0, Cat1};
@@ -328,11 +337,13 @@ mod tests {
             ("tx_queue_full", Cat1),
             ("estop", Cat1),
             ("loop_overrun", Cat1),
+            ("plausibility", Cat1),
+            // The escalations come after the configurable classes.
             ("stop_timeout", Cat0),
             ("standstill_lost", Cat0),
         ];
         assert_eq!(FaultClass::COUNT, golden.len());
-        assert_eq!(FaultClass::CONFIGURABLE.len(), 23);
+        assert_eq!(FaultClass::CONFIGURABLE.len(), 24);
         let defaults = Categories::default();
         for (i, (class, (name, cat))) in FaultClass::ALL.iter().zip(golden).enumerate() {
             assert_eq!(*class as usize, i, "{class:?}");

@@ -17,11 +17,10 @@
 //! Nothing here allocates, locks, reads a clock or panics after construction; time comes in
 //! as ns on a monotonic clock.
 
-use std::fmt;
-
 use crate::can::error::{BusError, ErrorState};
 use crate::joints::MAX_JOINTS;
 
+mod cause;
 mod class;
 pub mod config;
 pub mod limits;
@@ -29,6 +28,7 @@ pub mod pfl;
 pub mod ssm;
 pub mod supervisor;
 
+pub use cause::{Cause, E2eKind, FaultDetail, Quantity, decimals_for_step, round_to};
 pub use class::FaultClass;
 pub use config::{Categories, SafetyError, SafetyParams, SsmParams};
 pub use limits::JointLimits;
@@ -70,119 +70,6 @@ impl StopCategory {
             1 => Some(StopCategory::Cat1),
             2 => Some(StopCategory::Cat2),
             _ => None,
-        }
-    }
-}
-
-/// Which E2E check failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum E2eKind {
-    /// CRC mismatch.
-    Crc,
-    /// Alive counter repeated, skipped or out of order.
-    Counter,
-    /// Wrong data ID (masquerade).
-    DataId,
-}
-
-/// The details of a fault, as fixed data (formatting happens outside the hot path).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum FaultDetail {
-    /// No detail.
-    None,
-    /// A joint quantity against its limit (SI units of the class: rad, rad/s, rad/s², N·m).
-    Joint {
-        /// Joint index.
-        joint: u8,
-        /// Measured value.
-        value: f64,
-        /// The limit it violated.
-        limit: f64,
-    },
-    /// A scalar against its limit (m/s, N, m, N/cm², count).
-    Value {
-        /// Measured value.
-        value: f64,
-        /// The limit it violated.
-        limit: f64,
-    },
-    /// A body-region contact (Table 12.3); `pressure` says which limit tripped.
-    Region {
-        /// The region.
-        region: BodyRegion,
-        /// Force (N) or pressure (N/cm²).
-        value: f64,
-        /// Its limit (0 for a region with no allowance).
-        limit: f64,
-        /// The value is a pressure.
-        pressure: bool,
-    },
-    /// A stream (index as in [`TickInput::streams`]) and its age, ns (`u64::MAX`: never).
-    Stream {
-        /// Stream index.
-        stream: u8,
-        /// Age at the decision, ns.
-        age_ns: u64,
-    },
-    /// An E2E failure on a stream.
-    E2e {
-        /// Stream index (the runtime's numbering).
-        stream: u8,
-        /// Which check.
-        kind: E2eKind,
-    },
-    /// A drive's fault code.
-    Drive {
-        /// Joint index.
-        joint: u8,
-        /// Vendor fault code.
-        code: u32,
-    },
-    /// A bus.
-    Bus {
-        /// Bus index.
-        bus: u8,
-    },
-}
-
-/// Fault class plus detail.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Cause {
-    /// The class.
-    pub class: FaultClass,
-    /// The detail.
-    pub detail: FaultDetail,
-}
-
-impl fmt::Display for Cause {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.class.name())?;
-        match self.detail {
-            FaultDetail::None => Ok(()),
-            FaultDetail::Joint {
-                joint,
-                value,
-                limit,
-            } => write!(f, ": joint {joint} at {value} (limit {limit})"),
-            FaultDetail::Value { value, limit } => write!(f, ": {value} (limit {limit})"),
-            FaultDetail::Region {
-                region,
-                value,
-                limit,
-                pressure,
-            } => {
-                let unit = if pressure { "N/cm²" } else { "N" };
-                write!(f, ": {region:?} {value} {unit} (limit {limit} {unit})")
-            }
-            FaultDetail::Stream { stream, age_ns } if age_ns == u64::MAX => {
-                write!(f, ": stream {stream} never received")
-            }
-            FaultDetail::Stream { stream, age_ns } => {
-                write!(f, ": stream {stream} age {:.3} ms", age_ns as f64 * 1e-6)
-            }
-            FaultDetail::E2e { stream, kind } => write!(f, ": stream {stream} {kind:?}"),
-            FaultDetail::Drive { joint, code } => write!(f, ": joint {joint} code 0x{code:X}"),
-            FaultDetail::Bus { bus } => write!(f, ": bus {bus}"),
         }
     }
 }
@@ -338,6 +225,19 @@ pub enum SafetyInput {
         /// Receive time, ns.
         t_rx_ns: u64,
     },
+    /// The device layer refused a frame for the value of one of its signals (not finite,
+    /// outside the DBC range, or an enumeration value with no meaning): `non_finite` or
+    /// `out_of_range`, not an E2E failure.
+    BadValue {
+        /// Stream index.
+        stream: u8,
+        /// The signal, an index into the stream's DBC message's signals.
+        signal: u16,
+        /// The decoded value (NaN when the signal is absent from the frame).
+        value: f64,
+        /// Receive time, ns.
+        t_rx_ns: u64,
+    },
     /// A bus's fault-confinement state changed.
     Bus {
         /// Bus index (< [`MAX_BUSES`]).
@@ -396,6 +296,16 @@ impl StreamStatus {
     };
 }
 
+/// What a drive last reported of its joint (its status frame), for plausibility against the
+/// joint's encoder.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveReport {
+    /// Position, rad.
+    pub q_rad: f64,
+    /// Velocity, rad/s.
+    pub qd_rad_s: f64,
+}
+
 /// A person seen by the separation sensor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HumanInput {
@@ -437,6 +347,9 @@ pub struct TickInput {
     pub tau_ext_nm: Option<[f64; MAX_JOINTS]>,
     /// The velocity the controller is commanding, rad/s (frozen-encoder detection).
     pub qd_cmd_rad_s: [f64; MAX_JOINTS],
+    /// What each drive last reported (`None`: no status yet), for the plausibility of the
+    /// encoders.
+    pub drive: [Option<DriveReport>; MAX_JOINTS],
     /// Receive time of the newest frame the state was built from, ns (for latency).
     pub t_sample_ns: u64,
     /// Tool (TCP) speed, m/s.
@@ -467,6 +380,7 @@ impl TickInput {
             tau_measured_nm: None,
             tau_ext_nm: None,
             qd_cmd_rad_s: [0.0; MAX_JOINTS],
+            drive: [None; MAX_JOINTS],
             t_sample_ns: 0,
             tool_speed_m_s: None,
             human: None,

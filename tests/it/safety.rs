@@ -6,9 +6,9 @@ use cangate::can::error::{BusError, ErrorState};
 use cangate::joints::{JointCommand, MAX_JOINTS};
 use cangate::safety::JointLimits;
 use cangate::safety::{
-    Action, BodyRegion, CommandKind, ContactInput, E2eKind, FaultClass, HumanInput, ResetRefused,
-    STOP_LOG_LEN, SafetyError, SafetyInput, SafetyParams, StopCategory, StreamClass, StreamStatus,
-    Supervisor, SupervisorState, TickInput,
+    Action, BodyRegion, CommandKind, ContactInput, DriveReport, E2eKind, FaultClass, FaultDetail,
+    HumanInput, ResetRefused, STOP_LOG_LEN, SafetyError, SafetyInput, SafetyParams, StopCategory,
+    StreamClass, StreamStatus, Supervisor, SupervisorState, TickInput,
 };
 use proptest::prelude::*;
 
@@ -163,6 +163,18 @@ fn inject(s: &mut Supervisor, class: FaultClass) {
                 s.on_tick(&t, T0 + k * MS);
             }
         }
+        F::Plausibility => {
+            let mut t = rest();
+            t.q_rad = [0.5; MAX_JOINTS];
+            t.qd_cmd_rad_s = [1.0; MAX_JOINTS];
+            t.drive = [Some(DriveReport {
+                q_rad: 0.52,
+                qd_rad_s: 1.0,
+            }); MAX_JOINTS];
+            for k in 0..30 {
+                s.on_tick(&t, T0 + k * MS);
+            }
+        }
         F::E2e => frame(
             s,
             SafetyInput::E2eFault {
@@ -270,6 +282,7 @@ fn every_fault_class_reaches_its_configured_category() {
                         FaultClass::Stale
                             | FaultClass::NeverReceived
                             | FaultClass::Frozen
+                            | FaultClass::Plausibility
                             | FaultClass::NonFinite
                             | FaultClass::OutOfRange
                     ) && s.stops().last().map(|r| r.cause.class)
@@ -301,6 +314,91 @@ fn every_fault_class_reaches_its_configured_category() {
     }
 }
 
+/// Encoder against drive: an encoder that stands still while motion is commanded and its
+/// drive reports the joint moving is `plausibility` after `frozen_cycles` ticks, and at once
+/// (the first cause, before the collision) when the external torque trips on its collapsed
+/// velocity; with the drive reporting no motion it is `frozen`; with every encoder moving, an
+/// external torque over its threshold stays a collision.
+#[test]
+fn a_still_encoder_is_judged_against_its_drive() {
+    let p = SafetyParams::default();
+    let cycles = u64::from(p.frozen_cycles);
+    let still = |drive_qd: Option<f64>| {
+        let mut t = rest();
+        t.q_rad = [0.5; MAX_JOINTS];
+        t.qd_cmd_rad_s[1] = 1.0;
+        t.drive[1] = drive_qd.map(|qd_rad_s| DriveReport {
+            q_rad: 0.52,
+            qd_rad_s,
+        });
+        t
+    };
+    let first = |s: &Supervisor| s.stops().first().map(|r| r.cause);
+    // The drive reports motion: plausibility once the encoder has been still too long.
+    let mut s = running(&p);
+    for k in 0..=cycles {
+        s.on_tick(&still(Some(0.8)), T0 + k * MS);
+    }
+    assert!(s.stops().is_empty(), "{:?}", s.stops());
+    s.on_tick(&still(Some(0.8)), T0 + (cycles + 1) * MS);
+    let c = first(&s).expect("a stop");
+    assert_eq!(c.class, FaultClass::Plausibility);
+    assert!(
+        matches!(c.detail, FaultDetail::Plausibility { joint: 1, ticks, drive_qd_rad_s, .. }
+            if u64::from(ticks) == cycles + 1 && drive_qd_rad_s == 0.8),
+        "{c:?}"
+    );
+    // The drive reports none (or NaN): the encoder is frozen.
+    for drive in [None, Some(0.0), Some(f64::NAN)] {
+        let mut s = running(&p);
+        for k in 0..=cycles + 1 {
+            s.on_tick(&still(drive), T0 + k * MS);
+        }
+        assert_eq!(
+            first(&s).map(|c| c.class),
+            Some(FaultClass::Frozen),
+            "{drive:?}"
+        );
+    }
+    // The external torque trips two ticks into the stillness: plausibility first, at once.
+    let mut s = running(&p);
+    for k in 0..3 {
+        let mut t = still(Some(0.8));
+        if k == 2 {
+            let mut ext = [0.0; MAX_JOINTS];
+            ext[0] = 11.0; // 20 % of 50 N·m = 10 N·m
+            t.tau_ext_nm = Some(ext);
+        }
+        s.on_tick(&t, T0 + k * MS);
+    }
+    let c = first(&s).expect("a stop");
+    assert_eq!(c.class, FaultClass::Plausibility, "{:?}", s.stops());
+    assert!(
+        matches!(
+            c.detail,
+            FaultDetail::Plausibility {
+                joint: 1,
+                ticks: 2,
+                ..
+            }
+        ),
+        "{c:?}"
+    );
+    // Every encoder moving: the same torque is a collision.
+    let mut s = running(&p);
+    for k in 0..3 {
+        let mut t = still(Some(0.8));
+        t.q_rad[1] = 0.5 + 0.001 * k as f64;
+        if k == 2 {
+            let mut ext = [0.0; MAX_JOINTS];
+            ext[0] = 11.0;
+            t.tau_ext_nm = Some(ext);
+        }
+        s.on_tick(&t, T0 + k * MS);
+    }
+    assert_eq!(first(&s).map(|c| c.class), Some(FaultClass::Collision));
+}
+
 #[test]
 fn hard_limit_is_decided_on_the_frame_itself() {
     let mut s = running(&SafetyParams::default());
@@ -327,7 +425,7 @@ fn hard_limit_is_decided_on_the_frame_itself() {
     assert_eq!(r.snapshot.qd_rad_s[4], -0.5);
     let text = r.cause.to_string();
     assert!(
-        text.contains("hard_position_limit: joint 4 at -3.01 (limit -3)"),
+        text.contains("hard_position_limit: joint[4] at -3.0100 rad (limit -3.0000 rad)"),
         "{text}"
     );
 }
@@ -656,7 +754,7 @@ fn ssm_reproduces_the_digest_vector() {
         assert_eq!(!s.stops().is_empty(), trips, "{d} m: {:?}", s.stops());
         if trips {
             let c = s.stops()[0].cause.to_string();
-            assert!(c.contains("separation: 1.05 (limit 1.06)"), "{c}");
+            assert!(c.contains("separation: 1.050 m (limit 1.060 m)"), "{c}");
         }
     }
     // Unmeasured human speed: ISO 13855 1.6 m/s, same result. Unknown robot speed: S_p = ∞.

@@ -3,7 +3,7 @@
 
 use crate::can::error::ErrorState;
 
-use super::super::{FaultClass, FaultDetail, MAX_BUSES, SafetyInput};
+use super::super::{FaultClass, FaultDetail, MAX_BUSES, Quantity, SafetyInput};
 use super::Supervisor;
 
 impl Supervisor {
@@ -42,6 +42,27 @@ impl Supervisor {
                 let lat = t_ns.saturating_sub(t_rx_ns);
                 let detail = FaultDetail::E2e { stream, kind };
                 self.fault(FaultClass::E2e, detail, lat, t_ns, false);
+            }
+            SafetyInput::BadValue {
+                stream,
+                signal,
+                value,
+                t_rx_ns,
+            } => {
+                // The value's own class: a NaN is not an E2E failure, nor is a reading beyond
+                // its DBC range (docs/ARCHITECTURE.md, "Safety model").
+                let lat = t_ns.saturating_sub(t_rx_ns);
+                let class = if value.is_finite() {
+                    FaultClass::OutOfRange
+                } else {
+                    FaultClass::NonFinite
+                };
+                let detail = FaultDetail::Signal {
+                    stream,
+                    signal,
+                    value,
+                };
+                self.fault(class, detail, lat, t_ns, false);
             }
             SafetyInput::Bus {
                 bus,
@@ -112,13 +133,18 @@ impl Supervisor {
         let lat = t_ns.saturating_sub(t_rx_ns);
         let f =
             (force_n[0] * force_n[0] + force_n[1] * force_n[1] + force_n[2] * force_n[2]).sqrt();
-        let detail = FaultDetail::Value {
-            value: f,
-            limit: self.contact_force_limit_n,
-        };
         if !f.is_finite() {
+            let detail = FaultDetail::NotFinite {
+                joint: None,
+                quantity: Quantity::Force,
+                value: f,
+            };
             self.fault(FaultClass::NonFinite, detail, lat, t_ns, false);
         } else if f > self.contact_force_limit_n {
+            let detail = FaultDetail::Value {
+                value: f,
+                limit: self.contact_force_limit_n,
+            };
             self.fault(FaultClass::ContactForce, detail, lat, t_ns, false);
         }
     }
@@ -160,7 +186,8 @@ impl Supervisor {
         }
     }
 
-    /// |value| against a positive limit; NaN is a non-finite fault.
+    /// |value| against a positive limit; NaN is a non-finite fault. `class` is one of the
+    /// joint-limit classes (velocity, acceleration, torque, collision: what the value measures).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn check_limit(
         &mut self,
@@ -172,14 +199,24 @@ impl Supervisor {
         t_ns: u64,
         from_tick: bool,
     ) {
-        let detail = FaultDetail::Joint {
-            joint: joint as u8,
-            value,
-            limit,
-        };
         if !value.is_finite() {
+            let quantity = match class {
+                FaultClass::VelocityLimit => Quantity::Velocity,
+                FaultClass::AccelerationLimit => Quantity::Acceleration,
+                _ => Quantity::Torque,
+            };
+            let detail = FaultDetail::NotFinite {
+                joint: Some(joint as u8),
+                quantity,
+                value,
+            };
             self.fault(FaultClass::NonFinite, detail, lat, t_ns, from_tick);
         } else if value.abs() > limit {
+            let detail = FaultDetail::Joint {
+                joint: joint as u8,
+                value,
+                limit,
+            };
             self.fault(class, detail, lat, t_ns, from_tick);
         }
     }
@@ -197,10 +234,10 @@ impl Supervisor {
         let [lo, hi] = self.hard[i];
         let [slo, shi] = self.soft[i];
         if !q.is_finite() {
-            let d = FaultDetail::Joint {
-                joint: j,
+            let d = FaultDetail::NotFinite {
+                joint: Some(j),
+                quantity: Quantity::Position,
                 value: q,
-                limit: hi,
             };
             self.fault(FaultClass::NonFinite, d, lat, t_ns, from_tick);
         } else if q < lo || q > hi {

@@ -54,6 +54,8 @@ impl Supervisor {
     }
 
     fn check_joints(&mut self, tick: &TickInput, lat: u64, t_ns: u64) {
+        // The first joint whose encoder stands still while its drive reports motion.
+        let mut still = None;
         for i in 0..self.n {
             let (q, qd) = (tick.q_rad[i], tick.qd_rad_s[i]);
             if q.is_finite() {
@@ -86,31 +88,76 @@ impl Supervisor {
                     true,
                 );
             }
-            if let Some(ext) = tick.tau_ext_nm {
-                let limit = self.collision_nm[i];
-                self.check_limit(FaultClass::Collision, i, ext[i], limit, lat, t_ns, true);
+            if self.check_still_encoder(i, tick, lat, t_ns) && still.is_none() {
+                still = Some(i);
             }
-            // Frozen: bit-identical position for more than N ticks while commanded to move.
-            let moving = tick.qd_cmd_rad_s[i].abs() > self.frozen_min_speed;
-            if self.state == SupervisorState::Running && moving && q.is_finite() {
-                if q.to_bits() == self.frozen_q[i].to_bits() {
-                    self.frozen_n[i] = self.frozen_n[i].saturating_add(1);
-                } else {
-                    self.frozen_n[i] = 0;
-                    self.frozen_q[i] = q;
-                }
-                if self.frozen_n[i] > self.frozen_cycles {
-                    let d = FaultDetail::Joint {
-                        joint: i as u8,
-                        value: f64::from(self.frozen_n[i]),
-                        limit: f64::from(self.frozen_cycles),
-                    };
-                    self.fault(FaultClass::Frozen, d, lat, t_ns, true);
-                }
+        }
+        let Some(ext) = tick.tau_ext_nm else { return };
+        // The external torque comes from every joint's encoder (the momentum observer, book
+        // §12.2): an encoder that stops dead while its drive reports motion collapses its
+        // velocity estimate, which reads as an impulse from outside, ticks before the encoder
+        // counts as frozen. When the estimate trips with such an encoder, the disagreement
+        // is the first cause; the collision is decided right after it, as always (a more
+        // severe category escalates the stop).
+        let trips = (0..self.n).any(|i| ext[i].abs() > self.collision_nm[i]);
+        if let Some(i) = still.filter(|_| trips) {
+            let d = self.plausibility(i, tick);
+            self.fault(FaultClass::Plausibility, d, lat, t_ns, true);
+        }
+        for i in 0..self.n {
+            let limit = self.collision_nm[i];
+            self.check_limit(FaultClass::Collision, i, ext[i], limit, lat, t_ns, true);
+        }
+    }
+
+    /// A still encoder on joint `i`: its position bit-identical for more than `frozen_cycles`
+    /// ticks while motion is commanded is `frozen`, or, when the drive's status reports the
+    /// joint moving (faster than `frozen_min_speed_rad_s`), `plausibility`: the encoder against
+    /// the drive. Returns whether the encoder stands still while motion is commanded and the
+    /// drive reports it (from the first such tick on).
+    fn check_still_encoder(&mut self, i: usize, tick: &TickInput, lat: u64, t_ns: u64) -> bool {
+        let q = tick.q_rad[i];
+        let commanded = tick.qd_cmd_rad_s[i].abs() > self.frozen_min_speed;
+        if !(self.state == SupervisorState::Running && commanded && q.is_finite()) {
+            self.frozen_n[i] = 0;
+            self.frozen_q[i] = q;
+            return false;
+        }
+        if q.to_bits() == self.frozen_q[i].to_bits() {
+            self.frozen_n[i] = self.frozen_n[i].saturating_add(1);
+        } else {
+            self.frozen_n[i] = 0;
+            self.frozen_q[i] = q;
+        }
+        // A NaN velocity is not motion (`abs() > x` is false).
+        let drive_moves = tick.drive[i].is_some_and(|d| d.qd_rad_s.abs() > self.frozen_min_speed);
+        if self.frozen_n[i] > self.frozen_cycles {
+            if drive_moves {
+                let d = self.plausibility(i, tick);
+                self.fault(FaultClass::Plausibility, d, lat, t_ns, true);
             } else {
-                self.frozen_n[i] = 0;
-                self.frozen_q[i] = q;
+                let d = FaultDetail::Joint {
+                    joint: i as u8,
+                    value: f64::from(self.frozen_n[i]),
+                    limit: f64::from(self.frozen_cycles),
+                };
+                self.fault(FaultClass::Frozen, d, lat, t_ns, true);
             }
+        }
+        self.frozen_n[i] > 0 && drive_moves
+    }
+
+    /// The plausibility detail of joint `i` (its drive has reported).
+    fn plausibility(&self, i: usize, tick: &TickInput) -> FaultDetail {
+        let (drive_q_rad, drive_qd_rad_s) =
+            tick.drive[i].map_or((f64::NAN, f64::NAN), |d| (d.q_rad, d.qd_rad_s));
+        FaultDetail::Plausibility {
+            joint: i as u8,
+            q_rad: tick.q_rad[i],
+            drive_q_rad,
+            drive_qd_rad_s,
+            limit_rad_s: self.frozen_min_speed,
+            ticks: self.frozen_n[i],
         }
     }
 
@@ -318,5 +365,6 @@ impl Supervisor {
 const BLIND_MASK: u32 = (1 << FaultClass::Stale as u32)
     | (1 << FaultClass::NeverReceived as u32)
     | (1 << FaultClass::Frozen as u32)
+    | (1 << FaultClass::Plausibility as u32)
     | (1 << FaultClass::NonFinite as u32)
     | (1 << FaultClass::OutOfRange as u32);
