@@ -2,7 +2,7 @@
 
 use super::roles::Roles;
 use crate::can::{CanId, Frame};
-use crate::dbc::{Database, Decoded};
+use crate::dbc::{Database, Decoded, Signal};
 
 use super::resolve::{Role, Spec, StreamSpec, encode_with};
 use super::{
@@ -127,6 +127,13 @@ impl DeviceLayer {
         s.msg.signals().get(signal).map(|s| s.name.as_str())
     }
 
+    /// Signal `signal` (an index as in [`FaultKind::OutOfRange`]) of a stream's DBC message:
+    /// its name, unit, range and scale.
+    pub fn signal(&self, id: StreamId, signal: usize) -> Option<&Signal> {
+        let s = self.spec.streams.get(usize::from(id.0))?;
+        s.msg.signals().get(signal)
+    }
+
     /// Frames ignored: no stream on their bus and ID, or remote frames.
     pub fn ignored(&self) -> u64 {
         self.ignored
@@ -190,10 +197,19 @@ impl DeviceLayer {
                 if let Some(st) = self.state.get_mut(i) {
                     st.counts.count(kind);
                 }
+                let value = match kind {
+                    FaultKind::OutOfRange { signal } | FaultKind::InvalidValue { signal } => self
+                        .decoded
+                        .get(signal)
+                        .filter(|v| v.present)
+                        .map(|v| v.value.as_f64()),
+                    _ => None,
+                };
                 Some(DeviceEvent::Fault(DeviceFault {
                     stream: sid,
                     kind,
                     t_ns: now_ns,
+                    value,
                 }))
             }
         }

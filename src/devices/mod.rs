@@ -122,6 +122,38 @@ pub enum StreamKind {
     Heartbeat { node: usize },
 }
 
+/// The role name of a stream, as `--fault` targets name the simulated robot's streams:
+/// `encoderN`, `statusN` (drive status), `torqueN` (joint torque sensor), N the joint from 1;
+/// `imu` (accel, gyro and mag parts), `ft` (both halves), `estop`, `distance`; `heartbeatN`, N
+/// the `[[heartbeat]]` entry from 1. Parts of one sensor share its name; the DBC message tells
+/// them apart.
+impl std::fmt::Display for StreamKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            StreamKind::Encoder { joint } => write!(f, "encoder{}", joint + 1),
+            StreamKind::DriveStatus { joint } => write!(f, "status{}", joint + 1),
+            StreamKind::JointTorque { joint } => write!(f, "torque{}", joint + 1),
+            StreamKind::ImuAccel | StreamKind::ImuGyro | StreamKind::ImuMag => f.write_str("imu"),
+            StreamKind::FtForce | StreamKind::FtTorque => f.write_str("ft"),
+            StreamKind::EStop => f.write_str("estop"),
+            StreamKind::Distance => f.write_str("distance"),
+            StreamKind::Heartbeat { node } => write!(f, "heartbeat{}", node + 1),
+        }
+    }
+}
+
+impl StreamKind {
+    /// The joint (index into `cfg.joints`) the stream belongs to, if any.
+    pub fn joint(self) -> Option<usize> {
+        match self {
+            StreamKind::Encoder { joint }
+            | StreamKind::DriveStatus { joint }
+            | StreamKind::JointTorque { joint } => Some(joint),
+            _ => None,
+        }
+    }
+}
+
 /// A joint encoder reading: the raw counter as on the wire (wraps; the fusion layer unwraps it).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EncoderSample {
@@ -361,12 +393,15 @@ pub enum FaultKind {
 }
 
 /// A fault on a stream.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DeviceFault {
     pub stream: StreamId,
     pub kind: FaultKind,
     /// When it was seen, ns.
     pub t_ns: u64,
+    /// For [`FaultKind::OutOfRange`] and [`FaultKind::InvalidValue`]: the signal's decoded
+    /// value, when the frame carries the signal.
+    pub value: Option<f64>,
 }
 
 /// What one received frame produced.

@@ -3,13 +3,16 @@
 //! observer's external torque, the tool speed, every stream's age).
 
 use crate::control::{JointState, Reference};
-use crate::devices::{DeviceEvent, DeviceLayer, DriveState, FaultKind, Staleness, StreamId};
+use crate::devices::{
+    DeviceEvent, DeviceFault, DeviceLayer, DriveState, FaultKind, Staleness, StreamId,
+};
 use crate::fusion::encoder::JointEncoder;
 use crate::fusion::momentum::MomentumObserver;
 use crate::joints::MAX_JOINTS;
 use crate::model::RobotModel;
 use crate::safety::{
-    E2eKind, HumanInput, MAX_STREAMS, SafetyInput, StreamClass, StreamStatus, TickInput,
+    DriveReport, E2eKind, HumanInput, MAX_STREAMS, SafetyInput, StreamClass, StreamStatus,
+    TickInput,
 };
 
 use super::metrics::Metrics;
@@ -34,6 +37,8 @@ pub(super) struct Estimate {
     pub have_tau: [bool; MAX_JOINTS],
     pub human: Option<HumanInput>,
     pub drive: [DriveState; MAX_JOINTS],
+    /// Per joint: what its drive reported last.
+    pub drive_motion: [Option<DriveReport>; MAX_JOINTS],
     pub momentum: MomentumObserver,
     pub powered_since_ns: Option<u64>,
     pub jac: nalgebra::Matrix6xX<f64>,
@@ -67,6 +72,7 @@ impl Estimate {
             have_tau: [false; MAX_JOINTS],
             human: None,
             drive: [DriveState::Disabled; MAX_JOINTS],
+            drive_motion: [None; MAX_JOINTS],
             momentum: MomentumObserver::new(n, MOMENTUM_GAIN_1_S),
             powered_since_ns: None,
             jac: nalgebra::Matrix6xX::zeros(n),
@@ -127,6 +133,10 @@ impl Estimate {
             DeviceEvent::DriveStatus(d) => {
                 if d.joint < self.n {
                     self.drive[d.joint] = d.state;
+                    self.drive_motion[d.joint] = Some(DriveReport {
+                        q_rad: d.position_rad,
+                        qd_rad_s: d.velocity_rad_s,
+                    });
                 }
                 let fault_code = (d.state == DriveState::Fault).then_some(d.fault.number());
                 Some(SafetyInput::DriveStatus {
@@ -146,7 +156,7 @@ impl Estimate {
             DeviceEvent::Imu(_) | DeviceEvent::Heartbeat(_) => None,
             DeviceEvent::Fault(f) => {
                 metrics.device_faults += 1;
-                Some(device_fault(f.kind, f.stream, t_rx))
+                Some(device_fault(f, t_rx))
             }
         }
     }
@@ -190,6 +200,7 @@ impl Estimate {
         t.qd_rad_s[..n].copy_from_slice(&self.qd[..n]);
         self.external_torque(&mut t, now_ns, model, applied, period_s);
         t.qd_cmd_rad_s[..n].copy_from_slice(&applied.reference.qd[..n]);
+        t.drive[..n].copy_from_slice(&self.drive_motion[..n]);
         t.t_sample_ns = self.t_sample_ns;
         if model.jacobian(&self.q[..n], &mut self.jac).is_ok() {
             // The tool's linear velocity: the Jacobian's top three rows times q̇ (book ch. 4),
@@ -300,14 +311,22 @@ pub(super) fn impedance(
     (kp, kd, qd_ref)
 }
 
-/// A fault the device layer found, as the supervisor's input.
-fn device_fault(kind: FaultKind, stream: StreamId, t_rx: u64) -> SafetyInput {
+/// A fault the device layer found, as the supervisor's input: a refused value is a value
+/// fault of its own class (`non_finite`, `out_of_range`), the rest E2E failures.
+fn device_fault(f: DeviceFault, t_rx: u64) -> SafetyInput {
+    let stream = u8::try_from(f.stream.0).unwrap_or(u8::MAX);
     let e2e = |kind| SafetyInput::E2eFault {
-        stream: stream.0 as u8,
+        stream,
         kind,
         t_rx_ns: t_rx,
     };
-    match kind {
+    let bad_value = |signal: usize| SafetyInput::BadValue {
+        stream,
+        signal: u16::try_from(signal).unwrap_or(u16::MAX),
+        value: f.value.unwrap_or(f64::NAN),
+        t_rx_ns: t_rx,
+    };
+    match f.kind {
         // The device layer's docs: channels that disagree count as pressed.
         FaultKind::EStopChannelsDisagree => SafetyInput::EStop {
             pressed: true,
@@ -315,8 +334,8 @@ fn device_fault(kind: FaultKind, stream: StreamId, t_rx: u64) -> SafetyInput {
         },
         FaultKind::Corrupted => e2e(E2eKind::Crc),
         FaultKind::Repeated | FaultKind::Skipped | FaultKind::Reordered => e2e(E2eKind::Counter),
-        // Implausible content (wrong length, out of range, meaningless value, a torn F/T
-        // sample): the frame is refused like one that failed its E2E check.
-        _ => e2e(E2eKind::DataId),
+        FaultKind::WrongLength { .. } => e2e(E2eKind::Length),
+        FaultKind::Incomplete => e2e(E2eKind::Assembly),
+        FaultKind::OutOfRange { signal } | FaultKind::InvalidValue { signal } => bad_value(signal),
     }
 }

@@ -62,10 +62,13 @@ fn each_injected_fault_reaches_its_stop() {
     let cases: &[(&str, &[FaultClass], &[u8])] = &[
         ("estop@3", &[F::EStop], &[0, 1]),
         ("drop:encoder1@3", &[F::Stale], &[0, 1, 2]),
-        ("freeze:encoder2@3", &[F::Frozen, F::Collision], &[0, 1, 2]),
+        // The drive reports the motion the frozen encoder does not: plausibility, not a
+        // collision read off the encoder's collapsing velocity.
+        ("freeze:encoder2@3", &[F::Plausibility], &[0, 1, 2]),
         ("crc:encoder1@3", &[F::E2e], &[0, 1, 2]),
         ("counter:torque2@3", &[F::E2e], &[0, 1, 2]),
-        ("nan:imu@3", &[F::E2e, F::OutOfRange], &[0, 1, 2]),
+        // robot.dbc's IMU signals are integers: the invalid raw pattern is out of their range.
+        ("nan:imu@3", &[F::OutOfRange], &[0, 1, 2]),
         ("busoff@3", &[F::BusOff], &[0, 1]),
         ("passive@3", &[F::BusErrorPassive], &[0, 1, 2]),
         ("drivefault:joint1@3", &[F::DriveFault], &[0, 1]),
