@@ -7,6 +7,7 @@ use serde::Serialize;
 use crate::config::ConfigFile;
 use crate::engine::live::{LiveStats, Quantiles};
 use crate::gateway::Gateway;
+use crate::gateway::describe::{CauseFields, Names, describe};
 use crate::safety::FaultClass;
 
 /// How a run ended (stable names: the JSON summary's `result`).
@@ -60,7 +61,9 @@ pub struct BusFrames {
     pub load_pct: f64,
 }
 
-/// One stop.
+/// One stop. `cause` is the text (`gateway::describe`); the cause's typed fields (`stream`,
+/// `message`, `signal`, `joint`, `bus`, `region`, `check`, `code`, `value`, `limit`, `unit`;
+/// `null` where one does not apply) sit beside it in the JSON.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct StopSummary {
     pub t_s: f64,
@@ -69,6 +72,8 @@ pub struct StopSummary {
     pub category: u8,
     /// From the violating frame's receive time to the first stop frame handed to the bus, µs.
     pub latency_us: f64,
+    #[serde(flatten)]
+    pub fields: CauseFields,
 }
 
 /// What `cangate run` prints at the end (and writes with `--summary-json`).
@@ -84,7 +89,7 @@ pub struct Summary {
     pub overruns: u64,
     pub frames: BTreeMap<String, BusFrames>,
     pub stops: Vec<StopSummary>,
-    /// E2E and plausibility faults the device layer reported.
+    /// E2E faults and refused values (NaN, out of the DBC range) the device layer reported.
     pub device_faults: u64,
     /// Times an input stream went stale.
     pub stale_events: u64,
@@ -138,17 +143,28 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
             },
         );
     }
+    let joints: Vec<String> = cfg.joints.iter().map(|j| j.name.clone()).collect();
+    let buses: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
+    let names = Names {
+        dev: gw.devices(),
+        joints: &joints,
+        buses: &buses,
+    };
     let stops = gw
         .supervisor()
         .stops()
         .iter()
         .enumerate()
-        .map(|(i, s)| StopSummary {
-            t_s: s.t_ns.saturating_sub(t0_ns) as f64 / 1e9,
-            cause: s.cause.to_string(),
-            class: s.cause.class.name(),
-            category: s.category.number(),
-            latency_us: m.stop_latency_ns.get(i).copied().unwrap_or(s.latency_ns) as f64 / 1e3,
+        .map(|(i, s)| {
+            let d = describe(&s.cause, &names);
+            StopSummary {
+                t_s: s.t_ns.saturating_sub(t0_ns) as f64 / 1e9,
+                cause: d.text,
+                class: s.cause.class.name(),
+                category: s.category.number(),
+                latency_us: m.stop_latency_ns.get(i).copied().unwrap_or(s.latency_ns) as f64 / 1e3,
+                fields: d.fields,
+            }
         })
         .collect();
     Summary {
@@ -201,7 +217,7 @@ pub fn print_summary(
     if s.device_faults > 0 {
         writeln!(
             out,
-            "  device faults (E2E, plausibility): {}",
+            "  device faults (E2E, refused values): {}",
             s.device_faults
         )?;
     }

@@ -9,6 +9,8 @@
 //! - `sequence`: start-up, approach, trajectory, end of run, stops and their reaction.
 //! - `commands`: enable/disable, motion commands through the gate, heartbeat, allowlist.
 //! - [`metrics`]: counters, deterministic (wall-clock figures are the driver's).
+//! - [`describe`]: stop causes with names (joints, buses, streams) for the summary and the
+//!   recording.
 //!
 //! Per frame: decode (device layer), estimate, and run the safety supervisor on it; a stop
 //! decided on a frame is in the outbox of that frame, not the next tick's. Per tick: sample
@@ -17,6 +19,7 @@
 //! stop, or disable frames.
 
 mod commands;
+pub mod describe;
 mod estimate;
 pub mod input;
 pub mod metrics;

@@ -23,7 +23,7 @@ fn tmp(name: &str) -> PathBuf {
 
 /// The live runs (real threads and clock) one at a time: each is a 1 kHz loop and a 4 kHz
 /// simulation, and two at once on a small machine starve each other into stale data.
-fn live_runs() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn live_runs() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
@@ -579,7 +579,8 @@ fn a_recording_of_another_journal_format_is_refused_with_a_clear_message() {
                 let e = r.expect_err("refused").to_string();
                 let shown = version.unwrap_or("1");
                 assert!(
-                    e.contains(&format!("journal format {shown}")) && e.contains("reads format 2"),
+                    e.contains(&format!("journal format {shown}"))
+                        && e.contains(&format!("reads format {FORMAT_VERSION}")),
                     "{e}"
                 );
             }

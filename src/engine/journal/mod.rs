@@ -36,9 +36,11 @@ use crate::record::recorder::Schema;
 
 /// Metadata key (in the "cangate" record) of the journal's format version.
 pub const FORMAT_KEY: &str = "journal_format";
-/// The journal format this build writes and reads. 2: the gateway's one input vocabulary;
-/// stable names for the phase, the safety state and refusals. (1: before, no key.)
-pub const FORMAT_VERSION: u32 = 2;
+/// The journal format this build writes and reads. 3: `/safety/events` names the cause's
+/// stream, joint and bus and rounds its values (`cause` is the summary's text; typed fields
+/// beside it). 2: the gateway's one input vocabulary; stable names for the phase, the safety
+/// state and refusals. (1: before, no key.)
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Topic of the gateway's inputs other than frames.
 pub const INPUT_TOPIC: &str = "/gateway/input";
@@ -69,7 +71,7 @@ pub static TX_ERROR_SCHEMA: Schema = Schema {
 
 pub static SAFETY_SCHEMA: Schema = Schema {
     name: "cangate.SafetyEvent",
-    text: r#"{"title":"cangate.SafetyEvent","description":"A stop the safety supervisor decided (a new stop or an escalation)","type":"object","properties":{"t_ns":{"type":"integer","description":"when the supervisor decided, ns"},"class":{"type":"string"},"cause":{"type":"string"},"category":{"type":"integer","description":"IEC 60204-1 stop category"},"latency_us":{"type":"number","description":"violating frame (or missed deadline) to the first stop frame, on the gateway's clock"},"state":{"type":"string","description":"supervisor state after the decision"},"q_rad":{"type":"array","items":{"type":["number","null"]}},"qd_rad_s":{"type":"array","items":{"type":["number","null"]}},"tool_speed_m_s":{"type":["number","null"]},"separation_m":{"type":["number","null"]}},"required":["t_ns","class","cause","category","latency_us"]}"#,
+    text: r#"{"title":"cangate.SafetyEvent","description":"A stop the safety supervisor decided (a new stop or an escalation)","type":"object","properties":{"t_ns":{"type":"integer","description":"when the supervisor decided, ns"},"class":{"type":"string"},"cause":{"type":"string","description":"the cause in words, with names and rounded values"},"stream":{"type":["string","null"],"description":"the stream's role name, as --fault targets name it"},"message":{"type":["string","null"],"description":"the stream's DBC message"},"signal":{"type":["string","null"],"description":"the DBC signal whose value was refused"},"joint":{"type":["string","null"],"description":"the joint's config name"},"bus":{"type":["string","null"]},"region":{"type":["string","null"],"description":"the body region of a PFL contact"},"check":{"type":["string","null"],"enum":["crc","counter","data_id","length","assembly",null]},"code":{"type":["integer","null"],"description":"a drive's fault code"},"value":{"type":["number","null"],"description":"rounded to its resolution"},"limit":{"type":["number","null"]},"unit":{"type":["string","null"]},"category":{"type":"integer","description":"IEC 60204-1 stop category"},"latency_us":{"type":"number","description":"violating frame (or missed deadline) to the first stop frame, on the gateway's clock"},"state":{"type":"string","description":"supervisor state after the decision"},"q_rad":{"type":"array","items":{"type":["number","null"]}},"qd_rad_s":{"type":"array","items":{"type":["number","null"]}},"tool_speed_m_s":{"type":["number","null"]},"separation_m":{"type":["number","null"]}},"required":["t_ns","class","cause","category","latency_us"]}"#,
 };
 
 pub static JOINT_STATE_SCHEMA: Schema = Schema {

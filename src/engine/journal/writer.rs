@@ -7,6 +7,7 @@ use serde::Serialize;
 use super::*;
 use crate::can::BusEvent;
 use crate::engine::Flushed;
+use crate::gateway::describe::{CauseFields, Names, describe};
 use crate::gateway::{Gateway, Input, Op, TxErrorKind};
 use crate::record::raw_json::Direction;
 use crate::record::recorder::RecorderHandle;
@@ -22,6 +23,7 @@ const METRICS_PERIOD_NS: u64 = 1_000_000_000;
 pub struct Journal {
     rec: RecorderHandle,
     buses: Vec<Arc<str>>,
+    bus_names: Vec<String>,
     joints: Vec<String>,
     topics: Topics,
     stops_seen: usize,
@@ -66,6 +68,9 @@ struct SafetyMsg<'a> {
     t_ns: u64,
     class: &'static str,
     cause: String,
+    /// The cause's typed fields (stream, joint, value ...), as in the run's summary.
+    #[serde(flatten)]
+    fields: CauseFields,
     category: u8,
     latency_us: f64,
     state: &'static str,
@@ -159,6 +164,7 @@ impl Journal {
         Journal {
             rec,
             buses: buses.iter().map(|b| t(b)).collect(),
+            bus_names: buses.to_vec(),
             joints: joints.to_vec(),
             topics: Topics {
                 input: t(INPUT_TOPIC),
@@ -254,6 +260,11 @@ impl Journal {
         if stops.len() == self.stops_seen {
             return;
         }
+        let names = Names {
+            dev: gw.devices(),
+            joints: &self.joints,
+            buses: &self.bus_names,
+        };
         for (i, s) in stops.iter().enumerate().skip(self.stops_seen) {
             let n = s.snapshot.n.min(s.snapshot.q_rad.len());
             let latency_ns = gw
@@ -262,10 +273,12 @@ impl Journal {
                 .get(i)
                 .copied()
                 .unwrap_or(s.latency_ns);
+            let d = describe(&s.cause, &names);
             let msg = SafetyMsg {
                 t_ns: s.t_ns,
                 class: s.cause.class.name(),
-                cause: s.cause.to_string(),
+                cause: d.text,
+                fields: d.fields,
                 category: s.category.number(),
                 latency_us: latency_ns as f64 / 1e3,
                 state: gw.supervisor().state().name(),
