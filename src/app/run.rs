@@ -122,6 +122,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
             "--duration must be a positive number of seconds, not {d}"
         )));
     }
+    // A fault that does not parse is bad usage (exit 2), found before anything starts.
+    for f in &args.faults {
+        crate::sim::fault::parse(f).map_err(|e| usage(e.to_string()))?;
+    }
     let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     let report = crate::config::check::check(&loaded);
     let config = match report.config {
@@ -470,8 +474,9 @@ fn start_sim(
         opts.seed,
     )?;
     for f in &opts.faults {
+        // One the robot does not have (`encoder3` on two joints) is bad usage too.
         sim.add_fault_spec(f)
-            .map_err(|e| anyhow!("--fault {f}: {e}"))?;
+            .map_err(|e| usage(format!("--fault {e}")))?;
     }
     let mut port = VirtualPort::attach(vbus);
     Ok(std::thread::Builder::new()

@@ -352,13 +352,41 @@ fn parse_kind(
                 force_n: p.number(target, "a force in N (contact:50)")?,
             }
         }
-        other => {
-            return Err(p.err(
-                other,
-                "unknown kind; one of drop, delay, freeze, nan, range, counter, crc, errors, passive, busoff, drivefault, estop, human, contact".into(),
-            ));
-        }
+        other => return Err(p.err(other, unknown_kind(other))),
     })
+}
+
+/// The fault kinds, in the order of the table in the module docs.
+pub const KINDS: [&str; 14] = [
+    "drop",
+    "delay",
+    "freeze",
+    "nan",
+    "range",
+    "counter",
+    "crc",
+    "errors",
+    "passive",
+    "busoff",
+    "drivefault",
+    "estop",
+    "human",
+    "contact",
+];
+
+/// What is wrong with an unknown kind: the known ones, and the one meant when it differs only
+/// in case, `-` or `_` (`drive-fault`, `BusOff`).
+fn unknown_kind(kind: &str) -> String {
+    let plain: String = kind
+        .chars()
+        .filter(|c| !matches!(c, '-' | '_'))
+        .map(|c| c.to_ascii_lowercase())
+        .collect();
+    let mut what = format!("unknown kind; one of {}", KINDS.join(", "));
+    if let Some(k) = KINDS.iter().find(|k| **k == plain) {
+        what.push_str(&format!(" (did you mean {k}?)"));
+    }
+    what
 }
 
 /// `drivefault:jointN[:CODE]`: the joint (1-based in the SPEC) and the code, a number or a
@@ -500,5 +528,53 @@ mod tests {
             assert!(parse(s).is_err(), "{s}");
         }
         assert_eq!(SimStream::Torque(2).to_string(), "torque3");
+    }
+
+    #[test]
+    fn an_unknown_kind_lists_the_known_ones() {
+        let e = parse("drive-fault@1").expect_err("unknown");
+        assert_eq!(e.part, "drive-fault");
+        assert!(
+            e.what.starts_with(
+                "unknown kind; one of drop, delay, freeze, nan, range, counter, crc, errors, \
+                 passive, busoff, drivefault, estop, human, contact"
+            ),
+            "{e}"
+        );
+        assert!(e.what.ends_with("(did you mean drivefault?)"), "{e}");
+        let e = parse("melt:imu").expect_err("unknown");
+        assert!(!e.what.contains("did you mean"), "{e}");
+        // Every listed kind is one: none is refused as unknown.
+        for k in KINDS {
+            let e = parse(k).err().map(|e| e.what).unwrap_or_default();
+            assert!(!e.starts_with("unknown kind"), "{k}: {e}");
+        }
+    }
+
+    /// The device layer names its streams with these targets (the summary's `stream`), so a
+    /// stop's stream can be given back to `--fault`.
+    #[test]
+    fn the_device_layers_role_names_are_fault_targets() {
+        use crate::devices::StreamKind as K;
+        for (kind, stream) in [
+            (K::Encoder { joint: 1 }, SimStream::Encoder(1)),
+            (K::DriveStatus { joint: 0 }, SimStream::Status(0)),
+            (K::JointTorque { joint: 2 }, SimStream::Torque(2)),
+            (K::ImuAccel, SimStream::Imu),
+            (K::ImuGyro, SimStream::Imu),
+            (K::ImuMag, SimStream::Imu),
+            (K::FtForce, SimStream::Ft),
+            (K::FtTorque, SimStream::Ft),
+            (K::EStop, SimStream::EStop),
+            (K::Distance, SimStream::Distance),
+            (K::Heartbeat { node: 3 }, SimStream::Heartbeat(3)),
+        ] {
+            assert_eq!(
+                kind.to_string().parse::<SimStream>(),
+                Ok(stream),
+                "{kind:?}"
+            );
+            assert_eq!(kind.to_string(), stream.to_string());
+        }
     }
 }
