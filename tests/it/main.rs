@@ -2,6 +2,7 @@
 
 mod alloc;
 mod candump;
+mod causes;
 mod dbc;
 mod decode_cli;
 mod devices;
