@@ -23,7 +23,7 @@ fn tmp(name: &str) -> PathBuf {
 
 /// The live runs (real threads and clock) one at a time: each is a 1 kHz loop and a 4 kHz
 /// simulation, and two at once on a small machine starve each other into stale data.
-fn live_runs() -> std::sync::MutexGuard<'static, ()> {
+pub(crate) fn live_runs() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
