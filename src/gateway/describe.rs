@@ -499,14 +499,14 @@ mod tests {
             FaultClass::Stale,
             FaultDetail::Stream {
                 stream: enc1,
-                age_ns: 8_861_234,
+                age_ns: 28_861_234,
             },
         );
         assert_eq!(
             s.text,
-            "stale: shoulder: encoder1 (Encoder_J1) 8.86 ms old (limit 5.00 ms)"
+            "stale: shoulder: encoder1 (Encoder_J1) 28.86 ms old (limit 20.00 ms)"
         );
-        assert_eq!((s.fields.value, s.fields.limit), (Some(8.86), Some(5.0)));
+        assert_eq!((s.fields.value, s.fields.limit), (Some(28.86), Some(20.0)));
 
         let gyro = id(&dev, StreamKind::ImuGyro);
         let n = d(
