@@ -4,6 +4,12 @@
 //! computed from the recording and never from the previous send, so timing errors do not
 //! accumulate. The wait sleeps until shortly before the deadline and spins the last stretch,
 //! because a plain sleep wakes 50-200 µs late on an ordinary kernel (timer slack).
+//!
+//! Frames go out in the order of their recorded times, and frames with equal times in their
+//! order in the recording: a file is not always in time order (`cangate record` writes the
+//! frames of several buses as their readers hand them over), and sending in file order would
+//! put a frame out of its place, or before the first frame's time (docs/ARCHITECTURE.md,
+//! "Replay").
 
 use std::time::{Duration, Instant};
 
@@ -150,23 +156,29 @@ pub fn wait_until(deadline: Instant) {
     }
 }
 
-/// The frames that pass the options' window and filters, in order.
-pub fn select<'a>(
-    rec: &'a Recording,
-    opts: &'a ReplayOptions,
-) -> impl Iterator<Item = &'a ReplayItem> + 'a {
-    let t0 = rec.items.first().map_or(0, |i| i.t_ns);
+/// The frames that pass the options' window (counted from the earliest frame) and filters,
+/// in the order of their recorded times; frames with equal times keep their order in the
+/// recording.
+pub fn select<'a>(rec: &'a Recording, opts: &ReplayOptions) -> Vec<&'a ReplayItem> {
+    let t0 = rec.items.iter().map(|i| i.t_ns).min().unwrap_or(0);
     let lo = opts
         .start_s
         .map(|s| t0.saturating_add((s.max(0.0) * 1e9) as u64));
     let hi = opts
         .end_s
         .map(|s| t0.saturating_add((s.max(0.0) * 1e9) as u64));
-    rec.items.iter().filter(move |it| {
-        lo.is_none_or(|lo| it.t_ns >= lo)
-            && hi.is_none_or(|hi| it.t_ns < hi)
-            && Filter::any_matches(&opts.filters, it.frame.id())
-    })
+    let mut chosen: Vec<&ReplayItem> = rec
+        .items
+        .iter()
+        .filter(|it| {
+            lo.is_none_or(|lo| it.t_ns >= lo)
+                && hi.is_none_or(|hi| it.t_ns < hi)
+                && Filter::any_matches(&opts.filters, it.frame.id())
+        })
+        .collect();
+    // A stable sort: equal times stay in file order.
+    chosen.sort_by_key(|it| it.t_ns);
+    chosen
 }
 
 /// Replays `rec` into `sink`. `progress(done, total)` is called now and then.
@@ -182,7 +194,7 @@ pub fn replay(
     if opts.loops == 0 {
         return Err(ReplayError::BadLoops);
     }
-    let chosen: Vec<&ReplayItem> = select(rec, opts).collect();
+    let chosen = select(rec, opts);
     let mut summary = ReplaySummary {
         skipped: (rec.items.len() - chosen.len()) as u64 * u64::from(opts.loops),
         error_frames: rec.error_frames * u64::from(opts.loops),
@@ -193,6 +205,7 @@ pub fn replay(
         (Some(f), Some(l)) => (f.t_ns, l.t_ns),
         _ => return Ok(summary),
     };
+    // In time order, so `last` ≥ `first` and every frame's time is at least `first`.
     let span = last - first;
     // One loop lasts the span plus one mean gap, so the first frame of the next loop keeps
     // the recording's rhythm.
@@ -209,7 +222,7 @@ pub fn replay(
     let mut last_err = 0u64;
     for k in 0..u64::from(opts.loops) {
         for item in &chosen {
-            let rec_off = (item.t_ns - first) + k * period;
+            let rec_off = (item.t_ns - first).saturating_add(k.saturating_mul(period));
             if opts.rate > 0.0 {
                 let deadline = start + Duration::from_nanos((rec_off as f64 / opts.rate) as u64);
                 wait_until(deadline);
@@ -340,6 +353,70 @@ mod tests {
             assert!(*got >= want - slack_ms, "sent early: {got} ms < {want} ms");
         }
         assert!((s.scheduled_s - 0.030).abs() < 1e-9);
+    }
+
+    /// A recording merged from two buses, as `cangate record` writes one (a reader per bus,
+    /// so the file is in arrival order, not in time order): the first frame in the file is
+    /// not the earliest, and three frames share a timestamp.
+    fn merged() -> Recording {
+        let mut r = Recording::default();
+        for (bus, id, t_ms) in [
+            ("can1", 1, 12),
+            ("can0", 2, 10),
+            ("can0", 3, 12),
+            ("can1", 4, 11),
+            ("can1", 5, 12),
+            ("can0", 6, 14),
+        ] {
+            let f = Frame::new(CanId::Standard(id), &[])
+                .expect("valid")
+                .with_timestamp(t_ms * 1_000_000);
+            r.push(bus, &BusEvent::Frame(f), 0);
+        }
+        r
+    }
+
+    #[test]
+    fn a_merged_recording_plays_in_time_order_and_equal_times_keep_file_order() {
+        let r = merged();
+        let mut sink = Collect(Vec::new(), None);
+        let opts = ReplayOptions {
+            rate: 1.0,
+            loops: 2,
+            ..ReplayOptions::default()
+        };
+        let s = replay(&r, &opts, &mut sink, |_, _| {}).expect("replays");
+        let sent: Vec<(u16, u32)> = sink.0.iter().map(|x| (x.0, x.1)).collect();
+        // Bus indices in order of first appearance: can1 = 0, can0 = 1.
+        let once = [(1, 2), (0, 4), (0, 1), (1, 3), (0, 5), (1, 6)];
+        assert_eq!(sent, [once, once].concat());
+        assert_eq!(s.sent, 12);
+        // 10 ms to 14 ms, twice, one mean gap (0.8 ms) between the loops.
+        assert!((s.scheduled_s - 0.0088).abs() < 1e-9, "{}", s.scheduled_s);
+        // No frame left before its deadline: each one's time after the first is at least
+        // its recorded offset (12 - 10 ms for id 1, and so on).
+        let t0 = sink.0[0].2;
+        for (x, want_ms) in sink.0[..6].iter().zip([0.0, 1.0, 2.0, 2.0, 2.0, 4.0]) {
+            let got_ms = (x.2 - t0).as_secs_f64() * 1e3;
+            assert!(got_ms >= want_ms - s.error_max_us / 1e3 - 1.0, "id {}", x.1);
+        }
+    }
+
+    #[test]
+    fn the_window_counts_from_the_earliest_frame_not_the_first_in_the_file() {
+        let r = merged();
+        let mut sink = Collect(Vec::new(), None);
+        let opts = ReplayOptions {
+            rate: 0.0,
+            start_s: Some(0.002),
+            end_s: Some(0.004),
+            ..ReplayOptions::default()
+        };
+        let s = replay(&r, &opts, &mut sink, |_, _| {}).expect("replays");
+        let ids: Vec<u32> = sink.0.iter().map(|x| x.1).collect();
+        // 12 ms ≤ t < 14 ms: the three frames at 12 ms, in file order.
+        assert_eq!(ids, vec![1, 3, 5]);
+        assert_eq!((s.sent, s.skipped), (3, 3));
     }
 
     #[test]

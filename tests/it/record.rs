@@ -8,9 +8,10 @@ use std::path::PathBuf;
 
 use cangate::app::convert::convert;
 use cangate::can::candump::{Timestamp, Writer};
-use cangate::can::{BusError, BusEvent, CanId, Frame};
+use cangate::can::{BusError, BusEvent, BusIoError, CanId, Frame};
 use cangate::record::logfile::{read_frames, read_mcap};
 use cangate::record::mcap_sink::McapSink;
+use cangate::record::replay::{Recording, ReplayOptions, ReplaySink, replay};
 use proptest::prelude::*;
 
 fn tmp(name: &str) -> PathBuf {
@@ -131,6 +132,98 @@ fn a_crashed_recording_gives_back_its_complete_chunks() {
         last >= 2500,
         "all chunks but the last are recovered before the summary is cut (got {last})"
     );
+}
+
+/// Collects what a replay sends: (recorded bus index, frame).
+struct Sent(Vec<(u16, Frame)>);
+
+impl ReplaySink for Sent {
+    fn send(&mut self, bus: u16, frame: &Frame) -> Result<bool, BusIoError> {
+        self.0.push((bus, *frame));
+        Ok(true)
+    }
+}
+
+/// A recording of two buses whose file order is not its time order, as `cangate record`
+/// writes one (a reader per bus, so frames are written as they arrive), in eight chunks: per
+/// millisecond, one chunk with bus A's frames, then one with bus B's, each of bus B's 10 µs
+/// earlier than bus A's frame of the same index, so the order is reversed across every chunk
+/// boundary. Equal timestamps: frame 20 of each bus has frame 19's, and bus B's frame 30 has
+/// bus A's (one chunk earlier in the file). Replay sends it in time order, frames with equal
+/// timestamps in file order (docs/ARCHITECTURE.md, "Replay").
+#[test]
+fn replay_plays_a_merged_chunked_recording_in_time_order() {
+    const T0: u64 = 1_700_000_000_000_000_000;
+    let mut file_order: Vec<(&str, Frame)> = Vec::new();
+    let mut sink = McapSink::create(Cursor::new(Vec::new()), &BTreeMap::new()).expect("create");
+    let mut seq = 0u32;
+    for chunk in 0..4u64 {
+        for bus in ["arm0", "arm1"] {
+            for k in 0..50u64 {
+                let k_t = if k == 20 { 19 } else { k };
+                let skew_us = if bus == "arm0" || k == 30 { 10 } else { 0 };
+                let t = T0 + chunk * 1_000_000 + k_t * 20_000 + skew_us * 1_000;
+                let f = Frame::new(CanId::Standard(0x100 + (k % 3) as u16), &seq.to_be_bytes())
+                    .expect("ok")
+                    .with_timestamp(t);
+                seq += 1;
+                sink.write_frame(bus, &BusEvent::Frame(f), t)
+                    .expect("write");
+                file_order.push((bus, f));
+            }
+            sink.flush().expect("close the chunk");
+        }
+    }
+    let buf = sink.finish().expect("finish").into_inner();
+    let summary = mcap::Summary::read(&buf)
+        .expect("read the summary")
+        .expect("the file has a summary");
+    assert_eq!(
+        summary.chunk_indexes.len(),
+        8,
+        "one chunk per bus and millisecond"
+    );
+
+    let path = tmp("merged.mcap");
+    std::fs::write(&path, &buf).expect("write the file");
+    let mut rec = Recording::default();
+    read_frames(&path, |bus, ev, t| {
+        rec.push(bus, ev, t);
+        Ok::<(), Infallible>(())
+    })
+    .expect("read");
+    let _ = std::fs::remove_file(&path);
+    let got: Vec<(String, Frame)> = rec
+        .items
+        .iter()
+        .map(|it| (rec.buses[usize::from(it.bus)].clone(), it.frame))
+        .collect();
+    let want: Vec<(String, Frame)> = file_order
+        .iter()
+        .map(|(b, f)| (b.to_string(), *f))
+        .collect();
+    assert_eq!(got, want, "the reader delivers the file order");
+
+    let mut out = Sent(Vec::new());
+    let opts = ReplayOptions {
+        rate: 0.0,
+        ..ReplayOptions::default()
+    };
+    let s = replay(&rec, &opts, &mut out, |_, _| {}).expect("replays");
+    assert_eq!(s.sent, 400);
+    let mut by_time = want.clone();
+    // A stable sort: equal timestamps keep their order in the file.
+    by_time.sort_by_key(|(_, f)| f.t_rx_ns());
+    assert_ne!(by_time, want, "the file is not in time order");
+    let sent: Vec<(String, Frame)> = out
+        .0
+        .iter()
+        .map(|(b, f)| (rec.buses[usize::from(*b)].clone(), *f))
+        .collect();
+    assert_eq!(sent.len(), by_time.len());
+    for (i, (g, w)) in sent.iter().zip(&by_time).enumerate() {
+        assert_eq!(g, w, "frame {i} sent out of time order");
+    }
 }
 
 #[test]
