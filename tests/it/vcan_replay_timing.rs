@@ -9,9 +9,17 @@
 //! side (`--nocapture` shows the table). The kernel stamps a vcan frame inside the sender's
 //! `write()`, so the figures are the players' own send times, not this listener's wake-ups.
 //!
-//! Asserted: both players deliver every frame, in order, with its payload; cangate's p99
-//! error and drift stay within bounds generous enough for an emulated CPU (see
+//! Asserted: both players deliver every frame, in the recording's order, with its payload;
+//! cangate's p99 error and drift stay within bounds generous enough for an emulated CPU (see
 //! [`CANGATE_P99_BOUND_US`]). Not asserted: that cangate beats canplayer (a reported figure).
+//!
+//! The order is checked on the kernel's timestamps, not on the order the listener reads the
+//! frames in: on vcan the kernel hands a sent frame to the other sockets through the receive
+//! queue of the CPU the sender ran on, so when a player moves to the other vCPU while that
+//! queue still holds frames, its next frames can reach the listener first. Their stamps,
+//! taken when the sender queued them, keep the order the player wrote them in
+//! (docs/ARCHITECTURE.md, "Replay"). The table reports how many frames arrived elsewhere
+//! than their place in that order, and on which CPUs the kernel handled the player's frames.
 //! A second test plays the export of a recording with ns timestamps, as `cangate record`
 //! writes them, with canplayer.
 //! (A submodule of `vcan`: it shares its helpers and its lock.)
@@ -260,11 +268,63 @@ fn open_listener() -> (SocketCanBus, Option<u64>) {
     (bus, size)
 }
 
-/// Plays with `cmd` while listening on vcan0: the frames received, with kernel timestamps,
-/// the player's stdout and the listener's receive buffer size. Waits for the player to exit
-/// successfully.
-async fn capture(cmd: &mut Command, n: usize) -> (Vec<Frame>, String, Option<u64>) {
+/// `/proc/net/softnet_stat`, one line per CPU, in hex: the frames its receive softirq took
+/// off the CPU's queue (field 1), the frames dropped because that queue was full (field 2)
+/// and the times the softirq stopped with frames left for later (field 3, time_squeeze).
+/// Empty when the file cannot be read.
+fn softnet() -> Vec<[u64; 3]> {
+    let text = std::fs::read_to_string("/proc/net/softnet_stat").unwrap_or_default();
+    text.lines()
+        .filter_map(|l| {
+            let f: Vec<u64> = l
+                .split_whitespace()
+                .map(|x| u64::from_str_radix(x, 16).unwrap_or(0))
+                .collect();
+            Some([*f.first()?, *f.get(1)?, *f.get(2)?])
+        })
+        .collect()
+}
+
+/// Where the kernel handled a player's frames: per CPU, the frames its receive queue passed
+/// on between `before` and `after` (the player's only: nothing else sends meanwhile), the
+/// frames it dropped and its time squeezes.
+fn softnet_delta(before: &[[u64; 3]], after: &[[u64; 3]]) -> String {
+    let per_cpu: Vec<String> = before
+        .iter()
+        .zip(after)
+        .enumerate()
+        .map(|(cpu, (b, a))| {
+            format!(
+                "cpu{cpu} {} frames ({} dropped, {} time squeezes)",
+                a[0].wrapping_sub(b[0]),
+                a[1].wrapping_sub(b[1]),
+                a[2].wrapping_sub(b[2])
+            )
+        })
+        .collect();
+    if per_cpu.is_empty() {
+        "unknown (no /proc/net/softnet_stat)".into()
+    } else {
+        per_cpu.join(", ")
+    }
+}
+
+/// What [`capture`] saw.
+struct Capture {
+    /// The frames received, with kernel timestamps, in the order the listener read them.
+    got: Vec<Frame>,
+    /// The player's stdout.
+    stdout: String,
+    /// The listener's receive buffer size, if known.
+    rcvbuf: Option<u64>,
+    /// Where the kernel handled the player's frames ([`softnet_delta`]).
+    softnet: String,
+}
+
+/// Plays with `cmd` while listening on vcan0. Waits for the player to exit successfully.
+async fn capture(cmd: &mut Command, n: usize) -> Capture {
     let (mut rx, rcvbuf) = open_listener();
+    let softnet_before = softnet();
     let player = Player::spawn(cmd);
     let what = player.what.clone();
     let mut got = Vec::with_capacity(n);
@@ -279,6 +339,7 @@ async fn capture(cmd: &mut Command, n: usize) -> (Vec<Frame>, String, Option<u64
         within = WAIT;
     }
     let extra = drain(&mut rx).await;
+    let softnet = softnet_delta(&softnet_before, &softnet());
     let (status, stdout, stderr) = player.wait(Duration::from_secs(60));
     assert!(
         status.success(),
@@ -290,7 +351,12 @@ async fn capture(cmd: &mut Command, n: usize) -> (Vec<Frame>, String, Option<u64
         extra.len(),
         &extra[..extra.len().min(5)]
     );
-    (got, stdout, rcvbuf)
+    Capture {
+        got,
+        stdout,
+        rcvbuf,
+        softnet,
+    }
 }
 
 /// One player's figures.
@@ -298,6 +364,8 @@ struct Timing {
     player: &'static str,
     sent: usize,
     got: usize,
+    /// Frames the listener read at another position than their place in send order.
+    displaced: usize,
     p50_us: f64,
     p99_us: f64,
     max_us: f64,
@@ -354,9 +422,36 @@ fn drift_us(log_ns: &[i64], err_ns: &[i64]) -> f64 {
     slopes[slopes.len() / 2] * (last - first) as f64 / 1e9
 }
 
-/// Checks that `got` is `sent` (same frames, same order, same payloads) and measures the
-/// timing error of each received frame against the recorded schedule.
+/// Where the kernel stamps a vcan frame for its receivers: `1` (the default) when the sender
+/// queues it, inside its `write()`; `0` when a receive softirq takes it off that queue.
+const TSTAMP_PREQUEUE: &str = "/proc/sys/net/core/netdev_tstamp_prequeue";
+
+/// `got`, as read by the listener, put in the order the player sent it: by the kernel's
+/// timestamps (a stable sort), which are taken when the sender queues each frame (see
+/// [`TSTAMP_PREQUEUE`]) and so follow its `write()` calls. Returns, for each place in that
+/// order, the index at which the listener read the frame.
+fn send_order(got: &[Frame]) -> Vec<usize> {
+    let prequeue = std::fs::read_to_string(TSTAMP_PREQUEUE)
+        .unwrap_or_else(|e| panic!("read {TSTAMP_PREQUEUE}: {e}"));
+    assert_eq!(
+        prequeue.trim(),
+        "1",
+        "{TSTAMP_PREQUEUE}: the kernel stamps frames when it delivers them, so the stamps do \
+         not tell the order the player sent them in"
+    );
+    let mut order: Vec<usize> = (0..got.len()).collect();
+    order.sort_by_key(|&i| got[i].t_rx_ns());
+    order
+}
+
+/// Checks that `got` is `sent` (every frame, in the order the player sent them, with its
+/// payload; see [`send_order`]) and measures the timing error of each received frame
+/// against the recorded schedule.
 fn timing(player: &'static str, sent: &[Frame], got: &[Frame]) -> Timing {
+    let order = send_order(got);
+    let displaced = order.iter().enumerate().filter(|(k, i)| k != *i).count();
+    let got: Vec<Frame> = order.iter().map(|&i| got[i]).collect();
+    let got = &got[..];
     let first_diff = (0..sent.len().min(got.len())).find(|&i| wire(&got[i]) != wire(&sent[i]));
     assert_eq!(
         got.len(),
@@ -369,9 +464,12 @@ fn timing(player: &'static str, sent: &[Frame], got: &[Frame]) -> Timing {
     );
     if let Some(i) = first_diff {
         panic!(
-            "{player}: frame {i} differs: sent {}, received {}",
+            "{player}: frame {i} in send order (by kernel timestamp) differs: sent {}, \
+             received {} (read as frame {} of {}; {displaced} frames read out of send order)",
             wire(&sent[i]),
-            wire(&got[i])
+            wire(&got[i]),
+            order[i],
+            got.len()
         );
     }
     let (rx0, log0) = (got[0].t_rx_ns() as i64, sent[0].t_rx_ns() as i64);
@@ -397,6 +495,7 @@ fn timing(player: &'static str, sent: &[Frame], got: &[Frame]) -> Timing {
         player,
         sent: sent.len(),
         got: got.len(),
+        displaced,
         p50_us: quantile(&abs, 0.50) as f64 / 1e3,
         p99_us: quantile(&abs, 0.99) as f64 / 1e3,
         max_us: abs.last().copied().unwrap_or(0) as f64 / 1e3,
@@ -468,24 +567,29 @@ async fn vcan_replay_timing_vs_canplayer() {
     }
 
     warm_up_send_path();
-    let (ours, ours_stdout, rcvbuf) = capture(
+    let ours = capture(
         Command::new(CANGATE).args(["replay", path_str(&mcap.0), "--bus", IFACE]),
         n,
     )
     .await;
+    let ours_stdout = &ours.stdout;
     assert!(
         ours_stdout.contains(&format!("replayed {n} frames")),
         "{ours_stdout}"
     );
     let map = format!("{IFACE}={LOG_BUS}");
-    let (theirs, _, _) = capture(
+    let theirs = capture(
         Command::new("canplayer").args(["-I", path_str(&log.0), &map]),
         n,
     )
     .await;
+    let rcvbuf = ours.rcvbuf;
+    for (who, c) in [("cangate replay", &ours), ("canplayer", &theirs)] {
+        println!("{who}: the kernel handled its frames on {}", c.softnet);
+    }
 
-    let t_ours = timing("cangate replay (MCAP)", &sent, &ours);
-    let t_theirs = timing("canplayer (candump export)", &sent, &theirs);
+    let t_ours = timing("cangate replay (MCAP)", &sent, &ours.got);
+    let t_theirs = timing("canplayer (candump export)", &sent, &theirs.got);
 
     println!();
     println!(
@@ -496,9 +600,10 @@ async fn vcan_replay_timing_vs_canplayer() {
         rcvbuf.map_or("unknown".to_string(), |b| format!("{b} bytes"))
     );
     println!(
-        "{:<28} {:>13} | first frame aligned: {:>8} {:>8} {:>8} {:>9} {:>9} | about the median: {:>7} {:>8} {:>8} {:>8}",
+        "{:<28} {:>13} {:>9} | first frame aligned: {:>8} {:>8} {:>8} {:>9} {:>9} | about the median: {:>7} {:>8} {:>8} {:>8}",
         "player",
         "frames rx/tx",
+        "reordered",
         "p50 µs",
         "p99 µs",
         "max µs",
@@ -511,9 +616,10 @@ async fn vcan_replay_timing_vs_canplayer() {
     );
     for t in [&t_ours, &t_theirs] {
         println!(
-            "{:<28} {:>13} |                      {:>8.1} {:>8.1} {:>8.1} {:>+9.1} {:>+9.1} |                   {:>+7.1} {:>8.1} {:>8.1} {:>8.1}",
+            "{:<28} {:>13} {:>9} |                      {:>8.1} {:>8.1} {:>8.1} {:>+9.1} {:>+9.1} |                   {:>+7.1} {:>8.1} {:>8.1} {:>8.1}",
             t.player,
             format!("{}/{}", t.got, t.sent),
+            t.displaced,
             t.p50_us,
             t.p99_us,
             t.max_us,
@@ -538,7 +644,8 @@ async fn vcan_replay_timing_vs_canplayer() {
         println!("cangate replay's own report: {line}");
     }
     println!(
-        "(errors are |(t_rx_i - t_rx_0) - (t_log_i - t_log_0)|; drift: the error's trend from \
+        "(reordered: frames the listener read at another place than their place in send order, \
+         by kernel timestamp; errors are |(t_rx_i - t_rx_0) - (t_log_i - t_log_0)|; drift: the error's trend from \
          the first frame to the last (Theil-Sen through half-second medians); last: the last frame's signed error; median: the signed \
          median, negative when the first frame was later than the rest)"
     );
@@ -575,12 +682,13 @@ async fn vcan_canplayer_plays_convert_export_of_ns_recording() {
     cangate(&["convert", path_str(&mcap.0), path_str(&log.0)]);
     let text = std::fs::read_to_string(&log.0).expect("read the export");
     let map = format!("{IFACE}={LOG_BUS}");
-    let (got, _, _) = capture(
+    let got = capture(
         Command::new("canplayer").args(["-I", path_str(&log.0), &map]),
         sent.len(),
     )
-    .await;
-    let got: Vec<Frame> = got.iter().map(wire).collect();
+    .await
+    .got;
+    let got: Vec<Frame> = send_order(&got).iter().map(|&i| wire(&got[i])).collect();
     let want: Vec<Frame> = sent.iter().map(wire).collect();
     assert_eq!(got, want, "canplayer played our export:\n{text}");
     // The times are the recording's, cut to the µs (as the kernel's SO_TIMESTAMP cuts them).
