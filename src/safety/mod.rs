@@ -283,7 +283,7 @@ pub struct StreamStatus {
     pub kind: StreamClass,
     /// Receive time of its newest good frame, ns; `None`: never received.
     pub last_rx_ns: Option<u64>,
-    /// Maximum age, ns (cycle × freshness factor).
+    /// Maximum age, ns (the stream's freshness bound, see `devices::roles::Freshness`).
     pub max_age_ns: u64,
 }
 
