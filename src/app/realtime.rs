@@ -398,7 +398,12 @@ pub fn print(out: &mut impl std::io::Write, r: &RealtimeReport) -> std::io::Resu
                 "fifo" | "rr" => format!("{} {}", t.policy.to_uppercase(), t.priority),
                 other => other.to_string(),
             };
-            format!("{} {sched} on CPUs {}", t.thread.name(), fmt_cpus(&t.cpus))
+            let cpus = if t.cpus.len() == 1 { "CPU" } else { "CPUs" };
+            format!(
+                "{} {sched} on {cpus} {}",
+                t.thread.name(),
+                fmt_cpus(&t.cpus)
+            )
         })
         .collect();
     let memory = if r.memory_locked {
