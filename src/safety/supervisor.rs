@@ -134,6 +134,9 @@ pub struct Supervisor {
     estop_pressed: bool,
     bus_fault: [Option<FaultClass>; MAX_BUSES],
     drive_fault: [Option<u32>; MAX_JOINTS],
+    /// Per joint: consecutive encoder samples that repeated the position before them bit for
+    /// bit (a stuck count, not a late frame).
+    enc_repeats: [u32; MAX_JOINTS],
     frame_mask: u32,
     tick_mask: u32,
 
@@ -209,6 +212,7 @@ impl Supervisor {
             estop_pressed: false,
             bus_fault: [None; MAX_BUSES],
             drive_fault: [None; MAX_JOINTS],
+            enc_repeats: [0; MAX_JOINTS],
             frame_mask: 0,
             tick_mask: 0,
             last: Snapshot {

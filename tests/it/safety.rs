@@ -360,17 +360,35 @@ fn a_still_encoder_is_judged_against_its_drive() {
             "{drive:?}"
         );
     }
-    // The external torque trips two ticks into the stillness: plausibility first, at once.
-    let mut s = running(&p);
-    for k in 0..3 {
-        let mut t = still(Some(0.8));
-        if k == 2 {
-            let mut ext = [0.0; MAX_JOINTS];
-            ext[0] = 11.0; // 20 % of 50 N·m = 10 N·m
-            t.tau_ext_nm = Some(ext);
+    // The external torque trips two ticks into the stillness, the encoder's samples repeating
+    // their count: plausibility first, at once. The same stillness without samples (frames
+    // that are only late), or with every encoder moving, is a collision.
+    let trip_at_third_tick = |samples: bool, moving: bool| {
+        let mut s = running(&p);
+        for k in 0..3 {
+            let mut t = still(Some(0.8));
+            if moving {
+                t.q_rad[1] = 0.5 + 0.001 * k as f64;
+            }
+            if samples {
+                let ev = SafetyInput::Joint {
+                    joint: 1,
+                    q_rad: t.q_rad[1],
+                    qd_rad_s: 0.3,
+                    t_rx_ns: T0 + k * MS,
+                };
+                s.on_frame_event(&ev, T0 + k * MS);
+            }
+            if k == 2 {
+                let mut ext = [0.0; MAX_JOINTS];
+                ext[0] = 11.0; // 20 % of 50 N·m = 10 N·m
+                t.tau_ext_nm = Some(ext);
+            }
+            s.on_tick(&t, T0 + k * MS);
         }
-        s.on_tick(&t, T0 + k * MS);
-    }
+        s
+    };
+    let s = trip_at_third_tick(true, false);
     let c = first(&s).expect("a stop");
     assert_eq!(c.class, FaultClass::Plausibility, "{:?}", s.stops());
     assert!(
@@ -384,19 +402,14 @@ fn a_still_encoder_is_judged_against_its_drive() {
         ),
         "{c:?}"
     );
-    // Every encoder moving: the same torque is a collision.
-    let mut s = running(&p);
-    for k in 0..3 {
-        let mut t = still(Some(0.8));
-        t.q_rad[1] = 0.5 + 0.001 * k as f64;
-        if k == 2 {
-            let mut ext = [0.0; MAX_JOINTS];
-            ext[0] = 11.0;
-            t.tau_ext_nm = Some(ext);
-        }
-        s.on_tick(&t, T0 + k * MS);
+    for (samples, moving) in [(false, false), (true, true)] {
+        let s = trip_at_third_tick(samples, moving);
+        assert_eq!(
+            first(&s).map(|c| c.class),
+            Some(FaultClass::Collision),
+            "samples {samples}, moving {moving}"
+        );
     }
-    assert_eq!(first(&s).map(|c| c.class), Some(FaultClass::Collision));
 }
 
 #[test]

@@ -89,6 +89,11 @@ impl Supervisor {
             self.bad_index(joint, lat, t_ns, false);
             return;
         }
+        if q_rad.to_bits() == self.last.q_rad[joint].to_bits() {
+            self.enc_repeats[joint] = self.enc_repeats[joint].saturating_add(1);
+        } else {
+            self.enc_repeats[joint] = 0;
+        }
         if q_rad.is_finite() {
             self.last.q_rad[joint] = q_rad;
         }

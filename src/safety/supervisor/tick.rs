@@ -114,7 +114,8 @@ impl Supervisor {
     /// ticks while motion is commanded is `frozen`, or, when the drive's status reports the
     /// joint moving (faster than `frozen_min_speed_rad_s`), `plausibility`: the encoder against
     /// the drive. Returns whether the encoder stands still while motion is commanded and the
-    /// drive reports it (from the first such tick on).
+    /// drive reports it, its last sample having repeated the one before (from the first such
+    /// tick on).
     fn check_still_encoder(&mut self, i: usize, tick: &TickInput, lat: u64, t_ns: u64) -> bool {
         let q = tick.q_rad[i];
         let commanded = tick.qd_cmd_rad_s[i].abs() > self.frozen_min_speed;
@@ -144,7 +145,9 @@ impl Supervisor {
                 self.fault(FaultClass::Frozen, d, lat, t_ns, true);
             }
         }
-        self.frozen_n[i] > 0 && drive_moves
+        // Evidence against the encoder, not a frame that is only late (that one leaves the
+        // position where it was too): a sample arrived and repeated the count before it.
+        self.frozen_n[i] > 0 && self.enc_repeats[i] > 0 && drive_moves
     }
 
     /// The plausibility detail of joint `i` (its drive has reported).
