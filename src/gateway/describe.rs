@@ -242,6 +242,14 @@ impl Words<'_> {
                 format!("{s}: {}", kind.words())
             }
             FaultDetail::Drive { joint, code } => self.drive_fault(usize::from(joint), code),
+            FaultDetail::Stall { late_ms, limit_ms } => {
+                self.set_value(late_ms, Some(limit_ms));
+                format!(
+                    "the control loop stalled {} (limit {})",
+                    self.v(late_ms),
+                    self.v(limit_ms)
+                )
+            }
             FaultDetail::Bus { bus } => {
                 let b = self.names.bus(usize::from(bus));
                 self.fields.bus = Some(b.clone());
@@ -339,7 +347,7 @@ impl Words<'_> {
             FaultClass::Separation => ("separation ", Some(StreamKind::Distance)),
             FaultClass::ContactForce => ("force ", Some(StreamKind::FtForce)),
             FaultClass::StopTimeout => ("not at standstill after ", None),
-            FaultClass::LoopOverrun => ("overruns in a row: ", None),
+            FaultClass::LoopOverrun => ("late ticks in a row: ", None),
             _ => ("", None),
         };
         let mut s = format!("{what}{} (limit {})", self.v(value), self.v(limit));

@@ -259,6 +259,14 @@ pub enum FaultDetail {
         /// Bus index.
         bus: u8,
     },
+    /// A stall of the control loop: how late the tick ran past the first deadline it missed,
+    /// against the overrun tolerance, ms.
+    Stall {
+        /// The stall, ms.
+        late_ms: f64,
+        /// The tolerance, ms.
+        limit_ms: f64,
+    },
     /// A value that is not a number, or infinite, of a joint when `joint` is given.
     NotFinite {
         /// Joint index, if the value is a joint's.
@@ -335,7 +343,7 @@ impl Cause {
             } else {
                 Quantity::Force
             }),
-            FaultDetail::Stream { .. } => Some(Quantity::Duration),
+            FaultDetail::Stream { .. } | FaultDetail::Stall { .. } => Some(Quantity::Duration),
             FaultDetail::NotFinite { quantity, .. } => Some(quantity),
             FaultDetail::Plausibility { .. } => Some(Quantity::Velocity),
             FaultDetail::None
@@ -384,6 +392,9 @@ impl fmt::Display for Cause {
                 write!(f, ": joint[{joint}] drive fault code {code}")
             }
             FaultDetail::Bus { bus } => write!(f, ": bus[{bus}]"),
+            FaultDetail::Stall { late_ms, limit_ms } => {
+                write!(f, ": a stall of {} (limit {})", v(late_ms), v(limit_ms))
+            }
             FaultDetail::NotFinite {
                 joint,
                 quantity,

@@ -162,9 +162,9 @@ impl Supervisor {
             self.overruns = 0;
         }
         if tick.late_ns > self.overrun_tolerance_ns {
-            let d = FaultDetail::Value {
-                value: tick.late_ns as f64 * 1e-6,
-                limit: self.overrun_tolerance_ns as f64 * 1e-6,
+            let d = FaultDetail::Stall {
+                late_ms: tick.late_ns as f64 * 1e-6,
+                limit_ms: self.overrun_tolerance_ns as f64 * 1e-6,
             };
             let lat = tick.late_ns - self.overrun_tolerance_ns;
             self.fault(FaultClass::LoopOverrun, d, lat, t_ns, true);
