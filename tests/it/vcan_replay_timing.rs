@@ -313,6 +313,9 @@ fn softnet_delta(before: &[[u64; 3]], after: &[[u64; 3]]) -> String {
 struct Capture {
     /// The frames received, with kernel timestamps, in the order the listener read them.
     got: Vec<Frame>,
+    /// Frames the listener read that were stamped before the player was started, so not
+    /// sent by it (see [`capture`]).
+    stale: Vec<Frame>,
     /// The player's stdout.
     stdout: String,
     /// The listener's receive buffer size, if known.
@@ -321,38 +324,76 @@ struct Capture {
     softnet: String,
 }
 
-/// Plays with `cmd` while listening on vcan0. Waits for the player to exit successfully.
-async fn capture(cmd: &mut Command, n: usize) -> Capture {
+/// The frames of `frames` that are not in `sent` (compared without timestamps).
+fn not_sent(sent: &[Frame], frames: &[Frame]) -> Vec<Frame> {
+    type Key = (CanId, Vec<u8>, bool, bool);
+    let key = |f: &Frame| -> Key { (f.id(), f.data().to_vec(), f.is_fd(), f.is_remote()) };
+    let mut known: Vec<Key> = sent.iter().map(key).collect();
+    known.sort();
+    frames
+        .iter()
+        .filter(|f| known.binary_search(&key(f)).is_err())
+        .copied()
+        .collect()
+}
+
+/// Plays with `cmd` while listening on vcan0 and returns what the listener read. Waits for
+/// the player to exit successfully; more frames than `sent` holds is a failure. A frame
+/// stamped before the player was started cannot be the player's: one still in a CPU's
+/// receive queue when the listener opened reaches the listener too (docs/ARCHITECTURE.md,
+/// "Replay"). Such frames are kept apart and reported, not counted.
+async fn capture(cmd: &mut Command, sent: &[Frame]) -> Capture {
+    let n = sent.len();
     let (mut rx, rcvbuf) = open_listener();
     let softnet_before = softnet();
+    let t_spawn_ns = now_ns();
     let player = Player::spawn(cmd);
     let what = player.what.clone();
     let mut got = Vec::with_capacity(n);
+    let mut stale = Vec::new();
+    let mut extra = Vec::new();
     // The first frame may take a while under TCG (the player reads the whole file first).
     let mut within = Duration::from_secs(60);
-    while got.len() < n {
-        match recv_within(&mut rx, within).await {
-            Some(BusEvent::Frame(f)) => got.push(f),
-            Some(BusEvent::Error(e)) => panic!("{what}: an error frame on {IFACE}: {e:?}"),
+    loop {
+        let ev = match recv_within(&mut rx, within).await {
+            Some(ev) => ev,
             None => break,
+        };
+        let f = match ev {
+            BusEvent::Frame(f) => f,
+            BusEvent::Error(e) => panic!("{what}: an error frame on {IFACE}: {e:?}"),
+        };
+        if f.t_rx_ns() < t_spawn_ns {
+            stale.push(f);
+        } else if got.len() < n {
+            got.push(f);
+        } else {
+            extra.push(f);
         }
-        within = WAIT;
+        // Once every frame is in, listen until the bus is quiet, for frames beyond them.
+        within = if got.len() < n { WAIT } else { QUIET };
     }
-    let extra = drain(&mut rx).await;
     let softnet = softnet_delta(&softnet_before, &softnet());
     let (status, stdout, stderr) = player.wait(Duration::from_secs(60));
     assert!(
         status.success(),
         "{what} failed ({status}):\n{stdout}\n{stderr}"
     );
-    assert!(
-        extra.is_empty(),
-        "{what}: {} frames more than the log's {n}: {:?}",
-        extra.len(),
-        &extra[..extra.len().min(5)]
-    );
+    if !extra.is_empty() {
+        let all: Vec<Frame> = got.iter().chain(&extra).copied().collect();
+        let foreign = not_sent(sent, &all);
+        panic!(
+            "{what}: {} frames more than the log's {n} (after it: {:?}); {} frames read are not \
+             in the log: {:?} (the player was started at {t_spawn_ns} ns)",
+            extra.len(),
+            &extra[..extra.len().min(5)],
+            foreign.len(),
+            &foreign[..foreign.len().min(10)]
+        );
+    }
     Capture {
         got,
+        stale,
         stdout,
         rcvbuf,
         softnet,
@@ -508,15 +549,27 @@ fn timing(player: &'static str, sent: &[Frame], got: &[Frame]) -> Timing {
     }
 }
 
-/// Sends a few frames on vcan0 before either player does (nobody listens yet). Under TCG the
-/// kernel's send path is translated the first time it runs, and that cost the first player's
-/// first frame milliseconds: cangate played first, and its first frame left 2.7-11 ms after
-/// the rest, canplayer's 1.0-1.6 ms (with this warm-up: 0.5-5 ms and 0.4-1.2 ms).
-fn warm_up_send_path() {
+/// The warm-up's frames.
+const WARM_UP_FRAMES: u32 = 256;
+
+/// Sends a few frames on vcan0 before either player does. Under TCG the kernel's send path
+/// is translated the first time it runs, and that cost the first player's first frame
+/// milliseconds: cangate played first, and its first frame left 2.7-11 ms after the rest,
+/// canplayer's 1.0-1.6 ms (with this warm-up: 0.5-5 ms and 0.4-1.2 ms). The frames are read
+/// back, so that none of them is still in a CPU's receive queue when the capture's listener
+/// opens (docs/ARCHITECTURE.md, "Replay").
+async fn warm_up_send_path() {
+    let (mut rx, _) = open_listener();
     let tx = open(IFACE, &opts());
-    for i in 0..256u32 {
+    for i in 0..WARM_UP_FRAMES {
         tx.try_send(&data(sid(0x7F0), &i.to_le_bytes()))
             .expect("warm-up send");
+    }
+    for back in 0..WARM_UP_FRAMES {
+        match recv_within(&mut rx, WAIT).await {
+            Some(BusEvent::Frame(f)) if f.id() == sid(0x7F0) => {}
+            other => panic!("warm-up: {back} of {WARM_UP_FRAMES} frames came back, then {other:?}"),
+        }
     }
 }
 
@@ -566,10 +619,10 @@ async fn vcan_replay_timing_vs_canplayer() {
         assert_eq!(t.frac_digits, 6, "canplayer needs 6 decimals: {t}");
     }
 
-    warm_up_send_path();
+    warm_up_send_path().await;
     let ours = capture(
         Command::new(CANGATE).args(["replay", path_str(&mcap.0), "--bus", IFACE]),
-        n,
+        &sent,
     )
     .await;
     let ours_stdout = &ours.stdout;
@@ -580,12 +633,19 @@ async fn vcan_replay_timing_vs_canplayer() {
     let map = format!("{IFACE}={LOG_BUS}");
     let theirs = capture(
         Command::new("canplayer").args(["-I", path_str(&log.0), &map]),
-        n,
+        &sent,
     )
     .await;
     let rcvbuf = ours.rcvbuf;
     for (who, c) in [("cangate replay", &ours), ("canplayer", &theirs)] {
         println!("{who}: the kernel handled its frames on {}", c.softnet);
+        if !c.stale.is_empty() {
+            println!(
+                "{who}: {} frames sent before it started reached the listener (not counted): {:?}",
+                c.stale.len(),
+                &c.stale[..c.stale.len().min(5)]
+            );
+        }
     }
 
     let t_ours = timing("cangate replay (MCAP)", &sent, &ours.got);
@@ -684,7 +744,7 @@ async fn vcan_canplayer_plays_convert_export_of_ns_recording() {
     let map = format!("{IFACE}={LOG_BUS}");
     let got = capture(
         Command::new("canplayer").args(["-I", path_str(&log.0), &map]),
-        sent.len(),
+        &sent,
     )
     .await
     .got;
