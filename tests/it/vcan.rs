@@ -962,14 +962,25 @@ async fn vcan_full_tx_queue_is_tx_queue_full_never_a_silent_drop() {
     );
     assert!(err.to_string().contains("ENOBUFS"), "{err}");
     assert!(ok > 0, "some frames fit before the queue was full");
-    // The async send reports it too, at once, instead of waiting or dropping.
-    let t0 = Instant::now();
-    let err = tx
-        .send(&data(sid(0x600), &[0xFF; 4]))
-        .await
-        .expect_err("the queue is still full");
+    // The async send reports it too, at once, instead of waiting or dropping. The queue
+    // passes a 16-byte frame every 16 ms (8 kbit/s), so after a stall of the emulator between
+    // the two loops a send can fit again: it carries the next sequence number and is an
+    // accepted frame like the others, and after a few the queue is full again.
+    let mut refused = None;
+    for _ in 0..1000 {
+        let t0 = Instant::now();
+        let sent = tx.send(&data(sid(0x600), &ok.to_be_bytes())).await;
+        assert!(t0.elapsed() < Duration::from_secs(1), "send did not block");
+        match sent {
+            Ok(()) => ok += 1,
+            Err(e) => {
+                refused = Some(e);
+                break;
+            }
+        }
+    }
+    let err = refused.expect("1000 sends in a burst never met the full queue again");
     assert!(matches!(err, BusIoError::TxQueueFull(_)), "{err:?}");
-    assert!(t0.elapsed() < Duration::from_secs(1), "send did not block");
 
     // Every accepted frame arrives, in order; no refused one does.
     let mut got = Vec::new();
