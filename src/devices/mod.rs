@@ -49,7 +49,7 @@
 //!
 //! Each sensor stream has a bound = clamp(cycle × `safety.freshness_factor`,
 //! `safety.freshness_floor_ms`, max(`safety.freshness_ceiling_ms`, 2 cycles)) (defaults 20
-//! cycles, 20 ms, 50 ms: [`Freshness`]), and each heartbeat cycle × `safety.heartbeat_factor`
+//! cycles, 20 ms, 50 ms: [`Freshness`](roles::Freshness)), and each heartbeat cycle × `safety.heartbeat_factor`
 //! (default 3), at least the floor, where the cycle is `1000 / rate_hz` ms when the role sets
 //! `rate_hz`, else the DBC's `GenMsgCycleTime`; a heartbeat with `timeout_ms` uses that as its
 //! bound. A stream with neither rate nor cycle time is an error at construction. The age is the
