@@ -112,22 +112,34 @@ async fn vcan_sim_process_follows_torque_commands_and_its_watchdog_disables() {
     // Silence: the drive's watchdog (50 ms) faults it and its status says so. The exact bound
     // (watchdog + one status period) is tested in-process (tests/it/sim.rs); under qemu's
     // emulated CPU the robot's process lags by a few hundred ms, so only "it happens, within
-    // a second" is checked here, over real SocketCAN.
+    // a second" is checked here, over real SocketCAN. The bound is on the status frame's
+    // kernel timestamp; the test listens half a second longer, so that a frame stamped within
+    // it is not missed because it was read late (listening for only 600 ms failed 2 runs in 20
+    // with the host loaded).
     let quiet = Instant::now();
     let last_cmd_ns = cangate::clock::Clock::now_ns(&cangate::clock::SystemClock);
     let mut fault_after = None;
-    while quiet.elapsed() < Duration::from_millis(600) && fault_after.is_none() {
+    let mut statuses = Vec::new();
+    while quiet.elapsed() < Duration::from_millis(1500) && fault_after.is_none() {
         for (f, ev) in listen(&mut bus, &mut dev, Duration::from_millis(10)).await {
             if let DeviceEvent::DriveStatus(s) = ev
                 && s.joint == 0
-                && s.fault == cangate::devices::DriveFaultCode::CommandTimeout
-                && fault_after.is_none()
             {
-                fault_after = Some(f.t_rx_ns());
+                statuses.push((f.t_rx_ns().saturating_sub(last_cmd_ns) / 1_000_000, s.fault));
+                if s.fault == cangate::devices::DriveFaultCode::CommandTimeout
+                    && fault_after.is_none()
+                {
+                    fault_after = Some(f.t_rx_ns());
+                }
             }
         }
     }
-    let at = fault_after.expect("the drive never reported a command timeout");
+    let at = fault_after.unwrap_or_else(|| {
+        panic!(
+            "the drive never reported a command timeout; its statuses after the last command \
+             (ms, fault): {statuses:?}"
+        )
+    });
     let ms = at.saturating_sub(last_cmd_ns) as f64 / 1e6;
     assert!(
         ms <= 1000.0,
