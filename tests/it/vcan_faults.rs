@@ -831,11 +831,13 @@ async fn vcan_fault_dropped_encoder_is_a_stale_data_stop_and_no_motion_follows_t
     let (cause, category, latency_us, _) = o
         .first_stop()
         .unwrap_or_else(|| panic!("the summary has no stop\n{}", diag()));
-    // "stale: stream N age X ms", N the encoder's stream.
-    let prefix = format!("stale: stream {} age ", facts.enc1_stream);
+    // "stale: shoulder: encoder1 (Encoder_J1) X ms old (limit B ms)": the encoder's stream by
+    // its role and message (gateway::describe).
+    let _ = facts.enc1_stream;
+    let prefix = "stale: shoulder: encoder1 (Encoder_J1) ".to_string();
     let age_ms: f64 = cause
         .strip_prefix(&prefix)
-        .and_then(|r| r.strip_suffix(" ms"))
+        .and_then(|r| r.split(" ms old").next())
         .and_then(|a| a.parse().ok())
         .unwrap_or_else(|| {
             panic!(
