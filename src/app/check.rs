@@ -50,20 +50,14 @@ pub fn loop_margins(loaded: &Loaded, cfg: &Config) -> anyhow::Result<Vec<JointMa
     let mut lo = vec![f64::INFINITY; n];
     let mut hi = vec![0.0f64; n];
     let mut b = nalgebra::DMatrix::zeros(n, n);
-    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let mut rng = crate::sim::rng::SplitMix64::new(1);
     for k in 0..512 {
+        // The middle of the limits first, then poses drawn across them.
         let q: Vec<f64> = joints
             .iter()
             .map(|j| {
                 let [a, z] = j.limits.soft_position_rad;
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                let u = if k == 0 {
-                    0.5
-                } else {
-                    (seed >> 11) as f64 / (1u64 << 53) as f64
-                };
+                let u = if k == 0 { 0.5 } else { rng.uniform() };
                 a + (z - a) * u
             })
             .collect();

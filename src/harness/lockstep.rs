@@ -170,15 +170,26 @@ impl Lockstep {
     /// One physics step with its frames delivered; the wall time of the frame that started a
     /// stop, if one did.
     fn physics_step(&mut self) -> Option<u64> {
+        let mut events = std::mem::take(&mut self.events);
+        self.robot_step(&mut events);
+        let took = self.hand_in(&mut events);
+        self.events = events;
+        took
+    }
+
+    /// The robot advances one physics step (taking the delayed gateway frames now due); its
+    /// frames and bus errors of the step go into `out`, stamped with the step's time.
+    fn robot_step(&mut self, out: &mut Vec<BusEvent>) {
         self.t_ns += self.physics_ns;
         self.steps += 1;
         let now = self.t_ns;
         self.deliver_pending(now);
-        let mut events = std::mem::take(&mut self.events);
-        self.sim.step_events(now, &mut |ev| events.push(ev));
-        let took = self.hand_in(&mut events, now);
-        self.events = events;
-        took
+        self.sim.step_events(now, &mut |ev| {
+            out.push(match ev {
+                BusEvent::Frame(f) => BusEvent::Frame(f.with_timestamp(now)),
+                BusEvent::Error(e) => BusEvent::Error(e.with_timestamp(now)),
+            })
+        });
     }
 
     /// The delayed gateway frames due by `now`, into the robot (in the order sent).
@@ -208,44 +219,26 @@ impl Lockstep {
         let k = self.ticks_per_period;
         let first_missed = self.t_ns + (k - self.steps % k) * self.physics_ns;
         while self.t_ns + self.physics_ns <= end {
-            self.t_ns += self.physics_ns;
-            self.steps += 1;
-            let now = self.t_ns;
-            self.deliver_pending(now);
-            self.sim.step_events(now, &mut |ev| {
-                queued.push(match ev {
-                    BusEvent::Frame(f) => BusEvent::Frame(f.with_timestamp(now)),
-                    BusEvent::Error(e) => BusEvent::Error(e.with_timestamp(now)),
-                })
-            });
+            self.robot_step(&mut queued);
         }
-        let now = self.t_ns;
-        for event in queued {
-            let bus = match &event {
-                BusEvent::Frame(f) => self.engine.gw.devices().rx_bus(f.id()).unwrap_or(0),
-                BusEvent::Error(_) => 0,
-            };
-            let _ = self.feed(&Input::Frame { bus, event });
-        }
-        if now > first_missed {
+        self.hand_in(&mut queued);
+        if self.t_ns > first_missed {
             let _ = self.feed(&Input::Late {
-                late_ns: now - first_missed,
+                late_ns: self.t_ns - first_missed,
             });
         }
         let _ = self.feed(&Input::Tick);
     }
 
-    /// Hands the robot's frames of the step at `now` to the gateway; the wall time of the frame
-    /// that started a stop, if one did.
-    fn hand_in(&mut self, events: &mut Vec<BusEvent>, now: u64) -> Option<u64> {
+    /// Hands the robot's frames (stamped with their receive times) to the gateway, each on the
+    /// bus its ID belongs to (bus errors on the first); the wall time of the frame that
+    /// started a stop, if one did.
+    fn hand_in(&mut self, events: &mut Vec<BusEvent>) -> Option<u64> {
         let mut took = None;
-        for ev in events.drain(..) {
-            let (bus, event) = match ev {
-                BusEvent::Frame(f) => (
-                    self.engine.gw.devices().rx_bus(f.id()).unwrap_or(0),
-                    BusEvent::Frame(f.with_timestamp(now)),
-                ),
-                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
+        for event in events.drain(..) {
+            let bus = match &event {
+                BusEvent::Frame(f) => self.engine.gw.devices().rx_bus(f.id()).unwrap_or(0),
+                BusEvent::Error(_) => 0,
             };
             let before = self.engine.gw.supervisor().stops().len();
             let t = Instant::now();
