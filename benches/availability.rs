@@ -23,6 +23,19 @@ struct Tally {
     residual_max: Vec<f64>,
     threshold: Vec<f64>,
     realtime: String,
+    steal_ms: f64,
+    steal_stopped_ms: Vec<f64>,
+}
+
+/// Time the hypervisor took from this machine's CPUs, summed over them (the `steal` column of
+/// `/proc/stat`'s `cpu` line), in ms. A guest cannot schedule through it: every thread of the
+/// run stalls at once, whatever its priority. `None` off Linux.
+fn steal_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let ticks: f64 = line.split_whitespace().nth(8)?.parse().ok()?;
+    // USER_HZ is 100 on every Linux this runs on.
+    Some(ticks * 10.0)
 }
 
 fn env_list(key: &str, default: &str) -> Vec<String> {
@@ -48,6 +61,7 @@ fn hogs(k: usize) -> Vec<Child> {
 }
 
 fn one_run(bin: &Path, config: &Path, out: &Path, seed: u32, t: &mut Tally) {
+    let steal0 = steal_ms();
     let status = Command::new(bin)
         .args(["run", "--no-record", "--sim", "--seed"])
         .arg(seed.to_string())
@@ -59,6 +73,8 @@ fn one_run(bin: &Path, config: &Path, out: &Path, seed: u32, t: &mut Tally) {
         .stderr(Stdio::piped())
         .output();
     t.runs += 1;
+    let stolen = steal0.zip(steal_ms()).map(|(a, b)| b - a);
+    t.steal_ms += stolen.unwrap_or(0.0);
     let code = status
         .as_ref()
         .map_or(-1, |o| o.status.code().unwrap_or(-1));
@@ -77,6 +93,8 @@ fn one_run(bin: &Path, config: &Path, out: &Path, seed: u32, t: &mut Tally) {
     };
     if j["result"] == "completed" {
         t.completed += 1;
+    } else if let Some(s) = stolen {
+        t.steal_stopped_ms.push(s);
     }
     if let Some(stops) = j["stops"].as_array() {
         if let Some(first) = stops.first() {
@@ -155,6 +173,8 @@ fn main() {
                 residual_max: Vec::new(),
                 threshold: Vec::new(),
                 realtime: String::new(),
+                steal_ms: 0.0,
+                steal_stopped_ms: Vec::new(),
             };
             for seed in 1..=runs {
                 one_run(&bin, &root.join(config), &out, seed, &mut t);
@@ -182,6 +202,18 @@ fn main() {
             println!(
                 "  external torque estimate, largest over the runs / collision threshold: {} N·m",
                 pairs.join(", ")
+            );
+            let stopped: Vec<String> = t
+                .steal_stopped_ms
+                .iter()
+                .map(|s| format!("{s:.0}"))
+                .collect();
+            println!(
+                "  hypervisor steal: {:.0} ms over the {} runs ({:.1} ms a run); during each stopped run: [{}] ms",
+                t.steal_ms,
+                t.runs,
+                t.steal_ms / f64::from(t.runs.max(1)),
+                stopped.join(", ")
             );
             if !t.realtime.is_empty() {
                 println!("  realtime: {}", t.realtime);

@@ -8,7 +8,8 @@
 //!
 //! - leaves: [`joints`] (`MAX_JOINTS`, `JointCommand`), [`can`] (frames, bus errors, SocketCAN and the in-process virtual bus, candump),
 //!   [`dbc`] (DBC files compiled into an allocation-free codec), [`model`] (the `RobotModel`
-//!   trait, the book's two-link arm, serial chains from URDF), [`clock`], [`exit`];
+//!   trait, the book's two-link arm, serial chains from URDF), [`clock`], [`exit`], [`files`]
+//!   (bounded reads, outputs that never destroy an input);
 //! - domain: [`control`] (trajectories, book ch. 9, and controllers, ch. 10), [`fusion`]
 //!   (joint state from encoders; orientation, wrenches and external torque), [`safety`] (the
 //!   supervisor: stop categories, limits, SSM and PFL, ch. 11-12), [`devices`] (DBC messages ↔
@@ -30,6 +31,7 @@ pub mod dbc;
 pub mod devices;
 pub mod engine;
 pub mod exit;
+pub mod files;
 pub mod fusion;
 pub mod gateway;
 #[doc(hidden)]

@@ -1,7 +1,7 @@
 //! The import layering of `docs/ARCHITECTURE.md` ("Layers"), enforced: every `crate::X` path
 //! in `src/` is checked against the layer order
 //!
-//! `joints, clock, exit, can, dbc, model ← control, fusion, safety, devices, sim, record ←
+//! `joints, clock, exit, files, can, dbc, model ← control, fusion, safety, devices, sim, record ←
 //! config ← gateway ← engine ← harness, app`
 //!
 //! A module may use modules of its own group or of groups to its left, never to its right;
@@ -12,7 +12,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 const GROUPS: &[&[&str]] = &[
-    &["joints", "clock", "exit", "can", "dbc", "model"],
+    &["joints", "clock", "exit", "files", "can", "dbc", "model"],
     &["control", "fusion", "safety", "devices", "sim", "record"],
     &["config"],
     &["gateway"],
