@@ -242,17 +242,17 @@ mod tests {
 
     #[test]
     fn special_and_oversized_files_are_refused_before_reading() {
-        let e = read_capped(Path::new("/dev/zero"), DBC_MAX, "DBC file").unwrap_err();
+        let e = read_capped(Path::new("/dev/zero"), DBC_MAX, "DBC file").expect_err("refused");
         assert!(matches!(e, ReadError::NotRegular { .. }), "{e}");
         assert!(e.to_string().contains("character device"), "{e}");
         let d = dir();
         assert!(matches!(
-            read_capped(d.path(), DBC_MAX, "DBC file").unwrap_err(),
+            read_capped(d.path(), DBC_MAX, "DBC file").expect_err("refused"),
             ReadError::NotRegular { .. }
         ));
         let big = d.path().join("big.toml");
         std::fs::write(&big, vec![b'#'; 101]).expect("write");
-        let e = read_capped(&big, 100, "config file").unwrap_err();
+        let e = read_capped(&big, 100, "config file").expect_err("refused");
         assert_eq!(
             e.to_string(),
             format!(
