@@ -265,39 +265,66 @@ impl Loaded {
     }
 }
 
-/// Reads and parses `path`. Syntax errors and unknown keys come with line and column.
+/// Reads and parses `path`: a regular file of at most [`crate::files::CONFIG_MAX`] bytes
+/// (`/dev/zero` or a FIFO is refused before anything is read). Syntax errors, wrong types and
+/// unknown keys come with the line and the key.
 pub fn load(path: &Path) -> Result<Loaded, ConfigError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-        file: file.clone(),
-        key: "(file)".into(),
-        what: e.to_string(),
-    })?;
+    let text = crate::files::read_text_capped(path, crate::files::CONFIG_MAX, "config file")
+        .map_err(|e| ConfigError {
+            file: file.clone(),
+            key: "(file)".into(),
+            what: read_cause(path, &e),
+        })?;
     parse(&text, path)
+}
+
+/// Why a file was not read, without its path (the error names the file once: the reader's
+/// text starts with it).
+pub(crate) fn read_cause(path: &Path, e: &crate::files::ReadError) -> String {
+    let text = e.to_string();
+    let prefix = format!("{}: ", path.display());
+    text.strip_prefix(&prefix).unwrap_or(&text).to_string()
 }
 
 /// Parses config text as if read from `path`.
 pub fn parse(text: &str, path: &Path) -> Result<Loaded, ConfigError> {
     let file = path.display().to_string();
-    let parsed: ConfigFile = toml::from_str(text).map_err(|e| {
-        let key = match e.span() {
-            Some(span) => {
-                let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
-                format!("line {line}")
-            }
-            None => "(file)".into(),
-        };
-        ConfigError {
-            file: file.clone(),
-            key,
-            what: e.message().to_string(),
-        }
-    })?;
+    let parsed: ConfigFile = toml::from_str(text).map_err(|e| parse_error(&file, text, &e))?;
     Ok(Loaded {
         path: path.to_path_buf(),
         file: parsed,
         text: text.to_string(),
     })
+}
+
+/// A TOML error as `FILE: line N: KEY: what` (the key when the reader knows it: a wrong
+/// value; a syntax error has none).
+fn parse_error(file: &str, text: &str, e: &toml::de::Error) -> ConfigError {
+    let mut key = match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            format!("line {line}")
+        }
+        None => "(file)".into(),
+    };
+    // The reader names the key only when it has no text to quote: without it, its message
+    // ends in "in `joint.limits.position_rad`".
+    let mut bare = e.clone();
+    bare.set_input(None);
+    let shown = bare.to_string();
+    if let Some(path) = shown
+        .trim_end()
+        .rsplit_once("\nin `")
+        .and_then(|(_, k)| k.strip_suffix('`'))
+    {
+        key = format!("{key}: {path}");
+    }
+    ConfigError {
+        file: file.to_string(),
+        key,
+        what: e.message().trim_end().to_string(),
+    }
 }
 
 /// Collects problems while validating.

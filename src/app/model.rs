@@ -55,8 +55,8 @@ struct ModelFile {
 
 /// Read a config file's `[model]` table.
 pub fn load_model_config(path: &Path) -> anyhow::Result<ModelConfig> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("--config {}: cannot read", path.display()))?;
+    let text = crate::files::read_text_capped(path, crate::files::CONFIG_MAX, "config file")
+        .map_err(|e| anyhow::anyhow!("--config {e}"))?;
     let file: ModelFile =
         toml::from_str(&text).with_context(|| format!("--config {}", path.display()))?;
     Ok(file.model)
@@ -75,7 +75,7 @@ fn build_model(args: &ModelArgs) -> anyhow::Result<Box<dyn RobotModel>> {
         }
         (None, Some(urdf)) => {
             let m = ChainModel::from_urdf_file(urdf, args.tool.as_deref())
-                .with_context(|| format!("--urdf {}", urdf.display()))?;
+                .context("--urdf")?;
             Ok(Box::new(m))
         }
         _ => bail!("give exactly one of --config F or --urdf F"),

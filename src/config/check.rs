@@ -5,8 +5,12 @@
 //! role expects, and can represent the configured limits; that the model has one joint per
 //! `[[joint]]`; that every stream has a rate; and that each bus's worst-case load, from IDs,
 //! lengths and rates with worst-case bit stuffing (`can::load`), stays at or below 70 %.
+//! Last, it builds what `run` builds from the config (the device layer with its freshness
+//! bounds, and the simulated robot on `sim` buses), so that `check` accepts only what `run`
+//! accepts.
 
 mod bus_load;
+mod built;
 
 use bus_load::bus_loads;
 pub use bus_load::{BusLoad, LoadItem, MAX_BUS_LOAD};
@@ -149,6 +153,13 @@ pub fn check(loaded: &Loaded) -> Report {
     if let Some(db) = &db {
         let streams = check_roles(&mut p, db, loaded);
         loads = bus_loads(&mut p, db, loaded, &streams);
+    }
+    // What `run` builds from the config, once everything above passed (so that a problem
+    // is reported once, by the check that names it best).
+    if let (Some(cfg), Some(db)) = (&config, &db)
+        && p.list.is_empty()
+    {
+        built::build_as_run(&mut p, loaded, cfg, db);
     }
     let config = config.filter(|_| p.list.is_empty());
     Report {

@@ -3,6 +3,8 @@
 //! kind does not use is refused (docs/ARCHITECTURE.md, "Conventions").
 
 use super::validate::positive;
+use crate::control::trajectory::ViaPoints;
+use crate::joints::Num;
 use crate::config::{
     ConfigFile, ControllerConfig, ControllerSpec, DriveGains, Problems, TrajectorySpec,
 };
@@ -103,6 +105,12 @@ pub(super) fn controller(f: &ConfigFile, p: &mut Problems) -> Option<ControllerS
     let tau_max_nm = match &c.tau_max_nm {
         Some(t) => {
             per_joint(p, "controller.tau_max_nm", t, n);
+            // The controllers saturate at ±tau_max: 0 would leave no torque at all.
+            p.require(
+                t.iter().all(|x| *x != 0.0),
+                "controller.tau_max_nm",
+                "values must be > 0",
+            );
             t.clone()
         }
         None => f.joints.iter().map(|j| 0.95 * j.limits.torque_nm).collect(),
@@ -234,8 +242,11 @@ fn via_points(f: &ConfigFile, p: &mut Problems) -> Option<(Vec<Vec<f64>>, Vec<f6
                 q.is_finite() && *q >= slo && *q <= shi,
                 format!("trajectory.points_rad[{i}][{jn}]"),
                 format!(
-                    "{q} rad is outside joint '{}''s soft limits [{slo}, {shi}]",
-                    j.name
+                    "{} rad is outside joint '{}''s soft limits [{}, {}]",
+                    Num(*q),
+                    j.name,
+                    Num(slo),
+                    Num(shi)
                 ),
             );
         }
@@ -258,10 +269,20 @@ fn via_points(f: &ConfigFile, p: &mut Problems) -> Option<(Vec<Vec<f64>>, Vec<f6
             positive(*a) && *a <= j.limits.acceleration_rad_s2,
             "trajectory.blend_acceleration_rad_s2",
             format!(
-                "{a} rad/s² must be > 0 and within joint '{}''s limit {}",
-                j.name, j.limits.acceleration_rad_s2
+                "{} rad/s² must be > 0 and within joint '{}''s limit {}",
+                Num(*a),
+                j.name,
+                Num(j.limits.acceleration_rad_s2)
             ),
         );
+    }
+    // The plan the gateway makes of it: a blend acceleration too low for a segment has no
+    // solution (book eq. 9.36/9.40).
+    if p.list.is_empty() {
+        let rows: Vec<&[f64]> = pts.iter().map(Vec::as_slice).collect();
+        if let Err(e) = ViaPoints::new(&rows, &t.times_s, &acc) {
+            p.add("trajectory", e.to_string());
+        }
     }
     Some((pts.clone(), acc))
 }

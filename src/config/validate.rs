@@ -5,11 +5,30 @@
 use super::motion::{controller, drive_gains, trajectory};
 use crate::config::{Bus, Config, ConfigFile, Interface, Problems, Realtime};
 use crate::joints::MAX_JOINTS;
-use crate::safety::config::SafetyParams;
+use crate::joints::Num;
+use crate::safety::config::{SafetyError, SafetyParams};
+use crate::safety::supervisor::Supervisor;
 use crate::safety::{MAX_BUSES, MAX_STREAMS};
 
 pub(super) fn positive(x: f64) -> bool {
     x.is_finite() && x > 0.0
+}
+
+/// The longest time a config may give (a timeout, a bound, a period), ms: one hour.
+const HOUR_MS: f64 = 3.6e6;
+
+/// A time in ms: finite, > 0 and at most an hour.
+fn duration_ms(p: &mut Problems, key: &str, v: f64) {
+    if !positive(v) {
+        p.add(key, format!("must be finite and > 0, not {}", Num(v)));
+    } else if v > HOUR_MS {
+        p.add(key, format!("{} ms is more than an hour", Num(v)));
+    }
+}
+
+/// A name others refer to: not empty, not only spaces.
+fn name(p: &mut Problems, key: String, v: &str) {
+    p.require(!v.trim().is_empty(), key, "must not be empty");
 }
 
 /// Validates `f`, adding every problem to `p`; the typed config when the parts that it is
@@ -110,7 +129,7 @@ fn gateway(f: &ConfigFile, p: &mut Problems) {
     p.require(
         positive(g.control_rate_hz) && g.control_rate_hz <= 10_000.0,
         "gateway.control_rate_hz",
-        format!("must be in (0, 10000] Hz, not {}", g.control_rate_hz),
+        format!("must be in (0, 10000] Hz, not {}", Num(g.control_rate_hz)),
     );
     p.require(
         !g.dbc.is_empty(),
@@ -119,11 +138,7 @@ fn gateway(f: &ConfigFile, p: &mut Problems) {
     );
     if let Some(hb) = &g.heartbeat {
         if let Some(ms) = hb.period_ms {
-            p.require(
-                positive(ms),
-                "gateway.heartbeat.period_ms",
-                format!("must be finite and > 0, not {ms}"),
-            );
+            duration_ms(p, "gateway.heartbeat.period_ms", ms);
         }
         bus_ref(f, p, "gateway.heartbeat.bus", &hb.bus);
     }
@@ -162,6 +177,7 @@ fn buses(f: &ConfigFile, p: &mut Problems) -> Option<Vec<Bus>> {
             ),
             _ => {}
         }
+        name(p, format!("{k}.name"), &b.name);
         if f.buses.iter().filter(|o| o.name == b.name).count() > 1 {
             p.add(
                 format!("{k}.name"),
@@ -179,12 +195,37 @@ fn buses(f: &ConfigFile, p: &mut Problems) -> Option<Vec<Bus>> {
             None => ok = false,
         }
     }
+    bus_mix(&out, p);
     ok.then_some(out)
+}
+
+/// The built-in simulated robot is on every bus or on none: `run` cannot attach it to some
+/// buses and open SocketCAN for the others.
+fn bus_mix(buses: &[Bus], p: &mut Problems) {
+    let sim = |b: &&Bus| b.interface == Interface::Sim;
+    let (Some(s), Some((i, other))) = (
+        buses.iter().find(sim),
+        buses.iter().enumerate().find(|(_, b)| !sim(b)),
+    ) else {
+        return;
+    };
+    let Interface::SocketCan(iface) = &other.interface else {
+        return;
+    };
+    p.add(
+        format!("bus[{i}].interface"),
+        format!(
+            "'{iface}' on bus '{}', but bus '{}' is 'sim': either every bus is the built-in \
+             simulated robot (sim) or none is",
+            other.name, s.name
+        ),
+    );
 }
 
 fn joints(f: &ConfigFile, p: &mut Problems) {
     for (i, j) in f.joints.iter().enumerate() {
         let k = format!("joint[{i}] ({})", j.name);
+        name(p, format!("{k}.name"), &j.name);
         bus_ref(f, p, &format!("{k}.bus"), &j.bus);
         if let Err(e) = j.encoder.sensor.validate() {
             p.add(format!("{k}.encoder"), e.to_string());
@@ -199,25 +240,25 @@ fn joints(f: &ConfigFile, p: &mut Problems) {
         p.require(
             positive(d.torque_limit_nm),
             format!("{k}.drive.torque_limit_nm"),
-            format!("must be finite and > 0, not {}", d.torque_limit_nm),
+            format!("must be finite and > 0, not {}", Num(d.torque_limit_nm)),
         );
         p.require(
             positive(d.watchdog_ms),
             format!("{k}.drive.watchdog_ms"),
             format!(
                 "a watchdog must be finite and > 0 ms, not {}",
-                d.watchdog_ms
+                Num(d.watchdog_ms)
             ),
         );
         p.require(
             positive(d.torque_constant_nm_a),
             format!("{k}.drive.torque_constant_nm_a"),
-            format!("must be finite and > 0, not {}", d.torque_constant_nm_a),
+            format!("must be finite and > 0, not {}", Num(d.torque_constant_nm_a)),
         );
         p.require(
             d.gear_ratio.is_finite() && d.gear_ratio != 0.0,
             format!("{k}.drive.gear_ratio"),
-            format!("must be finite and non-zero, not {}", d.gear_ratio),
+            format!("must be finite and non-zero, not {}", Num(d.gear_ratio)),
         );
         if let Some(ts) = &j.torque_sensor {
             check_rate(p, &format!("{k}.torque_sensor.rate_hz"), ts.rate_hz);
@@ -232,37 +273,17 @@ fn joints(f: &ConfigFile, p: &mut Problems) {
     }
 }
 
+/// The joint's limits against its drive; the limits themselves are the supervisor's to
+/// judge ([`safety_problems`]).
 fn limits(p: &mut Problems, k: &str, j: &crate::config::JointConfig) {
     let l = &j.limits;
-    let [lo, hi] = l.position_rad;
-    let [slo, shi] = l.soft_position_rad;
     p.require(
-        lo.is_finite() && hi.is_finite() && lo < hi,
-        format!("{k}.limits.position_rad"),
-        format!("needs min < max, got [{lo}, {hi}]"),
-    );
-    p.require(
-        slo.is_finite() && shi.is_finite() && lo <= slo && slo < shi && shi <= hi,
-        format!("{k}.limits.soft_position_rad"),
-        format!("[{slo}, {shi}] must lie inside the hard limits [{lo}, {hi}]"),
-    );
-    for (name, v) in [
-        ("velocity_rad_s", l.velocity_rad_s),
-        ("acceleration_rad_s2", l.acceleration_rad_s2),
-        ("torque_nm", l.torque_nm),
-    ] {
-        p.require(
-            positive(v),
-            format!("{k}.limits.{name}"),
-            format!("must be finite and > 0, not {v}"),
-        );
-    }
-    p.require(
-        l.torque_nm <= j.drive.torque_limit_nm,
+        !(l.torque_nm > j.drive.torque_limit_nm),
         format!("{k}.limits.torque_nm"),
         format!(
             "{} N·m is above the drive's own limit of {} N·m",
-            l.torque_nm, j.drive.torque_limit_nm
+            Num(l.torque_nm),
+            Num(j.drive.torque_limit_nm)
         ),
     );
 }
@@ -275,6 +296,14 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
             (1..=n.max(1)).contains(&imu.link),
             "imu.link",
             format!("must name a link 1..={n}, not {}", imu.link),
+        );
+        p.require(
+            imu.position_m.iter().all(|x| x.is_finite()),
+            "imu.position_m",
+            format!(
+                "must be finite, not [{}]",
+                imu.position_m.map(|x| Num(x).to_string()).join(", ")
+            ),
         );
         check_rate(p, "imu.accel.rate_hz", imu.accel.rate_hz);
         check_rate(p, "imu.gyro.rate_hz", imu.gyro.rate_hz);
@@ -294,12 +323,12 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
         p.require(
             positive(ft.force_limit_n),
             "ft.force_limit_n",
-            format!("must be finite and > 0, not {}", ft.force_limit_n),
+            format!("must be finite and > 0, not {}", Num(ft.force_limit_n)),
         );
         p.require(
             ft.tool_mass_kg.is_finite() && ft.tool_mass_kg >= 0.0,
             "ft.tool_mass_kg",
-            format!("must be finite and ≥ 0, not {}", ft.tool_mass_kg),
+            format!("must be finite and ≥ 0, not {}", Num(ft.tool_mass_kg)),
         );
         check_rate(p, "ft.force.rate_hz", ft.force.rate_hz);
         check_rate(p, "ft.torque.rate_hz", ft.torque.rate_hz);
@@ -314,12 +343,9 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
     }
     for (i, h) in f.heartbeats.iter().enumerate() {
         bus_ref(f, p, &format!("heartbeat[{i}].bus"), &h.bus);
+        name(p, format!("heartbeat[{i}].node"), &h.node);
         if let Some(t) = h.timeout_ms {
-            p.require(
-                positive(t),
-                format!("heartbeat[{i}].timeout_ms"),
-                format!("a timeout must be finite and > 0 ms, not {t}"),
-            );
+            duration_ms(p, &format!("heartbeat[{i}].timeout_ms"), t);
         }
     }
 }
@@ -395,7 +421,6 @@ fn one_of<T: PartialEq + std::fmt::Debug>(
 
 fn safety(f: &ConfigFile, p: &mut Problems) -> Option<SafetyParams> {
     let s = &f.safety;
-    let n = f.joints.len();
     let fr = s.freshness();
     for (name, v) in [
         ("freshness_factor", fr.freshness_factor),
@@ -404,20 +429,14 @@ fn safety(f: &ConfigFile, p: &mut Problems) -> Option<SafetyParams> {
         p.require(
             v.is_finite() && v >= 1.0,
             format!("safety.{name}"),
-            format!("must be finite and ≥ 1, not {v}"),
+            format!("must be finite and ≥ 1, not {}", Num(v)),
         );
     }
     for (name, v) in [
         ("freshness_floor_ms", fr.freshness_floor_ms),
         ("freshness_ceiling_ms", fr.freshness_ceiling_ms),
-        ("stop_ramp_ms", s.stop_ramp_ms),
-        ("healthy_interval_ms", s.healthy_interval_ms),
     ] {
-        p.require(
-            positive(v),
-            format!("safety.{name}"),
-            format!("must be finite and > 0, not {v}"),
-        );
+        duration_ms(p, &format!("safety.{name}"), v);
     }
     let sup = &s.supervisor;
     let mut params = sup.params.clone();
@@ -451,25 +470,48 @@ fn safety(f: &ConfigFile, p: &mut Problems) -> Option<SafetyParams> {
     ) {
         params.contact_force_limit_n = v;
     }
-    p.require(
-        positive(params.reduced_speed_m_s),
-        "safety.reduced_speed_m_s",
-        format!("must be finite and > 0, not {}", params.reduced_speed_m_s),
-    );
-    if !params.collision_threshold_nm.is_empty() {
-        p.require(
-            params.collision_threshold_nm.len() == n
-                && params.collision_threshold_nm.iter().all(|x| positive(*x)),
-            "safety.collision_threshold_nm",
-            format!("needs one finite value > 0 per joint ({n})"),
-        );
+    let before = p.list.len();
+    safety_problems(f, &params, p);
+    (p.list.len() == before).then_some(params)
+}
+
+/// Everything the safety supervisor refuses when it is built ([`Supervisor::problems`]: its
+/// parameters, the joint limits, the stop ramp and the healthy interval), each under the key
+/// of the file that set it.
+fn safety_problems(f: &ConfigFile, params: &SafetyParams, p: &mut Problems) {
+    let limits: Vec<_> = f.joints.iter().map(|j| j.limits.clone()).collect();
+    let s = &f.safety;
+    let found = Supervisor::problems(params, &limits, s.stop_ramp_ms, s.healthy_interval_ms);
+    for SafetyError::Invalid { key, reason } in found {
+        p.add(safety_key(f, &key), reason);
     }
-    match params.validate() {
-        Ok(()) => Some(params),
-        Err(e) => {
-            p.add("safety.supervisor", e.to_string());
-            None
-        }
+}
+
+/// The config key of a key the supervisor names: `joint[i].…` (with the joint's name),
+/// `stop_ramp_ms` and `healthy_interval_ms` (of `[safety]`), a merged key where it was set,
+/// and the rest under `[safety.supervisor]`.
+fn safety_key(f: &ConfigFile, key: &str) -> String {
+    if let Some((i, rest)) = key
+        .strip_prefix("joint[")
+        .and_then(|r| r.split_once(']'))
+        .and_then(|(i, rest)| Some((i.parse::<usize>().ok()?, rest)))
+    {
+        let name = f.joints.get(i).map_or("", |j| j.name.as_str());
+        return format!("joint[{i}] ({name}){rest}");
+    }
+    let s = &f.safety;
+    let top = match key.split('[').next().unwrap_or(key) {
+        "joint" => return key.to_string(),
+        "stop_ramp_ms" | "healthy_interval_ms" => true,
+        "reduced_speed_m_s" => s.reduced_speed_m_s.is_some(),
+        "collision_threshold_nm" => s.collision_threshold_nm.is_some(),
+        "contact_force_limit_n" if f.ft.is_some() => return "ft.force_limit_n".to_string(),
+        _ => false,
+    };
+    if top {
+        format!("safety.{key}")
+    } else {
+        format!("safety.supervisor.{key}")
     }
 }
 
@@ -488,7 +530,7 @@ fn check_rate(p: &mut Problems, key: &str, rate: Option<f64>) {
         p.require(
             positive(r) && r <= 100_000.0,
             key,
-            format!("must be in (0, 100000] Hz, not {r}"),
+            format!("must be in (0, 100000] Hz, not {}", Num(r)),
         );
     }
 }

@@ -5,6 +5,7 @@ mod table;
 
 use super::roles::{Freshness, GatewayHeartbeat, JointRoles, Roles};
 use crate::dbc::{Database, EncodeValue, Encoded, Message, Signal};
+use crate::joints::Num;
 
 use super::{DeviceError, DriveCtrl, DriveFaultCode, DriveState, StreamKind};
 
@@ -267,7 +268,7 @@ fn bound_ns(
     };
     // At most about 11 days; beyond that something is wrong with the config.
     if !(ms.is_finite() && ms > 0.0 && ms < 1e9) {
-        return Err(bad(format!("a freshness bound of {ms} ms is not usable")));
+        return Err(bad(format!("a freshness bound of {} ms is not usable", Num(ms))));
     }
     Ok((ms * 1e6).round() as u64)
 }

@@ -214,7 +214,7 @@ pub struct ImuRole {
     /// The link it is mounted on (1 = the link after joint 1).
     pub link: usize,
     /// Position on the link, in the link frame, m.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "crate::joints::exact_array")]
     pub position_m: [f64; 3],
     pub accel: Vector3Signals,
     pub gyro: Vector3Signals,

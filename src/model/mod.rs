@@ -312,7 +312,7 @@ pub struct UrdfModelConfig {
     #[serde(default)]
     pub tool: Option<String>,
     /// Gravity vector in the base frame, m/s²; default (0, 0, −9.81).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "crate::joints::exact_array_opt")]
     pub gravity_m_s2: Option<[f64; 3]>,
 }
 

@@ -29,10 +29,13 @@ fn assert_spd(b: &DMatrix<f64>) -> Result<(), TestCaseError> {
 
 #[allow(clippy::too_many_arguments)]
 fn two_link_urdf(l1: f64, l2: f64, m1: f64, m2: f64, r1: f64, r2: f64, i1: f64, i2: f64) -> String {
+    // A flat plate in the arm's plane (ixx + iyy = izz): a body's inertia, and the same planar
+    // dynamics as izz alone, since both joints turn about z.
+    let (h1, h2) = (i1 / 2.0, i2 / 2.0);
     format!(
         r#"<robot name="p"><link name="base"/>
-        <link name="s1"><inertial><origin xyz="{r1} 0 0"/><mass value="{m1}"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="{i1}"/></inertial></link>
-        <link name="s2"><inertial><origin xyz="{r2} 0 0"/><mass value="{m2}"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="{i2}"/></inertial></link>
+        <link name="s1"><inertial><origin xyz="{r1} 0 0"/><mass value="{m1}"/><inertia ixx="{h1}" ixy="0" ixz="0" iyy="{h1}" iyz="0" izz="{i1}"/></inertial></link>
+        <link name="s2"><inertial><origin xyz="{r2} 0 0"/><mass value="{m2}"/><inertia ixx="{h2}" ixy="0" ixz="0" iyy="{h2}" iyz="0" izz="{i2}"/></inertial></link>
         <link name="tip"/>
         <joint name="j1" type="continuous"><axis xyz="0 0 1"/><parent link="base"/><child link="s1"/></joint>
         <joint name="j2" type="continuous"><origin xyz="{l1} 0 0"/><axis xyz="0 0 1"/><parent link="s1"/><child link="s2"/></joint>

@@ -67,6 +67,7 @@ impl Accum {
                 reason: format!("must be finite with non-negative diagonal, got {vals:?}"),
             });
         }
+        principal_moments_ok(&what, i)?;
         let com_pose = pose_to_iso(&what, &inl.origin)?;
         let t_com = t * com_pose;
         let rot = t_com.rotation.to_rotation_matrix();
@@ -81,6 +82,36 @@ impl Accum {
         self.first_moment += c * m;
         self.mass += m;
         Ok(())
+    }
+}
+
+/// A rigid body's inertia about its centre of mass is positive semi-definite, and each of its
+/// principal moments is at most the sum of the other two (the triangle inequality: every
+/// moment is a sum of two of the body's second moments of mass). A tensor that breaks either
+/// is no body's; allowed: rounding of 1e-6 of the trace (CAD exports round).
+fn principal_moments_ok(what: &str, i: &urdf_rs::Inertia) -> Result<(), ModelError> {
+    let m = Matrix3::new(
+        i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
+    );
+    let ev = m.symmetric_eigenvalues();
+    let tol = 1e-6 * (i.ixx + i.iyy + i.izz).abs() + f64::MIN_POSITIVE;
+    let [a, b, c] = [ev[0], ev[1], ev[2]];
+    let bad = if a.min(b).min(c) < -tol {
+        Some("is not positive semi-definite (a principal moment is negative)")
+    } else if a > b + c + tol || b > a + c + tol || c > a + b + tol {
+        Some("breaks the triangle inequality (a principal moment exceeds the sum of the other two)")
+    } else {
+        None
+    };
+    match bad {
+        Some(why) => Err(ModelError::InvalidParam {
+            field: format!("{what} inertia"),
+            reason: format!(
+                "{why}: ixx {} iyy {} izz {} ixy {} ixz {} iyz {}",
+                i.ixx, i.iyy, i.izz, i.ixy, i.ixz, i.iyz
+            ),
+        }),
+        None => Ok(()),
     }
 }
 
@@ -349,12 +380,20 @@ fn select_tool(link_frames: &[LinkFrame], tool: Option<&str>) -> Result<LinkFram
 }
 
 impl ChainModel {
-    /// Load a URDF file. `tool`: the tool link; `None` means the last link of the chain.
+    /// Load a URDF file. `tool`: the tool link; `None` means the last link of the chain. The
+    /// file must be a regular file of at most [`crate::files::URDF_MAX`] bytes.
     pub fn from_urdf_file(path: &Path, tool: Option<&str>) -> Result<Self, ModelError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ModelError::UrdfParse {
-            path: path.display().to_string(),
-            reason: e.to_string(),
-        })?;
+        let shown = path.display().to_string();
+        let text = crate::files::read_text_capped(path, crate::files::URDF_MAX, "URDF file")
+            .map_err(|e| {
+                // The error names the file once: the reader's text starts with the path.
+                let text = e.to_string();
+                let prefix = format!("{shown}: ");
+                ModelError::UrdfParse {
+                    path: shown.clone(),
+                    reason: text.strip_prefix(&prefix).unwrap_or(&text).to_string(),
+                }
+            })?;
         Self::from_urdf_str_named(&text, tool, &path.display().to_string())
     }
 
@@ -468,6 +507,44 @@ mod tests {
                 .err()
                 .map(|e| e.to_string().contains("nope"))
                 .unwrap_or(false)
+        );
+    }
+
+    /// A two-link chain whose moving link has inertia `ixx iyy izz ixy`.
+    fn with_inertia(ixx: f64, iyy: f64, izz: f64, ixy: f64) -> String {
+        format!(
+            r#"<robot name="t"><link name="a"/><link name="b"><inertial><mass value="1"/><inertia ixx="{ixx}" ixy="{ixy}" ixz="0" iyy="{iyy}" iyz="0" izz="{izz}"/></inertial></link>
+            <joint name="j1" type="revolute"><parent link="a"/><child link="b"/></joint></robot>"#
+        )
+    }
+
+    #[test]
+    fn refuses_an_inertia_no_body_has() {
+        // izz 3 > ixx 1 + iyy 1: the triangle inequality (the red-team's case).
+        let e = err_of(&with_inertia(1.0, 1.0, 3.0, 0.0));
+        assert!(
+            e.contains("link b") && e.contains("triangle inequality"),
+            "{e}"
+        );
+        // Off-diagonal terms larger than the diagonal allows: a negative principal moment.
+        let e = err_of(&with_inertia(1.0, 1.0, 1.0, 2.0));
+        assert!(e.contains("link b") && e.contains("positive semi-definite"), "{e}");
+        // A rod (0, I, I), a point mass (0, 0, 0) and a sphere are bodies.
+        for (ixx, iyy, izz) in [(0.0, 0.5, 0.5), (0.0, 0.0, 0.0), (0.4, 0.4, 0.4)] {
+            assert_eq!(err_of(&with_inertia(ixx, iyy, izz, 0.0)), "ok");
+        }
+        // A CAD export's rounding just past the edge is allowed.
+        assert_eq!(err_of(&with_inertia(0.001, 0.001, 0.0020000001, 0.0)), "ok");
+    }
+
+    #[test]
+    fn a_urdf_file_is_read_only_when_regular() {
+        let e = ChainModel::from_urdf_file(Path::new("/dev/zero"), None)
+            .err()
+            .map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("URDF /dev/zero: not a regular file (a character device)")
         );
     }
 }

@@ -11,7 +11,7 @@
 
 use serde::Deserialize;
 
-use crate::joints::MAX_JOINTS;
+use crate::joints::{MAX_JOINTS, Num};
 
 use super::limits::JointLimits;
 use super::{FaultClass, StopCategory};
@@ -154,21 +154,42 @@ impl Default for SafetyParams {
     }
 }
 
-fn positive(key: &str, v: f64) -> Result<(), SafetyError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("{v} must be finite and > 0")))
+/// Collects the problems of one validation, each naming its key.
+#[derive(Default)]
+struct Found(Vec<SafetyError>);
+
+impl Found {
+    fn add(&mut self, key: impl Into<String>, reason: impl Into<String>) {
+        self.0.push(invalid(key, reason));
+    }
+
+    fn positive(&mut self, key: &str, v: f64) {
+        if !(v.is_finite() && v > 0.0) {
+            self.add(key, format!("{} must be finite and > 0", Num(v)));
+        }
+    }
+
+    fn non_negative(&mut self, key: &str, v: f64) {
+        if !(v.is_finite() && v >= 0.0) {
+            self.add(key, format!("{} must be finite and ≥ 0", Num(v)));
+        }
+    }
+
+    /// Finite, > 0 and at most an hour, ms.
+    fn duration_ms(&mut self, key: &str, v: f64) {
+        self.positive(key, v);
+        if v.is_finite() && v > HOUR_MS {
+            self.add(key, format!("{} ms is more than an hour", Num(v)));
+        }
+    }
+
+    fn first(self) -> Result<(), SafetyError> {
+        self.0.into_iter().next().map_or(Ok(()), Err)
     }
 }
 
-fn non_negative(key: &str, v: f64) -> Result<(), SafetyError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("{v} must be finite and ≥ 0")))
-    }
-}
+/// The longest time the supervisor is given (ramp, healthy interval, overrun tolerance), ms.
+const HOUR_MS: f64 = 3.6e6;
 
 impl Categories {
     /// The categories as [`StopCategory`] in [`FaultClass`] order; refuses an E-stop of
@@ -185,117 +206,129 @@ impl Categories {
 }
 
 impl SafetyParams {
-    /// Checks every number (and the categories), naming the first bad key.
+    /// Checks every number (and the categories); the first problem, naming its key.
     pub fn validate(&self) -> Result<(), SafetyError> {
-        self.categories.resolve()?;
+        let mut f = Found::default();
+        self.check(&mut f);
+        f.first()
+    }
+
+    /// Every problem [`SafetyParams::validate`] would find, each naming its key under
+    /// `[safety.supervisor]` (`overrun_count`, `ssm.human_speed_m_s`, `categories.estop`).
+    pub fn problems(&self) -> Vec<SafetyError> {
+        let mut f = Found::default();
+        self.check(&mut f);
+        f.0
+    }
+
+    fn check(&self, f: &mut Found) {
+        if let Err(e) = self.categories.resolve() {
+            f.0.push(e);
+        }
         let s = &self.ssm;
-        non_negative("ssm.reaction_time_ms", s.reaction_time_ms)?;
-        non_negative("ssm.stopping_time_ms", s.stopping_time_ms)?;
-        non_negative("ssm.stopping_distance_m", s.stopping_distance_m)?;
-        non_negative("ssm.intrusion_m", s.intrusion_m)?;
-        non_negative("ssm.human_uncertainty_m", s.human_uncertainty_m)?;
-        non_negative("ssm.robot_uncertainty_m", s.robot_uncertainty_m)?;
-        positive("ssm.human_speed_m_s", s.human_speed_m_s)?;
-        positive("reduced_speed_m_s", self.reduced_speed_m_s)?;
-        non_negative("near_distance_m", self.near_distance_m)?;
-        positive("contact_force_limit_n", self.contact_force_limit_n)?;
+        f.non_negative("ssm.reaction_time_ms", s.reaction_time_ms);
+        f.non_negative("ssm.stopping_time_ms", s.stopping_time_ms);
+        f.non_negative("ssm.stopping_distance_m", s.stopping_distance_m);
+        f.non_negative("ssm.intrusion_m", s.intrusion_m);
+        f.non_negative("ssm.human_uncertainty_m", s.human_uncertainty_m);
+        f.non_negative("ssm.robot_uncertainty_m", s.robot_uncertainty_m);
+        f.positive("ssm.human_speed_m_s", s.human_speed_m_s);
+        f.positive("reduced_speed_m_s", self.reduced_speed_m_s);
+        f.non_negative("near_distance_m", self.near_distance_m);
+        f.positive("contact_force_limit_n", self.contact_force_limit_n);
         for (i, &t) in self.collision_threshold_nm.iter().enumerate() {
-            positive(&format!("collision_threshold_nm[{i}]"), t)?;
+            f.positive(&format!("collision_threshold_nm[{i}]"), t);
         }
-        positive("standstill_velocity_rad_s", self.standstill_velocity_rad_s)?;
-        positive("standstill_position_rad", self.standstill_position_rad)?;
-        non_negative("velocity_tolerance", self.velocity_tolerance)?;
-        non_negative("acceleration_tolerance", self.acceleration_tolerance)?;
-        if !(self.plausible_velocity_factor >= 1.0) || !self.plausible_velocity_factor.is_finite() {
-            return Err(invalid(
+        f.positive("standstill_velocity_rad_s", self.standstill_velocity_rad_s);
+        f.positive("standstill_position_rad", self.standstill_position_rad);
+        f.non_negative("velocity_tolerance", self.velocity_tolerance);
+        f.non_negative("acceleration_tolerance", self.acceleration_tolerance);
+        let pv = self.plausible_velocity_factor;
+        if !(pv >= 1.0 && pv.is_finite()) {
+            f.add(
                 "plausible_velocity_factor",
-                format!("{} must be finite and ≥ 1", self.plausible_velocity_factor),
-            ));
+                format!("{} must be finite and ≥ 1", Num(pv)),
+            );
         }
-        positive("max_separation_m", self.max_separation_m)?;
+        f.positive("max_separation_m", self.max_separation_m);
         if self.frozen_cycles == 0 {
-            return Err(invalid("frozen_cycles", "must be ≥ 1"));
+            f.add("frozen_cycles", "must be ≥ 1");
         }
-        positive("frozen_min_speed_rad_s", self.frozen_min_speed_rad_s)?;
+        f.positive("frozen_min_speed_rad_s", self.frozen_min_speed_rad_s);
         if self.overrun_count == 0 {
-            return Err(invalid("overrun_count", "must be ≥ 1"));
+            f.add("overrun_count", "must be ≥ 1");
         }
-        positive("overrun_tolerance_ms", self.overrun_tolerance_ms)?;
-        if self.overrun_tolerance_ms > 3_600_000.0 {
-            return Err(invalid(
-                "overrun_tolerance_ms",
-                format!("{} ms is more than an hour", self.overrun_tolerance_ms),
-            ));
-        }
-        Ok(())
+        f.duration_ms("overrun_tolerance_ms", self.overrun_tolerance_ms);
     }
 }
 
 /// Checks the joint limits the supervisor is built with (1 to `MAX_JOINTS` joints; finite;
-/// min < max; soft inside hard; positive speed, acceleration and torque).
-pub(crate) fn validate_limits(limits: &[JointLimits]) -> Result<(), SafetyError> {
+/// min < max; soft inside hard; positive speed, acceleration and torque): every problem, each
+/// keyed `joint[i].limits.KEY`.
+pub(crate) fn limit_problems(limits: &[JointLimits]) -> Vec<SafetyError> {
+    let mut f = Found::default();
     if limits.is_empty() || limits.len() > MAX_JOINTS {
-        return Err(invalid(
+        f.add(
             "joint",
             format!("{} joints; expected 1 to {MAX_JOINTS}", limits.len()),
-        ));
+        );
     }
     for (i, l) in limits.iter().enumerate() {
         let [lo, hi] = l.position_rad;
         let [slo, shi] = l.soft_position_rad;
-        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-            return Err(invalid(
-                format!("joint[{i}].limits.position_rad"),
-                format!("[{lo}, {hi}] must be finite with min < max"),
-            ));
+        let key = |k: &str| format!("joint[{i}].limits.{k}");
+        let hard_ok = lo.is_finite() && hi.is_finite() && lo < hi;
+        if !hard_ok {
+            f.add(
+                key("position_rad"),
+                format!("[{}, {}] must be finite with min < max", Num(lo), Num(hi)),
+            );
         }
-        if !(slo.is_finite() && shi.is_finite() && lo <= slo && slo < shi && shi <= hi) {
-            return Err(invalid(
-                format!("joint[{i}].limits.soft_position_rad"),
-                format!("[{slo}, {shi}] must lie inside [{lo}, {hi}] with min < max"),
-            ));
+        if !(slo.is_finite() && shi.is_finite() && slo < shi && (!hard_ok || lo <= slo && shi <= hi))
+        {
+            f.add(
+                key("soft_position_rad"),
+                format!(
+                    "[{}, {}] must lie inside [{}, {}] with min < max",
+                    Num(slo),
+                    Num(shi),
+                    Num(lo),
+                    Num(hi)
+                ),
+            );
         }
-        positive(
-            &format!("joint[{i}].limits.velocity_rad_s"),
-            l.velocity_rad_s,
-        )?;
-        positive(
-            &format!("joint[{i}].limits.acceleration_rad_s2"),
-            l.acceleration_rad_s2,
-        )?;
-        positive(&format!("joint[{i}].limits.torque_nm"), l.torque_nm)?;
+        f.positive(&key("velocity_rad_s"), l.velocity_rad_s);
+        f.positive(&key("acceleration_rad_s2"), l.acceleration_rad_s2);
+        f.positive(&key("torque_nm"), l.torque_nm);
     }
-    Ok(())
+    f.0
 }
 
-/// Checks the two times and that a category 1 ramp from full speed at each joint's
-/// acceleration limit fits in `stop_ramp_ms` (otherwise every fast stop would escalate).
-pub(crate) fn validate_times(
+/// Checks the two times (finite, > 0, at most an hour) and that a category 1 ramp from full
+/// speed at each joint's acceleration limit fits in `stop_ramp_ms` (otherwise every fast stop
+/// would escalate): every problem, keyed `stop_ramp_ms` or `healthy_interval_ms`.
+pub(crate) fn time_problems(
     limits: &[JointLimits],
     stop_ramp_ms: f64,
     healthy_interval_ms: f64,
-) -> Result<(), SafetyError> {
-    positive("stop_ramp_ms", stop_ramp_ms)?;
-    positive("healthy_interval_ms", healthy_interval_ms)?;
-    if stop_ramp_ms > 3.6e6 {
-        return Err(invalid("stop_ramp_ms", "must be at most one hour"));
-    }
-    if healthy_interval_ms > 3.6e6 {
-        return Err(invalid("healthy_interval_ms", "must be at most one hour"));
-    }
+) -> Vec<SafetyError> {
+    let mut f = Found::default();
+    f.duration_ms("stop_ramp_ms", stop_ramp_ms);
+    f.duration_ms("healthy_interval_ms", healthy_interval_ms);
     for (i, l) in limits.iter().enumerate() {
         let need_ms = l.velocity_rad_s / l.acceleration_rad_s2 * 1e3;
-        if need_ms > stop_ramp_ms {
-            return Err(invalid(
+        if need_ms.is_finite() && need_ms > stop_ramp_ms {
+            f.add(
                 "stop_ramp_ms",
                 format!(
-                    "{stop_ramp_ms} ms is shorter than joint {i}'s ramp from full speed \
-                     ({need_ms:.1} ms = velocity / acceleration limit)"
+                    "{} ms is shorter than joint {i}'s ramp from full speed \
+                     ({need_ms:.1} ms = velocity / acceleration limit)",
+                    Num(stop_ramp_ms)
                 ),
-            ));
+            );
         }
     }
-    Ok(())
+    f.0
 }
 
 #[cfg(test)]

@@ -30,7 +30,7 @@ mod tick;
 
 use crate::joints::{JointCommand, MAX_JOINTS};
 
-use super::config::{SafetyError, SafetyParams, SsmParams, validate_limits, validate_times};
+use super::config::{SafetyError, SafetyParams, SsmParams, limit_problems, time_problems};
 use super::limits::JointLimits;
 use super::{
     Action, Cause, FaultClass, FaultDetail, MAX_BUSES, STOP_LOG_LEN, SafetyInput, Snapshot,
@@ -152,29 +152,48 @@ pub struct Supervisor {
 }
 
 impl Supervisor {
+    /// Every problem [`Supervisor::new`] would refuse, in one list: the parameters'
+    /// ([`SafetyParams::problems`], keys under `[safety.supervisor]`), the limits'
+    /// (`joint[i].limits.KEY`), the times' (`stop_ramp_ms`, `healthy_interval_ms`) and the
+    /// collision thresholds' count (`collision_threshold_nm`). The config's validation calls
+    /// this, so a config that passes builds its supervisor.
+    pub fn problems(
+        params: &SafetyParams,
+        limits: &[JointLimits],
+        stop_ramp_ms: f64,
+        healthy_interval_ms: f64,
+    ) -> Vec<SafetyError> {
+        let mut out = params.problems();
+        out.extend(limit_problems(limits));
+        out.extend(time_problems(limits, stop_ramp_ms, healthy_interval_ms));
+        let (got, n) = (params.collision_threshold_nm.len(), limits.len());
+        if got != 0 && got != n {
+            out.push(SafetyError::Invalid {
+                key: "collision_threshold_nm".into(),
+                reason: format!("{got} values for {n} joints"),
+            });
+        }
+        out
+    }
+
     /// A supervisor for `limits.len()` joints. `stop_ramp_ms` bounds category 1/2 ramps (ms);
     /// `healthy_interval_ms` is the fault-free time after a reset before motion resumes (ms).
-    /// It starts in `Stopped { Cat0 }` (fail-safe start): motion needs a reset first.
+    /// It starts in `Stopped { Cat0 }` (fail-safe start): motion needs a reset first. The
+    /// first of [`Supervisor::problems`] refuses it.
     pub fn new(
         params: &SafetyParams,
         limits: &[JointLimits],
         stop_ramp_ms: f64,
         healthy_interval_ms: f64,
     ) -> Result<Self, SafetyError> {
-        params.validate()?;
-        validate_limits(limits)?;
-        validate_times(limits, stop_ramp_ms, healthy_interval_ms)?;
+        if let Some(e) = Self::problems(params, limits, stop_ramp_ms, healthy_interval_ms)
+            .into_iter()
+            .next()
+        {
+            return Err(e);
+        }
         let cat = params.categories.resolve()?;
         let n = limits.len();
-        if !params.collision_threshold_nm.is_empty() && params.collision_threshold_nm.len() != n {
-            return Err(SafetyError::Invalid {
-                key: "collision_threshold_nm".into(),
-                reason: format!(
-                    "{} values for {n} joints",
-                    params.collision_threshold_nm.len()
-                ),
-            });
-        }
         let mut s = Self {
             n,
             hard: [[0.0; 2]; MAX_JOINTS],
