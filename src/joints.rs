@@ -122,7 +122,9 @@ mod tests {
         let ok: Pair = toml::from_str("v = [1, 2.5]").expect("two values");
         assert_eq!(ok.v, [1.0, 2.5]);
         for (text, got) in [("v = [1.0, 2.0, 99.0]", 3), ("v = [1.0]", 1), ("v = []", 0)] {
-            let e = toml::from_str::<Pair>(text).err().map(|e| e.message().to_string());
+            let e = toml::from_str::<Pair>(text)
+                .err()
+                .map(|e| e.message().to_string());
             assert_eq!(e, Some(format!("expected 2 values, got {got}")), "{text}");
         }
     }

@@ -74,8 +74,7 @@ fn build_model(args: &ModelArgs) -> anyhow::Result<Box<dyn RobotModel>> {
                 .with_context(|| format!("--config {}: [model]", cfg.display()))
         }
         (None, Some(urdf)) => {
-            let m = ChainModel::from_urdf_file(urdf, args.tool.as_deref())
-                .context("--urdf")?;
+            let m = ChainModel::from_urdf_file(urdf, args.tool.as_deref()).context("--urdf")?;
             Ok(Box::new(m))
         }
         _ => bail!("give exactly one of --config F or --urdf F"),

@@ -9,8 +9,8 @@
 //! bounds, and the simulated robot on `sim` buses), so that `check` accepts only what `run`
 //! accepts.
 
-mod bus_load;
 mod built;
+mod bus_load;
 
 use bus_load::bus_loads;
 pub use bus_load::{BusLoad, LoadItem, MAX_BUS_LOAD};

@@ -3,11 +3,11 @@
 //! kind does not use is refused (docs/ARCHITECTURE.md, "Conventions").
 
 use super::validate::positive;
-use crate::control::trajectory::ViaPoints;
-use crate::joints::Num;
 use crate::config::{
     ConfigFile, ControllerConfig, ControllerSpec, DriveGains, Problems, TrajectorySpec,
 };
+use crate::control::trajectory::ViaPoints;
+use crate::joints::Num;
 
 /// A per-joint list: one finite value ≥ 0 per joint.
 fn per_joint(p: &mut Problems, key: &str, v: &[f64], n: usize) {

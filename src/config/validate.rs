@@ -253,7 +253,10 @@ fn joints(f: &ConfigFile, p: &mut Problems) {
         p.require(
             positive(d.torque_constant_nm_a),
             format!("{k}.drive.torque_constant_nm_a"),
-            format!("must be finite and > 0, not {}", Num(d.torque_constant_nm_a)),
+            format!(
+                "must be finite and > 0, not {}",
+                Num(d.torque_constant_nm_a)
+            ),
         );
         p.require(
             d.gear_ratio.is_finite() && d.gear_ratio != 0.0,

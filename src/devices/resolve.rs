@@ -268,7 +268,10 @@ fn bound_ns(
     };
     // At most about 11 days; beyond that something is wrong with the config.
     if !(ms.is_finite() && ms > 0.0 && ms < 1e9) {
-        return Err(bad(format!("a freshness bound of {} ms is not usable", Num(ms))));
+        return Err(bad(format!(
+            "a freshness bound of {} ms is not usable",
+            Num(ms)
+        )));
     }
     Ok((ms * 1e6).round() as u64)
 }

@@ -528,7 +528,10 @@ mod tests {
         );
         // Off-diagonal terms larger than the diagonal allows: a negative principal moment.
         let e = err_of(&with_inertia(1.0, 1.0, 1.0, 2.0));
-        assert!(e.contains("link b") && e.contains("positive semi-definite"), "{e}");
+        assert!(
+            e.contains("link b") && e.contains("positive semi-definite"),
+            "{e}"
+        );
         // A rod (0, I, I), a point mass (0, 0, 0) and a sphere are bodies.
         for (ixx, iyy, izz) in [(0.0, 0.5, 0.5), (0.0, 0.0, 0.0), (0.4, 0.4, 0.4)] {
             assert_eq!(err_of(&with_inertia(ixx, iyy, izz, 0.0)), "ok");

@@ -284,7 +284,10 @@ pub(crate) fn limit_problems(limits: &[JointLimits]) -> Vec<SafetyError> {
                 format!("[{}, {}] must be finite with min < max", Num(lo), Num(hi)),
             );
         }
-        if !(slo.is_finite() && shi.is_finite() && slo < shi && (!hard_ok || lo <= slo && shi <= hi))
+        if !(slo.is_finite()
+            && shi.is_finite()
+            && slo < shi
+            && (!hard_ok || lo <= slo && shi <= hi))
         {
             f.add(
                 key("soft_position_rad"),

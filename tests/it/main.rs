@@ -3,6 +3,7 @@
 mod alloc;
 mod candump;
 mod causes;
+mod config_check;
 mod dbc;
 mod decode_cli;
 mod devices;
