@@ -281,7 +281,8 @@ fn joints(f: &ConfigFile, p: &mut Problems) {
 fn limits(p: &mut Problems, k: &str, j: &crate::config::JointConfig) {
     let l = &j.limits;
     p.require(
-        !(l.torque_nm > j.drive.torque_limit_nm),
+        // A NaN is reported by the check of its own key.
+        l.torque_nm.is_nan() || l.torque_nm <= j.drive.torque_limit_nm,
         format!("{k}.limits.torque_nm"),
         format!(
             "{} N·m is above the drive's own limit of {} N·m",

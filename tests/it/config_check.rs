@@ -54,13 +54,16 @@ fn problems(path: &Path) -> Vec<String> {
 
 const SUP: &str = "standstill_velocity_rad_s = 0.05";
 
-/// The report's cases: (name, edits, the key named, a piece of the reason).
-fn cases() -> Vec<(
+/// The report's cases.
+/// One case: its name, the edits, the key named, a piece of the reason.
+type Case = (
     &'static str,
     Vec<(&'static str, String)>,
     &'static str,
     &'static str,
-)> {
+);
+
+fn cases() -> Vec<Case> {
     let sup = |extra: &str| vec![(SUP, format!("{SUP}\n{extra}"))];
     vec![
         (
@@ -388,9 +391,9 @@ fn what_check_accepts_run_builds() {
             continue;
         }
         for v in ["nan", "inf", "-inf", "-1.0", "0.0", "1e300"] {
-            let new = if value.starts_with('[') {
+            let new = if let Some(items) = value.strip_prefix('[') {
                 // The first element of an array.
-                let rest = value[1..].split_once(',').map_or("]", |(_, r)| r);
+                let rest = items.split_once(',').map_or("]", |(_, r)| r);
                 let rest = if rest == "]" {
                     "]".to_string()
                 } else {
