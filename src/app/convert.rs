@@ -7,6 +7,17 @@
 //! canplayer refuses any other width ("timestamp format in logfile requires 6 decimal
 //! places", can-utils 2020.11 and later). Damaged input is converted as far as it can be
 //! read, each problem is reported with its place, and the exit code is then 1.
+//!
+//! Direction markers (`candump -x`) survive a round trip: a ` T` frame is stored with
+//! `"tx": true` and written back with ` T`; received frames get ` R` back only when the log
+//! marked its first frame line (as `candump -x` marks every line), which the MCAP file notes
+//! in its metadata ([`RX_MARKER_KEY`]). A frame a gateway recording holds as sent (`tx`) is
+//! written with ` T`.
+//!
+//! Nothing is destroyed: OUT is refused (exit 2) when it is IN, also through a symlink or a
+//! hard link; IN is checked (a regular, readable file of a known format) before OUT is
+//! touched; and OUT is written to a temporary file beside it and renamed into place only when
+//! the conversion got to its end, so a failed conversion leaves an existing OUT as it was.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -16,10 +27,13 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use super::{progress_bar, usage};
-use crate::can::candump::{Timestamp, Writer};
+use crate::can::candump::{CandumpDirection, Timestamp, Writer};
 use crate::exit;
-use crate::record::logfile::{Format, ReadError, ReadReport, read_frames_with_progress};
+use crate::record::logfile::{
+    Format, InputError, RX_MARKER_KEY, ReadError, ReadReport, candump_marks_direction, read_records,
+};
 use crate::record::mcap_sink::McapSink;
+use crate::record::raw_json::Direction;
 
 #[derive(clap::Args, Debug)]
 pub struct ConvertArgs {
@@ -35,17 +49,81 @@ pub fn timestamp_for(t_ns: u64) -> Timestamp {
     Timestamp::from_ns(t_ns)
 }
 
+/// Where an output goes: a regular file is written to a temporary file beside it and renamed
+/// into place by [`Target::commit`]; a device or FIFO (`/dev/null`, `/dev/full`) is written
+/// as it is (never replaced by a file).
+pub(crate) enum Target {
+    Temp(crate::files::Output),
+    Device(PathBuf),
+}
+
+impl Target {
+    /// Prepares `target` for writing; the error names it.
+    pub(crate) fn create(target: &Path) -> anyhow::Result<Target> {
+        match std::fs::metadata(target) {
+            Ok(m) if !m.is_file() && !m.is_dir() => Ok(Target::Device(target.to_path_buf())),
+            _ => crate::files::Output::create(target)
+                .map(Target::Temp)
+                .with_context(|| format!("{}: cannot write the output here", target.display())),
+        }
+    }
+
+    /// The path to write to now.
+    pub(crate) fn path(&self) -> &Path {
+        match self {
+            Target::Temp(o) => o.temp_path(),
+            Target::Device(p) => p,
+        }
+    }
+
+    /// A handle to write to.
+    fn file(&self) -> std::io::Result<File> {
+        match self {
+            Target::Temp(o) => o.try_clone(),
+            Target::Device(p) => std::fs::OpenOptions::new().write(true).open(p),
+        }
+    }
+
+    /// Puts the written file in place of the target.
+    pub(crate) fn commit(self) -> std::io::Result<()> {
+        match self {
+            Target::Temp(o) => o.commit(),
+            Target::Device(_) => Ok(()),
+        }
+    }
+}
+
+/// A read that did not start is about the input: the wrong file is bad usage, an empty
+/// recording is damage (exit 1). The writer's own error stops it with that error as the source
+/// (a full disk stays visible to `main`).
+fn read_err<E>(e: ReadError<E>) -> anyhow::Error
+where
+    E: std::error::Error + Send + Sync + 'static,
+{
+    match e {
+        ReadError::Input(i) => input_err(i),
+        other => anyhow::Error::new(other),
+    }
+}
+
+/// An input that was refused: exit 2, or 1 for an empty recording.
+pub(crate) fn input_err(e: InputError) -> anyhow::Error {
+    if e.is_damage() {
+        anyhow::Error::new(e)
+    } else {
+        usage(e.to_string())
+    }
+}
+
 /// Converts `input` to `output`; returns what was read.
 pub fn convert(
     input: &Path,
     output: &Path,
     progress: &mut dyn FnMut(u64, u64),
 ) -> anyhow::Result<ReadReport> {
-    let in_fmt = Format::of(input);
-    let out_fmt = match output.extension().and_then(|e| e.to_str()) {
-        Some("mcap") => Format::Mcap,
-        _ => Format::Candump,
-    };
+    crate::files::refuse_same_file(output, [input]).map_err(|e| usage(e.to_string()))?;
+    let in_fmt = Format::detect(input).map_err(input_err)?;
+    let out_fmt = Format::of_name(output);
     if in_fmt == out_fmt {
         return Err(usage(format!(
             "{} and {} are both {:?}: convert turns candump logs into MCAP and back",
@@ -54,55 +132,55 @@ pub fn convert(
             in_fmt
         )));
     }
-    if !input.exists() {
-        return Err(usage(format!("{}: no such file", input.display())));
-    }
-    let out = File::create(output).with_context(|| format!("creating {}", output.display()))?;
-    let out = BufWriter::with_capacity(1 << 20, out);
-    match out_fmt {
+    let target = Target::create(output)?;
+    let named = |what: &str| format!("{what} {}", output.display());
+    let out = BufWriter::with_capacity(1 << 20, target.file().with_context(|| named("opening"))?);
+    let report = match out_fmt {
         Format::Mcap => {
             let mut meta = BTreeMap::new();
             meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
             meta.insert("source".to_string(), input.display().to_string());
-            let mut sink = McapSink::create(out, &meta)?;
-            let report = read_frames_with_progress(
+            if candump_marks_direction(input) {
+                meta.insert(RX_MARKER_KEY.to_string(), "true".to_string());
+            }
+            let mut sink = McapSink::create(out, &meta).with_context(|| named("writing"))?;
+            let report = read_records(
                 input,
-                |bus, ev, log_t| sink.write_frame(bus, ev, log_t),
+                &mut |r| {
+                    let dir = match r.direction {
+                        Some(CandumpDirection::Tx) => Direction::Tx,
+                        _ => Direction::Rx,
+                    };
+                    sink.write_frame_dir(r.bus, r.event, dir, r.log_time_ns)
+                },
                 progress,
             )
             .map_err(read_err)?;
-            let mut w = sink
-                .finish()
-                .with_context(|| format!("finishing {}", output.display()))?;
-            w.flush()
-                .with_context(|| format!("writing {}", output.display()))?;
-            Ok(report)
+            let mut w = sink.finish().with_context(|| named("finishing"))?;
+            w.flush().with_context(|| named("writing"))?;
+            report
         }
         Format::Candump => {
             let mut w = Writer::new(out);
-            let report = read_frames_with_progress(
+            let report = read_records(
                 input,
-                |bus, ev, _log_t| w.write(&timestamp_for(ev.t_rx_ns()), bus, ev, None),
+                &mut |r| {
+                    w.write(
+                        &timestamp_for(r.event.t_rx_ns()),
+                        r.bus,
+                        r.event,
+                        r.direction,
+                    )
+                },
                 progress,
             )
             .map_err(read_err)?;
-            w.flush()
-                .with_context(|| format!("writing {}", output.display()))?;
-            Ok(report)
+            w.flush().with_context(|| named("writing"))?;
+            report
         }
-    }
-}
-
-/// A read that did not start is about the input (a usage error); the writer's own error
-/// stops it with that error as the source (a full disk stays visible to `main`).
-fn read_err<E>(e: ReadError<E>) -> anyhow::Error
-where
-    E: std::error::Error + Send + Sync + 'static,
-{
-    match e {
-        ReadError::NotMcap { .. } | ReadError::Open { .. } => usage(e.to_string()),
-        other => anyhow::Error::new(other),
-    }
+    };
+    target.commit().with_context(|| named("writing"))?;
+    Ok(report)
 }
 
 /// Prints what a read had to skip; returns whether there was anything.

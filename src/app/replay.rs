@@ -4,12 +4,12 @@
 
 use std::path::PathBuf;
 
-use super::convert::report_damage;
+use super::convert::{input_err, report_damage};
 use super::{parse_filter, progress_bar, usage};
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::can::{BusIoError, Frame};
 use crate::exit;
-use crate::record::logfile::read_frames;
+use crate::record::logfile::{ReadError, read_frames};
 use crate::record::replay::{Recording, ReplayOptions, ReplaySink, ReplaySummary, replay};
 
 #[derive(clap::Args, Debug)]
@@ -89,15 +89,15 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
         .collect::<Result<Vec<_>, _>>()
         .map_err(usage)?;
     let maps = parse_maps(&args.map)?;
-    if !args.input.exists() {
-        return Err(usage(format!("{}: no such file", args.input.display())));
-    }
     let mut rec = Recording::default();
     let report = read_frames(&args.input, |bus, ev, t| {
         rec.push(bus, ev, t);
         Ok::<(), std::convert::Infallible>(())
     })
-    .map_err(|e| usage(e.to_string()))?;
+    .map_err(|e| match e {
+        ReadError::Input(i) => input_err(i),
+        ReadError::Stopped { source, .. } => match source {},
+    })?;
     let damaged = report_damage(&args.input, &report);
 
     // Route each recorded bus to an interface, opening each interface once.

@@ -16,7 +16,9 @@ use std::path::Path;
 use std::sync::Arc;
 
 use super::journal::reader::Output;
-pub use super::journal::reader::{Journaled, ResimError, attached_config, read_journal};
+pub use super::journal::reader::{
+    AttachedConfig, Journaled, ResimError, attached_config, read_journal,
+};
 use super::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
 use super::{Engine, Port};
 use crate::can::{BusIoError, Frame};
@@ -39,10 +41,14 @@ pub struct ResimReport {
     pub first_event_difference: Option<String>,
     /// Why the comparison may not be exact (dropped messages, damage).
     pub caveats: Vec<String>,
+    /// Part of the recording was lost (damage, or a file cut short): the comparison covers
+    /// only what is left.
+    pub damaged: bool,
 }
 
 impl ResimReport {
-    /// Whether commands and safety events are identical to the recording's.
+    /// Whether commands and safety events are identical to the recording's (as far as the
+    /// recording goes: see [`ResimReport::damaged`]).
     pub fn identical(&self) -> bool {
         self.first_frame_difference.is_none() && self.first_event_difference.is_none()
     }
@@ -264,6 +270,13 @@ fn caveats(j: &Journaled, report: &mut ResimReport, beyond: u64, new_dropped: u6
     for d in &j.damage {
         report.caveats.push(format!("damage: {d}"));
     }
+    let unshown = j.damage_count.saturating_sub(j.damage.len() as u64);
+    if unshown > 0 {
+        report
+            .caveats
+            .push(format!("damage: {unshown} more problems not shown"));
+    }
+    report.damaged = j.damage_count > 0 || !j.damage.is_empty();
 }
 
 /// The recorded outputs, on the config's bus indices.

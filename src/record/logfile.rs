@@ -2,15 +2,36 @@
 //!
 //! Both readers recover what they can: a malformed candump line, or a truncated or corrupt
 //! MCAP file, ends up as a [`Damage`] entry in the [`ReadReport`] (with the line number or
-//! byte offset), and every frame that could be read is still delivered.
+//! byte offset), and every frame that could be read is still delivered. MCAP files are walked
+//! by [`super::mcap_read`], which skips damaged records and chunks and checks the file's end.
+//!
+//! An input is refused before it is read when it is not a regular file (a directory,
+//! `/dev/zero`, a FIFO), when an `.mcap` file is empty (what a full disk leaves), or when it
+//! is named `.mcap` but holds neither MCAP nor candump text ([`Format::detect`]).
+//!
+//! **Direction.** Each frame comes with its direction when the file says: a candump line's
+//! ` T`/` R` (`candump -x`), an MCAP frame's `"tx": true`. MCAP has no "received" marker of its
+//! own (a frame without `tx` is received), so a log whose first frame line carries a marker is
+//! converted with [`RX_MARKER_KEY`] in the MCAP's "cangate" metadata, and frames read back from
+//! such a file are marked ` R` when received.
+//!
+//! **Bus names.** A bus name that a candump line cannot hold (empty, or with whitespace or a
+//! control character, as in a foreign file's topic `/can//raw` or `/can/a b/raw`) is damage
+//! naming the topic; that channel's frames are skipped.
 
-use std::io::BufReader;
+use std::collections::HashMap;
+use std::io::{BufReader, Read};
 use std::path::Path;
 
+use super::mcap_read::{self, Item, MAGIC, shown};
 use super::mcap_sink::bus_of_raw_topic;
-use super::raw_json;
+use super::raw_json::{self, Direction};
 use crate::can::BusEvent;
-use crate::can::candump::{CandumpError, Reader};
+use crate::can::candump::{CandumpDirection, CandumpError, Reader};
+
+/// Key in an MCAP file's "cangate" metadata: "true" when the candump log it was converted
+/// from marked its frames' direction (` R`/` T`), so a conversion back marks received frames.
+pub const RX_MARKER_KEY: &str = "candump_direction_markers";
 
 /// File formats of recorded traffic.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -19,21 +40,45 @@ pub enum Format {
     Mcap,
 }
 
-const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
-
 impl Format {
-    /// The format of `path`: by content for existing files (MCAP magic), else by extension.
-    pub fn of(path: &Path) -> Format {
-        if let Ok(mut f) = std::fs::File::open(path) {
-            let mut head = [0u8; 8];
-            if std::io::Read::read_exact(&mut f, &mut head).is_ok() && head == MCAP_MAGIC {
-                return Format::Mcap;
-            }
-            return Format::Candump;
-        }
+    /// The format a path names by its extension (`.mcap`, else candump): for outputs.
+    pub fn of_name(path: &Path) -> Format {
         match path.extension().and_then(|e| e.to_str()) {
             Some("mcap") => Format::Mcap,
             _ => Format::Candump,
+        }
+    }
+
+    /// The format of an existing input file, by content: the MCAP magic, else a candump log.
+    /// Refuses what is not a regular file, an empty `.mcap` file, and an `.mcap` file that
+    /// is neither MCAP nor candump text.
+    pub fn detect(path: &Path) -> Result<Format, InputError> {
+        let (file, size) = crate::files::open_regular(path)?;
+        let mut head = Vec::with_capacity(8);
+        file.take(8)
+            .read_to_end(&mut head)
+            .map_err(|source| crate::files::ReadError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        if head.starts_with(MAGIC) || (!head.is_empty() && MAGIC.starts_with(&head)) {
+            return Ok(Format::Mcap);
+        }
+        if Format::of_name(path) == Format::Candump {
+            return Ok(Format::Candump);
+        }
+        if size == 0 {
+            return Err(InputError::Empty {
+                path: path.display().to_string(),
+            });
+        }
+        // A candump log named .mcap: its lines start with the timestamp.
+        match head.iter().find(|b| !b.is_ascii_whitespace()) {
+            Some(b'(') => Ok(Format::Candump),
+            _ => Err(InputError::NotMcap {
+                path: path.display().to_string(),
+                what: "it does not start with the MCAP magic, and it is not a candump log".into(),
+            }),
         }
     }
 }
@@ -73,19 +118,59 @@ impl ReadReport {
     }
 }
 
+/// Why an input was not read at all.
+#[derive(Debug, thiserror::Error)]
+pub enum InputError {
+    /// Missing, unreadable, or not a regular file.
+    #[error(transparent)]
+    File(#[from] crate::files::ReadError),
+    /// An empty `.mcap` file.
+    #[error(
+        "{path}: the file is empty (0 bytes), not an MCAP recording (a write cut short, as by \
+         a full disk, leaves such a file)"
+    )]
+    Empty { path: String },
+    #[error("{path}: not an MCAP file: {what}")]
+    NotMcap { path: String, what: String },
+}
+
+impl InputError {
+    /// Whether the input is a damaged recording (exit 1), rather than the wrong file (exit 2).
+    pub fn is_damage(&self) -> bool {
+        matches!(self, InputError::Empty { .. })
+    }
+}
+
 /// Errors that stop a read: before it starts, or the caller's own error `E` (which stays the
 /// [`source`](std::error::Error::source), so a full disk behind it is still visible).
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError<E = std::convert::Infallible> {
-    #[error("{path}: {source}")]
-    Open {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: not an MCAP file: {what}")]
-    NotMcap { path: String, what: String },
+    #[error(transparent)]
+    Input(#[from] InputError),
     #[error("{path}: stopped by the caller: {source}")]
     Stopped { path: String, source: E },
+}
+
+/// One frame as read.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameRead<'a> {
+    pub bus: &'a str,
+    pub event: &'a BusEvent,
+    pub log_time_ns: u64,
+    /// The direction, when the file marks it.
+    pub direction: Option<CandumpDirection>,
+}
+
+/// Reads an MCAP file into memory, refusing what is not a regular file.
+pub fn read_file(path: &Path) -> Result<Vec<u8>, InputError> {
+    let (mut file, size) = crate::files::open_regular(path)?;
+    let mut buf = Vec::with_capacity(usize::try_from(size).unwrap_or(0));
+    file.read_to_end(&mut buf)
+        .map_err(|source| crate::files::ReadError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    Ok(buf)
 }
 
 /// Calls `f(bus, event, log_time_ns)` for every frame in the file, in file order.
@@ -97,33 +182,49 @@ pub fn read_frames<E>(
     read_frames_with_progress(path, f, &mut |_, _| {})
 }
 
-/// As [`read_frames`], calling `progress(done, total)` now and then (bytes of a candump log,
-/// messages of an MCAP file; `total` is 0 when unknown).
+/// As [`read_frames`], calling `progress(done, total)` now and then (bytes of the file).
 pub fn read_frames_with_progress<E>(
     path: &Path,
     mut f: impl FnMut(&str, &BusEvent, u64) -> Result<(), E>,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<ReadReport, ReadError<E>> {
+    read_records(path, &mut |r| f(r.bus, r.event, r.log_time_ns), progress)
+}
+
+/// As [`read_frames_with_progress`], with each frame's direction.
+pub fn read_records<E>(
+    path: &Path,
+    f: &mut dyn FnMut(&FrameRead<'_>) -> Result<(), E>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<ReadReport, ReadError<E>> {
     let p = path.display().to_string();
-    let open_err = |source| ReadError::Open {
-        path: p.clone(),
-        source,
-    };
-    match Format::of(path) {
+    match Format::detect(path)? {
         Format::Candump => {
-            let file = std::fs::File::open(path).map_err(open_err)?;
-            let total = file.metadata().map_or(0, |m| m.len());
-            read_candump(
+            let (file, total) = crate::files::open_regular(path).map_err(InputError::from)?;
+            read_candump_records(
                 BufReader::with_capacity(1 << 16, file),
                 &p,
-                &mut f,
+                f,
                 total,
                 progress,
             )
         }
-        Format::Mcap => {
-            let buf = std::fs::read(path).map_err(open_err)?;
-            read_mcap(&buf, &p, &mut f, progress)
+        Format::Mcap => read_mcap_records(&read_file(path)?, &p, f, progress),
+    }
+}
+
+/// Whether the first frame line of a candump log marks its direction (` R`/` T`), as
+/// `candump -x` marks every line.
+pub fn candump_marks_direction(path: &Path) -> bool {
+    let Ok((file, _)) = crate::files::open_regular(path) else {
+        return false;
+    };
+    let mut reader = Reader::new(BufReader::new(file.take(1 << 16)));
+    loop {
+        match reader.next_record() {
+            Ok(Some(rec)) => return rec.direction.is_some(),
+            Ok(None) | Err(CandumpError::Io(_)) => return false,
+            Err(_) => {}
         }
     }
 }
@@ -136,16 +237,48 @@ pub fn read_candump<E>(
     total_bytes: u64,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<ReadReport, ReadError<E>> {
+    read_candump_records(
+        input,
+        path,
+        &mut |r| f(r.bus, r.event, r.log_time_ns),
+        total_bytes,
+        progress,
+    )
+}
+
+/// The text of a line's error without its "line N: " (the location says it).
+fn line_error(e: &CandumpError, line: usize) -> String {
+    if let CandumpError::Line { kind, .. } = e {
+        return kind.to_string();
+    }
+    let text = e.to_string();
+    match text.strip_prefix(&format!("line {line}: ")) {
+        Some(rest) => rest.to_string(),
+        None => text,
+    }
+}
+
+fn read_candump_records<E>(
+    input: impl std::io::BufRead,
+    path: &str,
+    f: &mut dyn FnMut(&FrameRead<'_>) -> Result<(), E>,
+    total_bytes: u64,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<ReadReport, ReadError<E>> {
     let mut report = ReadReport::default();
     let mut reader = Reader::new(input);
     loop {
         match reader.next_record() {
             Ok(Some(rec)) => {
-                f(rec.iface, &rec.event, rec.timestamp.as_ns()).map_err(|source| {
-                    ReadError::Stopped {
-                        path: path.to_string(),
-                        source,
-                    }
+                let read = FrameRead {
+                    bus: rec.iface,
+                    event: &rec.event,
+                    log_time_ns: rec.timestamp.as_ns(),
+                    direction: rec.direction,
+                };
+                f(&read).map_err(|source| ReadError::Stopped {
+                    path: path.to_string(),
+                    source,
                 })?;
                 report.frames += 1;
                 if report.frames % 4096 == 0 {
@@ -165,90 +298,166 @@ pub fn read_candump<E>(
             }
             Err(e) => {
                 let line = e.line().unwrap_or(0);
-                let what = match e {
-                    CandumpError::Line { kind, .. } => kind.to_string(),
-                    other => other.to_string(),
-                };
-                report.damaged(format!("line {line}"), what);
+                report.damaged(format!("line {line}"), line_error(&e, line));
             }
         }
     }
     Ok(report)
 }
 
-/// Reads the raw-frame channels of an MCAP file held in memory, recovering every complete
-/// record before any damage.
+/// Reads the raw-frame channels of an MCAP file held in memory, recovering every record that
+/// damage leaves readable.
 pub fn read_mcap<E>(
     buf: &[u8],
     path: &str,
     f: &mut impl FnMut(&str, &BusEvent, u64) -> Result<(), E>,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<ReadReport, ReadError<E>> {
-    check_magic::<E>(buf, path)?;
+    read_mcap_records(
+        buf,
+        path,
+        &mut |r| f(r.bus, r.event, r.log_time_ns),
+        progress,
+    )
+}
+
+/// Why a bus name cannot be written as a candump interface, if it cannot.
+fn bad_bus_name(bus: &str) -> Option<&'static str> {
+    if bus.is_empty() {
+        Some("is empty")
+    } else if bus.chars().any(|c| c.is_whitespace() || c.is_control()) {
+        Some("holds whitespace or a control character")
+    } else {
+        None
+    }
+}
+
+/// What a channel of an MCAP file is to the frame reader.
+enum RawChan {
+    Bus(String),
+    /// Ours, but with a bus name a log cannot hold: (topic, why), frames skipped.
+    BadBus(String, &'static str, u64),
+    Other,
+}
+
+fn raw_chan(topic: &str, schema: &str) -> RawChan {
+    if schema != raw_json::SCHEMA_NAME {
+        return RawChan::Other;
+    }
+    match bus_of_raw_topic(topic) {
+        Some(bus) => match bad_bus_name(bus) {
+            None => RawChan::Bus(bus.to_string()),
+            Some(why) => RawChan::BadBus(topic.to_string(), why, 0),
+        },
+        None => RawChan::Other,
+    }
+}
+
+/// As [`read_mcap`], with each frame's direction.
+pub fn read_mcap_records<E>(
+    buf: &[u8],
+    path: &str,
+    f: &mut dyn FnMut(&FrameRead<'_>) -> Result<(), E>,
+    progress: &mut dyn FnMut(u64, u64),
+) -> Result<ReadReport, ReadError<E>> {
+    check_magic(buf, path)?;
     let mut report = ReadReport::default();
-    let (clean, damage) = prescan(buf);
-    let cut = !damage.is_empty();
-    for d in damage {
+    if buf.len() < MAGIC.len() {
+        report.damaged(
+            format!("byte {}", buf.len()),
+            "the file ends inside the MCAP magic: it was cut short".into(),
+        );
+        return Ok(report);
+    }
+    let mut chans: HashMap<u16, RawChan> = HashMap::new();
+    let mut rx_marker = false;
+    let mut stopped = None;
+    let walked = mcap_read::walk(
+        buf,
+        &mut |item| {
+            let (topic, schema, header, data) = match item {
+                Item::Message {
+                    topic,
+                    schema,
+                    header,
+                    data,
+                } => (topic, schema, header, data),
+                Item::Metadata { name, entries } => {
+                    rx_marker |= name == "cangate"
+                        && entries.get(RX_MARKER_KEY).is_some_and(|v| v == "true");
+                    return Ok(());
+                }
+                Item::Attachment { .. } => return Ok(()),
+            };
+            let chan = chans
+                .entry(header.channel_id)
+                .or_insert_with(|| raw_chan(topic, schema));
+            let bus = match chan {
+                RawChan::Bus(b) => b,
+                RawChan::BadBus(_, _, n) => {
+                    *n += 1;
+                    return Ok(());
+                }
+                RawChan::Other => {
+                    report.other_messages += 1;
+                    return Ok(());
+                }
+            };
+            match raw_json::decode_dir(data) {
+                Ok((event, dir)) => {
+                    let direction = match dir {
+                        Direction::Tx => Some(CandumpDirection::Tx),
+                        _ if rx_marker => Some(CandumpDirection::Rx),
+                        _ => None,
+                    };
+                    let read = FrameRead {
+                        bus,
+                        event: &event,
+                        log_time_ns: header.log_time,
+                        direction,
+                    };
+                    if let Err(e) = f(&read) {
+                        stopped = Some(e);
+                        return Err(());
+                    }
+                    report.frames += 1;
+                }
+                Err(e) => report.damaged(
+                    format!("{} message {}", bus, header.sequence),
+                    e.to_string(),
+                ),
+            }
+            Ok(())
+        },
+        progress,
+    );
+    if let Some(source) = stopped {
+        return Err(ReadError::Stopped {
+            path: path.to_string(),
+            source,
+        });
+    }
+    let walked = walked.unwrap_or_default();
+    for d in walked.damage.list.iter().cloned() {
         report.damaged(d.location, d.what);
     }
-    let buf: &[u8] = &clean;
-    let mut stream = mcap::read::RawMessageStream::new_with_options(
-        buf,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .map_err(|e| ReadError::NotMcap {
-        path: path.to_string(),
-        what: e.to_string(),
-    })?;
-    let total = 0;
-    let mut raw_channels: Vec<Option<Option<String>>> = Vec::new();
-    let mut saw_any_channel = false;
-    loop {
-        let msg = match stream.next() {
-            None => break,
-            Some(Ok(m)) => m,
-            // Past a cut the prescan already said where and why the data ends.
-            Some(Err(_)) if cut => break,
-            Some(Err(e)) => {
-                report.damaged(
-                    format!("after message {}", report.frames + report.other_messages),
-                    format!("{e}; the rest of the file is unreadable"),
-                );
-                break;
-            }
-        };
-        let seen = report.frames + report.other_messages;
-        if seen % 4096 == 0 {
-            progress(seen, total);
-        }
-        let cid = usize::from(msg.header.channel_id);
-        if raw_channels.len() <= cid {
-            raw_channels.resize(cid + 1, None);
-        }
-        if raw_channels[cid].is_none() {
-            saw_any_channel = true;
-            raw_channels[cid] = Some(raw_channel_bus(&stream, msg.header.channel_id));
-        }
-        let Some(Some(bus)) = &raw_channels[cid] else {
-            report.other_messages += 1;
-            continue;
-        };
-        match raw_json::decode(&msg.data) {
-            Ok(ev) => {
-                f(bus, &ev, msg.header.log_time).map_err(|source| ReadError::Stopped {
-                    path: path.to_string(),
-                    source,
-                })?;
-                report.frames += 1;
-            }
-            Err(e) => report.damaged(
-                format!("{} message {}", bus, msg.header.sequence),
-                e.to_string(),
-            ),
+    report.damage_count += walked.damage.count - walked.damage.list.len() as u64;
+    let mut ids: Vec<_> = chans.iter().collect();
+    ids.sort_by_key(|(id, _)| **id);
+    for (id, chan) in ids {
+        if let RawChan::BadBus(topic, why, n) = chan {
+            report.damaged(
+                format!("channel {id}"),
+                format!(
+                    "topic {} names a bus that {why}, which a candump log cannot hold; its {n} \
+                     frames are skipped",
+                    shown(topic)
+                ),
+            );
         }
     }
-    progress(report.frames + report.other_messages, total);
-    if report.frames == 0 && saw_any_channel && report.damage.is_empty() {
+    let any_channel = !chans.is_empty();
+    if report.frames == 0 && any_channel && report.damage_count == 0 {
         report.damaged(
             "file".into(),
             "no cangate.CanFrame channels (/can/<bus>/raw) in this MCAP file".into(),
@@ -257,238 +466,29 @@ pub fn read_mcap<E>(
     Ok(report)
 }
 
-/// Refuses a buffer that does not start with the MCAP magic.
+/// Refuses a buffer that is empty or does not start with the MCAP magic (a buffer that is
+/// only a start of the magic is a cut file).
 fn check_magic<E>(buf: &[u8], path: &str) -> Result<(), ReadError<E>> {
-    if buf.len() < MCAP_MAGIC.len() || &buf[..MCAP_MAGIC.len()] != MCAP_MAGIC {
-        return Err(ReadError::NotMcap {
+    if buf.is_empty() {
+        return Err(InputError::Empty {
+            path: path.to_string(),
+        }
+        .into());
+    }
+    if !buf.starts_with(MAGIC) && !MAGIC.starts_with(buf) {
+        return Err(InputError::NotMcap {
             path: path.to_string(),
             what: "the file does not start with the MCAP magic".into(),
-        });
+        }
+        .into());
     }
     Ok(())
-}
-
-/// The bus of a channel when it is one of ours (a `cangate.CanFrame` channel on
-/// `/can/<bus>/raw`), else `None`.
-fn raw_channel_bus(stream: &mcap::read::RawMessageStream<'_>, channel_id: u16) -> Option<String> {
-    stream.get_channel(channel_id).and_then(|ch| {
-        let ours = ch
-            .schema
-            .as_ref()
-            .is_some_and(|s| s.name == raw_json::SCHEMA_NAME);
-        if ours {
-            bus_of_raw_topic(&ch.topic).map(str::to_string)
-        } else {
-            None
-        }
-    })
-}
-
-/// Largest uncompressed chunk we let the MCAP reader allocate for.
-const MAX_CHUNK_BYTES: u64 = 512 << 20;
-
-fn le_u64(buf: &[u8], at: usize) -> Option<u64> {
-    let b: [u8; 8] = buf.get(at..at.checked_add(8)?)?.try_into().ok()?;
-    Some(u64::from_le_bytes(b))
-}
-
-fn le_u32(buf: &[u8], at: usize) -> Option<u32> {
-    let b: [u8; 4] = buf.get(at..at.checked_add(4)?)?.try_into().ok()?;
-    Some(u32::from_le_bytes(b))
-}
-
-/// What is wrong with a chunk record.
-#[derive(Debug, thiserror::Error)]
-enum ChunkError {
-    #[error("chunk header is cut short")]
-    HeaderShort,
-    #[error("chunk claims {0} bytes uncompressed")]
-    TooLarge(u64),
-    #[error("chunk records run past the chunk")]
-    RecordsPastChunk,
-    #[error("{compression} chunk does not decompress: {source}")]
-    Decompress {
-        compression: &'static str,
-        source: std::io::Error,
-    },
-    #[error("chunk compression '{0}' is not supported")]
-    Compression(String),
-    #[error("chunk holds {holds} bytes, not the {declared} it declares")]
-    Size { holds: usize, declared: u64 },
-    #[error("chunk CRC mismatch (corrupt data)")]
-    Crc,
-    #[error("a record header inside the chunk is cut short")]
-    RecordHeaderShort,
-    #[error("a record inside the chunk claims {0} bytes, past the chunk's end")]
-    RecordTooLong(u64),
-}
-
-/// Checks one chunk record body: decompresses it within its declared size, verifies its CRC
-/// and that every record inside fits. Returns what is wrong, if anything.
-fn check_chunk(body: &[u8]) -> Option<ChunkError> {
-    check_chunk_body(body).err()
-}
-
-fn check_chunk_body(body: &[u8]) -> Result<(), ChunkError> {
-    const SHORT: ChunkError = ChunkError::HeaderShort;
-    let uncompressed = le_u64(body, 16).ok_or(SHORT)?;
-    if uncompressed > MAX_CHUNK_BYTES {
-        return Err(ChunkError::TooLarge(uncompressed));
-    }
-    let crc = le_u32(body, 24).ok_or(SHORT)?;
-    let clen = le_u32(body, 28).ok_or(SHORT)? as usize;
-    let name = body.get(32..32usize.saturating_add(clen)).ok_or(SHORT)?;
-    let rlen_at = 32 + clen;
-    let rlen = le_u64(body, rlen_at).ok_or(SHORT)?;
-    let data_end = (rlen_at as u64 + 8).checked_add(rlen).ok_or(SHORT)?;
-    let data = body
-        .get(rlen_at + 8..usize::try_from(data_end).map_err(|_| SHORT)?)
-        .ok_or(ChunkError::RecordsPastChunk)?;
-    let decompress = |compression| {
-        move |source| ChunkError::Decompress {
-            compression,
-            source,
-        }
-    };
-    let plain: std::borrow::Cow<'_, [u8]> = match name {
-        b"" => std::borrow::Cow::Borrowed(data),
-        b"zstd" => std::borrow::Cow::Owned(
-            zstd::bulk::decompress(data, uncompressed as usize).map_err(decompress("zstd"))?,
-        ),
-        b"lz4" => {
-            let mut out = Vec::new();
-            let dec = lz4::Decoder::new(data).map_err(decompress("lz4"))?;
-            std::io::Read::read_to_end(&mut std::io::Read::take(dec, uncompressed + 1), &mut out)
-                .map_err(decompress("lz4"))?;
-            std::borrow::Cow::Owned(out)
-        }
-        other => {
-            return Err(ChunkError::Compression(
-                String::from_utf8_lossy(other).into_owned(),
-            ));
-        }
-    };
-    if plain.len() as u64 != uncompressed {
-        return Err(ChunkError::Size {
-            holds: plain.len(),
-            declared: uncompressed,
-        });
-    }
-    if crc != 0 && crc32fast::hash(&plain) != crc {
-        return Err(ChunkError::Crc);
-    }
-    let mut pos = 0usize;
-    while pos < plain.len() {
-        let len = le_u64(&plain, pos + 1).ok_or(ChunkError::RecordHeaderShort)?;
-        let end = (pos as u64 + 9).saturating_add(len);
-        if end > plain.len() as u64 {
-            return Err(ChunkError::RecordTooLong(len));
-        }
-        pos = end as usize;
-    }
-    Ok(())
-}
-
-/// Walks the top-level records of an MCAP file and returns the part that is safe to hand to
-/// the MCAP reader, and what was wrong. A record running past the end of the file ends the
-/// data (a truncated file); a damaged chunk (bad size, bad CRC, records that do not fit) is
-/// left out and reading goes on with the next one. The MCAP reader itself trusts sizes inside
-/// chunks and would try to allocate them, so this check comes first.
-pub fn prescan(buf: &[u8]) -> (std::borrow::Cow<'_, [u8]>, Vec<Damage>) {
-    let mut damage = Vec::new();
-    let mut kept: Option<Vec<u8>> = None;
-    let mut pos = MCAP_MAGIC.len();
-    let mut copied_to = 0;
-    let cut = |kept: &mut Option<Vec<u8>>, from: usize, to: usize, copied_to: &mut usize| {
-        let k = kept.get_or_insert_with(|| Vec::with_capacity(buf.len()));
-        k.extend_from_slice(&buf[*copied_to..from]);
-        *copied_to = to;
-    };
-    while pos < buf.len() {
-        let op = buf[pos];
-        let Some(len) = le_u64(buf, pos + 1) else {
-            damage.push(Damage {
-                location: format!("byte {pos}"),
-                what: "the file ends inside a record header (truncated)".into(),
-            });
-            cut(&mut kept, pos, buf.len(), &mut copied_to);
-            break;
-        };
-        let body = pos + 9;
-        let Some(end) = (body as u64)
-            .checked_add(len)
-            .filter(|&e| e <= buf.len() as u64)
-        else {
-            damage.push(Damage {
-                location: format!("byte {pos}"),
-                what: format!(
-                    "record 0x{op:02X} of {len} bytes runs past the end of the file (truncated)"
-                ),
-            });
-            cut(&mut kept, pos, buf.len(), &mut copied_to);
-            break;
-        };
-        let end = end as usize;
-        if op == 0x06
-            && let Some(what) = check_chunk(&buf[body..end])
-        {
-            damage.push(Damage {
-                location: format!("chunk at byte {pos}"),
-                what: format!("{what}; its messages are lost"),
-            });
-            cut(&mut kept, pos, end, &mut copied_to);
-        }
-        if op == 0x02 {
-            break;
-        }
-        pos = end;
-    }
-    match kept {
-        None => (std::borrow::Cow::Borrowed(buf), damage),
-        Some(mut k) => {
-            k.extend_from_slice(&buf[copied_to..]);
-            (std::borrow::Cow::Owned(k), damage)
-        }
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::error::Error as _;
-
-    fn chunk(compression: &[u8], uncompressed: u64, data: &[u8]) -> Vec<u8> {
-        let mut b = vec![0u8; 16];
-        b.extend_from_slice(&uncompressed.to_le_bytes());
-        b.extend_from_slice(&0u32.to_le_bytes());
-        b.extend_from_slice(&(compression.len() as u32).to_le_bytes());
-        b.extend_from_slice(compression);
-        b.extend_from_slice(&(data.len() as u64).to_le_bytes());
-        b.extend_from_slice(data);
-        b
-    }
-
-    #[test]
-    fn chunk_errors_say_what_is_wrong_and_keep_the_io_cause() {
-        let e = check_chunk_body(&[0; 10]).expect_err("short");
-        assert_eq!(e.to_string(), "chunk header is cut short");
-        let e = check_chunk_body(&chunk(b"zstd", 4, b"not zstd")).expect_err("not zstd");
-        assert!(
-            e.to_string()
-                .starts_with("zstd chunk does not decompress: "),
-            "{e}"
-        );
-        assert!(
-            e.source()
-                .is_some_and(|s| s.downcast_ref::<std::io::Error>().is_some()),
-            "{e:?}"
-        );
-        let e = check_chunk_body(&chunk(b"brotli", 0, b"")).expect_err("unknown");
-        assert_eq!(e.to_string(), "chunk compression 'brotli' is not supported");
-        let e = check_chunk_body(&chunk(b"", 3, b"ab")).expect_err("size");
-        assert_eq!(e.to_string(), "chunk holds 2 bytes, not the 3 it declares");
-        assert!(check_chunk_body(&chunk(b"", 0, b"")).is_ok());
-    }
 
     #[test]
     fn the_callers_error_stops_the_read_as_the_source() {

@@ -3,6 +3,7 @@
 mod alloc;
 mod candump;
 mod causes;
+mod damage;
 mod dbc;
 mod decode_cli;
 mod devices;

@@ -35,7 +35,7 @@ fn config() -> Loaded {
 
 /// Runs the lockstep pair (simulated clock) for `secs` with `faults`, recording the gateway's
 /// journal into `path`. Returns the stop times the gateway decided.
-fn record_lockstep(path: &Path, faults: &[&str], secs: f64) -> Vec<u64> {
+pub(crate) fn record_lockstep(path: &Path, faults: &[&str], secs: f64) -> Vec<u64> {
     let cfg = config();
     let mut ls = Lockstep::new(&cfg, 7, faults).expect("lockstep");
     let db = Arc::new(cfg.database().expect("dbc"));

@@ -11,7 +11,8 @@ use super::{
 use crate::can::{BusEvent, Frame};
 use crate::config::Loaded;
 use crate::gateway::{Input, Op, TxErrorKind};
-use crate::record::logfile::{Damage, prescan};
+use crate::record::logfile::Damage;
+use crate::record::mcap_read::{self, Damages, Item, MAGIC};
 use crate::record::mcap_sink::bus_of_raw_topic;
 use crate::record::raw_json::{self, Direction};
 use crate::record::recorder::END_METADATA;
@@ -21,6 +22,9 @@ use crate::record::recorder::END_METADATA;
 pub enum ResimError {
     #[error("{path}: {what}")]
     Input { path: String, what: String },
+    /// The file is damaged, and what is left of it cannot be re-run as it is.
+    #[error("{path}: {what}")]
+    Damaged { path: String, what: String },
     #[error("{0}")]
     Config(String),
     #[error("{path}: {what}")]
@@ -62,8 +66,12 @@ pub struct Journaled {
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
     /// Frames that never reached the gateway (its input queue was full).
     pub dropped_frames: u64,
-    /// What was wrong with the file, if anything.
+    /// What was wrong with the file, if anything (the first 100 problems).
     pub damage: Vec<Damage>,
+    /// How many problems there were in all.
+    pub damage_count: u64,
+    /// Attachments lost to damage: (name, media type).
+    pub lost_attachments: Vec<(String, String)>,
 }
 
 impl Journaled {
@@ -127,41 +135,17 @@ impl BusIndex {
     }
 }
 
-/// Attachments and metadata are top-level records.
-fn read_top_level(buf: &[u8], j: &mut Journaled) {
-    let Ok(reader) =
-        mcap::read::LinearReader::new_with_options(buf, mcap::read::Options::IgnoreEndMagic.into())
-    else {
-        return;
-    };
-    for rec in reader {
-        match rec {
-            Ok(mcap::records::Record::Attachment { header, data, .. }) => {
-                j.attachments
-                    .push((header.name, header.media_type, data.into_owned()))
-            }
-            Ok(mcap::records::Record::Metadata(m)) => j.metadata.push((m.name, m.metadata)),
-            Ok(_) => {}
-            Err(_) => break,
-        }
-    }
-}
-
-fn classify(ch: Option<&mcap::Channel<'_>>, j: &mut Journaled, buses: &mut BusIndex) -> Chan {
-    let Some(ch) = ch else {
-        return Chan::Other;
-    };
-    let schema = ch.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("");
+fn classify(topic: &str, schema: &str, j: &mut Journaled, buses: &mut BusIndex) -> Chan {
     if schema == raw_json::SCHEMA_NAME {
-        match bus_of_raw_topic(&ch.topic) {
+        match bus_of_raw_topic(topic) {
             Some(b) => Chan::Raw(buses.of(j, b)),
             None => Chan::Other,
         }
-    } else if ch.topic == INPUT_TOPIC {
+    } else if topic == INPUT_TOPIC {
         Chan::Input
-    } else if ch.topic == TX_ERROR_TOPIC {
+    } else if topic == TX_ERROR_TOPIC {
         Chan::TxError
-    } else if ch.topic == SAFETY_TOPIC {
+    } else if topic == SAFETY_TOPIC {
         Chan::Safety
     } else {
         Chan::Other
@@ -224,58 +208,100 @@ fn take(
     Ok(())
 }
 
-/// Reads the journal of a gateway recording held in memory. Damage (a cut or corrupt chunk) is
-/// reported, and everything before it is used.
+/// Reads the journal of a gateway recording held in memory. Damage (a cut file, a corrupt
+/// chunk, attachment or record) is reported, and everything it leaves readable is used.
 pub fn read_journal(buf: &[u8], path: &str) -> Result<Journaled, ResimError> {
     let bad = |what: String| ResimError::Input {
         path: path.to_string(),
         what,
     };
-    if !buf.starts_with(b"\x89MCAP0\r\n") {
+    if buf.is_empty() {
+        return Err(ResimError::Damaged {
+            path: path.to_string(),
+            what: "the file is empty (0 bytes): a recording cut short before anything was \
+                   written (as by a full disk)"
+                .into(),
+        });
+    }
+    if !buf.starts_with(MAGIC) {
         return Err(bad("not an MCAP file (no MCAP magic)".into()));
     }
     let mut j = Journaled::default();
-    let (clean, damage) = prescan(buf);
-    let cut = !damage.is_empty();
-    j.damage = damage;
-    let buf: &[u8] = &clean;
-    read_top_level(buf, &mut j);
-    let mut stream = mcap::read::RawMessageStream::new_with_options(
-        buf,
-        mcap::read::Options::IgnoreEndMagic.into(),
-    )
-    .map_err(|e| bad(format!("not a readable MCAP file: {e}")))?;
     let mut chans: HashMap<u16, Chan> = HashMap::new();
     let mut buses = BusIndex::default();
+    let mut bad_messages = Damages::default();
     let mut n = 0u64;
-    loop {
-        let msg = match stream.next() {
-            None => break,
-            Some(Ok(m)) => m,
-            Some(Err(_)) if cut => break,
-            Some(Err(e)) => {
-                j.damage.push(Damage {
-                    location: format!("after message {n}"),
-                    what: format!("{e}; the rest of the file is unreadable"),
-                });
-                break;
+    let walked = mcap_read::walk(
+        buf,
+        &mut |item| {
+            match item {
+                Item::Message {
+                    topic,
+                    schema,
+                    header,
+                    data,
+                } => {
+                    n += 1;
+                    let chan = chans
+                        .entry(header.channel_id)
+                        .or_insert_with(|| classify(topic, schema, &mut j, &mut buses));
+                    if let Err(e) = take(chan, data, header.log_time, &mut j, &mut buses) {
+                        bad_messages.push(
+                            format!("message {n} (log time {} ns)", header.log_time),
+                            e.to_string(),
+                        );
+                    }
+                }
+                Item::Attachment {
+                    name,
+                    media_type,
+                    data,
+                } => j
+                    .attachments
+                    .push((name.to_string(), media_type.to_string(), data.to_vec())),
+                Item::Metadata { name, entries } => {
+                    j.metadata.push((name.to_string(), entries.clone()))
+                }
             }
-        };
-        n += 1;
-        let cid = msg.header.channel_id;
-        chans
-            .entry(cid)
-            .or_insert_with(|| classify(stream.get_channel(cid).as_deref(), &mut j, &mut buses));
-        let chan = chans.get(&cid).unwrap_or(&Chan::Other);
-        if let Err(e) = take(chan, &msg.data, msg.header.log_time, &mut j, &mut buses) {
-            j.damage.push(Damage {
-                location: format!("message {n} (log time {} ns)", msg.header.log_time),
-                what: e.to_string(),
-            });
-        }
+            Ok::<(), std::convert::Infallible>(())
+        },
+        &mut |_, _| {},
+    );
+    let walked = match walked {
+        Ok(w) => w,
+        Err(never) => match never {},
+    };
+    let mut damage = walked.damage;
+    let unlisted = bad_messages.count - bad_messages.list.len() as u64;
+    for d in bad_messages.list {
+        damage.push(d.location, d.what);
     }
-    check_is_journal(&j).map_err(|e| bad(e.to_string()))?;
+    damage.count += unlisted;
+    j.damage = damage.list;
+    j.damage_count = damage.count;
+    j.lost_attachments = walked.lost_attachments;
+    check_is_journal(&j).map_err(|e| match j.damage.first() {
+        Some(first) if !matches!(e, NotAJournal::Format(_)) => ResimError::Damaged {
+            path: path.to_string(),
+            what: format!(
+                "the recording is damaged, and no gateway journal could be read from what is \
+                 left ({}): {first}{}",
+                e.short(),
+                more(j.damage_count)
+            ),
+        },
+        _ => bad(e.to_string()),
+    })?;
     Ok(j)
+}
+
+/// ", and N more problems" after the first of `count`.
+fn more(count: u64) -> String {
+    match count {
+        0 | 1 => String::new(),
+        2 => "; and 1 more problem".into(),
+        n => format!("; and {} more problems", n - 1),
+    }
 }
 
 /// Why a recording is not a journal resim can re-run.
@@ -299,6 +325,17 @@ enum NotAJournal {
     Format(String),
 }
 
+impl NotAJournal {
+    /// What is missing, in a few words (for a damaged file, whose damage is the cause).
+    fn short(&self) -> String {
+        match self {
+            NotAJournal::NoInputs => format!("no {INPUT_TOPIC} ticks or received frames"),
+            NotAJournal::NoTicks => format!("no {INPUT_TOPIC} ticks"),
+            NotAJournal::Format(v) => format!("journal format {v}, not {FORMAT_VERSION}"),
+        }
+    }
+}
+
 /// A recording resim can re-run: a gateway journal, of this build's format.
 fn check_is_journal(j: &Journaled) -> Result<(), NotAJournal> {
     if j.inputs.is_empty() {
@@ -314,27 +351,77 @@ fn check_is_journal(j: &Journaled) -> Result<(), NotAJournal> {
     Ok(())
 }
 
-/// The config a recording was made with, extracted from its attachments into `dir`.
-pub fn attached_config(j: &Journaled, dir: &Path) -> Result<Loaded, ResimError> {
+/// The config a recording was made with, and the private directory that holds its DBC
+/// files and URDF (removed when this is dropped).
+#[derive(Debug)]
+pub struct AttachedConfig {
+    pub loaded: Loaded,
+    /// Keeps the directory until the resim is done.
+    pub dir: tempfile::TempDir,
+}
+
+/// Writes `data` as the new file `dir/name` (only the name's last component: an attachment
+/// never leaves the directory); never through an existing file or symlink.
+fn write_new(dir: &Path, name: &str, data: &[u8]) -> std::io::Result<PathBuf> {
+    use std::io::Write;
+    let base = Path::new(name)
+        .file_name()
+        .map_or_else(|| "attachment".into(), |n| n.to_string_lossy().into_owned());
+    let p = dir.join(base);
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&p)?
+        .write_all(data)?;
+    Ok(p)
+}
+
+/// The config a recording was made with, extracted from its attachments into a fresh private
+/// directory (a new random name, created exclusively, mode 0700), whose files are created new
+/// (`O_EXCL`, so never through a symlink): nothing is written through a path another user
+/// prepared.
+/// `path` names the recording in errors.
+pub fn attached_config(j: &Journaled, path: &str) -> Result<AttachedConfig, ResimError> {
     let cfg_err = |what: String| ResimError::Config(what);
-    let Some((name, _, text)) = j.attachments.iter().find(|a| a.1 == CONFIG_MEDIA_TYPE) else {
-        return Err(cfg_err(
-            "the recording carries no config attachment; pass --config".into(),
-        ));
+    let lost = |media: &str| {
+        j.lost_attachments
+            .iter()
+            .find(|(_, m)| m == media)
+            .map(|(n, _)| n.clone())
     };
-    std::fs::create_dir_all(dir).map_err(|e| cfg_err(format!("{}: {e}", dir.display())))?;
-    let write = |file: &str, data: &[u8]| -> Result<PathBuf, ResimError> {
-        // Only the file name: an attachment name never leaves the directory.
-        let base = Path::new(file)
-            .file_name()
-            .map_or_else(|| "attachment".into(), |n| n.to_string_lossy().into_owned());
-        let p = dir.join(base);
-        std::fs::write(&p, data).map_err(|e| cfg_err(format!("{}: {e}", p.display())))?;
-        Ok(p)
+    let damaged = |what: String| ResimError::Damaged {
+        path: path.to_string(),
+        what,
+    };
+    let Some((name, _, text)) = j.attachments.iter().find(|a| a.1 == CONFIG_MEDIA_TYPE) else {
+        return Err(match lost(CONFIG_MEDIA_TYPE) {
+            Some(n) => damaged(format!(
+                "its config attachment {} is damaged; pass --config",
+                mcap_read::shown(&n)
+            )),
+            None => cfg_err("the recording carries no config attachment; pass --config".into()),
+        });
+    };
+    let dir = tempfile::Builder::new()
+        .prefix("cangate-resim-")
+        .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o700))
+        .tempdir()
+        .map_err(|e| {
+            cfg_err(format!(
+                "creating a private directory for the attachments: {e}"
+            ))
+        })?;
+    let write = |sub: Option<usize>, file: &str, data: &[u8]| -> Result<PathBuf, ResimError> {
+        let mut d = dir.path().to_path_buf();
+        if let Some(i) = sub {
+            d = d.join(format!("dbc-{i}"));
+            std::fs::create_dir(&d).map_err(|e| cfg_err(format!("{}: {e}", d.display())))?;
+        }
+        write_new(&d, file, data).map_err(|e| cfg_err(format!("{}: {e}", d.display())))
     };
     let text = String::from_utf8(text.clone())
         .map_err(|_| cfg_err(format!("the attached config {name} is not UTF-8 text")))?;
-    let cfg_path = write(name, text.as_bytes())?;
+    let cfg_path = write(None, name, text.as_bytes())?;
     let mut loaded = crate::config::parse(&text, &cfg_path)
         .map_err(|e| cfg_err(format!("the attached config: {e}")))?;
     let mut dbc = Vec::new();
@@ -344,7 +431,13 @@ pub fn attached_config(j: &Journaled, dir: &Path) -> Result<Loaded, ResimError> 
         .filter(|a| a.1 == DBC_MEDIA_TYPE)
         .enumerate()
     {
-        dbc.push(write(&format!("{i}-{n}"), data)?);
+        dbc.push(write(Some(i), n, data)?);
+    }
+    if let Some(n) = lost(DBC_MEDIA_TYPE) {
+        return Err(damaged(format!(
+            "its DBC attachment {} is damaged; pass --config",
+            mcap_read::shown(&n)
+        )));
     }
     if dbc.len() != loaded.file.gateway.dbc.len() {
         return Err(cfg_err(format!(
@@ -356,14 +449,20 @@ pub fn attached_config(j: &Journaled, dir: &Path) -> Result<Loaded, ResimError> 
     loaded.file.gateway.dbc = dbc;
     if let crate::model::ModelConfig::Urdf(u) = &mut loaded.file.model {
         let Some((n, _, data)) = j.attachments.iter().find(|a| a.1 == URDF_MEDIA_TYPE) else {
-            return Err(cfg_err(
-                "the config's model is a URDF, but the recording carries none; pass --config"
-                    .into(),
-            ));
+            return Err(match lost(URDF_MEDIA_TYPE) {
+                Some(n) => damaged(format!(
+                    "its URDF attachment {} is damaged; pass --config",
+                    mcap_read::shown(&n)
+                )),
+                None => cfg_err(
+                    "the config's model is a URDF, but the recording carries none; pass --config"
+                        .into(),
+                ),
+            });
         };
-        u.path = write(n, data)?;
+        u.path = write(None, n, data)?;
     }
-    Ok(loaded)
+    Ok(AttachedConfig { loaded, dir })
 }
 
 #[cfg(test)]
