@@ -353,6 +353,93 @@ fn raw_chan(topic: &str, schema: &str) -> RawChan {
     }
 }
 
+/// The frame reader's view of an MCAP file's channels, as it goes.
+#[derive(Default)]
+struct RawChans {
+    chans: HashMap<u16, RawChan>,
+    /// The file notes that its log marked directions ([`RX_MARKER_KEY`]).
+    rx_marker: bool,
+}
+
+impl RawChans {
+    /// Hands the frame of one message to `f`; `Err` is `f`'s.
+    fn take<E>(
+        &mut self,
+        item: Item<'_>,
+        report: &mut ReadReport,
+        f: &mut dyn FnMut(&FrameRead<'_>) -> Result<(), E>,
+    ) -> Result<(), E> {
+        let (topic, schema, header, data) = match item {
+            Item::Message {
+                topic,
+                schema,
+                header,
+                data,
+            } => (topic, schema, header, data),
+            Item::Metadata { name, entries } => {
+                self.rx_marker |=
+                    name == "cangate" && entries.get(RX_MARKER_KEY).is_some_and(|v| v == "true");
+                return Ok(());
+            }
+            Item::Attachment { .. } => return Ok(()),
+        };
+        let chan = self
+            .chans
+            .entry(header.channel_id)
+            .or_insert_with(|| raw_chan(topic, schema));
+        let bus = match chan {
+            RawChan::Bus(b) => b,
+            RawChan::BadBus(_, _, n) => {
+                *n += 1;
+                return Ok(());
+            }
+            RawChan::Other => {
+                report.other_messages += 1;
+                return Ok(());
+            }
+        };
+        match raw_json::decode_dir(data) {
+            Ok((event, dir)) => {
+                let direction = match dir {
+                    Direction::Tx => Some(CandumpDirection::Tx),
+                    _ if self.rx_marker => Some(CandumpDirection::Rx),
+                    _ => None,
+                };
+                f(&FrameRead {
+                    bus,
+                    event: &event,
+                    log_time_ns: header.log_time,
+                    direction,
+                })?;
+                report.frames += 1;
+            }
+            Err(e) => report.damaged(
+                format!("{} message {}", bus, header.sequence),
+                e.to_string(),
+            ),
+        }
+        Ok(())
+    }
+
+    /// Reports the channels whose bus name a log cannot hold.
+    fn report_bad_buses(&self, report: &mut ReadReport) {
+        let mut ids: Vec<_> = self.chans.iter().collect();
+        ids.sort_by_key(|(id, _)| **id);
+        for (id, chan) in ids {
+            if let RawChan::BadBus(topic, why, n) = chan {
+                report.damaged(
+                    format!("channel {id}"),
+                    format!(
+                        "topic {} names a bus that {why}, which a candump log cannot hold; its \
+                         {n} frames are skipped",
+                        shown(topic)
+                    ),
+                );
+            }
+        }
+    }
+}
+
 /// As [`read_mcap`], with each frame's direction.
 pub fn read_mcap_records<E>(
     buf: &[u8],
@@ -369,95 +456,18 @@ pub fn read_mcap_records<E>(
         );
         return Ok(report);
     }
-    let mut chans: HashMap<u16, RawChan> = HashMap::new();
-    let mut rx_marker = false;
-    let mut stopped = None;
-    let walked = mcap_read::walk(
-        buf,
-        &mut |item| {
-            let (topic, schema, header, data) = match item {
-                Item::Message {
-                    topic,
-                    schema,
-                    header,
-                    data,
-                } => (topic, schema, header, data),
-                Item::Metadata { name, entries } => {
-                    rx_marker |= name == "cangate"
-                        && entries.get(RX_MARKER_KEY).is_some_and(|v| v == "true");
-                    return Ok(());
-                }
-                Item::Attachment { .. } => return Ok(()),
-            };
-            let chan = chans
-                .entry(header.channel_id)
-                .or_insert_with(|| raw_chan(topic, schema));
-            let bus = match chan {
-                RawChan::Bus(b) => b,
-                RawChan::BadBus(_, _, n) => {
-                    *n += 1;
-                    return Ok(());
-                }
-                RawChan::Other => {
-                    report.other_messages += 1;
-                    return Ok(());
-                }
-            };
-            match raw_json::decode_dir(data) {
-                Ok((event, dir)) => {
-                    let direction = match dir {
-                        Direction::Tx => Some(CandumpDirection::Tx),
-                        _ if rx_marker => Some(CandumpDirection::Rx),
-                        _ => None,
-                    };
-                    let read = FrameRead {
-                        bus,
-                        event: &event,
-                        log_time_ns: header.log_time,
-                        direction,
-                    };
-                    if let Err(e) = f(&read) {
-                        stopped = Some(e);
-                        return Err(());
-                    }
-                    report.frames += 1;
-                }
-                Err(e) => report.damaged(
-                    format!("{} message {}", bus, header.sequence),
-                    e.to_string(),
-                ),
-            }
-            Ok(())
-        },
-        progress,
-    );
-    if let Some(source) = stopped {
-        return Err(ReadError::Stopped {
+    let mut chans = RawChans::default();
+    let walked = mcap_read::walk(buf, &mut |item| chans.take(item, &mut report, f), progress)
+        .map_err(|source| ReadError::Stopped {
             path: path.to_string(),
             source,
-        });
-    }
-    let walked = walked.unwrap_or_default();
+        })?;
     for d in walked.damage.list.iter().cloned() {
         report.damaged(d.location, d.what);
     }
     report.damage_count += walked.damage.count - walked.damage.list.len() as u64;
-    let mut ids: Vec<_> = chans.iter().collect();
-    ids.sort_by_key(|(id, _)| **id);
-    for (id, chan) in ids {
-        if let RawChan::BadBus(topic, why, n) = chan {
-            report.damaged(
-                format!("channel {id}"),
-                format!(
-                    "topic {} names a bus that {why}, which a candump log cannot hold; its {n} \
-                     frames are skipped",
-                    shown(topic)
-                ),
-            );
-        }
-    }
-    let any_channel = !chans.is_empty();
-    if report.frames == 0 && any_channel && report.damage_count == 0 {
+    chans.report_bad_buses(&mut report);
+    if report.frames == 0 && !chans.chans.is_empty() && report.damage_count == 0 {
         report.damaged(
             "file".into(),
             "no cangate.CanFrame channels (/can/<bus>/raw) in this MCAP file".into(),

@@ -12,6 +12,8 @@ use std::sync::OnceLock;
 
 use cangate::record::logfile::{ReadReport, read_frames};
 
+mod reference;
+
 const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
 
 /// What a run of the binary did.
@@ -507,107 +509,4 @@ fn resim_never_writes_attachments_through_a_prepared_path() {
             .expect("config")
             .is_symlink()
     );
-}
-
-/// Appends one MCAP record.
-fn record(out: &mut Vec<u8>, op: u8, body: &[u8]) {
-    out.push(op);
-    out.extend_from_slice(&(body.len() as u64).to_le_bytes());
-    out.extend_from_slice(body);
-}
-
-fn string(out: &mut Vec<u8>, s: &str) {
-    out.extend_from_slice(&(s.len() as u32).to_le_bytes());
-    out.extend_from_slice(s.as_bytes());
-}
-
-/// The report's zstd bomb, made small: 4 chunks, each one message of `mib` MiB of zeros (a few
-/// KB compressed), on a `cangate.CanFrame` channel.
-fn bomb(mib: u64) -> Vec<u8> {
-    use std::io::{Read, Write};
-    let zeros = mib << 20;
-    let mut inner = Vec::new();
-    let mut schema = 1u16.to_le_bytes().to_vec();
-    string(&mut schema, "cangate.CanFrame");
-    string(&mut schema, "jsonschema");
-    schema.extend_from_slice(&2u32.to_le_bytes());
-    schema.extend_from_slice(b"{}");
-    record(&mut inner, 0x03, &schema);
-    let mut chan = [1u16.to_le_bytes(), 1u16.to_le_bytes()].concat();
-    string(&mut chan, "/can/can0/raw");
-    string(&mut chan, "json");
-    chan.extend_from_slice(&0u32.to_le_bytes());
-    record(&mut inner, 0x04, &chan);
-    let header = [
-        &1u16.to_le_bytes()[..],
-        &1u32.to_le_bytes(),
-        &1u64.to_le_bytes(),
-        &1u64.to_le_bytes(),
-    ]
-    .concat();
-    inner.push(0x05);
-    inner.extend_from_slice(&(header.len() as u64 + zeros).to_le_bytes());
-    inner.extend_from_slice(&header);
-    let size = inner.len() as u64 + zeros;
-    let mut z = zstd::stream::Encoder::new(Vec::new(), 1).expect("zstd");
-    z.write_all(&inner).expect("compress");
-    std::io::copy(&mut std::io::repeat(0).take(zeros), &mut z).expect("compress");
-    let data = z.finish().expect("compress");
-    let mut chunk = [1u64.to_le_bytes(), 1u64.to_le_bytes(), size.to_le_bytes()].concat();
-    chunk.extend_from_slice(&0u32.to_le_bytes());
-    string(&mut chunk, "zstd");
-    chunk.extend_from_slice(&(data.len() as u64).to_le_bytes());
-    chunk.extend_from_slice(&data);
-    let mut file = b"\x89MCAP0\r\n".to_vec();
-    let mut h = Vec::new();
-    string(&mut h, "");
-    string(&mut h, "bomb");
-    record(&mut file, 0x01, &h);
-    for _ in 0..4 {
-        record(&mut file, 0x06, &chunk);
-    }
-    record(&mut file, 0x0F, &0u32.to_le_bytes());
-    record(&mut file, 0x02, &[0u8; 20]);
-    file.extend_from_slice(b"\x89MCAP0\r\n");
-    file
-}
-
-/// #22: each chunk is decompressed once and dropped before the next, so 4 chunks of 256 MiB
-/// of zeros fit in 400 MB of address space (decompressing each twice, or copying its message,
-/// did not: the allocation failed and the process aborted).
-#[test]
-fn a_zstd_bomb_is_decompressed_once_per_chunk() {
-    let d = dir();
-    let b = write(&d, "bomb.mcap", &bomb(256));
-    assert!(std::fs::metadata(&b).expect("bomb").len() < 100_000);
-    let (log, again) = (d.path().join("b.log"), d.path().join("b.resim.mcap"));
-    for args in [["convert", "", ""], ["resim", "-o", ""]] {
-        let mut cmd = Command::new("sh");
-        cmd.args([
-            "-c",
-            r#"ulimit -v 400000 && exec "$@""#,
-            "sh",
-            CANGATE,
-            args[0],
-        ]);
-        cmd.arg(&b);
-        if args[1].is_empty() {
-            cmd.arg(&log);
-        } else {
-            cmd.arg(args[1]).arg(&again);
-        }
-        let out = cmd.output().expect("sh runs");
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{}: {stderr}", args[0]);
-        assert!(
-            !stderr.contains("memory allocation"),
-            "{}: {stderr}",
-            args[0]
-        );
-        assert!(
-            stderr.contains("not a cangate.CanFrame message"),
-            "{}: {stderr}",
-            args[0]
-        );
-    }
 }

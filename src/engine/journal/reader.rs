@@ -280,7 +280,14 @@ pub fn read_journal(buf: &[u8], path: &str) -> Result<Journaled, ResimError> {
     j.damage = damage.list;
     j.damage_count = damage.count;
     j.lost_attachments = walked.lost_attachments;
-    check_is_journal(&j).map_err(|e| match j.damage.first() {
+    check_is_journal(&j).map_err(|e| not_a_journal(&j, path, e))?;
+    Ok(j)
+}
+
+/// Why `j` cannot be re-run: a damaged file is called damaged, with what was lost (never "not
+/// a run recording"); another format is said as such.
+fn not_a_journal(j: &Journaled, path: &str, e: NotAJournal) -> ResimError {
+    match j.damage.first() {
         Some(first) if !matches!(e, NotAJournal::Format(_)) => ResimError::Damaged {
             path: path.to_string(),
             what: format!(
@@ -290,9 +297,11 @@ pub fn read_journal(buf: &[u8], path: &str) -> Result<Journaled, ResimError> {
                 more(j.damage_count)
             ),
         },
-        _ => bad(e.to_string()),
-    })?;
-    Ok(j)
+        _ => ResimError::Input {
+            path: path.to_string(),
+            what: e.to_string(),
+        },
+    }
 }
 
 /// ", and N more problems" after the first of `count`.
@@ -362,8 +371,17 @@ pub struct AttachedConfig {
 
 /// Writes `data` as the new file `dir/name` (only the name's last component: an attachment
 /// never leaves the directory); never through an existing file or symlink.
-fn write_new(dir: &Path, name: &str, data: &[u8]) -> std::io::Result<PathBuf> {
+/// `sub`: in the new subdirectory `dbc-<sub>` (DBC files keep their names).
+fn write_new(dir: &Path, sub: Option<usize>, name: &str, data: &[u8]) -> std::io::Result<PathBuf> {
     use std::io::Write;
+    let dir = match sub {
+        Some(i) => {
+            let d = dir.join(format!("dbc-{i}"));
+            std::fs::create_dir(&d)?;
+            d
+        }
+        None => dir.to_path_buf(),
+    };
     let base = Path::new(name)
         .file_name()
         .map_or_else(|| "attachment".into(), |n| n.to_string_lossy().into_owned());
@@ -411,13 +429,9 @@ pub fn attached_config(j: &Journaled, path: &str) -> Result<AttachedConfig, Resi
                 "creating a private directory for the attachments: {e}"
             ))
         })?;
-    let write = |sub: Option<usize>, file: &str, data: &[u8]| -> Result<PathBuf, ResimError> {
-        let mut d = dir.path().to_path_buf();
-        if let Some(i) = sub {
-            d = d.join(format!("dbc-{i}"));
-            std::fs::create_dir(&d).map_err(|e| cfg_err(format!("{}: {e}", d.display())))?;
-        }
-        write_new(&d, file, data).map_err(|e| cfg_err(format!("{}: {e}", d.display())))
+    let write = |sub: Option<usize>, file: &str, data: &[u8]| {
+        write_new(dir.path(), sub, file, data)
+            .map_err(|e| cfg_err(format!("{}: {e}", dir.path().display())))
     };
     let text = String::from_utf8(text.clone())
         .map_err(|_| cfg_err(format!("the attached config {name} is not UTF-8 text")))?;
@@ -455,7 +469,8 @@ pub fn attached_config(j: &Journaled, path: &str) -> Result<AttachedConfig, Resi
                     mcap_read::shown(&n)
                 )),
                 None => cfg_err(
-                    "the config's model is a URDF, but the recording carries none; pass --config"
+                    "the config's model is a URDF, but the recording carries none; \
+                                 pass --config"
                         .into(),
                 ),
             });
