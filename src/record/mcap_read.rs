@@ -67,7 +67,7 @@ pub enum Item<'a> {
     },
 }
 
-/// Problems found, in file order: the first [`MAX_DAMAGE`] in full, then only counted.
+/// Problems found, in file order: the first 100 in full, then only counted.
 #[derive(Debug, Default, Clone)]
 pub struct Damages {
     pub list: Vec<Damage>,

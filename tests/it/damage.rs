@@ -288,6 +288,25 @@ fn a_lost_first_chunk_does_not_lose_the_chunks_after_it() {
     assert!(!r.stderr.contains("cangate run"), "{}", r.stderr);
 }
 
+/// #5: a chunk whose length field is damaged is read at the length the summary's chunk index
+/// gives, so neither it nor the chunks after it are lost.
+#[test]
+fn a_damaged_record_length_is_read_at_the_index_length() {
+    let d = dir();
+    let rec = recording();
+    let total: usize = frames_per_chunk(rec).iter().sum();
+    let second = all(rec, CHUNK)[1].0;
+    for byte in [1, 4, 8] {
+        let (n, report) = read(&write(&d, "len.mcap", &flipped(rec, second + byte)));
+        assert_eq!(n as usize, total, "length byte {byte}: {:?}", report.damage);
+        assert!(
+            report.damage[0].what.contains("index"),
+            "{:?}",
+            report.damage
+        );
+    }
+}
+
 /// #15: `resim --check` fails on a recording that lost a chunk or was cut, and never prints
 /// "identical" next to different counts.
 #[test]
