@@ -4,6 +4,7 @@ mod alloc;
 mod candump;
 mod causes;
 mod config_check;
+mod damage;
 mod dbc;
 mod decode_cli;
 mod devices;
