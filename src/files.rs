@@ -163,22 +163,40 @@ pub fn refuse_same_file<'a>(
 
 /// An output file being written: a fresh temporary file (mode 0600, created with `O_EXCL`) in
 /// the target's directory, renamed onto the target by [`Output::commit`]. Dropped without a
-/// commit, the temporary file is removed and the target is left as it was.
+/// commit, the temporary file is removed and the target is left as it was. A target that
+/// exists and is not a regular file (`/dev/null`, `/dev/full`, `/dev/stdout`, a FIFO) is
+/// written as it is, never replaced by a file.
 #[derive(Debug)]
 pub struct Output {
-    tmp: tempfile::NamedTempFile,
+    inner: Inner,
     target: PathBuf,
 }
 
+#[derive(Debug)]
+enum Inner {
+    Temp(tempfile::NamedTempFile),
+    Device(File),
+}
+
 impl Output {
-    /// Creates the temporary file beside `target`. Fails (naming `target`) when its directory
-    /// does not exist or cannot be written, or when `target` is a directory.
+    /// Creates the temporary file beside `target` (or opens a device target). Fails when its
+    /// directory does not exist or cannot be written, or when `target` is a directory.
     pub fn create(target: &Path) -> std::io::Result<Output> {
-        if target.is_dir() {
-            return Err(std::io::Error::new(
-                std::io::ErrorKind::IsADirectory,
-                format!("{} is a directory", target.display()),
-            ));
+        match std::fs::metadata(target) {
+            Ok(m) if m.is_dir() => {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::IsADirectory,
+                    format!("{} is a directory", target.display()),
+                ));
+            }
+            Ok(m) if !m.is_file() => {
+                let f = std::fs::OpenOptions::new().write(true).open(target)?;
+                return Ok(Output {
+                    inner: Inner::Device(f),
+                    target: target.to_path_buf(),
+                });
+            }
+            _ => {}
         }
         let dir = match target.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -192,24 +210,33 @@ impl Output {
             .suffix(".partial")
             .tempfile_in(&dir)?;
         Ok(Output {
-            tmp,
+            inner: Inner::Temp(tmp),
             target: target.to_path_buf(),
         })
     }
 
     /// The file to write to.
     pub fn file(&mut self) -> &mut File {
-        self.tmp.as_file_mut()
+        match &mut self.inner {
+            Inner::Temp(t) => t.as_file_mut(),
+            Inner::Device(f) => f,
+        }
     }
 
     /// A second handle on the file (for a writer that owns its file).
     pub fn try_clone(&self) -> std::io::Result<File> {
-        self.tmp.as_file().try_clone()
+        match &self.inner {
+            Inner::Temp(t) => t.as_file().try_clone(),
+            Inner::Device(f) => f.try_clone(),
+        }
     }
 
-    /// Where the data is until the commit.
+    /// Where the data is until the commit (the target itself for a device).
     pub fn temp_path(&self) -> &Path {
-        self.tmp.path()
+        match &self.inner {
+            Inner::Temp(t) => t.path(),
+            Inner::Device(_) => &self.target,
+        }
     }
 
     /// The target path.
@@ -219,16 +246,27 @@ impl Output {
 
     /// Flushes the file to disk and renames it onto the target.
     pub fn commit(self) -> std::io::Result<()> {
-        self.tmp.as_file().sync_all()?;
-        self.tmp.persist(&self.target).map_err(|e| e.error)?;
+        match self.inner {
+            Inner::Temp(t) => {
+                t.as_file().sync_all()?;
+                t.persist(&self.target).map_err(|e| e.error)?;
+            }
+            // A device has nothing to sync (`/dev/null` refuses fsync) or rename.
+            Inner::Device(_) => {}
+        }
         Ok(())
     }
 
     /// Keeps the temporary file under its own name (a partial output worth keeping, such as a
     /// recording cut short by a full disk) and returns that name; the target is left as it was.
     pub fn keep_partial(self) -> std::io::Result<PathBuf> {
-        let (_, path) = self.tmp.keep().map_err(|e| e.error)?;
-        Ok(path)
+        match self.inner {
+            Inner::Temp(t) => {
+                let (_, path) = t.keep().map_err(|e| e.error)?;
+                Ok(path)
+            }
+            Inner::Device(_) => Ok(self.target),
+        }
     }
 }
 
@@ -298,5 +336,20 @@ mod tests {
         assert_eq!(std::fs::read(&target).expect("read"), b"new");
         assert_eq!(std::fs::read_dir(d.path()).expect("dir").count(), 1);
         assert!(Output::create(&d.path().join("missing/out.mcap")).is_err());
+        assert!(Output::create(d.path()).is_err());
+    }
+
+    #[test]
+    fn a_device_target_is_written_as_it_is_never_replaced() {
+        use std::io::Write;
+        let mut out = Output::create(Path::new("/dev/null")).expect("open");
+        assert_eq!(out.temp_path(), Path::new("/dev/null"));
+        out.file().write_all(b"gone").expect("write");
+        out.commit().expect("commit");
+        let m = std::fs::metadata("/dev/null").expect("stat");
+        assert!(!m.is_file(), "/dev/null must stay a device");
+        let mut full = Output::create(Path::new("/dev/full")).expect("open");
+        let e = full.file().write_all(b"x").expect_err("ENOSPC");
+        assert_eq!(e.raw_os_error(), Some(28));
     }
 }

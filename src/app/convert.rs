@@ -20,7 +20,6 @@
 //! the conversion got to its end, so a failed conversion leaves an existing OUT as it was.
 
 use std::collections::BTreeMap;
-use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
@@ -49,48 +48,11 @@ pub fn timestamp_for(t_ns: u64) -> Timestamp {
     Timestamp::from_ns(t_ns)
 }
 
-/// Where an output goes: a regular file is written to a temporary file beside it and renamed
-/// into place by [`Target::commit`]; a device or FIFO (`/dev/null`, `/dev/full`) is written
-/// as it is (never replaced by a file).
-pub(crate) enum Target {
-    Temp(crate::files::Output),
-    Device(PathBuf),
-}
-
-impl Target {
-    /// Prepares `target` for writing; the error names it.
-    pub(crate) fn create(target: &Path) -> anyhow::Result<Target> {
-        match std::fs::metadata(target) {
-            Ok(m) if !m.is_file() && !m.is_dir() => Ok(Target::Device(target.to_path_buf())),
-            _ => crate::files::Output::create(target)
-                .map(Target::Temp)
-                .with_context(|| format!("{}: cannot write the output here", target.display())),
-        }
-    }
-
-    /// The path to write to now.
-    pub(crate) fn path(&self) -> &Path {
-        match self {
-            Target::Temp(o) => o.temp_path(),
-            Target::Device(p) => p,
-        }
-    }
-
-    /// A handle to write to.
-    fn file(&self) -> std::io::Result<File> {
-        match self {
-            Target::Temp(o) => o.try_clone(),
-            Target::Device(p) => std::fs::OpenOptions::new().write(true).open(p),
-        }
-    }
-
-    /// Puts the written file in place of the target.
-    pub(crate) fn commit(self) -> std::io::Result<()> {
-        match self {
-            Target::Temp(o) => o.commit(),
-            Target::Device(_) => Ok(()),
-        }
-    }
+/// Prepares `target` for writing ([`crate::files::Output`]: a temporary file beside it, or
+/// the device itself); the error names it.
+pub(crate) fn create_output(target: &Path) -> anyhow::Result<crate::files::Output> {
+    crate::files::Output::create(target)
+        .with_context(|| format!("{}: cannot write the output here", target.display()))
 }
 
 /// A read that did not start is about the input: the wrong file is bad usage, an empty
@@ -132,9 +94,12 @@ pub fn convert(
             in_fmt
         )));
     }
-    let target = Target::create(output)?;
+    let target = create_output(output)?;
     let named = |what: &str| format!("{what} {}", output.display());
-    let out = BufWriter::with_capacity(1 << 20, target.file().with_context(|| named("opening"))?);
+    let out = BufWriter::with_capacity(
+        1 << 20,
+        target.try_clone().with_context(|| named("opening"))?,
+    );
     let report = match out_fmt {
         Format::Mcap => {
             let mut meta = BTreeMap::new();
@@ -244,7 +209,7 @@ mod tests {
             dir.join(format!("cangate-convert-ns-{}.log", std::process::id())),
         );
         let mut sink = McapSink::create(
-            std::io::BufWriter::new(File::create(&mcap).expect("create")),
+            std::io::BufWriter::new(std::fs::File::create(&mcap).expect("create")),
             &BTreeMap::new(),
         )
         .expect("start");

@@ -11,7 +11,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::convert::{Target, input_err};
+use super::convert::{create_output, input_err};
 use super::usage;
 use crate::engine::resim::{ResimError, ResimReport, attached_config, read_journal, resim};
 use crate::exit;
@@ -138,9 +138,9 @@ pub fn run(args: &ResimArgs) -> anyhow::Result<u8> {
             &attached.loaded
         }
     };
-    let target = Target::create(&output)?;
-    let r =
-        resim(&journal, loaded, target.path()).map_err(|e| resim_err(e, &output, target.path()))?;
+    let target = create_output(&output)?;
+    let r = resim(&journal, loaded, target.temp_path())
+        .map_err(|e| resim_err(e, &output, target.temp_path()))?;
     target
         .commit()
         .map_err(|e| anyhow::anyhow!("{}: {e}", output.display()))?;
