@@ -14,8 +14,12 @@
 //! byte for byte.
 //!
 //! The reader does not allocate per line: [`Reader::next_record`] lends a [`Record`] that borrows
-//! the interface name from its line buffer.
+//! the interface name from its line buffer. A line longer than [`MAX_LINE`] bytes is reported
+//! and skipped without being stored, so memory stays bounded whatever the input (1 GB without
+//! a newline included). A timestamp must fit in a `u64` of ns (up to 18446744073.709551615 s);
+//! a later one is refused, not clamped.
 
+use std::borrow::Cow;
 use std::fmt::Write as _;
 use std::io::{self, BufRead, Write};
 
@@ -23,13 +27,43 @@ use super::BusEvent;
 use super::error::{BusError, CAN_ERR_FLAG};
 use super::frame::{CanId, Frame, FrameError, is_valid_fd_len};
 
-/// What is wrong with a log line.
+/// The longest line read, in bytes without its newline. The longest line candump writes is
+/// about 170 bytes (an FD frame with 64 bytes, a 29-bit ID and a 16-character interface
+/// name); with the longest timestamp this reader accepts (20.18 digits), dots between the data
+/// bytes and a direction marker it is under 300. 4 KiB leaves room for odd spacing and is
+/// still small enough to hold a line in a buffer that is reused.
+pub const MAX_LINE: usize = 4096;
+
+/// How much of an input token an error message shows: longer ones are cut.
+const TOKEN_SHOWN: usize = 40;
+
+/// `s` as an error message shows it: whole if short, else its first 40 characters and
+/// `… (N bytes)`.
+pub fn shorten(s: &str) -> Cow<'_, str> {
+    match s.char_indices().nth(TOKEN_SHOWN) {
+        None => Cow::Borrowed(s),
+        Some((cut, _)) => Cow::Owned(format!("{}… ({} bytes)", &s[..cut], s.len())),
+    }
+}
+
+fn token(s: &str) -> String {
+    shorten(s).into_owned()
+}
+
+/// What is wrong with a log line. Tokens quoted from the line are cut ([`shorten`]).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum LineError {
     #[error("expected '(' and a timestamp at the start of the line")]
     MissingTimestamp,
     #[error("bad timestamp '{0}': expected (SECONDS.FRACTION)")]
     BadTimestamp(String),
+    #[error(
+        "timestamp {0} is too late: times after 18446744073.709551615 s (2^64-1 ns) \
+         cannot be represented"
+    )]
+    TimestampTooLarge(String),
+    #[error("line too long (more than {0} bytes)")]
+    TooLong(usize),
     #[error("missing interface name after the timestamp")]
     MissingInterface,
     #[error("missing frame after the interface name")]
@@ -101,17 +135,22 @@ impl Timestamp {
         }
     }
 
-    /// The time in ns (digits past the ninth are cut off).
-    pub fn as_ns(&self) -> u64 {
+    /// The time in ns (digits past the ninth are cut off), `None` when it does not fit in a
+    /// `u64`.
+    pub fn checked_ns(&self) -> Option<u64> {
         let d = u32::from(self.frac_digits);
         let frac_ns = if d <= 9 {
-            self.frac.saturating_mul(10u64.pow(9 - d))
+            self.frac.checked_mul(10u64.pow(9 - d))?
         } else {
-            self.frac / 10u64.pow(d - 9)
+            self.frac / 10u64.checked_pow(d - 9)?
         };
-        self.secs
-            .saturating_mul(1_000_000_000)
-            .saturating_add(frac_ns)
+        self.secs.checked_mul(1_000_000_000)?.checked_add(frac_ns)
+    }
+
+    /// The time in ns (digits past the ninth are cut off). Every timestamp the reader accepts
+    /// fits; one built by hand that does not is clamped to `u64::MAX`.
+    pub fn as_ns(&self) -> u64 {
+        self.checked_ns().unwrap_or(u64::MAX)
     }
 
     /// The time in seconds as a float.
@@ -172,7 +211,7 @@ fn hex_val(b: u8) -> Option<u8> {
 }
 
 fn parse_timestamp(s: &str) -> Result<Timestamp, LineError> {
-    let bad = || LineError::BadTimestamp(s.to_string());
+    let bad = || LineError::BadTimestamp(token(s));
     let (secs, frac) = s.split_once('.').ok_or_else(bad)?;
     if secs.is_empty() || secs.len() > 20 || frac.is_empty() || frac.len() > 18 {
         return Err(bad());
@@ -186,19 +225,24 @@ fn parse_timestamp(s: &str) -> Result<Timestamp, LineError> {
             v = v
                 .checked_mul(10)
                 .and_then(|v| v.checked_add(u64::from(b - b'0')))
-                .ok_or_else(bad)?;
+                .ok_or_else(|| LineError::TimestampTooLarge(token(s)))?;
         }
         Ok(v)
     };
-    Ok(Timestamp {
+    let t = Timestamp {
         secs: digits(secs)?,
         frac: digits(frac)?,
         frac_digits: frac.len() as u8,
         secs_digits: secs.len() as u8,
-    })
+    };
+    if t.checked_ns().is_none() {
+        return Err(LineError::TimestampTooLarge(token(s)));
+    }
+    Ok(t)
 }
 
-/// Parses hex data with optional '.' separators into `out`; returns the byte count.
+/// Parses hex data with optional '.' separators into `out`; returns the byte count, which may
+/// be more than the 64 bytes stored (the caller says which length rule is broken).
 fn parse_hex_data(s: &str, out: &mut [u8; 64]) -> Result<usize, LineError> {
     let b = s.as_bytes();
     let mut n = 0;
@@ -211,13 +255,14 @@ fn parse_hex_data(s: &str, out: &mut [u8; 64]) -> Result<usize, LineError> {
         let hi = hex_val(b[i]);
         let lo = b.get(i + 1).copied().and_then(hex_val);
         match (hi, lo) {
-            (Some(h), Some(l)) if n < 64 => {
-                out[n] = (h << 4) | l;
+            (Some(h), Some(l)) => {
+                if let Some(slot) = out.get_mut(n) {
+                    *slot = (h << 4) | l;
+                }
                 n += 1;
                 i += 2;
             }
-            (Some(_), Some(_)) => return Err(LineError::Frame(FrameError::InvalidFdLength(n + 1))),
-            _ => return Err(LineError::BadData(s.to_string())),
+            _ => return Err(LineError::BadData(token(s))),
         }
     }
     Ok(n)
@@ -229,15 +274,14 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
     let (id_s, rest) = (&s[..hash], &s[hash + 1..]);
     let mut id_v: u32 = 0;
     for c in id_s.bytes() {
-        id_v =
-            (id_v << 4) | u32::from(hex_val(c).ok_or_else(|| LineError::BadId(id_s.to_string()))?);
+        id_v = (id_v << 4) | u32::from(hex_val(c).ok_or_else(|| LineError::BadId(token(id_s)))?);
     }
     let id = match id_s.len() {
         3 => CanId::standard(id_v)?,
         8 if id_v & CAN_ERR_FLAG != 0 => {
             let mut data = [0u8; 64];
             if rest.starts_with('#') {
-                return Err(LineError::BadData(rest.to_string()));
+                return Err(LineError::BadData(token(rest)));
             }
             if rest.contains('_') {
                 return Err(LineError::Len8Dlc);
@@ -251,7 +295,7 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
             ));
         }
         8 => CanId::extended(id_v)?,
-        _ => return Err(LineError::BadId(id_s.to_string())),
+        _ => return Err(LineError::BadId(token(id_s))),
     };
     let mut data = [0u8; 64];
     let frame = if let Some(fd) = rest.strip_prefix('#') {
@@ -261,8 +305,8 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
         let flags_c = fd
             .bytes()
             .next()
-            .ok_or_else(|| LineError::BadFdFlags(fd.to_string()))?;
-        let flags = hex_val(flags_c).ok_or_else(|| LineError::BadFdFlags(fd.to_string()))?;
+            .ok_or_else(|| LineError::BadFdFlags(token(fd)))?;
+        let flags = hex_val(flags_c).ok_or_else(|| LineError::BadFdFlags(token(fd)))?;
         let n = parse_hex_data(&fd[1..], &mut data)?;
         if !is_valid_fd_len(n) {
             return Err(FrameError::InvalidFdLength(n).into());
@@ -275,7 +319,7 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
         let len = match r.as_bytes() {
             [] => 0,
             [d @ b'0'..=b'8'] => usize::from(d - b'0'),
-            _ => return Err(LineError::BadRemoteLength(r.to_string())),
+            _ => return Err(LineError::BadRemoteLength(token(r))),
         };
         Frame::new_remote(id, len)?
     } else {
@@ -283,6 +327,9 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
             return Err(LineError::Len8Dlc);
         }
         let n = parse_hex_data(rest, &mut data)?;
+        if n > data.len() {
+            return Err(FrameError::ClassicTooLong(n).into());
+        }
         Frame::new(id, &data[..n])?
     };
     Ok(BusEvent::Frame(frame.with_timestamp(t_ns)))
@@ -307,10 +354,10 @@ pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
         None => None,
         Some("R") => Some(CandumpDirection::Rx),
         Some("T") => Some(CandumpDirection::Tx),
-        Some(other) => return Err(LineError::Trailing(other.to_string())),
+        Some(other) => return Err(LineError::Trailing(token(other))),
     };
     if let Some(other) = parts.next() {
-        return Err(LineError::Trailing(other.to_string()));
+        return Err(LineError::Trailing(token(other)));
     }
     let event = parse_frame(frame_s, timestamp.as_ns())?;
     Ok(Some(Record {
@@ -351,18 +398,23 @@ impl<R: BufRead> Reader<R> {
         self.consumed
     }
 
-    /// The next record, skipping blank lines; `Ok(None)` at the end of the log.
+    /// The next record, skipping blank lines; `Ok(None)` at the end of the log. A line
+    /// longer than [`MAX_LINE`] is an error ([`LineError::TooLong`]); the next call goes on
+    /// with the line after it.
     #[allow(clippy::should_implement_trait)]
     pub fn next_record(&mut self) -> Result<Option<Record<'_>>, CandumpError> {
         loop {
-            self.bytes.clear();
-            let n = self.inner.read_until(b'\n', &mut self.bytes)?;
-            if n == 0 {
+            let Some(too_long) = self.read_line()? else {
                 return Ok(None);
-            }
-            self.consumed += n as u64;
+            };
             self.line += 1;
             let line = self.line;
+            if too_long {
+                return Err(CandumpError::Line {
+                    line,
+                    kind: LineError::TooLong(MAX_LINE),
+                });
+            }
             let s = std::str::from_utf8(&self.bytes).map_err(|_| CandumpError::NotUtf8 { line })?;
             if s.trim().is_empty() {
                 continue;
@@ -377,6 +429,39 @@ impl<R: BufRead> Reader<R> {
             Ok(None) => Ok(None),
             Err(kind) => Err(CandumpError::Line { line, kind }),
         }
+    }
+
+    /// Reads one line into `bytes` (without its newline), storing at most [`MAX_LINE`]
+    /// bytes: the rest of a longer line is read and dropped. `None` at the end of the input,
+    /// else whether the line was too long.
+    fn read_line(&mut self) -> io::Result<Option<bool>> {
+        self.bytes.clear();
+        let mut len = 0usize;
+        let mut consumed = 0usize;
+        loop {
+            let avail = match self.inner.fill_buf() {
+                Ok(b) => b,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e),
+            };
+            if avail.is_empty() {
+                break;
+            }
+            let newline = avail.iter().position(|&b| b == b'\n');
+            let part = &avail[..newline.unwrap_or(avail.len())];
+            len = len.saturating_add(part.len());
+            if len <= MAX_LINE {
+                self.bytes.extend_from_slice(part);
+            }
+            let used = part.len() + usize::from(newline.is_some());
+            self.inner.consume(used);
+            consumed = consumed.saturating_add(used);
+            self.consumed += used as u64;
+            if newline.is_some() {
+                break;
+            }
+        }
+        Ok((consumed > 0).then_some(len > MAX_LINE))
     }
 }
 

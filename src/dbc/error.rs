@@ -1,7 +1,6 @@
 //! Errors of the DBC loader and of the codec.
 
 use std::fmt;
-use std::path::PathBuf;
 
 /// One problem in a DBC file, located as precisely as we can.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -33,12 +32,11 @@ impl fmt::Display for Diagnostic {
 /// Why a DBC file could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum DbcError {
-    /// The file could not be read.
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    /// The file could not be read, is not a regular file, or is too large. Its text names the
+    /// file and the cause, once: the cause is also the [`std::error::Error::source`], for
+    /// callers that walk the chain (the binary leaves out a cause the text already ends with).
+    #[error(transparent)]
+    Read(#[from] crate::files::ReadError),
     /// The text is not DBC (can-dbc's grammar rejected it, or can-dbc failed on it).
     #[error("{0}")]
     Syntax(Diagnostic),
@@ -54,10 +52,10 @@ fn join(d: &[Diagnostic]) -> String {
 }
 
 impl DbcError {
-    /// The problems, with their locations (empty for I/O errors).
+    /// The problems, with their locations (empty when the file could not be read).
     pub fn diagnostics(&self) -> &[Diagnostic] {
         match self {
-            DbcError::Io { .. } => &[],
+            DbcError::Read(_) => &[],
             DbcError::Syntax(d) => std::slice::from_ref(d),
             DbcError::Semantic(v) => v,
         }

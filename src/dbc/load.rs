@@ -6,10 +6,10 @@
 
 mod messages;
 mod mux;
+mod syntax;
 
 use std::borrow::Cow;
 use std::collections::HashMap;
-use std::panic::{AssertUnwindSafe, catch_unwind};
 
 use can_dbc::{Dbc, MessageId};
 
@@ -17,12 +17,15 @@ use super::error::{DbcError, Diagnostic};
 use super::{Database, LoadOptions, Message};
 use crate::can::CanId;
 use messages::compile_message;
+use syntax::parse;
 
 /// The pseudo-message Vector tools put signals without a message into.
 const INDEPENDENT_SIGNALS: &str = "VECTOR__INDEPENDENT_SIG_MSG";
 
-/// UTF-8 if it is, else Windows-1252 (what Vector tools write).
+/// UTF-8 if it is, else Windows-1252 (what Vector tools write); without a UTF-8 byte-order
+/// mark.
 pub(super) fn decode_text(bytes: &[u8]) -> Cow<'_, str> {
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
     match std::str::from_utf8(bytes) {
         Ok(s) => Cow::Borrowed(s),
         Err(_) => can_dbc::decode_cp1252(bytes)
@@ -102,14 +105,32 @@ impl LineIndex {
     }
 }
 
-/// Collects problems: errors in strict mode, warnings in lenient mode.
+/// The most problems listed per file; the rest are counted (a line `… and N more problems`).
+pub(super) const MAX_PROBLEMS: usize = 100;
+
+/// Collects problems: errors in strict mode, warnings in lenient mode. The first
+/// [`MAX_PROBLEMS`] are kept, the others only counted, so a file with a million broken signals
+/// costs no more memory than one with a hundred.
 struct Problems<'a> {
     file: &'a str,
     list: Vec<Diagnostic>,
+    more: usize,
 }
 
-impl Problems<'_> {
+impl<'a> Problems<'a> {
+    fn new(file: &'a str) -> Self {
+        Problems {
+            file,
+            list: Vec::new(),
+            more: 0,
+        }
+    }
+
     fn add(&mut self, line: Option<(usize, usize)>, message: String) {
+        if self.full() {
+            self.more += 1;
+            return;
+        }
         self.list.push(Diagnostic {
             file: self.file.to_string(),
             line: line.map(|l| l.0),
@@ -117,47 +138,29 @@ impl Problems<'_> {
             message,
         });
     }
-}
 
-/// Turns can-dbc's error into a located diagnostic.
-fn syntax_error(file: &str, e: &can_dbc::DbcError) -> Diagnostic {
-    match e {
-        can_dbc::DbcError::Pest(p) => {
-            // pest is not a direct dependency, so read line and column from its Debug form:
-            // `Pos((line, col))` or `Span((line, col), (line, col))`.
-            let lc = format!("{:?}", p.line_col);
-            let nums: Vec<usize> = lc
-                .split(|c: char| !c.is_ascii_digit())
-                .filter(|s| !s.is_empty())
-                .filter_map(|s| s.parse().ok())
-                .collect();
-            let line_text = p.line().trim_end();
-            Diagnostic {
-                file: file.to_string(),
-                line: nums.first().copied(),
-                column: nums.get(1).copied(),
-                message: format!(
-                    "syntax error: {} (in `{}`)",
-                    p.variant.message(),
-                    truncate(line_text, 80)
-                ),
-            }
+    /// No more problems are listed (later ones are only counted): a check may stop looking
+    /// for details.
+    fn full(&self) -> bool {
+        self.list.len() >= MAX_PROBLEMS
+    }
+
+    /// The list, with a last line counting those left out.
+    fn into_list(mut self) -> Vec<Diagnostic> {
+        if self.more > 0 {
+            self.list.push(more_problems(self.file, self.more));
         }
-        other => Diagnostic {
-            file: file.to_string(),
-            line: None,
-            column: None,
-            message: format!("cannot parse: {other}"),
-        },
+        self.list
     }
 }
 
-fn truncate(s: &str, n: usize) -> String {
-    if s.chars().count() <= n {
-        s.to_string()
-    } else {
-        let t: String = s.chars().take(n).collect();
-        format!("{t}...")
+/// The line that ends a capped list: `FILE: … and N more problems`.
+fn more_problems(file: &str, n: usize) -> Diagnostic {
+    Diagnostic {
+        file: file.to_string(),
+        line: None,
+        column: None,
+        message: format!("… and {n} more problem{}", if n == 1 { "" } else { "s" }),
     }
 }
 
@@ -168,12 +171,11 @@ fn dbc_raw(id: MessageId) -> u64 {
 
 /// Parses and compiles one DBC text. Never panics: a panic inside can-dbc becomes an error.
 pub(super) fn compile(text: &str, file: &str, opts: &LoadOptions) -> Result<Part, DbcError> {
+    // A byte-order mark (some Windows editors write one) is not part of the grammar.
+    let text = text.strip_prefix('\u{FEFF}').unwrap_or(text);
     let dbc = parse(text, file)?;
     let ix = LineIndex::scan(text);
-    let mut problems = Problems {
-        file,
-        list: Vec::new(),
-    };
+    let mut problems = Problems::new(file);
     let mut messages = Vec::new();
     let mut lines = Vec::new();
     for (ordinal, m) in dbc.messages.iter().enumerate() {
@@ -203,36 +205,15 @@ pub(super) fn compile(text: &str, file: &str, opts: &LoadOptions) -> Result<Part
         }
     }
     check_mul_val_refs(&dbc, &ix, &mut problems);
-    if !opts.lenient && !problems.list.is_empty() {
-        return Err(DbcError::Semantic(problems.list));
+    let list = problems.into_list();
+    if !opts.lenient && !list.is_empty() {
+        return Err(DbcError::Semantic(list));
     }
     Ok(Part {
         messages,
         lines,
-        warnings: problems.list,
+        warnings: list,
     })
-}
-
-/// Runs can-dbc on the text, turning its errors and panics into [`DbcError::Syntax`].
-fn parse(text: &str, file: &str) -> Result<Dbc, DbcError> {
-    let parsed = catch_unwind(AssertUnwindSafe(|| Dbc::try_from(text)));
-    match parsed {
-        Ok(Ok(dbc)) => Ok(dbc),
-        Ok(Err(e)) => Err(DbcError::Syntax(syntax_error(file, &e))),
-        Err(panic) => {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| (*s).to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown".to_string());
-            Err(DbcError::Syntax(Diagnostic {
-                file: file.to_string(),
-                line: None,
-                column: None,
-                message: format!("the DBC parser failed on this file (can-dbc panicked: {what})"),
-            }))
-        }
-    }
 }
 
 /// Records the `SG_MUL_VAL_` lines that name no message or signal.
@@ -275,6 +256,7 @@ pub(super) fn merge(parts: Vec<Part>, opts: &LoadOptions) -> Result<Database, Db
         ..Database::default()
     };
     let mut errors = Vec::new();
+    let (mut more, mut more_file) = (0, None);
     for part in parts {
         db.warnings.extend(part.warnings);
         for (m, line) in part.messages.into_iter().zip(part.lines) {
@@ -292,6 +274,11 @@ pub(super) fn merge(parts: Vec<Part>, opts: &LoadOptions) -> Result<Database, Db
                         .map(|o| ("name".to_string(), o.name.clone(), o.source.clone()))
                 });
             if let Some((what, other, other_file)) = clash {
+                if errors.len() >= MAX_PROBLEMS {
+                    more += 1;
+                    more_file.get_or_insert_with(|| m.source.clone());
+                    continue;
+                }
                 errors.push(Diagnostic {
                     file: m.source.clone(),
                     line,
@@ -314,6 +301,9 @@ pub(super) fn merge(parts: Vec<Part>, opts: &LoadOptions) -> Result<Database, Db
             db.max_signals = db.max_signals.max(m.signals.len());
             db.messages.push(m);
         }
+    }
+    if let Some(file) = more_file {
+        errors.push(more_problems(&file, more));
     }
     if !errors.is_empty() {
         if opts.lenient {

@@ -32,6 +32,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::can::{CanId, Frame};
+use crate::files;
 
 pub use codec::ByteOrder;
 pub use decode::{Decoded, SignalValue};
@@ -62,15 +63,13 @@ pub struct Database {
 
 impl Database {
     /// Loads and merges DBC files. A message ID or name defined in two files is an error
-    /// (a warning when lenient; the first definition wins).
+    /// (a warning when lenient; the first definition wins). Each file must be a regular file
+    /// of at most [`files::DBC_MAX`] bytes; a leading UTF-8 byte-order mark is skipped.
     pub fn load(paths: &[impl AsRef<Path>], opts: &LoadOptions) -> Result<Database, DbcError> {
         let mut parts = Vec::with_capacity(paths.len());
         for p in paths {
             let p = p.as_ref();
-            let bytes = std::fs::read(p).map_err(|source| DbcError::Io {
-                path: p.to_path_buf(),
-                source,
-            })?;
+            let bytes = files::read_capped(p, files::DBC_MAX, "DBC file")?;
             let name = p.display().to_string();
             let text = load::decode_text(&bytes);
             parts.push(load::compile(&text, &name, opts)?);

@@ -87,7 +87,18 @@ pub(super) fn opt_sig(
     name.map(|n| sig(m, key, n)).transpose()
 }
 
-/// The physical range the signal's bit width can carry.
+/// `x` as a usable bound: NaN becomes `nan_as`, ±infinity the largest finite value.
+fn finite(x: f64, nan_as: f64) -> f64 {
+    if x.is_nan() {
+        nan_as
+    } else {
+        x.clamp(f64::MIN, f64::MAX)
+    }
+}
+
+/// The physical range the signal's bit width can carry: finite, with `lo <= hi`, whatever the
+/// signal's factor and offset (the loader refuses non-finite ones; a huge factor still
+/// overflows a 64-bit width).
 pub(super) fn width_bounds(s: &Signal) -> (f64, f64) {
     let n = s.len.min(64) as i32;
     let (lo, hi) = match s.value_type {
@@ -97,14 +108,21 @@ pub(super) fn width_bounds(s: &Signal) -> (f64, f64) {
         ValueType::Float64 => (f64::MIN, f64::MAX),
     };
     let (a, b) = (lo * s.factor + s.offset, hi * s.factor + s.offset);
+    let (a, b) = (finite(a, f64::MIN), finite(b, f64::MAX));
     if a <= b { (a, b) } else { (b, a) }
 }
 
-/// The signal's DBC `[min|max]` within what its width carries.
+/// The signal's DBC `[min|max]` within what its width carries: finite, with `lo <= hi`, so
+/// that clamping to it never panics. A range that is not finite, inverted or outside the
+/// width gives the width's range.
 pub(super) fn dbc_bounds(s: &Signal) -> (f64, f64) {
     let (lo, hi) = width_bounds(s);
     let (a, b) = (s.min.unwrap_or(lo).max(lo), s.max.unwrap_or(hi).min(hi));
-    if a <= b { (a, b) } else { (lo, hi) }
+    if a.is_finite() && b.is_finite() && a <= b {
+        (a, b)
+    } else {
+        (lo, hi)
+    }
 }
 
 /// The "NaN" of an integer signal: the most negative raw value if signed, all ones if not.

@@ -4,6 +4,7 @@ mod alloc;
 mod candump;
 mod causes;
 mod dbc;
+mod dbc_input;
 mod decode_cli;
 mod devices;
 mod gateway;

@@ -1,6 +1,8 @@
 //! One can-dbc message compiled into a [`Message`]: its ID, length and frame format, and each
 //! of its signals' layout, value type, conversion, range and value table.
 
+use std::collections::HashSet;
+
 use can_dbc::{
     AttributeDefinition, AttributeValue, AttributeValueType, Dbc, MessageId, MultiplexIndicator,
     NumericValue, SignalExtendedValueType,
@@ -170,9 +172,10 @@ fn compile_signals<'m>(
 ) -> (Vec<Signal>, Vec<&'m can_dbc::Signal>) {
     let mut signals: Vec<Signal> = Vec::with_capacity(m.signals.len());
     let mut kept: Vec<&can_dbc::Signal> = Vec::with_capacity(m.signals.len());
+    let mut names: HashSet<&str> = HashSet::with_capacity(m.signals.len());
     for s in &m.signals {
         let loc = sig_loc(&s.name);
-        if kept.iter().any(|k| k.name == s.name) {
+        if names.contains(s.name.as_str()) {
             problems.add(
                 loc,
                 format!("message {}: signal {} is defined twice", m.name, s.name),
@@ -182,6 +185,7 @@ fn compile_signals<'m>(
         if let Some(signal) = compile_signal(dbc, m, s, len, loc, ix, problems) {
             signals.push(signal);
             kept.push(s);
+            names.insert(&s.name);
         }
     }
     (signals, kept)
@@ -229,13 +233,8 @@ fn compile_signal(
         );
         return None;
     }
+    let (min, max) = numbers(m, s, loc, problems)?;
     let conv = conversion(s, value_type);
-    let (min, max) = (numeric(&s.min), numeric(&s.max));
-    let (min, max) = if min == 0.0 && max == 0.0 {
-        (None, None)
-    } else {
-        (Some(min), Some(max))
-    };
     Some(Signal {
         name: s.name.clone(),
         unit: s.unit.clone(),
@@ -257,6 +256,56 @@ fn compile_signal(
         layout,
         conv,
     })
+}
+
+/// Checks the signal's factor, offset and range: the codec divides by the factor and the
+/// simulated robot clamps to the range, so each must be a finite number (`1e309` reads as
+/// infinity), the factor not 0, and the minimum not above the maximum. Returns the range
+/// (`None` for `[0|0]`, no range); `None` when the signal cannot be used. A range with
+/// minimum > maximum is a problem (cantools loads it, then refuses every value on encode);
+/// when lenient, the signal is kept without a range.
+fn numbers(
+    m: &can_dbc::Message,
+    s: &can_dbc::Signal,
+    loc: Option<(usize, usize)>,
+    problems: &mut Problems<'_>,
+) -> Option<(Option<f64>, Option<f64>)> {
+    let what = |text: &str| format!("message {}: signal {}: {text}", m.name, s.name);
+    if !(s.factor.is_finite() && s.factor != 0.0) {
+        problems.add(
+            loc,
+            what(&format!(
+                "factor must be finite and non-zero, not {}",
+                s.factor
+            )),
+        );
+        return None;
+    }
+    if !s.offset.is_finite() {
+        problems.add(
+            loc,
+            what(&format!("offset must be finite, not {}", s.offset)),
+        );
+        return None;
+    }
+    let (min, max) = (numeric(&s.min), numeric(&s.max));
+    for (name, v) in [("minimum", min), ("maximum", max)] {
+        if !v.is_finite() {
+            problems.add(loc, what(&format!("{name} must be finite, not {v}")));
+            return None;
+        }
+    }
+    if min == 0.0 && max == 0.0 {
+        return Some((None, None));
+    }
+    if min > max {
+        problems.add(
+            loc,
+            what(&format!("minimum {min} is greater than maximum {max}")),
+        );
+        return Some((None, None));
+    }
+    Some((Some(min), Some(max)))
 }
 
 /// The signal's value type: float when `SIG_VALTYPE_` says so, else signed or unsigned.

@@ -194,6 +194,54 @@ fn remove_signals(signals: &mut Vec<Signal>, drop: &[bool]) {
     }
 }
 
+/// How many multiplexors stand above each signal (0 for one not multiplexed); `None` for a
+/// signal in a multiplexing cycle or below one. Linear in the number of signals.
+fn depths(signals: &[Signal]) -> Vec<Option<usize>> {
+    /// Not yet visited, on the path being walked, or done.
+    #[derive(Clone, Copy, PartialEq)]
+    enum State {
+        New,
+        OnPath,
+        Done(Option<usize>),
+    }
+    let mut state = vec![State::New; signals.len()];
+    let mut path = Vec::new();
+    for i in 0..signals.len() {
+        let mut cur = i;
+        // Walk up until a signal whose depth is known, a root, or a signal already on the path.
+        let top = loop {
+            match state[cur] {
+                State::Done(d) => break d,
+                State::OnPath => break None,
+                State::New => {}
+            }
+            state[cur] = State::OnPath;
+            path.push(cur);
+            match &signals[cur].mux {
+                Some(c) if c.multiplexor < signals.len() => cur = c.multiplexor,
+                Some(_) => break None,
+                None => {
+                    path.pop();
+                    state[cur] = State::Done(Some(0));
+                    break Some(0);
+                }
+            }
+        };
+        let mut d = top;
+        while let Some(j) = path.pop() {
+            d = d.map(|d| d + 1);
+            state[j] = State::Done(d);
+        }
+    }
+    state
+        .into_iter()
+        .map(|s| match s {
+            State::Done(d) => d,
+            _ => None,
+        })
+        .collect()
+}
+
 /// Decode order: each multiplexor before the signals it selects. A multiplexing cycle is a
 /// problem; the signals in it are then decoded as never present.
 pub(super) fn mux_order(
@@ -202,46 +250,18 @@ pub(super) fn mux_order(
     problems: &mut Problems<'_>,
     sig_loc: &dyn Fn(&str) -> Option<(usize, usize)>,
 ) -> Vec<usize> {
-    let n = signals.len();
-    let mut depth = vec![0usize; n];
-    for i in 0..n {
-        let mut d = 0;
-        let mut cur = i;
-        while let Some(c) = &signals[cur].mux {
-            d += 1;
-            cur = c.multiplexor;
-            if d > n {
-                break;
-            }
-        }
-        if d > n {
+    let depth = depths(signals);
+    for (s, d) in signals.iter().zip(&depth) {
+        if d.is_none() {
             problems.add(
-                sig_loc(&signals[i].name),
-                format!(
-                    "message {msg}: signal {} is in a multiplexing cycle",
-                    signals[i].name
-                ),
+                sig_loc(&s.name),
+                format!("message {msg}: signal {} is in a multiplexing cycle", s.name),
             );
         }
-        depth[i] = d;
     }
-    let mut order: Vec<usize> = (0..n).filter(|&i| depth[i] <= n).collect();
+    let mut order: Vec<usize> = (0..signals.len()).filter(|&i| depth[i].is_some()).collect();
     order.sort_by_key(|&i| depth[i]);
     order
-}
-
-/// The multiplexor conditions a signal depends on, nearest first.
-fn chain(signals: &[Signal], i: usize) -> Vec<(usize, &[(u64, u64)])> {
-    let mut out = Vec::new();
-    let mut cur = i;
-    while let Some(c) = &signals[cur].mux {
-        out.push((c.multiplexor, c.ranges.as_slice()));
-        cur = c.multiplexor;
-        if out.len() > signals.len() {
-            break;
-        }
-    }
-    out
 }
 
 fn ranges_intersect(a: &[(u64, u64)], b: &[(u64, u64)]) -> bool {
@@ -249,21 +269,56 @@ fn ranges_intersect(a: &[(u64, u64)], b: &[(u64, u64)]) -> bool {
         .any(|&(lo, hi)| b.iter().any(|&(l2, h2)| lo <= h2 && l2 <= hi))
 }
 
-/// Two signals can be in the same frame unless some multiplexor selects them with disjoint
-/// values.
-fn can_coexist(signals: &[Signal], a: usize, b: usize) -> bool {
-    let ca = chain(signals, a);
-    let cb = chain(signals, b);
-    for (ma, ra) in &ca {
-        for (mb, rb) in &cb {
-            if ma == mb && !ranges_intersect(ra, rb) {
-                return false;
+/// The multiplexing tree of a message, for the overlap check.
+struct Tree<'a> {
+    signals: &'a [Signal],
+    depth: Vec<Option<usize>>,
+}
+
+impl Tree<'_> {
+    fn parent(&self, i: usize) -> Option<usize> {
+        self.signals[i].mux.as_ref().map(|c| c.multiplexor)
+    }
+
+    /// Two signals can be in the same frame unless, where their multiplexor chains part, the
+    /// common multiplexor selects them with disjoint values (a signal and a multiplexor above
+    /// it always can). Walks the two chains once, without allocating.
+    fn can_coexist(&self, a: usize, b: usize) -> bool {
+        let (Some(mut da), Some(mut db)) = (self.depth[a], self.depth[b]) else {
+            return false;
+        };
+        let (mut x, mut y) = (a, b);
+        while da > db {
+            x = self.parent(x).unwrap_or(x);
+            da -= 1;
+        }
+        while db > da {
+            y = self.parent(y).unwrap_or(y);
+            db -= 1;
+        }
+        if x == y {
+            return true;
+        }
+        loop {
+            match (self.parent(x), self.parent(y)) {
+                (Some(p), Some(q)) if p == q => {
+                    let range = |i: usize| self.signals[i].mux.as_ref().map(|c| c.ranges.as_slice());
+                    return ranges_intersect(range(x).unwrap_or(&[]), range(y).unwrap_or(&[]));
+                }
+                (Some(p), Some(q)) => (x, y) = (p, q),
+                _ => return true,
             }
         }
     }
-    true
 }
 
+/// How many other signals an overlap message names.
+const OVERLAP_NAMES: usize = 5;
+
+/// Reports each signal that shares bits with signals defined before it (and can be in the
+/// same frame) once: `signal B overlaps signal A`, or `signal E overlaps 4 other signals: A,
+/// B, C, D`. Only signals in the same 8-byte word are compared; once the file's problem list
+/// is full, the first overlap of a signal is enough to count it.
 pub(super) fn check_overlaps(
     signals: &[Signal],
     msg: &str,
@@ -271,18 +326,69 @@ pub(super) fn check_overlaps(
     sig_loc: &dyn Fn(&str) -> Option<(usize, usize)>,
 ) {
     let occ: Vec<[u64; 8]> = signals.iter().map(|s| s.layout.occupied()).collect();
-    for j in 0..signals.len() {
-        for i in 0..j {
-            let overlap = (0..8).any(|k| occ[i][k] & occ[j][k] != 0);
-            if overlap && can_coexist(signals, i, j) {
-                problems.add(
-                    sig_loc(&signals[j].name),
-                    format!(
-                        "message {msg}: signal {} overlaps signal {}",
-                        signals[j].name, signals[i].name
-                    ),
-                );
+    let tree = Tree {
+        signals,
+        depth: depths(signals),
+    };
+    // Signals by the 64-bit words of the payload they occupy, in signal order.
+    let mut by_word: [Vec<usize>; 8] = Default::default();
+    for (i, o) in occ.iter().enumerate() {
+        for (k, w) in o.iter().enumerate() {
+            if *w != 0 {
+                by_word[k].push(i);
             }
         }
     }
+    let mut seen = vec![usize::MAX; signals.len()];
+    for j in 0..signals.len() {
+        let detailed = !problems.full();
+        let mut count = 0usize;
+        let mut names: Vec<usize> = Vec::new();
+        'words: for (k, w) in occ[j].iter().enumerate() {
+            if *w == 0 {
+                continue;
+            }
+            for &i in by_word[k].iter().take_while(|&&i| i < j) {
+                if seen[i] == j {
+                    continue;
+                }
+                seen[i] = j;
+                let overlap = (0..8).any(|k| occ[i][k] & occ[j][k] != 0);
+                if overlap && tree.can_coexist(i, j) {
+                    count += 1;
+                    if names.len() < OVERLAP_NAMES {
+                        names.push(i);
+                    }
+                    if !detailed {
+                        break 'words;
+                    }
+                }
+            }
+        }
+        if count > 0 {
+            names.sort_unstable();
+            problems.add(
+                sig_loc(&signals[j].name),
+                overlap_text(msg, signals, j, count, &names),
+            );
+        }
+    }
+}
+
+fn overlap_text(msg: &str, signals: &[Signal], j: usize, count: usize, names: &[usize]) -> String {
+    let name = |i: &usize| signals[*i].name.as_str();
+    if count == 1 {
+        return format!(
+            "message {msg}: signal {} overlaps signal {}",
+            signals[j].name,
+            names.first().map_or("", name)
+        );
+    }
+    let list: Vec<&str> = names.iter().map(name).collect();
+    let rest = if count > names.len() { ", …" } else { "" };
+    format!(
+        "message {msg}: signal {} overlaps {count} other signals: {}{rest}",
+        signals[j].name,
+        list.join(", ")
+    )
 }
