@@ -242,3 +242,53 @@ impl Stream {
         Some(frame)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// robot.dbc's Pos_J1 (16-bit unsigned, factor 3.8e-4, offset -12.5, [-12.5|12.5]).
+    fn pos_j1() -> Signal {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/robot.dbc");
+        let db = Database::load(&[path], &Default::default()).expect("robot.dbc");
+        db.message_by_name("DriveStatus_J1")
+            .and_then(|m| m.signal("Pos_J1"))
+            .expect("Pos_J1")
+            .clone()
+    }
+
+    #[test]
+    fn bounds_are_finite_and_ordered_whatever_the_factor() {
+        // The report's #9: a factor of 1e309 (inf) made `dbc_bounds` return (inf, NaN) and
+        // the sensor's clamp panicked. The loader refuses such a factor now; the bounds are
+        // safe anyway.
+        let base = pos_j1();
+        let (lo, hi) = dbc_bounds(&base);
+        assert_eq!((lo, hi), (-12.5, 12.5));
+        for (factor, offset) in [
+            (f64::INFINITY, -12.5),
+            (f64::NEG_INFINITY, -12.5),
+            (f64::NAN, 0.0),
+            (0.0, f64::INFINITY),
+            (1.0, f64::NAN),
+            (1e308, 1e308),
+        ] {
+            let mut s = base.clone();
+            s.factor = factor;
+            s.offset = offset;
+            for (lo, hi) in [width_bounds(&s), dbc_bounds(&s)] {
+                assert!(
+                    lo.is_finite() && hi.is_finite() && lo <= hi,
+                    "{factor} {offset}: {lo} {hi}"
+                );
+                assert!(1.0f64.clamp(lo, hi).is_finite());
+            }
+        }
+        let mut s = base.clone();
+        (s.min, s.max) = (Some(f64::NAN), Some(f64::INFINITY));
+        let (lo, hi) = dbc_bounds(&s);
+        assert!(lo.is_finite() && hi.is_finite() && lo <= hi, "{lo} {hi}");
+        (s.min, s.max) = (Some(100.0), Some(0.0));
+        assert_eq!(dbc_bounds(&s), width_bounds(&s));
+    }
+}

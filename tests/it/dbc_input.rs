@@ -65,15 +65,20 @@ fn dbc_files_that_are_not_regular_or_too_large_are_refused_before_reading() {
         matches!(err, DbcError::Read(ReadError::NotRegular { .. })),
         "{err}"
     );
-    assert_eq!(err.to_string(), "/dev/zero: not a regular file (a character device)");
+    assert_eq!(
+        err.to_string(),
+        "/dev/zero: not a regular file (a character device)"
+    );
     let dir = tmp_dir("big");
     let big = dir.join("big.dbc");
     let f = std::fs::File::create(&big).expect("create");
     f.set_len(DBC_MAX + 1).expect("sparse file");
     let err = Database::load(&[&big], &LoadOptions::default()).expect_err("too large");
     assert!(
-        err.to_string()
-            .ends_with(&format!("{} bytes is more than the {DBC_MAX} bytes a DBC file may have", DBC_MAX + 1)),
+        err.to_string().ends_with(&format!(
+            "{} bytes is more than the {DBC_MAX} bytes a DBC file may have",
+            DBC_MAX + 1
+        )),
         "{err}"
     );
     assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
@@ -113,20 +118,60 @@ fn non_finite_and_zero_factors_and_offsets_are_refused_with_their_line() {
     let cmd = " SG_ PosCmd_J1 : 7|16@0+ (0.00038147554741741054,-12.5)";
     let vel = " SG_ Vel_J1 : 39|12@0+ (0.014652014652014652,-30)";
     let cases = [
-        (pos, " SG_ Pos_J1 : 23|16@0+ (1e309,-12.5)", "Pos_J1", "DriveStatus_J1", "factor must be finite and non-zero, not inf"),
-        (pos, " SG_ Pos_J1 : 23|16@0+ (-1e309,-12.5)", "Pos_J1", "DriveStatus_J1", "factor must be finite and non-zero, not -inf"),
-        (pos, " SG_ Pos_J1 : 23|16@0+ (0,-12.5)", "Pos_J1", "DriveStatus_J1", "factor must be finite and non-zero, not 0"),
-        (cmd, " SG_ PosCmd_J1 : 7|16@0+ (1e309,-12.5)", "PosCmd_J1", "DriveCmd_J1", "factor must be finite and non-zero, not inf"),
-        (cmd, " SG_ PosCmd_J1 : 7|16@0+ (0,-12.5)", "PosCmd_J1", "DriveCmd_J1", "factor must be finite and non-zero, not 0"),
-        (vel, " SG_ Vel_J1 : 39|12@0+ (0.014652014652014652,1e309)", "Vel_J1", "DriveStatus_J1", "offset must be finite, not inf"),
+        (
+            pos,
+            " SG_ Pos_J1 : 23|16@0+ (1e309,-12.5)",
+            "Pos_J1",
+            "DriveStatus_J1",
+            "factor must be finite and non-zero, not inf",
+        ),
+        (
+            pos,
+            " SG_ Pos_J1 : 23|16@0+ (-1e309,-12.5)",
+            "Pos_J1",
+            "DriveStatus_J1",
+            "factor must be finite and non-zero, not -inf",
+        ),
+        (
+            pos,
+            " SG_ Pos_J1 : 23|16@0+ (0,-12.5)",
+            "Pos_J1",
+            "DriveStatus_J1",
+            "factor must be finite and non-zero, not 0",
+        ),
+        (
+            cmd,
+            " SG_ PosCmd_J1 : 7|16@0+ (1e309,-12.5)",
+            "PosCmd_J1",
+            "DriveCmd_J1",
+            "factor must be finite and non-zero, not inf",
+        ),
+        (
+            cmd,
+            " SG_ PosCmd_J1 : 7|16@0+ (0,-12.5)",
+            "PosCmd_J1",
+            "DriveCmd_J1",
+            "factor must be finite and non-zero, not 0",
+        ),
+        (
+            vel,
+            " SG_ Vel_J1 : 39|12@0+ (0.014652014652014652,1e309)",
+            "Vel_J1",
+            "DriveStatus_J1",
+            "offset must be finite, not inf",
+        ),
     ];
     for (from, to, signal, message, why) in cases {
         let text = robot_with(from, to);
         let msg = robot_error(&text);
-        let want = format!("{}: message {message}: signal {signal}: {why}", signal_at(&text, signal));
+        let want = format!(
+            "{}: message {message}: signal {signal}: {why}",
+            signal_at(&text, signal)
+        );
         assert_eq!(msg, want);
         // Lenient: the signal is left out, with the same text as a warning.
-        let db = Database::parse(&text, "robot.dbc", &LoadOptions { lenient: true }).expect("lenient");
+        let db =
+            Database::parse(&text, "robot.dbc", &LoadOptions { lenient: true }).expect("lenient");
         assert_eq!(db.warnings()[0].to_string(), want);
         let m = db.message_by_name(message).expect("message");
         assert!(m.signal(signal).is_none(), "{signal} kept");
@@ -135,7 +180,8 @@ fn non_finite_and_zero_factors_and_offsets_are_refused_with_their_line() {
 
 #[test]
 fn ranges_must_be_finite_and_not_inverted() {
-    let body = |range: &str| format!("{HEAD}BO_ 1 M: 8 A\n SG_ S : 0|8@1+ (0.1,0) {range} \"\" B\n");
+    let body =
+        |range: &str| format!("{HEAD}BO_ 1 M: 8 A\n SG_ S : 0|8@1+ (0.1,0) {range} \"\" B\n");
     for (range, why) in [
         ("[100|0]", "minimum 100 is greater than maximum 0"),
         ("[-1e309|1]", "minimum must be finite, not -inf"),
@@ -151,7 +197,9 @@ fn ranges_must_be_finite_and_not_inverted() {
     let s = &db.messages()[0].signals()[0];
     assert_eq!((s.min, s.max), (None, None));
     let mut d = db.new_decoded();
-    db.messages()[0].decode(&[5, 0, 0, 0, 0, 0, 0, 0], &mut d).expect("decodes");
+    db.messages()[0]
+        .decode(&[5, 0, 0, 0, 0, 0, 0, 0], &mut d)
+        .expect("decodes");
     assert!(!d.get(0).expect("slot").out_of_range);
 }
 
@@ -172,7 +220,10 @@ fn overlaps_are_reported_once_per_signal_and_capped() {
     let took = t.elapsed();
     let d: Vec<String> = err.diagnostics().iter().map(ToString::to_string).collect();
     assert_eq!(d.len(), 101, "{:?}", &d[..3]);
-    assert_eq!(d[0], "ov6000.dbc:7:6: message Ov: signal O1 overlaps signal O0");
+    assert_eq!(
+        d[0],
+        "ov6000.dbc:7:6: message Ov: signal O1 overlaps signal O0"
+    );
     assert_eq!(
         d[1],
         "ov6000.dbc:8:6: message Ov: signal O2 overlaps 2 other signals: O0, O1"
@@ -190,7 +241,10 @@ fn overlaps_are_reported_once_per_signal_and_capped() {
     let db = Database::parse(&overlapping(1000), "ov.dbc", &LoadOptions { lenient: true })
         .expect("lenient");
     assert_eq!(db.warnings().len(), 101);
-    assert_eq!(db.warnings()[100].to_string(), "ov.dbc: … and 899 more problems");
+    assert_eq!(
+        db.warnings()[100].to_string(),
+        "ov.dbc: … and 899 more problems"
+    );
     assert_eq!(db.messages()[0].signals().len(), 1000);
 }
 
@@ -218,17 +272,45 @@ fn can_dbc_value_errors_have_line_and_column() {
     let sg = |s: &str| format!("{HEAD}BO_ 1 M: 8 A\n SG_ S : 0|8@1+ (1,-1) [-1|1] \"\" B\n{s}");
     let big = "18446744073709551616";
     let cases = [
-        (sg(&format!(" SG_ T : {big}|8@1+ (1,0) [0|0] \"\" B\n")), 11, 10, format!("`{big}` is not an unsigned integer")),
+        (
+            sg(&format!(" SG_ T : {big}|8@1+ (1,0) [0|0] \"\" B\n")),
+            11,
+            10,
+            format!("`{big}` is not an unsigned integer"),
+        ),
         // `-1` also stands on line 10; the start bit on line 11 is the culprit.
-        (sg(" SG_ T : -1|8@1+ (1,0) [0|0] \"\" B\n"), 11, 10, "`-1` is not an unsigned integer".to_string()),
-        (sg(&format!(" SG_ T : 8|{big}@1+ (1,0) [0|0] \"\" B\n")), 11, 12, format!("`{big}` is not an unsigned integer")),
-        (format!("{HEAD}BO_ 4294967296 M: 8 A\n"), 9, 5, "`4294967296` is not a message ID".to_string()),
-        (sg(&format!(" SG_ T m{big} : 8|8@1+ (1,0) [0|0] \"\" B\n")), 11, 8, format!("`m{big}` is not a multiplex indicator")),
+        (
+            sg(" SG_ T : -1|8@1+ (1,0) [0|0] \"\" B\n"),
+            11,
+            10,
+            "`-1` is not an unsigned integer".to_string(),
+        ),
+        (
+            sg(&format!(" SG_ T : 8|{big}@1+ (1,0) [0|0] \"\" B\n")),
+            11,
+            12,
+            format!("`{big}` is not an unsigned integer"),
+        ),
+        (
+            format!("{HEAD}BO_ 4294967296 M: 8 A\n"),
+            9,
+            5,
+            "`4294967296` is not a message ID".to_string(),
+        ),
+        (
+            sg(&format!(" SG_ T m{big} : 8|8@1+ (1,0) [0|0] \"\" B\n")),
+            11,
+            8,
+            format!("`m{big}` is not a multiplex indicator"),
+        ),
     ];
     for (text, line, col, words) in cases {
         let err = strict(&text).expect_err(&words);
         let s = err.to_string();
-        assert!(s.starts_with(&format!("bad.dbc:{line}:{col}: ")), "want {line}:{col}: {s}");
+        assert!(
+            s.starts_with(&format!("bad.dbc:{line}:{col}: ")),
+            "want {line}:{col}: {s}"
+        );
         assert!(s.contains(&words), "want '{words}': {s}");
         let d = &err.diagnostics()[0];
         assert_eq!((d.line, d.column), (Some(line), Some(col)), "{s}");
@@ -278,16 +360,24 @@ fn check_and_run_refuse_an_infinite_factor_instead_of_panicking() {
         " SG_ Pos_J1 : 23|16@0+ (1e309,-12.5)",
     );
     std::fs::write(dir.join("robot.dbc"), &text).expect("dbc");
-    let cfg = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml"))
-        .expect("config");
+    let cfg =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml"))
+            .expect("config");
     assert!(cfg.contains("\"../dbc/robot.dbc\""));
     let toml = dir.join("gateway.toml");
     std::fs::write(&toml, cfg.replace("\"../dbc/robot.dbc\"", "\"robot.dbc\"")).expect("config");
     let want = format!(
         "{}: message DriveStatus_J1: signal Pos_J1: factor must be finite and non-zero, not inf",
-        signal_at(&text, "Pos_J1").replacen("robot.dbc", &dir.join("robot.dbc").display().to_string(), 1)
+        signal_at(&text, "Pos_J1").replacen(
+            "robot.dbc",
+            &dir.join("robot.dbc").display().to_string(),
+            1
+        )
     );
-    for args in [&["check", "--config"][..], &["run", "--no-record", "--config"][..]] {
+    for args in [
+        &["check", "--config"][..],
+        &["run", "--no-record", "--config"][..],
+    ] {
         let out = Command::new(CANGATE)
             .args(args)
             .arg(&toml)

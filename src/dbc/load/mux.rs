@@ -255,7 +255,10 @@ pub(super) fn mux_order(
         if d.is_none() {
             problems.add(
                 sig_loc(&s.name),
-                format!("message {msg}: signal {} is in a multiplexing cycle", s.name),
+                format!(
+                    "message {msg}: signal {} is in a multiplexing cycle",
+                    s.name
+                ),
             );
         }
     }
@@ -302,7 +305,8 @@ impl Tree<'_> {
         loop {
             match (self.parent(x), self.parent(y)) {
                 (Some(p), Some(q)) if p == q => {
-                    let range = |i: usize| self.signals[i].mux.as_ref().map(|c| c.ranges.as_slice());
+                    let range =
+                        |i: usize| self.signals[i].mux.as_ref().map(|c| c.ranges.as_slice());
                     return ranges_intersect(range(x).unwrap_or(&[]), range(y).unwrap_or(&[]));
                 }
                 (Some(p), Some(q)) => (x, y) = (p, q),
