@@ -1,8 +1,10 @@
 //! DBC files (parsed by can-dbc) compiled into an allocation-free codec.
 //!
 //! [`Database::load`] reads one or more DBC files with can-dbc 10, checks them (overlapping
-//! signals, signals beyond the message, bad lengths, duplicates, broken multiplexing) and
-//! compiles every signal into a [`codec::BitLayout`]. Decoding a frame
+//! signals, signals beyond the message, bad lengths, duplicates, broken multiplexing, a factor,
+//! offset or range that is not a finite number, a factor of 0, a minimum above the maximum)
+//! and compiles every signal into a [`codec::BitLayout`]. Each problem names the file, line
+//! and column; a file lists at most 100 problems and counts the rest. Decoding a frame
 //! ([`Message::decode`]) then costs a few shifts and masks per signal and allocates nothing:
 //! the results go into a reusable [`Decoded`]. [`Message::encode`] is the inverse and rejects
 //! values that do not fit.
@@ -18,7 +20,9 @@
 //!
 //! Differences from cantools worth knowing: a multiplexor value that selects no branch is not
 //! an error (the multiplexed signals are simply absent); an unsigned 64-bit raw value above
-//! `i64::MAX` decodes as a `Float` (Value has no unsigned variant).
+//! `i64::MAX` decodes as a `Float` (Value has no unsigned variant); a range whose minimum is
+//! above its maximum (`[100|0]`) is refused (cantools loads it, then refuses every value on
+//! encode; lenient loading keeps the signal without a range).
 
 pub mod codec;
 mod decode;
