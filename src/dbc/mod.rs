@@ -1,8 +1,10 @@
 //! DBC files (parsed by can-dbc) compiled into an allocation-free codec.
 //!
 //! [`Database::load`] reads one or more DBC files with can-dbc 10, checks them (overlapping
-//! signals, signals beyond the message, bad lengths, duplicates, broken multiplexing) and
-//! compiles every signal into a [`codec::BitLayout`]. Decoding a frame
+//! signals, signals beyond the message, bad lengths, duplicates, broken multiplexing, a factor,
+//! offset or range that is not a finite number, a factor of 0, a minimum above the maximum)
+//! and compiles every signal into a [`codec::BitLayout`]. Each problem names the file, line
+//! and column; a file lists at most 100 problems and counts the rest. Decoding a frame
 //! ([`Message::decode`]) then costs a few shifts and masks per signal and allocates nothing:
 //! the results go into a reusable [`Decoded`]. [`Message::encode`] is the inverse and rejects
 //! values that do not fit.
@@ -18,7 +20,9 @@
 //!
 //! Differences from cantools worth knowing: a multiplexor value that selects no branch is not
 //! an error (the multiplexed signals are simply absent); an unsigned 64-bit raw value above
-//! `i64::MAX` decodes as a `Float` (Value has no unsigned variant).
+//! `i64::MAX` decodes as a `Float` (Value has no unsigned variant); a range whose minimum is
+//! above its maximum (`[100|0]`) is refused (cantools loads it, then refuses every value on
+//! encode; lenient loading keeps the signal without a range).
 
 pub mod codec;
 mod decode;
@@ -32,6 +36,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::can::{CanId, Frame};
+use crate::files;
 
 pub use codec::ByteOrder;
 pub use decode::{Decoded, SignalValue};
@@ -62,15 +67,13 @@ pub struct Database {
 
 impl Database {
     /// Loads and merges DBC files. A message ID or name defined in two files is an error
-    /// (a warning when lenient; the first definition wins).
+    /// (a warning when lenient; the first definition wins). Each file must be a regular file
+    /// of at most [`files::DBC_MAX`] bytes; a leading UTF-8 byte-order mark is skipped.
     pub fn load(paths: &[impl AsRef<Path>], opts: &LoadOptions) -> Result<Database, DbcError> {
         let mut parts = Vec::with_capacity(paths.len());
         for p in paths {
             let p = p.as_ref();
-            let bytes = std::fs::read(p).map_err(|source| DbcError::Io {
-                path: p.to_path_buf(),
-                source,
-            })?;
+            let bytes = files::read_capped(p, files::DBC_MAX, "DBC file")?;
             let name = p.display().to_string();
             let text = load::decode_text(&bytes);
             parts.push(load::compile(&text, &name, opts)?);

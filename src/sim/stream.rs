@@ -87,7 +87,18 @@ pub(super) fn opt_sig(
     name.map(|n| sig(m, key, n)).transpose()
 }
 
-/// The physical range the signal's bit width can carry.
+/// `x` as a usable bound: NaN becomes `nan_as`, ±infinity the largest finite value.
+fn finite(x: f64, nan_as: f64) -> f64 {
+    if x.is_nan() {
+        nan_as
+    } else {
+        x.clamp(f64::MIN, f64::MAX)
+    }
+}
+
+/// The physical range the signal's bit width can carry: finite, with `lo <= hi`, whatever the
+/// signal's factor and offset (the loader refuses non-finite ones; a huge factor still
+/// overflows a 64-bit width).
 pub(super) fn width_bounds(s: &Signal) -> (f64, f64) {
     let n = s.len.min(64) as i32;
     let (lo, hi) = match s.value_type {
@@ -97,14 +108,21 @@ pub(super) fn width_bounds(s: &Signal) -> (f64, f64) {
         ValueType::Float64 => (f64::MIN, f64::MAX),
     };
     let (a, b) = (lo * s.factor + s.offset, hi * s.factor + s.offset);
+    let (a, b) = (finite(a, f64::MIN), finite(b, f64::MAX));
     if a <= b { (a, b) } else { (b, a) }
 }
 
-/// The signal's DBC `[min|max]` within what its width carries.
+/// The signal's DBC `[min|max]` within what its width carries: finite, with `lo <= hi`, so
+/// that clamping to it never panics. A range that is not finite, inverted or outside the
+/// width gives the width's range.
 pub(super) fn dbc_bounds(s: &Signal) -> (f64, f64) {
     let (lo, hi) = width_bounds(s);
     let (a, b) = (s.min.unwrap_or(lo).max(lo), s.max.unwrap_or(hi).min(hi));
-    if a <= b { (a, b) } else { (lo, hi) }
+    if a.is_finite() && b.is_finite() && a <= b {
+        (a, b)
+    } else {
+        (lo, hi)
+    }
 }
 
 /// The "NaN" of an integer signal: the most negative raw value if signed, all ones if not.
@@ -222,5 +240,55 @@ impl Stream {
             }
         }
         Some(frame)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// robot.dbc's Pos_J1 (16-bit unsigned, factor 3.8e-4, offset -12.5, [-12.5|12.5]).
+    fn pos_j1() -> Signal {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/robot.dbc");
+        let db = Database::load(&[path], &Default::default()).expect("robot.dbc");
+        db.message_by_name("DriveStatus_J1")
+            .and_then(|m| m.signal("Pos_J1"))
+            .expect("Pos_J1")
+            .clone()
+    }
+
+    #[test]
+    fn bounds_are_finite_and_ordered_whatever_the_factor() {
+        // The report's #9: a factor of 1e309 (inf) made `dbc_bounds` return (inf, NaN) and
+        // the sensor's clamp panicked. The loader refuses such a factor now; the bounds are
+        // safe anyway.
+        let base = pos_j1();
+        let (lo, hi) = dbc_bounds(&base);
+        assert_eq!((lo, hi), (-12.5, 12.5));
+        for (factor, offset) in [
+            (f64::INFINITY, -12.5),
+            (f64::NEG_INFINITY, -12.5),
+            (f64::NAN, 0.0),
+            (0.0, f64::INFINITY),
+            (1.0, f64::NAN),
+            (1e308, 1e308),
+        ] {
+            let mut s = base.clone();
+            s.factor = factor;
+            s.offset = offset;
+            for (lo, hi) in [width_bounds(&s), dbc_bounds(&s)] {
+                assert!(
+                    lo.is_finite() && hi.is_finite() && lo <= hi,
+                    "{factor} {offset}: {lo} {hi}"
+                );
+                assert!(1.0f64.clamp(lo, hi).is_finite());
+            }
+        }
+        let mut s = base.clone();
+        (s.min, s.max) = (Some(f64::NAN), Some(f64::INFINITY));
+        let (lo, hi) = dbc_bounds(&s);
+        assert!(lo.is_finite() && hi.is_finite() && lo <= hi, "{lo} {hi}");
+        (s.min, s.max) = (Some(100.0), Some(0.0));
+        assert_eq!(dbc_bounds(&s), width_bounds(&s));
     }
 }

@@ -6,6 +6,7 @@ mod causes;
 mod config_check;
 mod damage;
 mod dbc;
+mod dbc_input;
 mod decode_cli;
 mod devices;
 mod gateway;
