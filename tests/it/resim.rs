@@ -159,7 +159,7 @@ fn resim_with_a_changed_gain_reports_the_first_difference() {
     let base = config();
     let text = base
         .text
-        .replace("kp_1_s2 = [1600.0, 1600.0]", "kp_1_s2 = [1600.5, 1600.0]");
+        .replace("kp_1_s2 = [1600.0, 1600.0]", "kp_1_s2 = [1700.0, 1600.0]");
     assert_ne!(
         text, base.text,
         "the config's gains moved; update this test"
