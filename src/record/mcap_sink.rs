@@ -89,10 +89,37 @@ pub fn signal_schema(m: &Message) -> String {
     .to_string()
 }
 
-/// Errors writing MCAP.
+/// Errors writing MCAP. An I/O failure keeps the [`std::io::Error`] itself as the source and
+/// in the text (`writing MCAP: No space left on device (os error 28)`), not the mcap crate's
+/// wrapper, whose text names no cause.
 #[derive(Debug, thiserror::Error)]
-#[error("writing MCAP: {0}")]
-pub struct SinkError(#[from] mcap::McapError);
+pub enum SinkError {
+    /// The file refused a write, a seek or a flush.
+    #[error("writing MCAP: {0}")]
+    Io(#[source] std::io::Error),
+    /// The MCAP writer refused the record (too many channels, a record too large).
+    #[error("writing MCAP: {0}")]
+    Mcap(#[source] mcap::McapError),
+}
+
+impl From<mcap::McapError> for SinkError {
+    fn from(e: mcap::McapError) -> Self {
+        match e {
+            mcap::McapError::Io(io) => SinkError::Io(io),
+            other => SinkError::Mcap(other),
+        }
+    }
+}
+
+impl SinkError {
+    /// The I/O error behind it, if any (a full disk: [`std::io::ErrorKind::StorageFull`]).
+    pub fn io(&self) -> Option<&std::io::Error> {
+        match self {
+            SinkError::Io(e) => Some(e),
+            SinkError::Mcap(_) => None,
+        }
+    }
+}
 
 impl<W: Write + Seek> McapSink<W> {
     /// Starts a file, with `metadata` stored under the name "cangate".

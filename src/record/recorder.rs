@@ -6,13 +6,22 @@
 //! (resim, the lockstep harness) ask for a lossless recorder instead, whose senders wait for
 //! room, so a recording made faster than real time is complete and deterministic. The writer
 //! closes a chunk every second, so a crash loses at most about a second of data.
+//!
+//! The file is written as a [`crate::files::Output`]: a temporary file beside the target,
+//! renamed onto it by [`Recorder::finish`] once the recording is complete, so an existing file
+//! at that path survives a failed recording (a target that is a device or a FIFO, such as
+//! `/dev/null`, is written in place). When a write fails (a full disk), the writer stops, the
+//! hook given to [`Recorder::start_watched`] hears of it at once, and later messages are
+//! counted as dropped; the senders never notice. [`Recorder::finish_keeping_partial`] then
+//! keeps what was written under the temporary name: every chunk closed before the failure is
+//! readable.
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -21,6 +30,7 @@ use super::mcap_sink::{McapSink, SinkError};
 use super::raw_json::Direction;
 use crate::can::BusEvent;
 use crate::dbc::Database;
+use crate::files::Output;
 
 /// Messages for the writer thread.
 pub enum RecMsg {
@@ -75,6 +85,12 @@ pub enum RecordError {
         path: PathBuf,
         source: std::io::Error,
     },
+    /// The complete recording could not be renamed onto its target.
+    #[error("{}: putting the recording in place: {source}", path.display())]
+    Commit {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// The writer thread could not be started.
     #[error("starting the recorder thread: {0}")]
     Spawn(#[source] std::io::Error),
@@ -98,11 +114,40 @@ impl RecordError {
             | RecordError::Flush { path, .. }
             | RecordError::Finish { path, .. }
             | RecordError::FinalFlush { path, .. }
+            | RecordError::Commit { path, .. }
             | RecordError::Closed { path } => Some(path),
             RecordError::Spawn(_) | RecordError::Panicked | RecordError::AlreadyFinished => None,
         }
     }
+
+    /// The I/O error behind it, if any (a full disk: [`std::io::ErrorKind::StorageFull`]).
+    pub fn io(&self) -> Option<&std::io::Error> {
+        match self {
+            RecordError::Create { source, .. }
+            | RecordError::FinalFlush { source, .. }
+            | RecordError::Commit { source, .. }
+            | RecordError::Spawn(source) => Some(source),
+            RecordError::Write { source, .. }
+            | RecordError::Flush { source, .. }
+            | RecordError::Finish { source, .. } => source.io(),
+            RecordError::Panicked | RecordError::Closed { .. } | RecordError::AlreadyFinished => {
+                None
+            }
+        }
+    }
 }
+
+/// A recording that failed: why, and where the part written before the failure was kept.
+#[derive(Debug)]
+pub struct Failed {
+    pub error: RecordError,
+    /// The temporary file holding what was written (its closed chunks are readable); `None`
+    /// when nothing could be kept (a device target, or the file could not be kept).
+    pub partial: Option<PathBuf>,
+}
+
+/// Called on the writer thread when a write fails while recording (once).
+pub type FailureHook = Box<dyn Fn(&RecordError) + Send>;
 
 /// A recording in progress.
 pub struct Recorder {
@@ -111,6 +156,9 @@ pub struct Recorder {
     dropped: Arc<AtomicU64>,
     thread: Option<JoinHandle<Result<RecordStats, RecordError>>>,
     path: PathBuf,
+    /// The temporary file until the commit (`None`: the target is written in place).
+    output: Option<Output>,
+    failed: Arc<AtomicBool>,
 }
 
 /// A cheap handle for the tasks that feed the recorder.
@@ -219,16 +267,39 @@ impl Recorder {
 
     /// Creates `path` and starts the writer thread.
     pub fn start_with(path: &Path, o: RecorderOptions) -> Result<Self, RecordError> {
+        Self::start_watched(path, o, None)
+    }
+
+    /// As [`Recorder::start_with`], with `on_failure` called (on the writer thread) as soon as
+    /// a write fails while recording.
+    pub fn start_watched(
+        path: &Path,
+        o: RecorderOptions,
+        on_failure: Option<FailureHook>,
+    ) -> Result<Self, RecordError> {
+        let (file, output) = open_target(path)?;
+        let mut rec = Self::on_writer(
+            BufWriter::with_capacity(1 << 20, file),
+            path,
+            o,
+            on_failure,
+        )?;
+        rec.output = output;
+        Ok(rec)
+    }
+
+    /// Starts the writer thread on `w` (which stands for `path` in errors).
+    fn on_writer<W: Write + Seek + Send + 'static>(
+        w: W,
+        path: &Path,
+        o: RecorderOptions,
+        on_failure: Option<FailureHook>,
+    ) -> Result<Self, RecordError> {
         let write_err = |source| RecordError::Write {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::create(path).map_err(|source| RecordError::Create {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let mut sink = McapSink::create(BufWriter::with_capacity(1 << 20, file), &o.metadata)
-            .map_err(write_err)?;
+        let mut sink = McapSink::create(w, &o.metadata).map_err(write_err)?;
         for a in &o.attachments {
             sink.attach(&a.name, &a.media_type, &a.data, o.t0_ns)
                 .map_err(write_err)?;
@@ -239,12 +310,28 @@ impl Recorder {
         let lossless = o.lossless;
         let (tx, rx) = sync_channel(o.queue.max(1));
         let dropped = Arc::new(AtomicU64::new(0));
+        let failed = Arc::new(AtomicBool::new(false));
         let p = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("recorder".into())
             .spawn({
                 let dropped = dropped.clone();
-                move || write_loop(sink, rx, &dropped, p)
+                let failed = failed.clone();
+                move || {
+                    let mut w = Writing {
+                        sink,
+                        path: p,
+                        stats: RecordStats::default(),
+                    };
+                    if let Err(e) = w.receive(&rx) {
+                        failed.store(true, Ordering::Relaxed);
+                        if let Some(hook) = on_failure {
+                            hook(&e);
+                        }
+                        return Err(e);
+                    }
+                    w.close(&dropped)
+                }
             })
             .map_err(RecordError::Spawn)?;
         Ok(Recorder {
@@ -253,6 +340,8 @@ impl Recorder {
             dropped,
             thread: Some(thread),
             path: path.to_path_buf(),
+            output: None,
+            failed,
         })
     }
 
@@ -275,14 +364,81 @@ impl Recorder {
         &self.path
     }
 
-    /// Stops taking messages, writes what is queued, the summary and the index.
-    /// Every handle must be dropped first, or this waits for them.
-    pub fn finish(mut self) -> Result<RecordStats, RecordError> {
+    /// Whether a write has failed (the recording goes on no further).
+    pub fn failed(&self) -> bool {
+        self.failed.load(Ordering::Relaxed)
+    }
+
+    /// Stops taking messages, writes what is queued, the summary and the index, and renames
+    /// the file onto its target. Every handle must be dropped first, or this waits for them.
+    /// On a failure the temporary file is removed and the target is left as it was.
+    pub fn finish(self) -> Result<RecordStats, RecordError> {
+        self.close(false).map_err(|f| f.error)
+    }
+
+    /// As [`Recorder::finish`], but on a failure the part written so far is kept under its
+    /// temporary name (see [`Failed::partial`]); the target is still left as it was.
+    pub fn finish_keeping_partial(self) -> Result<RecordStats, Failed> {
+        self.close(true)
+    }
+
+    fn close(mut self, keep: bool) -> Result<RecordStats, Failed> {
         self.tx = None;
-        let t = self.thread.take().ok_or(RecordError::AlreadyFinished)?;
-        let mut stats = t.join().map_err(|_| RecordError::Panicked)??;
-        stats.dropped = self.dropped();
-        Ok(stats)
+        let joined = match self.thread.take() {
+            Some(t) => t.join().unwrap_or(Err(RecordError::Panicked)),
+            None => Err(RecordError::AlreadyFinished),
+        };
+        let output = self.output.take();
+        let error = match joined {
+            Ok(mut stats) => {
+                stats.dropped = self.dropped();
+                let Some(out) = output else {
+                    return Ok(stats);
+                };
+                match out.commit() {
+                    Ok(()) => return Ok(stats),
+                    // The temporary file is gone with the failed commit's handle.
+                    Err(source) => {
+                        return Err(Failed {
+                            error: RecordError::Commit {
+                                path: self.path.clone(),
+                                source,
+                            },
+                            partial: None,
+                        });
+                    }
+                }
+            }
+            Err(e) => e,
+        };
+        let partial = match output {
+            Some(out) if keep => out.keep_partial().ok(),
+            _ => None,
+        };
+        Err(Failed { error, partial })
+    }
+}
+
+/// Opens the file the recording is written to: a temporary file beside `path`, or `path`
+/// itself when it is a device or a FIFO (`/dev/null`, a pipe), which a rename would replace.
+fn open_target(path: &Path) -> Result<(File, Option<Output>), RecordError> {
+    let create = |source| RecordError::Create {
+        path: path.to_path_buf(),
+        source,
+    };
+    match std::fs::metadata(path) {
+        Ok(m) if !m.is_file() && !m.is_dir() => {
+            let f = std::fs::OpenOptions::new()
+                .write(true)
+                .open(path)
+                .map_err(create)?;
+            Ok((f, None))
+        }
+        _ => {
+            let out = Output::create(path).map_err(create)?;
+            let f = out.try_clone().map_err(create)?;
+            Ok((f, Some(out)))
+        }
     }
 }
 
@@ -290,72 +446,91 @@ impl Recorder {
 /// had no room for (a resim of a recording with drops cannot be exact).
 pub const END_METADATA: &str = "cangate.recorder";
 
-fn write_loop(
-    mut sink: McapSink<BufWriter<File>>,
-    rx: Receiver<RecMsg>,
-    dropped: &AtomicU64,
+/// The writer thread's state.
+struct Writing<W: Write + Seek> {
+    sink: McapSink<W>,
     path: PathBuf,
-) -> Result<RecordStats, RecordError> {
-    let write_err = |source| RecordError::Write {
-        path: path.clone(),
-        source,
-    };
-    let mut stats = RecordStats::default();
-    let mut last_flush = Instant::now();
-    loop {
-        match rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(RecMsg::Frame {
+    stats: RecordStats,
+}
+
+impl<W: Write + Seek> Writing<W> {
+    /// Writes every message until the last sender is gone, closing a chunk every second.
+    fn receive(&mut self, rx: &Receiver<RecMsg>) -> Result<(), RecordError> {
+        let mut last_flush = Instant::now();
+        loop {
+            match rx.recv_timeout(Duration::from_millis(200)) {
+                Ok(msg) => self.write(msg).map_err(|source| RecordError::Write {
+                    path: self.path.clone(),
+                    source,
+                })?,
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return Ok(()),
+            }
+            if last_flush.elapsed() >= Duration::from_secs(1) {
+                self.sink.flush().map_err(|source| RecordError::Flush {
+                    path: self.path.clone(),
+                    source,
+                })?;
+                last_flush = Instant::now();
+            }
+        }
+    }
+
+    fn write(&mut self, msg: RecMsg) -> Result<(), SinkError> {
+        match msg {
+            RecMsg::Frame {
                 bus,
                 event,
                 dir,
                 log_time_ns,
-            }) => {
-                sink.write_frame_dir(&bus, &event, dir, log_time_ns)
-                    .map_err(write_err)?;
-                stats.frames += 1;
+            } => {
+                self.sink.write_frame_dir(&bus, &event, dir, log_time_ns)?;
+                self.stats.frames += 1;
             }
-            Ok(RecMsg::Json {
+            RecMsg::Json {
                 topic,
                 schema_name,
                 schema,
                 log_time_ns,
                 publish_time_ns,
                 json,
-            }) => {
-                sink.write_json(
+            } => {
+                self.sink.write_json(
                     &topic,
                     schema_name,
                     schema,
                     log_time_ns,
                     publish_time_ns,
                     &json,
-                )
-                .map_err(write_err)?;
+                )?;
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
         }
-        if last_flush.elapsed() >= Duration::from_secs(1) {
-            sink.flush().map_err(|source| RecordError::Flush {
+        Ok(())
+    }
+
+    /// The end metadata, the summary and the index, and the last flush.
+    fn close(mut self, dropped: &AtomicU64) -> Result<RecordStats, RecordError> {
+        let path = self.path;
+        self.stats.messages = self.sink.messages();
+        let mut end = BTreeMap::new();
+        end.insert(
+            "dropped".to_string(),
+            dropped.load(Ordering::Relaxed).to_string(),
+        );
+        self.sink
+            .metadata(END_METADATA, &end)
+            .map_err(|source| RecordError::Write {
                 path: path.clone(),
                 source,
             })?;
-            last_flush = Instant::now();
-        }
+        let mut w = self.sink.finish().map_err(|source| RecordError::Finish {
+            path: path.clone(),
+            source,
+        })?;
+        w.flush()
+            .map_err(|source| RecordError::FinalFlush { path, source })?;
+        Ok(self.stats)
     }
-    stats.messages = sink.messages();
-    let mut end = BTreeMap::new();
-    end.insert(
-        "dropped".to_string(),
-        dropped.load(Ordering::Relaxed).to_string(),
-    );
-    sink.metadata(END_METADATA, &end).map_err(write_err)?;
-    let mut w = sink.finish().map_err(|source| RecordError::Finish {
-        path: path.clone(),
-        source,
-    })?;
-    std::io::Write::flush(&mut w).map_err(|source| RecordError::FinalFlush { path, source })?;
-    Ok(stats)
 }
 
 #[cfg(test)]
@@ -423,5 +598,100 @@ mod tests {
         };
         assert_eq!(closed.to_string(), "out.mcap: the recorder closed");
         assert!(closed.source().is_none());
+    }
+
+    /// A file that takes `room` bytes and then refuses every write with ENOSPC.
+    struct FullAfter {
+        data: std::io::Cursor<Vec<u8>>,
+        room: usize,
+    }
+
+    impl Write for FullAfter {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            let left = self.room.saturating_sub(self.data.get_ref().len());
+            if left == 0 {
+                return Err(std::io::Error::from_raw_os_error(libc::ENOSPC));
+            }
+            self.data.write(&buf[..buf.len().min(left)])
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    impl Seek for FullAfter {
+        fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+            self.data.seek(pos)
+        }
+    }
+
+    fn frame_msg(i: u64) -> RecMsg {
+        RecMsg::Frame {
+            bus: Arc::from("robot"),
+            event: BusEvent::Frame(frame(i)),
+            dir: Direction::Rx,
+            log_time_ns: i,
+        }
+    }
+
+    #[test]
+    fn a_disk_that_fills_up_is_reported_at_once_with_enospc_and_senders_go_on() {
+        let (tx, rx) = std::sync::mpsc::channel::<String>();
+        let hook: FailureHook = Box::new(move |e: &RecordError| {
+            let _ = tx.send(format!("{e}|{:?}", e.io().map(std::io::Error::kind)));
+        });
+        let o = RecorderOptions {
+            metadata: BTreeMap::new(),
+            attachments: vec![AttachmentFile {
+                name: "a.txt".into(),
+                media_type: "text/plain".into(),
+                data: vec![b'x'; 2000],
+            }],
+            queue: 1024,
+            t0_ns: 0,
+            lossless: false,
+            database: None,
+        };
+        // Room for the header and the attachment, not for the first chunk of frames.
+        let w = FullAfter {
+            data: std::io::Cursor::new(Vec::new()),
+            room: 3000,
+        };
+        let rec = Recorder::on_writer(w, Path::new("small/rec.mcap"), o, Some(hook))
+            .expect("the start is buffered");
+        let h = rec.handle().expect("handle");
+        // The chunk closes after a second: keep sending until the writer has failed.
+        let started = Instant::now();
+        let mut i = 0;
+        while !rec.failed() && started.elapsed() < Duration::from_secs(10) {
+            h.frame_dir(&Arc::from("robot"), &BusEvent::Frame(frame(i)), Direction::Rx, i);
+            i += 1;
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        assert!(rec.failed(), "the writer never failed");
+        let told = rx
+            .recv_timeout(Duration::from_secs(1))
+            .expect("the hook heard of the failure");
+        assert!(
+            told.starts_with("small/rec.mcap: writing MCAP: No space left on device (os error 28)"),
+            "{told}"
+        );
+        assert!(told.ends_with("|Some(StorageFull)"), "{told}");
+        // Senders never block or fail after the failure: the messages are counted as dropped.
+        for k in 0..100 {
+            h.send(frame_msg(k));
+        }
+        assert!(rec.dropped() >= 100, "{}", rec.dropped());
+        drop(h);
+        let e = rec.finish_keeping_partial().expect_err("the recording failed");
+        assert!(matches!(e.error, RecordError::Flush { .. }), "{:?}", e.error);
+        assert!(e.partial.is_none(), "no temporary file behind a plain writer");
+        assert!(rx.try_recv().is_err(), "the hook is called once");
+    }
+
+    fn frame(i: u64) -> crate::can::Frame {
+        crate::can::Frame::new(crate::can::CanId::standard(0x101).expect("id"), &[7; 8])
+            .expect("frame")
+            .with_timestamp(i)
     }
 }
