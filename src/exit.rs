@@ -10,3 +10,6 @@ pub const USAGE: u8 = 2;
 pub const PROTECTIVE_STOP: u8 = 3;
 /// The run ended in an emergency stop.
 pub const EMERGENCY_STOP: u8 = 4;
+/// The run was interrupted by a signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) and stopped in a
+/// controlled way; a stop that ended it before the signal keeps its own code (3 or 4).
+pub const INTERRUPTED: u8 = 5;

@@ -8,7 +8,7 @@ use clap::Parser;
 use tracing_subscriber::EnvFilter;
 
 use cangate::app::cli::{Cli, Command};
-use cangate::app::{self, UsageError};
+use cangate::app::{self, OutputError, UsageError};
 use cangate::exit;
 
 fn main() -> ExitCode {
@@ -40,18 +40,12 @@ fn main() -> ExitCode {
         Command::Sim(a) => app::sim::run(a),
         Command::Run(a) => app::run::run(a),
         Command::Check(a) => app::check::run(a),
-        // decode and encode return Err only for their input (DBC, flags, values); a bad log
-        // line is reported by decode itself with exit code 1.
-        Command::Decode(a) => {
-            app::decode::run(a).map_err(|e| anyhow::Error::new(UsageError(message(&e))))
-        }
-        Command::Encode(a) => {
-            app::encode::run(a).map_err(|e| anyhow::Error::new(UsageError(message(&e))))
-        }
-        // Every failure of `model` is about its input: a bad file, flag or vector.
-        Command::Model(a) => {
-            app::model::run(a).map_err(|e| anyhow::Error::new(UsageError(message(&e))))
-        }
+        // decode, encode and model return Err for their input (DBC, flags, values, files:
+        // exit 2) or for writing their output (exit 1; a closed stdout is 0); a bad log line
+        // is reported by decode itself with exit code 1.
+        Command::Decode(a) => app::decode::run(a).map_err(input_error),
+        Command::Encode(a) => app::encode::run(a).map_err(input_error),
+        Command::Model(a) => app::model::run(a).map_err(input_error),
         Command::Record(a) => app::record::run(a),
         Command::Replay(a) => app::replay::run(a),
         Command::Resim(a) => app::resim::run(a),
@@ -61,10 +55,7 @@ fn main() -> ExitCode {
         Ok(code) => ExitCode::from(code),
         Err(err) => {
             // A closed stdout (`cangate decode ... | head`) is not a failure.
-            if err.chain().any(|c| {
-                c.downcast_ref::<std::io::Error>()
-                    .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
-            }) {
+            if io_kinds(&err).any(|k| k == std::io::ErrorKind::BrokenPipe) {
                 return ExitCode::from(exit::OK);
             }
             eprintln!("error: {}", message(&err));
@@ -74,6 +65,43 @@ fn main() -> ExitCode {
             ExitCode::from(if usage { exit::USAGE } else { exit::RUNTIME })
         }
     }
+}
+
+/// The kinds of the I/O errors in `err`'s chain (a `serde_json` error that is one included).
+fn io_kinds(err: &anyhow::Error) -> impl Iterator<Item = std::io::ErrorKind> + '_ {
+    err.chain().filter_map(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .map(std::io::Error::kind)
+            .or_else(|| {
+                c.downcast_ref::<serde_json::Error>()
+                    .and_then(serde_json::Error::io_error_kind)
+            })
+    })
+}
+
+/// An error of a command whose every other error is about its input: bad usage (exit 2),
+/// unless it is about writing the output (exit 1, or 0 for a closed stdout), which keeps its
+/// I/O error in the chain. An output error is an [`OutputError`], or an I/O error that is the
+/// error itself (a `write!` to stdout passed up with `?`; a file that cannot be read always
+/// carries its name as context, so its I/O error is never the outermost).
+fn input_error(err: anyhow::Error) -> anyhow::Error {
+    if err.chain().any(|c| c.is::<OutputError>()) {
+        return err;
+    }
+    let outermost = err.chain().next();
+    if outermost.is_some_and(|c| c.is::<std::io::Error>()) {
+        return match err.downcast::<std::io::Error>() {
+            Ok(io) => OutputError(io).into(),
+            Err(err) => err,
+        };
+    }
+    if outermost.is_some_and(|c| c.is::<serde_json::Error>()) {
+        return match err.downcast::<serde_json::Error>() {
+            Ok(j) => OutputError(j.into()).into(),
+            Err(err) => err,
+        };
+    }
+    anyhow::Error::new(UsageError(message(&err)))
 }
 
 /// The error and its causes, `: `-separated as `{:#}` writes them, leaving out a cause whose
@@ -95,7 +123,62 @@ fn message(err: &anyhow::Error) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::message;
+    use super::{OutputError, UsageError, input_error, io_kinds, message};
+    use anyhow::Context as _;
+    use std::io::{Error, ErrorKind};
+
+    fn is_usage(e: &anyhow::Error) -> bool {
+        e.chain().any(|c| c.is::<UsageError>())
+    }
+
+    #[test]
+    fn a_write_error_is_not_bad_usage_and_keeps_its_kind() {
+        // `writeln!(out)?` on a full disk or a closed pipe, as model does.
+        for kind in [ErrorKind::StorageFull, ErrorKind::BrokenPipe] {
+            let e = input_error(anyhow::Error::new(Error::from(kind)));
+            assert!(!is_usage(&e), "{e:?}");
+            assert!(io_kinds(&e).any(|k| k == kind), "{e:?}");
+            assert!(message(&e).starts_with("writing the output: "), "{}", message(&e));
+        }
+        // serde_json::to_writer onto a closed pipe.
+        let j = serde_json::to_writer(BrokenPipe, &[1, 2]).expect_err("refused");
+        let e = input_error(anyhow::Error::new(j));
+        assert!(io_kinds(&e).any(|k| k == ErrorKind::BrokenPipe), "{e:?}");
+        // decode's and encode's own wrapper.
+        let e = input_error(OutputError(Error::from(ErrorKind::StorageFull)).into());
+        assert!(!is_usage(&e));
+        assert_eq!(
+            message(&e),
+            format!("writing the output: {}", Error::from(ErrorKind::StorageFull))
+        );
+    }
+
+    #[test]
+    fn a_file_that_cannot_be_read_is_bad_usage() {
+        let read = std::fs::read_to_string("/nonexistent/cangate.toml")
+            .context("--config /nonexistent/cangate.toml: cannot read");
+        let e = input_error(read.expect_err("missing"));
+        assert!(is_usage(&e), "{e:?}");
+        assert_eq!(
+            message(&e),
+            format!(
+                "--config /nonexistent/cangate.toml: cannot read: {}",
+                Error::from_raw_os_error(libc::ENOENT)
+            )
+        );
+        assert!(is_usage(&input_error(anyhow::anyhow!("--q: bad"))));
+    }
+
+    struct BrokenPipe;
+
+    impl std::io::Write for BrokenPipe {
+        fn write(&mut self, _: &[u8]) -> std::io::Result<usize> {
+            Err(Error::from(ErrorKind::BrokenPipe))
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
 
     #[derive(Debug, thiserror::Error)]
     #[error("out.mcap: {source}")]

@@ -23,8 +23,10 @@
 //!   `"error": "<why>"`. Remote frames: their name, `"signals": {}` and `"remote": true`.
 //!
 //! Exit: [`run`] returns `Err` for a DBC that does not load (its message names file:line; the
-//! binary maps it to exit 2). A log that cannot be read or has a malformed line is reported on
-//! stderr as `LOG:LINE: what` and gives `Ok(exit::RUNTIME)`; the lines before it are printed.
+//! binary maps it to exit 2). A log that cannot be read (a directory or a device such as
+//! `/dev/zero` included: only a file, a FIFO or stdin is read) or has a malformed line is
+//! reported on stderr as `LOG:LINE: what` and gives `Ok(exit::RUNTIME)`; the lines before it
+//! are printed. Writing the output fails with an [`OutputError`](super::OutputError) (exit 1).
 //! A closed stdout (`| head`) ends quietly with `Ok(exit::OK)`.
 
 use std::fs::File;
@@ -92,7 +94,7 @@ pub fn run_to(args: &DecodeArgs, out: &mut impl Write, err: &mut impl Write) -> 
         let lock = stdin.lock();
         decode_log(&db, fmt, lock, "<stdin>", out, err)
     } else {
-        match File::open(&args.log) {
+        match open_log(&args.log) {
             Ok(f) => decode_log(
                 &db,
                 fmt,
@@ -107,6 +109,29 @@ pub fn run_to(args: &DecodeArgs, out: &mut impl Write, err: &mut impl Write) -> 
             }
         }
     }
+}
+
+/// Opens a log: a regular file or a FIFO (`<(candump -L can0)`); a directory or a device
+/// (`/dev/zero` would be read for ever) is refused as a log that cannot be read.
+fn open_log(path: &str) -> io::Result<File> {
+    use std::os::unix::fs::FileTypeExt;
+    let f = File::open(path)?;
+    let ft = f.metadata()?.file_type();
+    let what = if ft.is_file() || ft.is_fifo() {
+        return Ok(f);
+    } else if ft.is_dir() {
+        "a directory"
+    } else if ft.is_char_device() {
+        "a character device"
+    } else if ft.is_block_device() {
+        "a block device"
+    } else {
+        "not a file"
+    };
+    Err(io::Error::new(
+        io::ErrorKind::InvalidInput,
+        format!("not a candump log ({what}; give a file, a FIFO or - for stdin)"),
+    ))
 }
 
 /// Decodes a whole log from `input` to `out`. `log_name` names the log in error messages.
@@ -162,7 +187,7 @@ fn flush_quietly(w: &mut impl Write) -> anyhow::Result<bool> {
     match w.flush() {
         Ok(()) => Ok(false),
         Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Ok(true),
-        Err(e) => Err(anyhow::Error::new(e).context("writing the output")),
+        Err(e) => Err(super::OutputError(e).into()),
     }
 }
 
@@ -170,7 +195,7 @@ fn broken_pipe_or(e: io::Error) -> anyhow::Result<u8> {
     if e.kind() == io::ErrorKind::BrokenPipe {
         Ok(exit::OK)
     } else {
-        Err(anyhow::Error::new(e).context("writing the output"))
+        Err(super::OutputError(e).into())
     }
 }
 

@@ -4,7 +4,9 @@
 //! A value is an integer (`12`, `-3`, `0x1F`), a number (`1.5`, `-2e3`) or a choice name of the
 //! signal's value table (`Cmd=Home`). Every signal the message sends must be given (for
 //! multiplexed messages: the multiplexors and the signals of the selected branch); the error
-//! lists the missing ones. All errors come back as `Err` (bad usage or DBC: exit 2).
+//! lists the missing ones. All errors come back as `Err`: bad usage or DBC (exit 2), or an
+//! [`OutputError`](super::OutputError) writing the line (exit 1; a closed stdout is 0). A
+//! `--bus` name that is empty or holds a space is refused: the line could not be read back.
 
 use std::io::{self, Write};
 use std::path::PathBuf;
@@ -76,6 +78,7 @@ pub fn run_to(
     out: &mut impl Write,
     err: &mut impl Write,
 ) -> anyhow::Result<u8> {
+    super::check_bus_name(&args.bus)?;
     let db = Database::load(
         &args.dbc,
         &LoadOptions {
@@ -118,8 +121,9 @@ pub fn run_to(
         None,
         &mut line,
     );
-    out.write_all(&line).context("writing the output")?;
-    out.flush().context("writing the output")?;
+    out.write_all(&line)
+        .and_then(|()| out.flush())
+        .map_err(super::OutputError)?;
     Ok(exit::OK)
 }
 

@@ -23,19 +23,68 @@ pub mod summary;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-/// Completes on Ctrl-C or SIGTERM (the commands that run until stopped end cleanly on either).
-pub async fn shutdown_signal() {
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+/// A signal that asks a command that runs until stopped for a controlled stop: Ctrl-C
+/// (SIGINT), SIGTERM, SIGHUP (the terminal or the SSH session closed) or SIGQUIT.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopSignal {
+    Int,
+    Term,
+    Hup,
+    Quit,
+}
+
+impl StopSignal {
+    /// Every one, in the order of their numbers.
+    pub const ALL: [StopSignal; 4] = [
+        StopSignal::Hup,
+        StopSignal::Int,
+        StopSignal::Quit,
+        StopSignal::Term,
+    ];
+
+    /// The signal's name (`SIGTERM`).
+    pub fn name(self) -> &'static str {
+        match self {
+            StopSignal::Int => "SIGINT",
+            StopSignal::Term => "SIGTERM",
+            StopSignal::Hup => "SIGHUP",
+            StopSignal::Quit => "SIGQUIT",
+        }
+    }
+
+    /// The signal's number.
+    pub fn number(self) -> i32 {
+        match self {
+            StopSignal::Int => libc::SIGINT,
+            StopSignal::Term => libc::SIGTERM,
+            StopSignal::Hup => libc::SIGHUP,
+            StopSignal::Quit => libc::SIGQUIT,
+        }
+    }
+
+    /// The one with this number.
+    pub fn from_number(n: i32) -> Option<StopSignal> {
+        Self::ALL.into_iter().find(|s| s.number() == n)
+    }
+}
+
+/// Completes on SIGINT (Ctrl-C), SIGTERM, SIGHUP or SIGQUIT, with the one that came (the
+/// commands that run until stopped end cleanly on each).
+pub async fn shutdown_signal() -> StopSignal {
+    use tokio::signal::unix::{SignalKind, signal};
+    async fn one(kind: SignalKind) {
+        match signal(kind) {
             Ok(mut s) => {
                 s.recv().await;
             }
             Err(_) => std::future::pending::<()>().await,
         }
-    };
+    }
     tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        () = term => {}
+        () = one(SignalKind::interrupt()) => StopSignal::Int,
+        () = one(SignalKind::terminate()) => StopSignal::Term,
+        () = one(SignalKind::hangup()) => StopSignal::Hup,
+        () = one(SignalKind::quit()) => StopSignal::Quit,
     }
 }
 
@@ -43,6 +92,51 @@ pub async fn shutdown_signal() {
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct UsageError(pub String);
+
+/// Writing a command's output failed (exit 1; a closed stdout, `BrokenPipe`, is exit 0). The
+/// I/O error stays the source, so the binary sees its kind.
+#[derive(Debug, thiserror::Error)]
+#[error("writing the output: {0}")]
+pub struct OutputError(#[source] pub std::io::Error);
+
+/// Refuses a `--bus` name that a candump line cannot carry: empty, or with a space or a
+/// control character in it (cangate's own reader, like candump's, splits a line at spaces).
+pub fn check_bus_name(name: &str) -> anyhow::Result<()> {
+    if name.is_empty() {
+        return Err(usage("--bus: the interface name is empty"));
+    }
+    if let Some(c) = name.chars().find(|c| c.is_whitespace() || c.is_control()) {
+        return Err(usage(format!(
+            "--bus {name:?}: an interface name cannot hold {c:?} (a candump line splits at spaces)"
+        )));
+    }
+    Ok(())
+}
+
+/// `text` as it is, or cut to its first 40 characters and its length when longer (a token
+/// echoed in an error message).
+pub fn cut(text: &str) -> String {
+    match text.char_indices().nth(40) {
+        None => text.to_string(),
+        Some((at, _)) => format!("{}… ({} bytes)", &text[..at], text.len()),
+    }
+}
+
+/// A `--fault` that does not parse, or that names something the robot does not have: bad
+/// usage, with the spec (cut when long) and why.
+pub fn fault_usage(spec: &str, why: &crate::sim::SimError) -> anyhow::Error {
+    match why {
+        crate::sim::SimError::Fault { what, .. } => {
+            usage(format!("--fault '{}': {}", cut(spec), cut_tail(what)))
+        }
+        other => usage(format!("--fault '{}': {other}", cut(spec))),
+    }
+}
+
+/// `what` with any token of more than 40 characters in it cut (see [`cut`]).
+fn cut_tail(what: &str) -> String {
+    what.split(' ').map(cut).collect::<Vec<_>>().join(" ")
+}
 
 /// Shorthand for a usage error.
 pub fn usage(msg: impl Into<String>) -> anyhow::Error {
@@ -117,5 +211,35 @@ mod tests {
         assert!(parse_filter("120").is_err());
         assert!(parse_filter("xyz:1").is_err());
         assert!(parse_filter("30000000:1").is_err());
+    }
+
+    #[test]
+    fn bus_names_a_candump_line_cannot_carry_are_refused() {
+        for bad in ["", "a b", " can0", "can0\t", "can\u{1}0"] {
+            let e = check_bus_name(bad).expect_err(bad);
+            assert!(e.is::<UsageError>(), "{bad:?}: {e}");
+        }
+        for good in ["can0", "vcan1", "robot-a", "can.0"] {
+            assert!(check_bus_name(good).is_ok(), "{good}");
+        }
+    }
+
+    #[test]
+    fn a_long_token_is_cut_with_its_length() {
+        assert_eq!(cut("estop@1"), "estop@1");
+        let long = "x".repeat(100_000);
+        assert_eq!(cut(&long), format!("{}… (100000 bytes)", "x".repeat(40)));
+        // Characters, not bytes: no cut inside a UTF-8 sequence.
+        let wide = "é".repeat(50);
+        assert_eq!(cut(&wide), format!("{}… (100 bytes)", "é".repeat(40)));
+    }
+
+    #[test]
+    fn the_stop_signals_round_trip_by_number() {
+        for s in StopSignal::ALL {
+            assert_eq!(StopSignal::from_number(s.number()), Some(s));
+        }
+        assert_eq!(StopSignal::Hup.name(), "SIGHUP");
+        assert_eq!(StopSignal::from_number(0), None);
     }
 }

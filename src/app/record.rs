@@ -39,6 +39,9 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
             "--duration must be a positive number of seconds, not {d}"
         )));
     }
+    for b in &args.bus {
+        super::check_bus_name(b)?;
+    }
     let (attachments, database) = load_dbc(&args.dbc)?;
     let t0 = SystemClock.now_ns();
     let output = args
@@ -55,17 +58,18 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
         meta.insert("buses".to_string(), args.bus.join(","));
         meta.insert("command".to_string(), "record".to_string());
-        let recorder = Recorder::start_with(
-            &output,
-            RecorderOptions {
-                metadata: meta,
-                attachments,
-                queue: 1 << 16,
-                t0_ns: t0,
-                lossless: false,
-                database,
-            },
-        )?;
+        let options = RecorderOptions {
+            metadata: meta,
+            attachments,
+            queue: 1 << 16,
+            t0_ns: t0,
+            lossless: false,
+            database,
+        };
+        let on_failure = Box::new(|e: &crate::record::recorder::RecordError| {
+            eprintln!("error: recording failed: {e}; recording stops");
+        });
+        let recorder = Recorder::start_watched(&output, options, Some(on_failure))?;
         let handle = recorder
             .handle()
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
@@ -78,16 +82,34 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
                     None => std::future::pending::<()>().await,
                 }
             };
+            let failed = async {
+                while !recorder.failed() {
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+            };
             tokio::select! {
-                () = super::shutdown_signal() => None,
+                _ = super::shutdown_signal() => None,
                 () = dur => None,
+                () = failed => None,
                 r = tasks.join_next() => r.and_then(|r| r.ok()).and_then(|r| r.err()),
             }
         };
         let bus_error = stop.await;
         tasks.abort_all();
         while tasks.join_next().await.is_some() {}
-        let stats = recorder.finish()?;
+        let stats = match recorder.finish_keeping_partial() {
+            Ok(stats) => stats,
+            Err(f) => {
+                let kept = f.partial.map_or_else(String::new, |p| {
+                    format!(
+                        "; the part recorded before it is kept in {} (its complete chunks are readable)",
+                        p.display()
+                    )
+                });
+                eprintln!("error: {}{kept}", f.error);
+                return Ok(exit::RUNTIME);
+            }
+        };
         eprintln!(
             "recorded {} frames into {} ({} dropped because the writer fell behind)",
             stats.frames,
@@ -112,7 +134,8 @@ fn load_dbc(
 ) -> anyhow::Result<(Vec<AttachmentFile>, Option<Arc<crate::dbc::Database>>)> {
     let mut attachments = Vec::new();
     for p in paths {
-        let data = std::fs::read(p).map_err(|e| usage(format!("{}: {e}", p.display())))?;
+        let data = crate::files::read_capped(p, crate::files::DBC_MAX, "DBC file")
+            .map_err(|e| usage(e.to_string()))?;
         let name = p.file_name().map_or_else(
             || p.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
@@ -134,7 +157,8 @@ fn load_dbc(
 }
 
 /// Opens each interface as CAN FD, or as classic when it is a classic interface (inside the
-/// runtime).
+/// runtime). An interface that cannot be opened (none of that name, no SocketCAN in the
+/// kernel) is a runtime failure (exit 1), as for `run` and `sim`.
 fn open_buses(names: &[String]) -> anyhow::Result<Vec<SocketCanBus>> {
     let mut buses = Vec::new();
     for name in names {
@@ -146,10 +170,9 @@ fn open_buses(names: &[String]) -> anyhow::Result<Vec<SocketCanBus>> {
             Ok(b) => b,
             // A classic interface (MTU 16) is recorded as classic.
             Err(crate::can::BusIoError::Io { .. }) => {
-                SocketCanBus::open(name, &SocketCanOptions::default())
-                    .map_err(|e| usage(e.to_string()))?
+                SocketCanBus::open(name, &SocketCanOptions::default())?
             }
-            Err(e) => return Err(usage(e.to_string())),
+            Err(e) => return Err(e.into()),
         };
         buses.push(bus);
     }

@@ -3,16 +3,17 @@
 //! through its demo trajectory and prints how well it did. It records by default, into
 //! `cangate-run-<unix time>.mcap` in the current directory (`cangate resim` re-runs it).
 
+use std::io::Write as _;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::time::Duration;
 
 use anyhow::{anyhow, bail};
 
 use super::realtime::{Realtime, Role};
-use super::summary::{Summary, print_summary, summarize};
-use super::usage;
+use super::summary::{RecordingSummary, Summary, print_summary, summarize};
+use super::{StopSignal, usage};
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::can::virtual_bus::{NodeOptions, VirtualBus, VirtualNode};
 use crate::clock::{Clock, SystemClock};
@@ -21,8 +22,9 @@ use crate::engine::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
 use crate::engine::live::{self, LiveError, LiveOptions, LiveStats, Operator};
 use crate::engine::port::{LiveBus, LivePorts};
 use crate::engine::{Engine, Histogram};
+use crate::files::Output;
 use crate::gateway::{Gateway, Phase};
-use crate::record::recorder::Recorder;
+use crate::record::recorder::{RecordError, Recorder};
 use crate::safety::ResetRefused;
 use crate::sim::SimRobot;
 use crate::sim::runner::{VirtualPort, run_realtime};
@@ -65,22 +67,55 @@ pub struct RunArgs {
     pub sim: bool,
 }
 
-/// Sets `flag` on Ctrl-C or SIGTERM (a controlled stop follows).
-fn watch_signals(flag: Arc<AtomicBool>) {
-    let _ = std::thread::Builder::new()
+/// A controlled stop asked for from outside the run: by a signal (see [`StopSignal`]), or by
+/// the caller ([`StopRequest::ask`]).
+#[derive(Debug, Clone, Default)]
+pub struct StopRequest(Arc<AtomicI32>);
+
+impl StopRequest {
+    /// Asks for the stop, naming the signal that asked (the first one counts).
+    pub fn ask(&self, signal: StopSignal) {
+        let _ = self
+            .0
+            .compare_exchange(0, signal.number(), Ordering::Relaxed, Ordering::Relaxed);
+    }
+
+    /// Whether a stop was asked for.
+    pub fn asked(&self) -> bool {
+        self.0.load(Ordering::Relaxed) != 0
+    }
+
+    /// The signal that asked for the stop.
+    pub fn signal(&self) -> Option<StopSignal> {
+        StopSignal::from_number(self.0.load(Ordering::Relaxed))
+    }
+}
+
+/// Asks `stop` for a controlled stop on SIGINT (Ctrl-C), SIGTERM, SIGHUP or SIGQUIT. The
+/// handlers are in place when this returns.
+fn watch_signals(stop: StopRequest) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
         .name("signals".into())
         .spawn(move || {
-            let Ok(rt) = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-            else {
-                return;
-            };
             rt.block_on(async {
-                super::shutdown_signal().await;
-                flag.store(true, Ordering::Relaxed);
+                let signal = super::shutdown_signal();
+                tokio::pin!(signal);
+                // Polled once: every handler is registered before the run starts.
+                tokio::select! {
+                    biased;
+                    s = &mut signal => { stop.ask(s); return; }
+                    () = std::future::ready(()) => {}
+                }
+                let _ = ready_tx.send(());
+                stop.ask(signal.await);
             });
-        });
+        })?;
+    let _ = ready_rx.recv_timeout(Duration::from_secs(1));
+    Ok(())
 }
 
 /// How to run.
@@ -129,7 +164,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     }
     // A fault that does not parse is bad usage (exit 2), found before anything starts.
     for f in &args.faults {
-        crate::sim::fault::parse(f).map_err(|e| usage(e.to_string()))?;
+        crate::sim::fault::parse(f).map_err(|e| {
+            usage(format!(
+                "--fault '{}': {}: {}",
+                super::cut(f),
+                super::cut(&e.part),
+                e.what
+            ))
+        })?;
     }
     let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     let report = crate::config::check::check(&loaded);
@@ -148,8 +190,17 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
             b.interface = Interface::Sim;
         }
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    watch_signals(stop.clone());
+    // The summary's file is written at the end, renamed into place; that it can be written is
+    // found now, before the run (exit 2).
+    let summary_out = match &args.summary_json {
+        Some(p) => Some(
+            Output::create(p)
+                .map_err(|e| usage(format!("--summary-json {}: {e}", p.display())))?,
+        ),
+        None => None,
+    };
+    let stop = StopRequest::default();
+    watch_signals(stop.clone())?;
     let record = if args.no_record {
         None
     } else {
@@ -163,7 +214,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     let opts = RunOptions {
         duration_s: args.duration,
         faults: args.faults.clone(),
-        record: record.clone(),
+        record,
         seed: args.seed,
         spin_us: args.spin_us,
         wait_for_reset: args.wait_reset,
@@ -171,37 +222,37 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         ..RunOptions::default()
     };
     let summary = run_gateway(&loaded, &config, &opts, stop)?;
+    // From here on, nothing changes how the run ended: a summary file or a stdout that cannot
+    // be written is reported, and the exit code stays the outcome's (an E-stop is still 4).
     // The JSON first: a closed stdout must not lose it.
-    if let Some(p) = &args.summary_json {
-        let json = serde_json::to_string_pretty(&summary)?;
-        std::fs::write(p, json + "\n")
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", p.display()))?;
+    if let Some(out) = summary_out {
+        let path = out.target().display().to_string();
+        if let Err(e) = write_json(out, &summary) {
+            eprintln!("error: --summary-json {path}: {e}");
+        }
     }
     let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
     let mut out = std::io::stdout().lock();
-    let printed = print_summary(&mut out, &summary, &names).and_then(|()| match &record {
-        Some(r) => {
-            use std::io::Write as _;
-            writeln!(
-                out,
-                "  recorded into {} (`cangate resim {}` re-runs it)",
-                r.display(),
-                r.display()
-            )
-        }
-        None => Ok(()),
-    });
-    // A reader that went away (`cangate run | head -1`) does not change how the run ended:
-    // the exit code stays the outcome's (an E-stop is still 4).
-    match printed {
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
-        _ => Ok(summary.exit_code()),
+    let printed = print_summary(&mut out, &summary, &names).and_then(|()| out.flush());
+    // A reader that went away (`cangate run | head -1`) is not an error at all.
+    if let Err(e) = printed
+        && e.kind() != std::io::ErrorKind::BrokenPipe
+    {
+        eprintln!("error: writing the summary: {e}");
     }
+    Ok(summary.exit_code())
+}
+
+/// Writes the JSON summary into `out` and renames it into place.
+fn write_json(mut out: Output, summary: &Summary) -> std::io::Result<()> {
+    serde_json::to_writer_pretty(&mut *out.file(), summary)?;
+    out.file().write_all(b"\n")?;
+    out.commit()
 }
 
 /// The operator at the terminal: signals, the reset key, the status line.
 struct Terminal {
-    stop: Arc<AtomicBool>,
+    stop: StopRequest,
     reset_asked: Arc<AtomicBool>,
     status_line: bool,
     sim: Option<std::thread::JoinHandle<Result<(), String>>>,
@@ -209,7 +260,7 @@ struct Terminal {
 
 impl Operator for Terminal {
     fn shutdown_asked(&self) -> bool {
-        self.stop.load(Ordering::Relaxed)
+        self.stop.asked()
     }
 
     fn take_reset(&self) -> bool {
@@ -253,25 +304,75 @@ impl Operator for Terminal {
     fn companion_alive(&self) -> bool {
         self.sim.as_ref().is_none_or(|t| !t.is_finished())
     }
+
+    fn started(&mut self, elapsed_s: f64) {
+        let nl = if self.status_line { "\n" } else { "" };
+        eprintln!(
+            "{nl}run: the drives are enabled after {elapsed_s:.2} s; running (Ctrl-C, SIGTERM or SIGHUP stops)"
+        );
+    }
 }
 
-/// The operator's reset key: a line `r` (or `reset`) on stdin.
+/// The operator's reset key: a line `r` (or `reset`) on stdin. Read as bytes: a line that is
+/// not UTF-8 (or longer than [`ResetKeys::MAX`]) is ignored, and a later `r` still resets.
 fn watch_reset_key(flag: Arc<AtomicBool>) -> std::io::Result<()> {
     std::thread::Builder::new()
         .name("reset-key".into())
         .spawn(move || {
-            let mut line = String::new();
-            while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
-                if matches!(line.trim(), "r" | "reset") {
-                    flag.store(true, Ordering::Relaxed);
+            use std::io::Read as _;
+            let mut keys = ResetKeys::default();
+            let mut buf = [0u8; 256];
+            loop {
+                match std::io::stdin().lock().read(&mut buf) {
+                    Ok(0) => return,
+                    Ok(n) => {
+                        if keys.feed(&buf[..n]) > 0 {
+                            flag.store(true, Ordering::Relaxed);
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                    Err(_) => return,
                 }
-                line.clear();
             }
         })
         .map(|_| ())
 }
 
-/// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones.
+/// The lines typed at the reset key, as bytes.
+#[derive(Debug, Default)]
+struct ResetKeys {
+    line: Vec<u8>,
+    too_long: bool,
+}
+
+impl ResetKeys {
+    /// The longest line looked at, bytes.
+    const MAX: usize = 64;
+
+    /// Takes bytes from stdin; returns how many reset requests (`r` or `reset`, spaces
+    /// around them aside) the lines they end held.
+    fn feed(&mut self, bytes: &[u8]) -> usize {
+        let mut resets = 0;
+        for &b in bytes {
+            if b == b'\n' {
+                let text = std::str::from_utf8(&self.line).ok();
+                if !self.too_long && text.is_some_and(|t| matches!(t.trim(), "r" | "reset")) {
+                    resets += 1;
+                }
+                self.line.clear();
+                self.too_long = false;
+            } else if self.line.len() < Self::MAX {
+                self.line.push(b);
+            } else {
+                self.too_long = true;
+            }
+        }
+        resets
+    }
+}
+
+/// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones (a mix,
+/// or `--fault` on real buses, is bad usage).
 fn uses_sim(cfg: &Config, opts: &RunOptions) -> anyhow::Result<bool> {
     let sim_buses = cfg
         .buses
@@ -279,25 +380,43 @@ fn uses_sim(cfg: &Config, opts: &RunOptions) -> anyhow::Result<bool> {
         .filter(|b| b.interface == Interface::Sim)
         .count();
     if sim_buses != 0 && sim_buses != cfg.buses.len() {
-        bail!("either every bus is `sim` (the built-in robot) or none is");
+        return Err(usage(
+            "either every bus is `sim` (the built-in robot) or none is",
+        ));
     }
     if sim_buses == 0 && !opts.faults.is_empty() {
-        bail!(
-            "--fault is for the built-in simulated robot; on real buses, pass it to `cangate sim`"
-        );
+        return Err(usage(
+            "--fault is for the built-in simulated robot; on real buses, pass it to `cangate sim`",
+        ));
     }
     Ok(sim_buses > 0)
 }
 
+/// Where the gateway's ports go: the built-in simulated robot on one in-process bus, or the
+/// config's SocketCAN interfaces.
+enum Link {
+    Sim {
+        vbus: VirtualBus,
+        robot: Box<SimRobot>,
+        ports: LivePorts<VirtualNode>,
+    },
+    Can(LivePorts<SocketCanBus>),
+}
+
 /// Runs the gateway for `loaded` until the trajectory is done, `duration_s` passes, a stop
-/// ends the run, or `stop` is set (Ctrl-C: a controlled stop). This is where the simulated
+/// ends the run, or `stop` is asked (a signal: a controlled stop). This is where the simulated
 /// robot is attached when the config's buses are `sim`: on a thread of its own, on one
 /// in-process bus that carries every config bus.
+///
+/// Everything that can be refused (the CPUs, the faults and their streams, the buses) is
+/// checked before the recording is created; the recording is the last thing made before the
+/// run starts. A recording that fails during the run is reported at once on stderr and in the
+/// summary's `recording`; the run goes on unrecorded.
 pub fn run_gateway(
     loaded: &Loaded,
     cfg: &Config,
     opts: &RunOptions,
-    stop: Arc<AtomicBool>,
+    stop: StopRequest,
 ) -> anyhow::Result<Summary> {
     let realtime = Realtime::new(cfg.realtime.as_ref());
     realtime
@@ -306,11 +425,25 @@ pub fn run_gateway(
     realtime.lock_memory();
     let db = Arc::new(loaded.database()?);
     let gw = new_gateway(loaded, cfg, opts, &db)?;
+    // The bus receive thread: the runtime's one worker, real-time as it starts.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .thread_name("cangate-rx")
+        .on_thread_start(realtime.hook(Role::Rx))
+        .enable_all()
+        .build()?;
+    let link = if uses_sim(cfg, opts)? {
+        let robot = Box::new(build_sim(loaded, opts, &db)?);
+        let vbus = VirtualBus::new("sim");
+        let ports = sim_ports(&vbus, &gw, cfg);
+        Link::Sim { vbus, robot, ports }
+    } else {
+        Link::Can(socketcan_ports(cfg, &rt)?)
+    };
     let reset_asked = Arc::new(AtomicBool::new(false));
     if opts.wait_for_reset {
         watch_reset_key(reset_asked.clone())?;
     }
-    let sim = uses_sim(cfg, opts)?;
     let clock: Arc<dyn Clock> = Arc::new(SystemClock);
     let t0 = clock.now_ns();
     let recorder = start_recorder(loaded, opts, t0, &db)?;
@@ -321,16 +454,9 @@ pub fn run_gateway(
         .and_then(Recorder::handle)
         .map(|h| Journal::new(h, &bus_names, &joint_names));
     let mut engine = Engine::new(gw, journal);
-    // The bus receive thread: the runtime's one worker, real-time as it starts.
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .thread_name("cangate-rx")
-        .on_thread_start(realtime.hook(Role::Rx))
-        .enable_all()
-        .build()?;
     let live_opts = live_options(cfg, opts, bus_names);
     let mut term = Terminal {
-        stop,
+        stop: stop.clone(),
         reset_asked,
         status_line: opts.status_line,
         sim: None,
@@ -342,22 +468,12 @@ pub fn run_gateway(
         opts: &live_opts,
         clock: clock.clone(),
     };
-    let ran = if sim {
-        let vbus = VirtualBus::new("sim");
-        let rt_sim = realtime.clone();
-        term.sim = Some(start_sim(
-            loaded,
-            opts,
-            &db,
-            &vbus,
-            sim_stop.clone(),
-            rt_sim,
-        )?);
-        let ports = sim_ports(&vbus, &engine, cfg);
-        control.run(&mut engine, ports, &mut term, &[Role::Rx, Role::Sim])
-    } else {
-        let ports = socketcan_ports(cfg, &rt)?;
-        control.run(&mut engine, ports, &mut term, &[Role::Rx])
+    let ran = match link {
+        Link::Sim { vbus, robot, ports } => {
+            term.sim = Some(spawn_sim(*robot, &vbus, sim_stop.clone(), realtime.clone())?);
+            control.run(&mut engine, ports, &mut term, &[Role::Rx, Role::Sim])
+        }
+        Link::Can(ports) => control.run(&mut engine, ports, &mut term, &[Role::Rx]),
     };
     if opts.status_line {
         eprintln!();
@@ -369,11 +485,15 @@ pub fn run_gateway(
     if let Some(t) = term.sim.take() {
         let _ = t.join();
     }
-    finish_recorder(recorder)?;
+    let recording = finish_recorder(recorder);
     let (stats, result) = ran?;
     result?;
     let mut summary = summarize(&engine.gw, &cfg.file, &stats, t0);
     summary.realtime = Some(realtime.report());
+    summary.recording = recording;
+    if let Some(sig) = stop.signal() {
+        summary.interrupted_by(sig.name());
+    }
     Ok(summary)
 }
 
@@ -402,22 +522,31 @@ fn live_options(cfg: &Config, opts: &RunOptions, bus_names: Vec<String>) -> Live
     }
 }
 
-/// Closes the recording (summary and index), warning when frames are missing from it.
-fn finish_recorder(recorder: Option<Recorder>) -> anyhow::Result<()> {
-    if let Some(rec) = recorder {
-        let stats = rec.finish()?;
-        if stats.dropped > 0 {
-            tracing::warn!(
-                dropped = stats.dropped,
-                "the recorder fell behind: frames are missing from the recording"
-            );
-        }
-    }
-    Ok(())
+/// Closes the recording (summary and index) and puts it in place; what became of it.
+fn finish_recorder(recorder: Option<Recorder>) -> Option<RecordingSummary> {
+    let rec = recorder?;
+    let path = rec.path().display().to_string();
+    let dropped = rec.dropped();
+    Some(match rec.finish_keeping_partial() {
+        Ok(stats) => RecordingSummary {
+            path,
+            complete: true,
+            error: None,
+            partial: None,
+            dropped: stats.dropped,
+        },
+        Err(f) => RecordingSummary {
+            path,
+            complete: false,
+            error: Some(f.error.to_string()),
+            partial: f.partial.map(|p| p.display().to_string()),
+            dropped,
+        },
+    })
 }
 
 /// The run's recorder, when recording: metadata, attachments, and what resim must set up the
-/// same way.
+/// same way. A write that fails during the run is told on stderr at once.
 fn start_recorder(
     loaded: &Loaded,
     opts: &RunOptions,
@@ -432,17 +561,21 @@ fn start_recorder(
         WAIT_FOR_RESET_KEY.to_string(),
         opts.wait_for_reset.to_string(),
     );
-    Ok(Some(Recorder::start_with(path, o)?))
+    let nl = if opts.status_line { "\n" } else { "" };
+    let on_failure = Box::new(move |e: &RecordError| {
+        eprintln!("{nl}warning: recording failed: {e}; the run goes on unrecorded");
+    });
+    Ok(Some(Recorder::start_watched(path, o, Some(on_failure))?))
 }
 
 /// The gateway's side of the in-process bus: every sim bus is the one in-process bus, and a
 /// received frame goes to the config bus its ID is received on.
-fn sim_ports(vbus: &VirtualBus, engine: &Engine, cfg: &Config) -> LivePorts<VirtualNode> {
+fn sim_ports(vbus: &VirtualBus, gw: &Gateway, cfg: &Config) -> LivePorts<VirtualNode> {
     let node = Arc::new(vbus.node(NodeOptions {
         capacity: 1 << 14,
         ..NodeOptions::default()
     }));
-    let routes = engine.gw.devices().rx_routes();
+    let routes = gw.devices().rx_routes();
     LivePorts::shared(node, cfg.buses.len(), routes, "sim")
 }
 
@@ -507,15 +640,13 @@ impl Control<'_> {
     }
 }
 
-/// The simulated robot on its own thread, on the in-process bus.
-fn start_sim(
+/// The simulated robot of the config with the run's faults (a fault on a stream the robot
+/// does not have is bad usage).
+fn build_sim(
     loaded: &Loaded,
     opts: &RunOptions,
     db: &crate::dbc::Database,
-    vbus: &VirtualBus,
-    stop: Arc<AtomicBool>,
-    realtime: Arc<Realtime>,
-) -> anyhow::Result<std::thread::JoinHandle<Result<(), String>>> {
+) -> anyhow::Result<SimRobot> {
     let cfg = &loaded.file;
     // The robot starts at rest at its home pose: the trajectory's first point (the 6-joint
     // arm's q = 0 is stretched out level, more than its shoulder can hold).
@@ -533,8 +664,18 @@ fn start_sim(
     for f in &opts.faults {
         // One the robot does not have (`encoder3` on two joints) is bad usage too.
         sim.add_fault_spec(f)
-            .map_err(|e| usage(format!("--fault {e}")))?;
+            .map_err(|e| super::fault_usage(f, &e))?;
     }
+    Ok(sim)
+}
+
+/// The simulated robot on its own thread, on the in-process bus.
+fn spawn_sim(
+    mut sim: SimRobot,
+    vbus: &VirtualBus,
+    stop: Arc<AtomicBool>,
+    realtime: Arc<Realtime>,
+) -> anyhow::Result<std::thread::JoinHandle<Result<(), String>>> {
     let mut port = VirtualPort::attach(vbus);
     Ok(std::thread::Builder::new()
         .name("sim".into())
@@ -544,4 +685,24 @@ fn start_sim(
             let r = run_realtime(&mut sim, &mut port, &SystemClock, &stop, None);
             r.map(|_| ()).map_err(|e| e.to_string())
         })?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ResetKeys;
+
+    #[test]
+    fn a_line_that_is_not_utf8_is_ignored_and_a_later_r_resets() {
+        let mut k = ResetKeys::default();
+        assert_eq!(k.feed(b"\xff\n"), 0);
+        assert_eq!(k.feed(b"r\n"), 1);
+        // Split across reads, with a carriage return, and `reset`.
+        assert_eq!(k.feed(b"res"), 0);
+        assert_eq!(k.feed(b"et\r\n x\n r \n"), 2);
+        // A line too long to be a key is ignored as a whole, even if it ends in `r`.
+        let mut long = vec![b' '; ResetKeys::MAX + 10];
+        long.extend_from_slice(b"r\n");
+        assert_eq!(k.feed(&long), 0);
+        assert_eq!(k.feed(b"\xc3\n\xff\xfer\nr\n"), 1);
+    }
 }

@@ -75,7 +75,7 @@ pub fn build_robot(
         .map_err(|e| usage(format!("{file_name}: {e}")))?;
     for f in faults {
         sim.add_fault_spec(f)
-            .map_err(|e| usage(format!("--fault {e}")))?;
+            .map_err(|e| super::fault_usage(f, &e))?;
     }
     Ok((sim, config))
 }
@@ -191,7 +191,7 @@ fn sim_interface(args: &SimArgs, config: &config::Config) -> anyhow::Result<Inte
     })
 }
 
-/// A thread that sets `s` on Ctrl-C or SIGTERM, and ends when `s` is set.
+/// A thread that sets `s` on Ctrl-C, SIGTERM, SIGHUP or SIGQUIT, and ends when `s` is set.
 fn spawn_signal_thread(s: Arc<AtomicBool>) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -205,7 +205,7 @@ fn spawn_signal_thread(s: Arc<AtomicBool>) -> anyhow::Result<std::thread::JoinHa
                 }
             };
             tokio::select! {
-                () = super::shutdown_signal() => {}
+                _ = super::shutdown_signal() => {}
                 () = poll => {}
             }
             s.store(true, Ordering::Relaxed);

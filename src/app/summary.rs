@@ -22,6 +22,9 @@ pub enum Outcome {
     EmergencyStop,
     /// It ended before the drives were enabled.
     NotStarted,
+    /// A signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) ended it with a controlled stop, and no
+    /// stop had ended it before (the summary's `signal` names it).
+    Interrupted,
 }
 
 impl Outcome {
@@ -31,7 +34,19 @@ impl Outcome {
             Outcome::EmergencyStop => crate::exit::EMERGENCY_STOP,
             Outcome::ProtectiveStop => crate::exit::PROTECTIVE_STOP,
             Outcome::NotStarted => crate::exit::RUNTIME,
+            Outcome::Interrupted => crate::exit::INTERRUPTED,
             Outcome::Completed => crate::exit::OK,
+        }
+    }
+
+    /// The outcome of a run that a signal asked to stop: interrupted, unless a stop had ended
+    /// it before (3 and 4 stay).
+    pub fn after_signal(self) -> Outcome {
+        match self {
+            Outcome::Completed | Outcome::NotStarted | Outcome::Interrupted => {
+                Outcome::Interrupted
+            }
+            Outcome::ProtectiveStop | Outcome::EmergencyStop => self,
         }
     }
 
@@ -42,6 +57,7 @@ impl Outcome {
             Outcome::ProtectiveStop => "protective stop",
             Outcome::EmergencyStop => "emergency stop",
             Outcome::NotStarted => "not started",
+            Outcome::Interrupted => "interrupted",
         }
     }
 }
@@ -76,6 +92,22 @@ pub struct StopSummary {
     pub fields: CauseFields,
 }
 
+/// What became of the recording (`--record`, or the default file).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct RecordingSummary {
+    /// The file the recording goes to.
+    pub path: String,
+    /// Whether it is complete and in place at `path`.
+    pub complete: bool,
+    /// Why it is not (the I/O error, ENOSPC named); `null` when complete.
+    pub error: Option<String>,
+    /// Where the part written before the failure was kept (its complete chunks are readable);
+    /// `null` when complete or when nothing could be kept. `path` is left as it was.
+    pub partial: Option<String>,
+    /// Messages the recorder's queue had no room for (or that came after a failure).
+    pub dropped: u64,
+}
+
 /// What `cangate run` prints at the end (and writes with `--summary-json`).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Summary {
@@ -102,15 +134,29 @@ pub struct Summary {
     /// Times an input stream went stale.
     pub stale_events: u64,
     pub result: Outcome,
+    /// The signal that asked for the stop (`"SIGTERM"`), `null` when none did.
+    pub signal: Option<&'static str>,
+    /// Why the drives were not enabled yet when the run was stopped before it started
+    /// (`result` `not_started`), `null` otherwise.
+    pub not_started: Option<String>,
     /// The real-time setup: what each thread that keeps time got (set by `run_gateway`).
     pub realtime: Option<super::realtime::RealtimeReport>,
+    /// The recording, `null` with `--no-record` (set by `run_gateway`).
+    pub recording: Option<RecordingSummary>,
 }
 
 impl Summary {
-    /// The exit code of the run's outcome: 0, 1 (not started), 3 (protective stop) or 4
-    /// (emergency stop).
+    /// The exit code of the run's outcome: 0, 1 (not started), 3 (protective stop), 4
+    /// (emergency stop) or 5 (interrupted by a signal).
     pub fn exit_code(&self) -> u8 {
         self.result.exit_code()
+    }
+
+    /// The run was asked to stop by `signal`: unless a stop had already ended it (which keeps
+    /// its outcome, 3 or 4), it was interrupted.
+    pub fn interrupted_by(&mut self, signal: &'static str) {
+        self.signal = Some(signal);
+        self.result = self.result.after_signal();
     }
 }
 
@@ -192,7 +238,10 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         device_faults: m.device_faults,
         stale_events: m.stale_events,
         result: outcome(gw),
+        signal: None,
+        not_started: stats.not_started.clone(),
         realtime: None,
+        recording: None,
     }
 }
 
@@ -202,7 +251,15 @@ pub fn print_summary(
     s: &Summary,
     joint_names: &[String],
 ) -> std::io::Result<()> {
-    writeln!(out, "run {} after {:.2} s", s.result.words(), s.duration_s)?;
+    match (s.signal, &s.not_started) {
+        (Some(sig), _) if s.result == Outcome::Interrupted => {
+            writeln!(out, "run interrupted ({sig}) after {:.2} s", s.duration_s)?;
+        }
+        _ => writeln!(out, "run {} after {:.2} s", s.result.words(), s.duration_s)?,
+    }
+    if let Some(why) = &s.not_started {
+        writeln!(out, "  the drives were not enabled yet: {why}")?;
+    }
     for (j, name) in joint_names.iter().enumerate() {
         writeln!(
             out,
@@ -267,5 +324,62 @@ pub fn print_summary(
             st.t_s, st.category, st.cause, st.latency_us
         )?;
     }
+    if let Some(sig) = s.signal
+        && s.result != Outcome::Interrupted
+    {
+        writeln!(out, "  {sig} came after the stop")?;
+    }
+    if let Some(r) = &s.recording {
+        print_recording(out, r)?;
+    }
     Ok(())
+}
+
+/// The recording's line: where it is, or why it failed and where its part was kept.
+fn print_recording(out: &mut impl std::io::Write, r: &RecordingSummary) -> std::io::Result<()> {
+    if r.complete {
+        writeln!(
+            out,
+            "  recorded into {} (`cangate resim {}` re-runs it)",
+            r.path, r.path
+        )?;
+        if r.dropped > 0 {
+            writeln!(
+                out,
+                "  the recorder fell behind: {} messages are missing from it",
+                r.dropped
+            )?;
+        }
+        return Ok(());
+    }
+    let error = r.error.as_deref().unwrap_or("unknown error");
+    writeln!(out, "  recording FAILED: {error}")?;
+    match &r.partial {
+        Some(p) => writeln!(
+            out,
+            "  {} was left as it was; the part recorded before the failure is kept in {p} (its complete chunks are readable)",
+            r.path
+        ),
+        None => writeln!(out, "  {} was left as it was; nothing was kept", r.path),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Outcome;
+
+    #[test]
+    fn a_signal_interrupts_a_run_unless_a_stop_ended_it_first() {
+        assert_eq!(Outcome::Completed.after_signal(), Outcome::Interrupted);
+        assert_eq!(Outcome::NotStarted.after_signal(), Outcome::Interrupted);
+        assert_eq!(Outcome::EmergencyStop.after_signal(), Outcome::EmergencyStop);
+        assert_eq!(
+            Outcome::ProtectiveStop.after_signal(),
+            Outcome::ProtectiveStop
+        );
+        assert_eq!(Outcome::Interrupted.exit_code(), 5);
+        assert_eq!(Outcome::Interrupted.exit_code(), crate::exit::INTERRUPTED);
+        let json = serde_json::to_string(&Outcome::Interrupted).expect("json");
+        assert_eq!(json, "\"interrupted\"");
+    }
 }

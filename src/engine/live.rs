@@ -57,6 +57,8 @@ pub trait Operator {
     fn status(&mut self, elapsed_s: f64, gw: &Gateway, lateness: &Histogram);
     /// Whether the companion still runs (always true without one).
     fn companion_alive(&self) -> bool;
+    /// The trajectory started: the drives are enabled and carry the joints (once per run).
+    fn started(&mut self, _elapsed_s: f64) {}
 }
 
 /// Why the live loop ended early.
@@ -84,6 +86,9 @@ pub struct LiveStats {
     pub stall: Histogram,
     /// Per bus: received frames the control thread could not take in time (channel full).
     pub rx_dropped: Vec<u64>,
+    /// Why the drives were not enabled yet when the run was asked to stop (`--duration`, a
+    /// signal) before the trajectory started; `None` once it had started.
+    pub not_started: Option<String>,
 }
 
 type Rx = (usize, BusEvent);
@@ -134,6 +139,10 @@ struct Loop<'a> {
     stall: Histogram,
     overruns: u64,
     stop_asked: bool,
+    /// The trajectory has started (the operator was told).
+    began: bool,
+    /// Why it had not started when a stop was asked for.
+    not_started: Option<String>,
     started: Instant,
     last_status: Instant,
     last_timing: Instant,
@@ -167,6 +176,31 @@ impl Loop<'_> {
             "rx_dropped": dropped.iter().map(|d| d.load(Ordering::Relaxed)).sum::<u64>(),
         });
         j.timing(now, json.to_string().into_bytes());
+    }
+
+    /// Tells the operator when the trajectory starts, and hands the gateway a shutdown when
+    /// one is asked for or the duration is over (noting why the drives were not enabled yet,
+    /// if they were not).
+    fn start_and_stop<B: LiveBus>(
+        &mut self,
+        op: &mut dyn Operator,
+        opts: &LiveOptions,
+        elapsed: f64,
+        ports: &mut LivePorts<B>,
+    ) {
+        if !self.began && self.engine.gw.metrics().tracking_n > 0 {
+            self.began = true;
+            op.started(elapsed);
+        }
+        if self.stop_asked || !(op.shutdown_asked() || opts.duration_s.is_some_and(|d| elapsed >= d))
+        {
+            return;
+        }
+        if !self.began {
+            self.not_started = self.engine.gw.startup_blocker(self.clock.now_ns());
+        }
+        let _ = self.feed(&Input::Shutdown, ports);
+        self.stop_asked = true;
     }
 
     /// Why the run ends here, if it does.
@@ -255,6 +289,8 @@ pub fn run<B: LiveBus>(
         stall: Histogram::new(),
         overruns: 0,
         stop_asked: false,
+        began: false,
+        not_started: None,
         started: Instant::now(),
         last_status: Instant::now(),
         last_timing: Instant::now(),
@@ -283,11 +319,7 @@ pub fn run<B: LiveBus>(
         }
         lp.timing(&dropped);
         let elapsed = lp.started.elapsed().as_secs_f64();
-        if !lp.stop_asked && (op.shutdown_asked() || opts.duration_s.is_some_and(|d| elapsed >= d))
-        {
-            let _ = lp.feed(&Input::Shutdown, &mut ports);
-            lp.stop_asked = true;
-        }
+        lp.start_and_stop(op, opts, elapsed, &mut ports);
         if let Some(r) = lp.end(opts, op, waits) {
             break r;
         }
@@ -303,6 +335,7 @@ pub fn run<B: LiveBus>(
         overruns: lp.overruns,
         stall: lp.stall,
         rx_dropped: dropped.iter().map(|d| d.load(Ordering::Relaxed)).collect(),
+        not_started: lp.not_started,
     };
     (stats, result)
 }

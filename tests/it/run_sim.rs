@@ -2,10 +2,8 @@
 //! in-process `sim` buses gets every stream of both, each on its own bus.
 
 use std::path::Path;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
-use cangate::app::run::{RunOptions, run_gateway};
+use cangate::app::run::{RunOptions, StopRequest, run_gateway};
 use cangate::config::load;
 
 /// The shipped 6-joint example on its two buses, both set to the simulated robot.
@@ -24,7 +22,7 @@ fn two_sim_buses_each_receive_their_own_streams_under_run() {
     };
     let config = cangate::config::validate(&loaded).expect("valid");
     let summary =
-        run_gateway(&loaded, &config, &opts, Arc::new(AtomicBool::new(false))).expect("run");
+        run_gateway(&loaded, &config, &opts, StopRequest::default()).expect("run");
     let rx = |bus: &str| summary.frames.get(bus).map_or(0, |f| f.rx);
     // Joints 1-3 and the IMU are on arm_a, joints 4-6 and the tool's sensors on arm_b. (A
     // debug build's 6-joint simulator does not keep real time on a loaded machine, so only
