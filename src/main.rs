@@ -138,7 +138,11 @@ mod tests {
             let e = input_error(anyhow::Error::new(Error::from(kind)));
             assert!(!is_usage(&e), "{e:?}");
             assert!(io_kinds(&e).any(|k| k == kind), "{e:?}");
-            assert!(message(&e).starts_with("writing the output: "), "{}", message(&e));
+            assert!(
+                message(&e).starts_with("writing the output: "),
+                "{}",
+                message(&e)
+            );
         }
         // serde_json::to_writer onto a closed pipe.
         let j = serde_json::to_writer(BrokenPipe, &[1, 2]).expect_err("refused");
@@ -149,7 +153,10 @@ mod tests {
         assert!(!is_usage(&e));
         assert_eq!(
             message(&e),
-            format!("writing the output: {}", Error::from(ErrorKind::StorageFull))
+            format!(
+                "writing the output: {}",
+                Error::from(ErrorKind::StorageFull)
+            )
         );
     }
 

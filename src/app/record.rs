@@ -1,6 +1,7 @@
 //! `cangate record --bus IFACE... [-o F.mcap] [--dbc F...] [--duration S]`: every frame of the
 //! given SocketCAN buses into an MCAP file, without running the gateway. Stops at
-//! `--duration`, Ctrl-C or SIGTERM, and always closes the file properly (summary and index).
+//! `--duration`, Ctrl-C, SIGTERM, SIGHUP or SIGQUIT, and always closes the file properly
+//! (summary and index).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -97,35 +98,40 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         let bus_error = stop.await;
         tasks.abort_all();
         while tasks.join_next().await.is_some() {}
-        let stats = match recorder.finish_keeping_partial() {
-            Ok(stats) => stats,
-            Err(f) => {
-                let kept = f.partial.map_or_else(String::new, |p| {
-                    format!(
-                        "; the part recorded before it is kept in {} (its complete chunks are readable)",
-                        p.display()
-                    )
-                });
-                eprintln!("error: {}{kept}", f.error);
-                return Ok(exit::RUNTIME);
-            }
-        };
-        eprintln!(
-            "recorded {} frames into {} ({} dropped because the writer fell behind)",
-            stats.frames,
-            output.display(),
-            stats.dropped
-        );
-        if let Some(e) = bus_error {
-            eprintln!("error: {e}");
-            return Ok(exit::RUNTIME);
-        }
-        Ok(if stats.dropped > 0 {
-            exit::RUNTIME
-        } else {
-            exit::OK
-        })
+        Ok(report(recorder, &output, bus_error))
     })
+}
+
+/// Closes the recording and says what it holds; the exit code.
+fn report(recorder: Recorder, output: &std::path::Path, bus_error: Option<String>) -> u8 {
+    let stats = match recorder.finish_keeping_partial() {
+        Ok(stats) => stats,
+        Err(f) => {
+            let kept = f.partial.map_or_else(String::new, |p| {
+                format!(
+                    "; the part recorded before it is kept in {} (its complete chunks are readable)",
+                    p.display()
+                )
+            });
+            eprintln!("error: {}{kept}", f.error);
+            return exit::RUNTIME;
+        }
+    };
+    eprintln!(
+        "recorded {} frames into {} ({} dropped because the writer fell behind)",
+        stats.frames,
+        output.display(),
+        stats.dropped
+    );
+    if let Some(e) = bus_error {
+        eprintln!("error: {e}");
+        return exit::RUNTIME;
+    }
+    if stats.dropped > 0 {
+        exit::RUNTIME
+    } else {
+        exit::OK
+    }
 }
 
 /// The DBC files `paths`, as recording attachments and loaded (none: no database).

@@ -6,28 +6,32 @@
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{anyhow, bail};
 
 use super::realtime::{Realtime, Role};
 use super::summary::{RecordingSummary, Summary, print_summary, summarize};
-use super::{StopSignal, usage};
+use super::usage;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::can::virtual_bus::{NodeOptions, VirtualBus, VirtualNode};
 use crate::clock::{Clock, SystemClock};
 use crate::config::{Config, Interface, Loaded};
+use crate::engine::Engine;
 use crate::engine::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
-use crate::engine::live::{self, LiveError, LiveOptions, LiveStats, Operator};
+use crate::engine::live::{self, LiveError, LiveOptions, LiveStats};
 use crate::engine::port::{LiveBus, LivePorts};
-use crate::engine::{Engine, Histogram};
 use crate::files::Output;
-use crate::gateway::{Gateway, Phase};
+use crate::gateway::Gateway;
 use crate::record::recorder::{RecordError, Recorder};
-use crate::safety::ResetRefused;
 use crate::sim::SimRobot;
 use crate::sim::runner::{VirtualPort, run_realtime};
+
+mod terminal;
+
+pub use terminal::StopRequest;
+use terminal::{Terminal, watch_reset_key, watch_signals};
 
 #[derive(clap::Args, Debug)]
 pub struct RunArgs {
@@ -67,57 +71,6 @@ pub struct RunArgs {
     pub sim: bool,
 }
 
-/// A controlled stop asked for from outside the run: by a signal (see [`StopSignal`]), or by
-/// the caller ([`StopRequest::ask`]).
-#[derive(Debug, Clone, Default)]
-pub struct StopRequest(Arc<AtomicI32>);
-
-impl StopRequest {
-    /// Asks for the stop, naming the signal that asked (the first one counts).
-    pub fn ask(&self, signal: StopSignal) {
-        let _ = self
-            .0
-            .compare_exchange(0, signal.number(), Ordering::Relaxed, Ordering::Relaxed);
-    }
-
-    /// Whether a stop was asked for.
-    pub fn asked(&self) -> bool {
-        self.0.load(Ordering::Relaxed) != 0
-    }
-
-    /// The signal that asked for the stop.
-    pub fn signal(&self) -> Option<StopSignal> {
-        StopSignal::from_number(self.0.load(Ordering::Relaxed))
-    }
-}
-
-/// Asks `stop` for a controlled stop on SIGINT (Ctrl-C), SIGTERM, SIGHUP or SIGQUIT. The
-/// handlers are in place when this returns.
-fn watch_signals(stop: StopRequest) -> anyhow::Result<()> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()?;
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-    std::thread::Builder::new()
-        .name("signals".into())
-        .spawn(move || {
-            rt.block_on(async {
-                let signal = super::shutdown_signal();
-                tokio::pin!(signal);
-                // Polled once: every handler is registered before the run starts.
-                tokio::select! {
-                    biased;
-                    s = &mut signal => { stop.ask(s); return; }
-                    () = std::future::ready(()) => {}
-                }
-                let _ = ready_tx.send(());
-                stop.ask(signal.await);
-            });
-        })?;
-    let _ = ready_rx.recv_timeout(Duration::from_secs(1));
-    Ok(())
-}
-
 /// How to run.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -155,47 +108,12 @@ impl Default for RunOptions {
 }
 
 pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
-    if let Some(d) = args.duration
-        && (!d.is_finite() || d <= 0.0)
-    {
-        return Err(usage(format!(
-            "--duration must be a positive number of seconds, not {d}"
-        )));
-    }
-    // A fault that does not parse is bad usage (exit 2), found before anything starts.
-    for f in &args.faults {
-        crate::sim::fault::parse(f).map_err(|e| {
-            usage(format!(
-                "--fault '{}': {}: {}",
-                super::cut(f),
-                super::cut(&e.part),
-                e.what
-            ))
-        })?;
-    }
-    let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
-    let report = crate::config::check::check(&loaded);
-    let mut config = match report.config {
-        Some(c) if report.problems.is_empty() => c,
-        _ => {
-            let list: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
-            return Err(usage(format!(
-                "the config has problems (see `cangate check`):\n  {}",
-                list.join("\n  ")
-            )));
-        }
-    };
-    if args.sim {
-        for b in &mut config.buses {
-            b.interface = Interface::Sim;
-        }
-    }
+    let (loaded, config) = checked(args)?;
     // The summary's file is written at the end, renamed into place; that it can be written is
     // found now, before the run (exit 2).
     let summary_out = match &args.summary_json {
         Some(p) => Some(
-            Output::create(p)
-                .map_err(|e| usage(format!("--summary-json {}: {e}", p.display())))?,
+            Output::create(p).map_err(|e| usage(format!("--summary-json {}: {e}", p.display())))?,
         ),
         None => None,
     };
@@ -243,132 +161,52 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     Ok(summary.exit_code())
 }
 
+/// The arguments and the config, checked: bad usage (exit 2) is found here, before anything
+/// starts.
+fn checked(args: &RunArgs) -> anyhow::Result<(Loaded, Config)> {
+    if let Some(d) = args.duration
+        && (!d.is_finite() || d <= 0.0)
+    {
+        return Err(usage(format!(
+            "--duration must be a positive number of seconds, not {d}"
+        )));
+    }
+    // A fault that does not parse is bad usage (exit 2), found before anything starts.
+    for f in &args.faults {
+        crate::sim::fault::parse(f).map_err(|e| {
+            usage(format!(
+                "--fault '{}': {}: {}",
+                super::cut(f),
+                super::cut(&e.part),
+                e.what
+            ))
+        })?;
+    }
+    let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
+    let report = crate::config::check::check(&loaded);
+    let mut config = match report.config {
+        Some(c) if report.problems.is_empty() => c,
+        _ => {
+            let list: Vec<String> = report.problems.iter().map(ToString::to_string).collect();
+            return Err(usage(format!(
+                "the config has problems (see `cangate check`):\n  {}",
+                list.join("\n  ")
+            )));
+        }
+    };
+    if args.sim {
+        for b in &mut config.buses {
+            b.interface = Interface::Sim;
+        }
+    }
+    Ok((loaded, config))
+}
+
 /// Writes the JSON summary into `out` and renames it into place.
 fn write_json(mut out: Output, summary: &Summary) -> std::io::Result<()> {
     serde_json::to_writer_pretty(&mut *out.file(), summary)?;
     out.file().write_all(b"\n")?;
     out.commit()
-}
-
-/// The operator at the terminal: signals, the reset key, the status line.
-struct Terminal {
-    stop: StopRequest,
-    reset_asked: Arc<AtomicBool>,
-    status_line: bool,
-    sim: Option<std::thread::JoinHandle<Result<(), String>>>,
-}
-
-impl Operator for Terminal {
-    fn shutdown_asked(&self) -> bool {
-        self.stop.asked()
-    }
-
-    fn take_reset(&self) -> bool {
-        self.reset_asked.swap(false, Ordering::Relaxed)
-    }
-
-    fn reset_outcome(&mut self, r: Result<(), ResetRefused>) {
-        match r {
-            Ok(()) => {
-                eprintln!(
-                    "\nreset accepted: the drives are enabled again after the healthy interval"
-                )
-            }
-            Err(e) => eprintln!("\nreset refused: {e}"),
-        }
-    }
-
-    fn status(&mut self, elapsed_s: f64, gw: &Gateway, lateness: &Histogram) {
-        if !self.status_line {
-            return;
-        }
-        let err = gw
-            .q()
-            .iter()
-            .zip(gw.q_ref())
-            .map(|(q, r)| (q - r).abs())
-            .fold(0.0, f64::max);
-        let hint = if gw.waits_for_reset() && matches!(gw.phase(), Phase::Stopped { .. }) {
-            "  (r + Enter: reset)"
-        } else {
-            ""
-        };
-        eprint!(
-            "\rt={elapsed_s:6.2} s  {:<12}  max error {err:.4} rad  lateness p99 {:6.1} µs  safety {}{hint}      ",
-            gw.phase().name(),
-            lateness.quantile_ns(0.99) as f64 / 1e3,
-            gw.supervisor().state().name()
-        );
-    }
-
-    fn companion_alive(&self) -> bool {
-        self.sim.as_ref().is_none_or(|t| !t.is_finished())
-    }
-
-    fn started(&mut self, elapsed_s: f64) {
-        let nl = if self.status_line { "\n" } else { "" };
-        eprintln!(
-            "{nl}run: the drives are enabled after {elapsed_s:.2} s; running (Ctrl-C, SIGTERM or SIGHUP stops)"
-        );
-    }
-}
-
-/// The operator's reset key: a line `r` (or `reset`) on stdin. Read as bytes: a line that is
-/// not UTF-8 (or longer than [`ResetKeys::MAX`]) is ignored, and a later `r` still resets.
-fn watch_reset_key(flag: Arc<AtomicBool>) -> std::io::Result<()> {
-    std::thread::Builder::new()
-        .name("reset-key".into())
-        .spawn(move || {
-            use std::io::Read as _;
-            let mut keys = ResetKeys::default();
-            let mut buf = [0u8; 256];
-            loop {
-                match std::io::stdin().lock().read(&mut buf) {
-                    Ok(0) => return,
-                    Ok(n) => {
-                        if keys.feed(&buf[..n]) > 0 {
-                            flag.store(true, Ordering::Relaxed);
-                        }
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                    Err(_) => return,
-                }
-            }
-        })
-        .map(|_| ())
-}
-
-/// The lines typed at the reset key, as bytes.
-#[derive(Debug, Default)]
-struct ResetKeys {
-    line: Vec<u8>,
-    too_long: bool,
-}
-
-impl ResetKeys {
-    /// The longest line looked at, bytes.
-    const MAX: usize = 64;
-
-    /// Takes bytes from stdin; returns how many reset requests (`r` or `reset`, spaces
-    /// around them aside) the lines they end held.
-    fn feed(&mut self, bytes: &[u8]) -> usize {
-        let mut resets = 0;
-        for &b in bytes {
-            if b == b'\n' {
-                let text = std::str::from_utf8(&self.line).ok();
-                if !self.too_long && text.is_some_and(|t| matches!(t.trim(), "r" | "reset")) {
-                    resets += 1;
-                }
-                self.line.clear();
-                self.too_long = false;
-            } else if self.line.len() < Self::MAX {
-                self.line.push(b);
-            } else {
-                self.too_long = true;
-            }
-        }
-        resets
-    }
 }
 
 /// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones (a mix,
@@ -432,14 +270,7 @@ pub fn run_gateway(
         .on_thread_start(realtime.hook(Role::Rx))
         .enable_all()
         .build()?;
-    let link = if uses_sim(cfg, opts)? {
-        let robot = Box::new(build_sim(loaded, opts, &db)?);
-        let vbus = VirtualBus::new("sim");
-        let ports = sim_ports(&vbus, &gw, cfg);
-        Link::Sim { vbus, robot, ports }
-    } else {
-        Link::Can(socketcan_ports(cfg, &rt)?)
-    };
+    let link = open_link(loaded, cfg, opts, &db, &gw, &rt)?;
     let reset_asked = Arc::new(AtomicBool::new(false));
     if opts.wait_for_reset {
         watch_reset_key(reset_asked.clone())?;
@@ -461,24 +292,13 @@ pub fn run_gateway(
         status_line: opts.status_line,
         sim: None,
     };
-    let sim_stop = Arc::new(AtomicBool::new(false));
     let control = Control {
         realtime: &realtime,
         rt: &rt,
         opts: &live_opts,
         clock: clock.clone(),
     };
-    let ran = match link {
-        Link::Sim { vbus, robot, ports } => {
-            term.sim = Some(spawn_sim(*robot, &vbus, sim_stop.clone(), realtime.clone())?);
-            control.run(&mut engine, ports, &mut term, &[Role::Rx, Role::Sim])
-        }
-        Link::Can(ports) => control.run(&mut engine, ports, &mut term, &[Role::Rx]),
-    };
-    if opts.status_line {
-        eprintln!();
-    }
-    sim_stop.store(true, Ordering::Relaxed);
+    let ran = control.drive(&mut engine, link, &mut term);
     rt.shutdown_timeout(Duration::from_millis(200));
     // The recorder finishes once every handle is gone.
     engine.journal = None;
@@ -495,6 +315,26 @@ pub fn run_gateway(
         summary.interrupted_by(sig.name());
     }
     Ok(summary)
+}
+
+/// The simulated robot and the in-process bus, or the config's SocketCAN interfaces (opened
+/// now: a missing one is a runtime failure before anything is recorded).
+fn open_link(
+    loaded: &Loaded,
+    cfg: &Config,
+    opts: &RunOptions,
+    db: &crate::dbc::Database,
+    gw: &Gateway,
+    rt: &tokio::runtime::Runtime,
+) -> anyhow::Result<Link> {
+    Ok(if uses_sim(cfg, opts)? {
+        let robot = Box::new(build_sim(loaded, opts, db)?);
+        let vbus = VirtualBus::new("sim");
+        let ports = sim_ports(&vbus, gw, cfg);
+        Link::Sim { vbus, robot, ports }
+    } else {
+        Link::Can(socketcan_ports(cfg, rt)?)
+    })
 }
 
 /// The gateway of the config, with its model, waiting for a reset when asked to.
@@ -603,13 +443,37 @@ fn socketcan_ports(
 
 /// What the control thread runs on.
 struct Control<'a> {
-    realtime: &'a Realtime,
+    realtime: &'a Arc<Realtime>,
     rt: &'a tokio::runtime::Runtime,
     opts: &'a LiveOptions,
     clock: Arc<dyn Clock>,
 }
 
 impl Control<'_> {
+    /// The live loop on `link` (starting the simulated robot's thread first, and stopping it
+    /// after).
+    fn drive(
+        &self,
+        engine: &mut Engine,
+        link: Link,
+        term: &mut Terminal,
+    ) -> anyhow::Result<(LiveStats, Result<(), LiveError>)> {
+        let sim_stop = Arc::new(AtomicBool::new(false));
+        let ran = match link {
+            Link::Sim { vbus, robot, ports } => {
+                let rt = self.realtime.clone();
+                term.sim = Some(spawn_sim(*robot, &vbus, sim_stop.clone(), rt)?);
+                self.run(engine, ports, term, &[Role::Rx, Role::Sim])
+            }
+            Link::Can(ports) => self.run(engine, ports, term, &[Role::Rx]),
+        };
+        if term.status_line {
+            eprintln!();
+        }
+        sim_stop.store(true, Ordering::Relaxed);
+        ran
+    }
+
     /// The live loop on a thread of its own, `control`, which applies its real-time setting
     /// first (so that no other thread inherits it), waits for the other real-time threads
     /// (`others`) to have applied theirs, and says in one line what was not applied. With
@@ -685,24 +549,4 @@ fn spawn_sim(
             let r = run_realtime(&mut sim, &mut port, &SystemClock, &stop, None);
             r.map(|_| ()).map_err(|e| e.to_string())
         })?)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::ResetKeys;
-
-    #[test]
-    fn a_line_that_is_not_utf8_is_ignored_and_a_later_r_resets() {
-        let mut k = ResetKeys::default();
-        assert_eq!(k.feed(b"\xff\n"), 0);
-        assert_eq!(k.feed(b"r\n"), 1);
-        // Split across reads, with a carriage return, and `reset`.
-        assert_eq!(k.feed(b"res"), 0);
-        assert_eq!(k.feed(b"et\r\n x\n r \n"), 2);
-        // A line too long to be a key is ignored as a whole, even if it ends in `r`.
-        let mut long = vec![b' '; ResetKeys::MAX + 10];
-        long.extend_from_slice(b"r\n");
-        assert_eq!(k.feed(&long), 0);
-        assert_eq!(k.feed(b"\xc3\n\xff\xfer\nr\n"), 1);
-    }
 }

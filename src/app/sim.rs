@@ -1,5 +1,6 @@
 //! `cangate sim`: the simulated robot, device side, in real time on a bus until Ctrl-C,
-//! SIGTERM or `--duration`. A thin shell: files and signals here, the robot in [`crate::sim`].
+//! SIGTERM, SIGHUP, SIGQUIT or `--duration`. A thin shell: files and signals here, the robot
+//! in [`crate::sim`].
 //!
 //! The bus is `--bus IFACE` (a SocketCAN interface), else the config's bus of the first joint.
 //! When that is the in-process `sim` bus, the robot runs on a private in-process bus with
@@ -35,7 +36,7 @@ pub struct SimArgs {
     /// freeze:encoder1@1.5+0.5, busoff@2, estop@4, human:0.4@2 (repeatable).
     #[arg(long, value_name = "SPEC")]
     pub fault: Vec<String>,
-    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    /// Stop after this many seconds (default: until Ctrl-C, SIGTERM, SIGHUP or SIGQUIT).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
     /// Seed of the sensor noise and biases.

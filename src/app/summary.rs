@@ -43,9 +43,7 @@ impl Outcome {
     /// it before (3 and 4 stay).
     pub fn after_signal(self) -> Outcome {
         match self {
-            Outcome::Completed | Outcome::NotStarted | Outcome::Interrupted => {
-                Outcome::Interrupted
-            }
+            Outcome::Completed | Outcome::NotStarted | Outcome::Interrupted => Outcome::Interrupted,
             Outcome::ProtectiveStop | Outcome::EmergencyStop => self,
         }
     }
@@ -372,7 +370,10 @@ mod tests {
     fn a_signal_interrupts_a_run_unless_a_stop_ended_it_first() {
         assert_eq!(Outcome::Completed.after_signal(), Outcome::Interrupted);
         assert_eq!(Outcome::NotStarted.after_signal(), Outcome::Interrupted);
-        assert_eq!(Outcome::EmergencyStop.after_signal(), Outcome::EmergencyStop);
+        assert_eq!(
+            Outcome::EmergencyStop.after_signal(),
+            Outcome::EmergencyStop
+        );
         assert_eq!(
             Outcome::ProtectiveStop.after_signal(),
             Outcome::ProtectiveStop

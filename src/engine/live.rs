@@ -47,7 +47,7 @@ pub struct LiveOptions {
 /// The operator's side of the loop: shutdown and reset requests, what the loop reports back,
 /// and whether the companion on the other end of the ports (the simulated robot) still runs.
 pub trait Operator {
-    /// A controlled stop is asked for (Ctrl-C, SIGTERM).
+    /// A controlled stop is asked for (Ctrl-C, SIGTERM, SIGHUP, SIGQUIT).
     fn shutdown_asked(&self) -> bool;
     /// An operator reset is asked for (taken: true once per request).
     fn take_reset(&self) -> bool;
@@ -192,7 +192,8 @@ impl Loop<'_> {
             self.began = true;
             op.started(elapsed);
         }
-        if self.stop_asked || !(op.shutdown_asked() || opts.duration_s.is_some_and(|d| elapsed >= d))
+        if self.stop_asked
+            || !(op.shutdown_asked() || opts.duration_s.is_some_and(|d| elapsed >= d))
         {
             return;
         }

@@ -278,12 +278,8 @@ impl Recorder {
         on_failure: Option<FailureHook>,
     ) -> Result<Self, RecordError> {
         let (file, output) = open_target(path)?;
-        let mut rec = Self::on_writer(
-            BufWriter::with_capacity(1 << 20, file),
-            path,
-            o,
-            on_failure,
-        )?;
+        let mut rec =
+            Self::on_writer(BufWriter::with_capacity(1 << 20, file), path, o, on_failure)?;
         rec.output = output;
         Ok(rec)
     }
@@ -664,7 +660,12 @@ mod tests {
         let started = Instant::now();
         let mut i = 0;
         while !rec.failed() && started.elapsed() < Duration::from_secs(10) {
-            h.frame_dir(&Arc::from("robot"), &BusEvent::Frame(frame(i)), Direction::Rx, i);
+            h.frame_dir(
+                &Arc::from("robot"),
+                &BusEvent::Frame(frame(i)),
+                Direction::Rx,
+                i,
+            );
             i += 1;
             std::thread::sleep(Duration::from_millis(2));
         }
@@ -683,9 +684,18 @@ mod tests {
         }
         assert!(rec.dropped() >= 100, "{}", rec.dropped());
         drop(h);
-        let e = rec.finish_keeping_partial().expect_err("the recording failed");
-        assert!(matches!(e.error, RecordError::Flush { .. }), "{:?}", e.error);
-        assert!(e.partial.is_none(), "no temporary file behind a plain writer");
+        let e = rec
+            .finish_keeping_partial()
+            .expect_err("the recording failed");
+        assert!(
+            matches!(e.error, RecordError::Flush { .. }),
+            "{:?}",
+            e.error
+        );
+        assert!(
+            e.partial.is_none(),
+            "no temporary file behind a plain writer"
+        );
         assert!(rx.try_recv().is_err(), "the hook is called once");
     }
 

@@ -6,6 +6,7 @@ mod causes;
 mod dbc;
 mod decode_cli;
 mod devices;
+mod exits;
 mod gateway;
 mod layers;
 mod margins;

@@ -21,8 +21,7 @@ fn two_sim_buses_each_receive_their_own_streams_under_run() {
         ..RunOptions::default()
     };
     let config = cangate::config::validate(&loaded).expect("valid");
-    let summary =
-        run_gateway(&loaded, &config, &opts, StopRequest::default()).expect("run");
+    let summary = run_gateway(&loaded, &config, &opts, StopRequest::default()).expect("run");
     let rx = |bus: &str| summary.frames.get(bus).map_or(0, |f| f.rx);
     // Joints 1-3 and the IMU are on arm_a, joints 4-6 and the tool's sensors on arm_b. (A
     // debug build's 6-joint simulator does not keep real time on a loaded machine, so only
