@@ -195,19 +195,21 @@ fn a_bad_fault_is_usage_and_leaves_the_recording_untouched() {
             .output()
             .expect("run");
         let err = text(&out.stderr);
+        let short = &spec[..spec.len().min(40)];
+        assert_eq!(out.status.code(), Some(2), "{short}: {err}");
+        assert!(out.stdout.is_empty(), "{}", text(&out.stdout));
         assert_eq!(
-            out.status.code(),
-            Some(2),
-            "{}: {err}",
-            &spec[..spec.len().min(40)]
+            std::fs::read(&keep).expect("read"),
+            b"an earlier recording",
+            "{short}"
         );
+        assert_eq!(others(dir.path(), &["keep.mcap"]), Vec::<String>::new());
         assert!(err.contains("--fault '"), "{err}");
         assert!(
             err.len() < 600,
             "the spec is echoed whole: {} bytes",
             err.len()
         );
-        assert!(out.stdout.is_empty(), "{}", text(&out.stdout));
     }
     // `--fault` on a config with real buses is bad usage too (the robot is another process).
     let out = Command::new(CANGATE)
@@ -223,7 +225,7 @@ fn a_bad_fault_is_usage_and_leaves_the_recording_untouched() {
 }
 
 /// Defect 13: a `--summary-json` that cannot be written is found before the run (exit 2, no
-/// summary printed, no run); one that can is written at the end, in place of an older file.
+/// summary printed, no run, no file left behind).
 #[test]
 fn an_unwritable_summary_json_is_found_before_the_run() {
     let dir = tempfile::tempdir().expect("tempdir");
