@@ -70,7 +70,14 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         let on_failure = Box::new(|e: &crate::record::recorder::RecordError| {
             eprintln!("error: recording failed: {e}; recording stops");
         });
-        let recorder = Recorder::start_watched(&output, options, Some(on_failure))?;
+        let recorder = match Recorder::start_watched(&output, options, Some(on_failure)) {
+            Ok(r) => r,
+            // A file that cannot be created is bad usage (nothing was recorded).
+            Err(e @ crate::record::recorder::RecordError::Create { .. }) => {
+                return Err(usage(format!("-o {e}")));
+            }
+            Err(e) => return Err(e.into()),
+        };
         let handle = recorder
             .handle()
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;

@@ -112,9 +112,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     // The summary's file is written at the end, renamed into place; that it can be written is
     // found now, before the run (exit 2).
     let summary_out = match &args.summary_json {
-        Some(p) => Some(
-            Output::create(p).map_err(|e| usage(format!("--summary-json {}: {e}", p.display())))?,
-        ),
+        Some(p) => Some(Output::create(p).map_err(|e| {
+            let e = crate::record::recorder::without_temp_name(e);
+            usage(format!("--summary-json {}: {e}", p.display()))
+        })?),
         None => None,
     };
     let stop = StopRequest::default();
@@ -405,7 +406,13 @@ fn start_recorder(
     let on_failure = Box::new(move |e: &RecordError| {
         eprintln!("{nl}warning: recording failed: {e}; the run goes on unrecorded");
     });
-    Ok(Some(Recorder::start_watched(path, o, Some(on_failure))?))
+    match Recorder::start_watched(path, o, Some(on_failure)) {
+        Ok(r) => Ok(Some(r)),
+        // A file that cannot be created (no such directory, read-only) is bad usage, found
+        // before anything is sent.
+        Err(e @ RecordError::Create { .. }) => Err(usage(format!("--record {e}"))),
+        Err(e) => Err(e.into()),
+    }
 }
 
 /// The gateway's side of the in-process bus: every sim bus is the one in-process bus, and a

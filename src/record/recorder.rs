@@ -431,10 +431,24 @@ fn open_target(path: &Path) -> Result<(File, Option<Output>), RecordError> {
             Ok((f, None))
         }
         _ => {
-            let out = Output::create(path).map_err(create)?;
+            let out = Output::create(path).map_err(|e| create(without_temp_name(e)))?;
             let f = out.try_clone().map_err(create)?;
             Ok((f, Some(out)))
         }
+    }
+}
+
+/// The OS error alone, without the temporary file's name that `tempfile` appends to an error
+/// of [`Output::create`] (`… at path "dir/.name.XXXX.partial"`; its own source is lost): the
+/// callers name the target. The kind is kept.
+pub fn without_temp_name(e: std::io::Error) -> std::io::Error {
+    if e.raw_os_error().is_some() {
+        return e;
+    }
+    let text = e.to_string();
+    match text.find(" at path \"") {
+        Some(at) => std::io::Error::new(e.kind(), &text[..at]),
+        None => e,
     }
 }
 
@@ -535,6 +549,27 @@ mod tests {
     use std::error::Error as _;
 
     #[test]
+    fn an_existing_file_is_replaced_only_by_a_complete_recording() {
+        let d = tempfile::tempdir().expect("tempdir");
+        let path = d.path().join("rec.mcap");
+        std::fs::write(&path, b"old").expect("write");
+        let rec = Recorder::start(&path, BTreeMap::new(), Vec::new(), 16, 0).expect("start");
+        rec.handle()
+            .expect("handle")
+            .frame(&Arc::from("robot"), &BusEvent::Frame(frame(1)), 1);
+        assert_eq!(
+            std::fs::read(&path).expect("read"),
+            b"old",
+            "replaced early"
+        );
+        rec.finish().expect("finish");
+        let buf = std::fs::read(&path).expect("read");
+        assert!(mcap::Summary::read(&buf).expect("summary").is_some());
+        // Only the recording is left in the directory.
+        assert_eq!(std::fs::read_dir(d.path()).expect("dir").count(), 1);
+    }
+
+    #[test]
     fn a_file_that_cannot_be_created_is_named_with_its_io_cause() {
         let path = std::env::temp_dir()
             .join(format!("cangate-no-such-dir-{}", std::process::id()))
@@ -553,6 +588,8 @@ mod tests {
             .and_then(|s| s.downcast_ref::<std::io::Error>())
             .expect("the io error is the source");
         assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+        // Named once, by the target: not by the temporary file's name.
+        assert!(!e.to_string().contains(".partial"), "{e}");
     }
 
     #[test]

@@ -243,11 +243,24 @@ fn an_unwritable_summary_json_is_found_before_the_run() {
             .expect("run");
         let err = text(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{}: {err}", bad.display());
-        assert!(err.contains("--summary-json"), "{err}");
+        assert!(err.starts_with("error: --summary-json "), "{err}");
+        assert!(!err.contains(".partial"), "temporary name in: {err}");
         assert!(!err.contains(STARTED), "the run started: {err}");
         assert!(out.stdout.is_empty(), "{}", text(&out.stdout));
         assert!(t.elapsed() < Duration::from_secs(5), "{:?}", t.elapsed());
     }
+    // The recording's file likewise (exit 2, before the run).
+    let out = run_cmd(&["--fault", "estop@1", "--record", "/nonexistent/r.mcap"])
+        .output()
+        .expect("run");
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.starts_with("error: --record /nonexistent/r.mcap: No such file or directory"),
+        "{err}"
+    );
+    assert!(!err.contains(".partial"), "{err}");
+    assert!(!err.contains(STARTED), "the run started: {err}");
     assert_eq!(others(dir.path(), &["a-file"]), Vec::<String>::new());
 }
 

@@ -491,8 +491,10 @@ fn a_live_run_waits_for_the_reset_key_and_resims_with_its_resets() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     // A controlled end. On a loaded machine the start-up may not finish before the E-stop; the
     // run then waits stopped too, and ends "did not start" (exit 1) without a summary.
+    // The SIGTERM after the resets: interrupted (exit 5) unless a stop ended it first (3 or 4).
+    let not_enabled = stdout.contains("the drives were not enabled yet");
     match out.status.code() {
-        Some(0 | 3 | 4) => {
+        Some(0 | 3 | 4 | 5) if !not_enabled => {
             let s: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(&summary).expect("summary")).expect("json");
             assert!(
@@ -505,8 +507,8 @@ fn a_live_run_waits_for_the_reset_key_and_resims_with_its_resets() {
             );
         }
         // The same case ended by the SIGTERM while still waiting for fresh streams: the summary
-        // says the run never started (exit 1).
-        Some(1) if stderr.contains("did not start") || stdout.starts_with("run not started") => {}
+        // says the drives were never enabled (exit 5: interrupted).
+        Some(1 | 5) if stderr.contains("did not start") || not_enabled => {}
         other => panic!("exit {other:?}: {stdout}{stderr}"),
     }
     assert!(stderr.contains("reset"), "the key was answered: {stderr}");
