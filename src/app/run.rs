@@ -112,10 +112,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     // The summary's file is written at the end, renamed into place; that it can be written is
     // found now, before the run (exit 2).
     let summary_out = match &args.summary_json {
-        Some(p) => Some(Output::create(p).map_err(|e| {
-            let e = crate::record::recorder::without_temp_name(e);
-            usage(format!("--summary-json {}: {e}", p.display()))
-        })?),
+        Some(p) => Some(SummaryFile::create(p)?),
         None => None,
     };
     let stop = StopRequest::default();
@@ -145,10 +142,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     // be written is reported, and the exit code stays the outcome's (an E-stop is still 4).
     // The JSON first: a closed stdout must not lose it.
     if let Some(out) = summary_out {
-        let path = out.target().display().to_string();
-        if let Err(e) = write_json(out, &summary) {
-            eprintln!("error: --summary-json {path}: {e}");
-        }
+        out.write(&summary);
     }
     let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
     let mut out = std::io::stdout().lock();
@@ -203,11 +197,58 @@ fn checked(args: &RunArgs) -> anyhow::Result<(Loaded, Config)> {
     Ok((loaded, config))
 }
 
-/// Writes the JSON summary into `out` and renames it into place.
-fn write_json(mut out: Output, summary: &Summary) -> std::io::Result<()> {
-    serde_json::to_writer_pretty(&mut *out.file(), summary)?;
-    out.file().write_all(b"\n")?;
-    out.commit()
+/// Where `--summary-json` goes: a temporary file renamed onto the path at the end, or, for a
+/// path that is a device or a FIFO (`/dev/stdout`, a pipe), that file itself, which a rename
+/// would replace.
+enum SummaryFile {
+    Temp(Output),
+    Device(PathBuf, std::fs::File),
+}
+
+impl SummaryFile {
+    /// Opens it before the run: a path that cannot be written is bad usage (exit 2).
+    fn create(p: &std::path::Path) -> anyhow::Result<SummaryFile> {
+        let refused = |e: std::io::Error| usage(format!("--summary-json {}: {e}", p.display()));
+        match std::fs::metadata(p) {
+            Ok(m) if !m.is_file() && !m.is_dir() => {
+                let f = std::fs::OpenOptions::new()
+                    .write(true)
+                    .open(p)
+                    .map_err(refused)?;
+                Ok(SummaryFile::Device(p.to_path_buf(), f))
+            }
+            _ => Output::create(p)
+                .map(SummaryFile::Temp)
+                .map_err(|e| refused(crate::record::recorder::without_temp_name(e))),
+        }
+    }
+
+    /// Writes the summary (and renames it into place); a failure is reported, not returned:
+    /// it does not change how the run ended.
+    fn write(self, summary: &Summary) {
+        let (path, written) = match self {
+            SummaryFile::Temp(mut out) => {
+                let path = out.target().to_path_buf();
+                let r = serde_json::to_writer_pretty(&mut *out.file(), summary)
+                    .map_err(std::io::Error::from)
+                    .and_then(|()| out.file().write_all(b"\n"))
+                    .and_then(|()| out.commit());
+                (path, r)
+            }
+            SummaryFile::Device(path, mut f) => {
+                let r = serde_json::to_writer_pretty(&mut f, summary)
+                    .map_err(std::io::Error::from)
+                    .and_then(|()| f.write_all(b"\n"));
+                (path, r)
+            }
+        };
+        match written {
+            Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+                eprintln!("error: --summary-json {}: {e}", path.display());
+            }
+            _ => {}
+        }
+    }
 }
 
 /// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones (a mix,

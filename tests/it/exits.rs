@@ -561,6 +561,23 @@ fn a_run_shorter_than_its_start_names_the_startup_cause() {
         j["not_started"].as_str().is_some_and(|w| !w.is_empty()),
         "{j}"
     );
+    // A summary onto a device (`/dev/stdout`) is written there, not renamed over it.
+    let out = run_cmd(&[
+        "--no-record",
+        "--duration",
+        "0.2",
+        "--summary-json",
+        "/dev/stdout",
+    ])
+    .output()
+    .expect("run");
+    let stdout = text(&out.stdout);
+    assert!(stdout.contains("\"result\": \"not_started\""), "{stdout}");
+    let link = std::fs::symlink_metadata("/dev/stdout").expect("/dev/stdout");
+    assert!(
+        !link.file_type().is_file(),
+        "/dev/stdout was replaced by a file"
+    );
 }
 
 /// Defect 20: a full stdout is a runtime failure (exit 1, naming ENOSPC) and a closed one is
