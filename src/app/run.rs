@@ -12,7 +12,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail};
 
 use super::realtime::{Realtime, Role};
-use super::summary::{RecordingSummary, Summary, print_summary, summarize};
+use super::summary::{RecordingSummary, Summary, SummaryFile, print_summary, summarize};
 use super::usage;
 use crate::can::socketcan::{SocketCanBus, SocketCanOptions};
 use crate::can::virtual_bus::{NodeOptions, VirtualBus, VirtualNode};
@@ -22,7 +22,6 @@ use crate::engine::Engine;
 use crate::engine::journal::{Journal, WAIT_FOR_RESET_KEY, recording_options};
 use crate::engine::live::{self, LiveError, LiveOptions, LiveStats};
 use crate::engine::port::{LiveBus, LivePorts};
-use crate::files::Output;
 use crate::gateway::Gateway;
 use crate::record::recorder::{RecordError, Recorder};
 use crate::sim::SimRobot;
@@ -195,60 +194,6 @@ fn checked(args: &RunArgs) -> anyhow::Result<(Loaded, Config)> {
         }
     }
     Ok((loaded, config))
-}
-
-/// Where `--summary-json` goes: a temporary file renamed onto the path at the end, or, for a
-/// path that is a device or a FIFO (`/dev/stdout`, a pipe), that file itself, which a rename
-/// would replace.
-enum SummaryFile {
-    Temp(Output),
-    Device(PathBuf, std::fs::File),
-}
-
-impl SummaryFile {
-    /// Opens it before the run: a path that cannot be written is bad usage (exit 2).
-    fn create(p: &std::path::Path) -> anyhow::Result<SummaryFile> {
-        let refused = |e: std::io::Error| usage(format!("--summary-json {}: {e}", p.display()));
-        match std::fs::metadata(p) {
-            Ok(m) if !m.is_file() && !m.is_dir() => {
-                let f = std::fs::OpenOptions::new()
-                    .write(true)
-                    .open(p)
-                    .map_err(refused)?;
-                Ok(SummaryFile::Device(p.to_path_buf(), f))
-            }
-            _ => Output::create(p)
-                .map(SummaryFile::Temp)
-                .map_err(|e| refused(crate::record::recorder::without_temp_name(e))),
-        }
-    }
-
-    /// Writes the summary (and renames it into place); a failure is reported, not returned:
-    /// it does not change how the run ended.
-    fn write(self, summary: &Summary) {
-        let (path, written) = match self {
-            SummaryFile::Temp(mut out) => {
-                let path = out.target().to_path_buf();
-                let r = serde_json::to_writer_pretty(&mut *out.file(), summary)
-                    .map_err(std::io::Error::from)
-                    .and_then(|()| out.file().write_all(b"\n"))
-                    .and_then(|()| out.commit());
-                (path, r)
-            }
-            SummaryFile::Device(path, mut f) => {
-                let r = serde_json::to_writer_pretty(&mut f, summary)
-                    .map_err(std::io::Error::from)
-                    .and_then(|()| f.write_all(b"\n"));
-                (path, r)
-            }
-        };
-        match written {
-            Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
-                eprintln!("error: --summary-json {}: {e}", path.display());
-            }
-            _ => {}
-        }
-    }
 }
 
 /// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones (a mix,
