@@ -1,5 +1,6 @@
 //! `cangate sim`: the simulated robot, device side, in real time on a bus until Ctrl-C,
-//! SIGTERM or `--duration`. A thin shell: files and signals here, the robot in [`crate::sim`].
+//! SIGTERM, SIGHUP, SIGQUIT or `--duration`. A thin shell: files and signals here, the robot
+//! in [`crate::sim`].
 //!
 //! The bus is `--bus IFACE` (a SocketCAN interface), else the config's bus of the first joint.
 //! When that is the in-process `sim` bus, the robot runs on a private in-process bus with
@@ -35,7 +36,7 @@ pub struct SimArgs {
     /// freeze:encoder1@1.5+0.5, busoff@2, estop@4, human:0.4@2 (repeatable).
     #[arg(long, value_name = "SPEC")]
     pub fault: Vec<String>,
-    /// Stop after this many seconds (default: until Ctrl-C or SIGTERM).
+    /// Stop after this many seconds (default: until Ctrl-C, SIGTERM, SIGHUP or SIGQUIT).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
     /// Seed of the sensor noise and biases.
@@ -75,7 +76,7 @@ pub fn build_robot(
         .map_err(|e| usage(format!("{file_name}: {e}")))?;
     for f in faults {
         sim.add_fault_spec(f)
-            .map_err(|e| usage(format!("--fault {e}")))?;
+            .map_err(|e| super::fault_usage(f, &e))?;
     }
     Ok((sim, config))
 }
@@ -191,7 +192,7 @@ fn sim_interface(args: &SimArgs, config: &config::Config) -> anyhow::Result<Inte
     })
 }
 
-/// A thread that sets `s` on Ctrl-C or SIGTERM, and ends when `s` is set.
+/// A thread that sets `s` on Ctrl-C, SIGTERM, SIGHUP or SIGQUIT, and ends when `s` is set.
 fn spawn_signal_thread(s: Arc<AtomicBool>) -> anyhow::Result<std::thread::JoinHandle<()>> {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -205,7 +206,7 @@ fn spawn_signal_thread(s: Arc<AtomicBool>) -> anyhow::Result<std::thread::JoinHa
                 }
             };
             tokio::select! {
-                () = super::shutdown_signal() => {}
+                _ = super::shutdown_signal() => {}
                 () = poll => {}
             }
             s.store(true, Ordering::Relaxed);

@@ -9,6 +9,7 @@ mod dbc;
 mod dbc_input;
 mod decode_cli;
 mod devices;
+mod exits;
 mod gateway;
 mod layers;
 mod margins;
