@@ -208,7 +208,8 @@ impl Output {
         let tmp = tempfile::Builder::new()
             .prefix(&format!(".{name}."))
             .suffix(".partial")
-            .tempfile_in(&dir)?;
+            .tempfile_in(&dir)
+            .map_err(without_temp_name)?;
         Ok(Output {
             inner: Inner::Temp(tmp),
             target: target.to_path_buf(),
@@ -267,6 +268,20 @@ impl Output {
             }
             Inner::Device(_) => Ok(self.target),
         }
+    }
+}
+
+/// The OS error alone, without the temporary file's name that `tempfile` appends to a failed
+/// create (`… at path "dir/.name.XXXX.partial"`, its source lost): the callers name the
+/// target. The kind is kept.
+fn without_temp_name(e: std::io::Error) -> std::io::Error {
+    if e.raw_os_error().is_some() {
+        return e;
+    }
+    let text = e.to_string();
+    match text.find(" at path \"") {
+        Some(at) => std::io::Error::new(e.kind(), &text[..at]),
+        None => e,
     }
 }
 
@@ -335,7 +350,9 @@ mod tests {
         out.commit().expect("commit");
         assert_eq!(std::fs::read(&target).expect("read"), b"new");
         assert_eq!(std::fs::read_dir(d.path()).expect("dir").count(), 1);
-        assert!(Output::create(&d.path().join("missing/out.mcap")).is_err());
+        let e = Output::create(&d.path().join("missing/out.mcap")).expect_err("no such dir");
+        assert_eq!(e.kind(), std::io::ErrorKind::NotFound);
+        assert!(!e.to_string().contains(".partial"), "{e}");
         assert!(Output::create(d.path()).is_err());
     }
 

@@ -246,49 +246,25 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
 /// Where `--summary-json` goes: a temporary file renamed onto the path at the end, or, for a
 /// path that is a device or a FIFO (`/dev/stdout`, a pipe), that file itself, which a rename
 /// would replace.
-pub enum SummaryFile {
-    Temp(crate::files::Output),
-    Device(std::path::PathBuf, std::fs::File),
-}
+pub struct SummaryFile(crate::files::Output);
 
 impl SummaryFile {
     /// Opens it before the run: a path that cannot be written is bad usage (exit 2).
     pub fn create(p: &std::path::Path) -> anyhow::Result<SummaryFile> {
-        let refused =
-            |e: std::io::Error| super::usage(format!("--summary-json {}: {e}", p.display()));
-        match std::fs::metadata(p) {
-            Ok(m) if !m.is_file() && !m.is_dir() => {
-                let f = std::fs::OpenOptions::new()
-                    .write(true)
-                    .open(p)
-                    .map_err(refused)?;
-                Ok(SummaryFile::Device(p.to_path_buf(), f))
-            }
-            _ => crate::files::Output::create(p)
-                .map(SummaryFile::Temp)
-                .map_err(|e| refused(crate::record::recorder::without_temp_name(e))),
-        }
+        crate::files::Output::create(p)
+            .map(SummaryFile)
+            .map_err(|e| super::usage(format!("--summary-json {}: {e}", p.display())))
     }
 
     /// Writes the summary (and renames it into place); a failure is reported, not returned:
     /// it does not change how the run ended.
     pub fn write(self, summary: &Summary) {
-        let (path, written) = match self {
-            SummaryFile::Temp(mut out) => {
-                let path = out.target().to_path_buf();
-                let r = serde_json::to_writer_pretty(&mut *out.file(), summary)
-                    .map_err(std::io::Error::from)
-                    .and_then(|()| std::io::Write::write_all(out.file(), b"\n"))
-                    .and_then(|()| out.commit());
-                (path, r)
-            }
-            SummaryFile::Device(path, mut f) => {
-                let r = serde_json::to_writer_pretty(&mut f, summary)
-                    .map_err(std::io::Error::from)
-                    .and_then(|()| std::io::Write::write_all(&mut f, b"\n"));
-                (path, r)
-            }
-        };
+        let mut out = self.0;
+        let path = out.target().to_path_buf();
+        let written = serde_json::to_writer_pretty(&mut *out.file(), summary)
+            .map_err(std::io::Error::from)
+            .and_then(|()| std::io::Write::write_all(out.file(), b"\n"))
+            .and_then(|()| out.commit());
         match written {
             Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
                 eprintln!("error: --summary-json {}: {e}", path.display());

@@ -415,41 +415,16 @@ impl Recorder {
     }
 }
 
-/// Opens the file the recording is written to: a temporary file beside `path`, or `path`
-/// itself when it is a device or a FIFO (`/dev/null`, a pipe), which a rename would replace.
+/// Opens the file the recording is written to ([`Output`]: a temporary file beside `path`, or
+/// `path` itself when it is a device or a FIFO, which a rename would replace).
 fn open_target(path: &Path) -> Result<(File, Option<Output>), RecordError> {
     let create = |source| RecordError::Create {
         path: path.to_path_buf(),
         source,
     };
-    match std::fs::metadata(path) {
-        Ok(m) if !m.is_file() && !m.is_dir() => {
-            let f = std::fs::OpenOptions::new()
-                .write(true)
-                .open(path)
-                .map_err(create)?;
-            Ok((f, None))
-        }
-        _ => {
-            let out = Output::create(path).map_err(|e| create(without_temp_name(e)))?;
-            let f = out.try_clone().map_err(create)?;
-            Ok((f, Some(out)))
-        }
-    }
-}
-
-/// The OS error alone, without the temporary file's name that `tempfile` appends to an error
-/// of [`Output::create`] (`… at path "dir/.name.XXXX.partial"`; its own source is lost): the
-/// callers name the target. The kind is kept.
-pub fn without_temp_name(e: std::io::Error) -> std::io::Error {
-    if e.raw_os_error().is_some() {
-        return e;
-    }
-    let text = e.to_string();
-    match text.find(" at path \"") {
-        Some(at) => std::io::Error::new(e.kind(), &text[..at]),
-        None => e,
-    }
+    let out = Output::create(path).map_err(create)?;
+    let f = out.try_clone().map_err(create)?;
+    Ok((f, Some(out)))
 }
 
 /// Name of the metadata record written at the end: `{"dropped": N}`, the messages the queue
