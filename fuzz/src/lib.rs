@@ -47,7 +47,9 @@ fn payloads(len: usize) -> [Vec<u8>; 3] {
     [
         vec![0u8; len],
         vec![0xFFu8; len],
-        (0..len).map(|i| (i as u8).wrapping_mul(37) ^ 0xA5).collect(),
+        (0..len)
+            .map(|i| (i as u8).wrapping_mul(37) ^ 0xA5)
+            .collect(),
     ]
 }
 

@@ -14,10 +14,15 @@ use std::sync::OnceLock;
 use proptest::prelude::*;
 use proptest::sample::Index;
 
+/// Saved inputs: (file name, bytes).
+type Corpus = Vec<(String, Vec<u8>)>;
+
 /// The saved corpus of `target`, sorted by file name.
-fn load_corpus(target: &str) -> Vec<(String, Vec<u8>)> {
-    let dir: PathBuf = harness::repo_root().join("tests/fixtures/fuzz").join(target);
-    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(&dir)
+fn load_corpus(target: &str) -> Corpus {
+    let dir: PathBuf = harness::repo_root()
+        .join("tests/fixtures/fuzz")
+        .join(target);
+    let mut files: Corpus = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .flatten()
         .filter(|e| e.path().is_file())
@@ -33,7 +38,7 @@ fn load_corpus(target: &str) -> Vec<(String, Vec<u8>)> {
 
 /// The corpus of `target`, read once per test binary.
 fn corpus(target: &str) -> &'static [(String, Vec<u8>)] {
-    static ALL: OnceLock<Vec<(String, Vec<(String, Vec<u8>)>)>> = OnceLock::new();
+    static ALL: OnceLock<Vec<(String, Corpus)>> = OnceLock::new();
     let all = ALL.get_or_init(|| {
         harness::TARGETS
             .iter()
@@ -58,7 +63,11 @@ fn must_not_panic(target: &str, what: &str, data: &[u8]) {
 
 fn replay(target: &str) {
     for (name, data) in corpus(target) {
-        must_not_panic(target, &format!("tests/fixtures/fuzz/{target}/{name}"), data);
+        must_not_panic(
+            target,
+            &format!("tests/fixtures/fuzz/{target}/{name}"),
+            data,
+        );
     }
 }
 

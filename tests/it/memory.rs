@@ -72,7 +72,10 @@ impl Outcome {
             "exit {code}, expected one of {codes:?}: {ctx}"
         );
         for n in names {
-            assert!(self.stderr.contains(n), "the error does not name {n:?}: {ctx}");
+            assert!(
+                self.stderr.contains(n),
+                "the error does not name {n:?}: {ctx}"
+            );
         }
         let lower = self.stderr.to_lowercase();
         assert!(
