@@ -173,7 +173,7 @@ fn open_routes(
             error_frames: false,
             ..SocketCanOptions::default()
         };
-        out.push(SocketCanBus::open(name, &opts).map_err(|e| usage(e.to_string()))?);
+        out.push(SocketCanBus::open(name, &opts)?);
     }
     Ok(Buses { route, out })
 }

@@ -32,6 +32,7 @@ use mcap::records::{MessageHeader, Record, op};
 
 use super::logfile::Damage;
 
+mod layout;
 mod parts;
 
 use parts::{Defs, Summary, attachment, attachment_header, decompress, read_summary, record_at};
@@ -265,7 +266,7 @@ impl<E> Walker<'_, '_, E> {
                     self.plain_record(&format!("byte {pos}"), op, body, false)?;
                 }
                 op::ATTACHMENT => self.attachment(pos, body)?,
-                op::METADATA => match mcap::read::parse_record(op, body) {
+                op::METADATA => match layout::parse(op, body) {
                     Ok(Record::Metadata(m)) => (self.visit)(Item::Metadata {
                         name: &m.name,
                         entries: &m.metadata,
@@ -330,7 +331,7 @@ impl<E> Walker<'_, '_, E> {
         if let Some(at) = end.data_end
             && d.is_empty()
             && let Ok((_, body, e)) = record_at(buf, at)
-            && let Ok(Record::DataEnd(de)) = mcap::read::parse_record(op::DATA_END, &buf[body..e])
+            && let Ok(Record::DataEnd(de)) = layout::parse(op::DATA_END, &buf[body..e])
             && de.data_section_crc != 0
             && crc32fast::hash(&buf[..at]) != de.data_section_crc
         {
@@ -379,7 +380,7 @@ impl<E> Walker<'_, '_, E> {
         body: &[u8],
         suspect: bool,
     ) -> Result<(), E> {
-        match mcap::read::parse_record(op, body) {
+        match layout::parse(op, body) {
             Ok(Record::Message { header, data }) => self.message(&header, &data),
             Ok(rec) => {
                 self.defs.take(rec, suspect);

@@ -703,6 +703,23 @@ fn a_missing_can_interface_is_exit_1_for_record() {
     assert_eq!(others(dir.path(), &[]), Vec::<String>::new());
 }
 
+/// Defect 21, replay's side: a missing interface is a runtime failure (exit 1), as for record,
+/// sim and run.
+#[test]
+fn a_missing_can_interface_is_exit_1_for_replay() {
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("dbc/robot-sample.log");
+    let out = Command::new(CANGATE)
+        .args(["replay", log.to_str().expect("utf8"), "--bus", "cgnone7"])
+        .output()
+        .expect("replay");
+    let err = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cgnone7") || err.contains("no SocketCAN support"),
+        "{err}"
+    );
+}
+
 /// Defect 6, decode's side: a device or a directory as the log is refused at once (exit 1,
 /// named); stdin and a FIFO are still read.
 #[test]

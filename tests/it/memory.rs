@@ -438,3 +438,46 @@ fn resim_of_a_zstd_bomb_stays_under_768_mib() {
     // Not a run recording (no journal), or a damaged one.
     o.assert_contained(&[1, 2], &[path_str(&bomb)]);
 }
+
+/// The `mcap` fuzz target's finding: a 103-byte file whose top-level Schema record claims a
+/// name of 0xAAAAAAAA bytes, which the `mcap` crate reserved before reading (2.9 GB).
+fn schema_name_past_its_record(dir: &Path) -> PathBuf {
+    let mut schema = 1u16.to_le_bytes().to_vec();
+    schema.extend_from_slice(&0xAAAA_AAAAu32.to_le_bytes());
+    schema.extend_from_slice(&[0; 12]);
+    let mut f = b"\x89MCAP0\r\n".to_vec();
+    let mut header = mcap_string("");
+    header.extend(mcap_string("fuzz"));
+    f.extend(record(0x01, &header));
+    f.extend(record(0x03, &schema));
+    f.extend(record(0x0F, &0u32.to_le_bytes()));
+    f.extend(record(0x02, &[0; 20]));
+    f.extend_from_slice(b"\x89MCAP0\r\n");
+    let p = dir.join("schema.mcap");
+    std::fs::write(&p, f).expect("write");
+    p
+}
+
+#[test]
+fn a_length_inside_a_record_past_its_end_is_damage_under_256_mib() {
+    let dir = tmp();
+    let bad = schema_name_past_its_record(dir.path());
+    let out = dir.path().join("out.log");
+    let o = run_limited(
+        "convert schema.mcap out.log",
+        &["convert", path_str(&bad), path_str(&out)],
+        256,
+        Duration::from_secs(60),
+        0,
+    );
+    o.assert_contained(&[1], &[path_str(&bad), "field 2 claims 2863311530 bytes"]);
+    let out = dir.path().join("out.mcap");
+    let o = run_limited(
+        "resim schema.mcap",
+        &["resim", path_str(&bad), "-o", path_str(&out)],
+        256,
+        Duration::from_secs(60),
+        0,
+    );
+    o.assert_contained(&[1, 2], &[path_str(&bad)]);
+}

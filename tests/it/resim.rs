@@ -167,7 +167,12 @@ fn resim_with_a_changed_gain_reports_the_first_difference() {
     let changed = parse(&text, &base.path).expect("config");
     let r = resim(&j, &changed, &tmp("gain.resim.mcap")).expect("resim");
     let d = r.first_frame_difference.expect("a difference");
-    assert!(d.contains("recorded robot 101#"), "{d}");
+    // Computed torque couples the joints through B(q): joint 1's gain moves either drive's
+    // command first.
+    assert!(
+        d.contains("recorded robot 101#") || d.contains("recorded robot 102#"),
+        "{d}"
+    );
     assert!(d.contains(" s: "), "the difference says when: {d}");
     // The same config: identical.
     let same = resim(&j, &base, &tmp("gain.same.mcap")).expect("resim");

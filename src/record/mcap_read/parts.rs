@@ -120,7 +120,7 @@ pub(super) fn read_summary(buf: &[u8], late: &mut Damages) -> Option<Summary> {
         let Ok((op, body, end)) = record_at(section, pos) else {
             break;
         };
-        match mcap::read::parse_record(op, &section[body..end]) {
+        match super::layout::parse(op, &section[body..end]) {
             Ok(rec @ (Record::Schema { .. } | Record::Channel(_))) => s.defs.take(rec, false),
             Ok(Record::ChunkIndex(ix)) => {
                 s.chunks.insert(ix.chunk_start_offset, ix.chunk_length);
@@ -164,14 +164,14 @@ pub(super) fn attachment(body: &[u8]) -> Result<Record<'_>, String> {
     if body.len() < header_len {
         return Err("attachment is cut short".into());
     }
-    mcap::read::parse_record(op::ATTACHMENT, body).map_err(|e| e.to_string())
+    super::layout::parse(op::ATTACHMENT, body).map_err(|e| e.to_string())
 }
 
 /// Why a chunk's bytes could not be had at all.
 #[derive(Debug, thiserror::Error)]
 pub(super) enum ChunkError {
     #[error("{0}")]
-    Parse(mcap::McapError),
+    Parse(super::layout::ParseError),
     #[error("chunk claims {0} bytes uncompressed, more than the {MAX_CHUNK_BYTES} read")]
     TooLarge(u64),
     #[error("{compression} chunk does not decompress: {source}")]
@@ -192,7 +192,7 @@ pub(super) struct Plain<'a> {
 /// Decompresses a chunk body once, within its declared size.
 pub(super) fn decompress(body: &[u8]) -> Result<Plain<'_>, ChunkError> {
     let Record::Chunk { header, data } =
-        mcap::read::parse_record(op::CHUNK, body).map_err(ChunkError::Parse)?
+        super::layout::parse(op::CHUNK, body).map_err(ChunkError::Parse)?
     else {
         return Err(ChunkError::Compression("?".into()));
     };
