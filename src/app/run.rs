@@ -68,6 +68,20 @@ pub struct RunArgs {
     /// a real robot's config (say config/examples/arm6-fd.toml) with no robot and no CAN.
     #[arg(long)]
     pub sim: bool,
+    /// What a recording that fails during the run (a full disk) does: `continue` warns and
+    /// runs on unrecorded; `stop` ends the run with a controlled stop (exit 1).
+    #[arg(long, value_enum, default_value_t = OnRecordFailure::Continue)]
+    pub on_record_failure: OnRecordFailure,
+}
+
+/// What a recording that fails during the run does to the run.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OnRecordFailure {
+    /// Warn at once and run on, unrecorded.
+    #[default]
+    Continue,
+    /// Warn at once and end the run with a controlled stop.
+    Stop,
 }
 
 /// How to run.
@@ -89,6 +103,8 @@ pub struct RunOptions {
     pub startup_timeout_s: f64,
     /// After a stop, wait for an operator reset (a line `r` on stdin) instead of ending.
     pub wait_for_reset: bool,
+    /// What a failed recording does to the run.
+    pub on_record_failure: OnRecordFailure,
 }
 
 impl Default for RunOptions {
@@ -102,6 +118,7 @@ impl Default for RunOptions {
             status_line: false,
             startup_timeout_s: 5.0,
             wait_for_reset: false,
+            on_record_failure: OnRecordFailure::Continue,
         }
     }
 }
@@ -133,6 +150,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         seed: args.seed,
         spin_us: args.spin_us,
         wait_for_reset: args.wait_reset,
+        on_record_failure: args.on_record_failure,
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
         ..RunOptions::default()
     };
@@ -264,7 +282,8 @@ pub fn run_gateway(
     }
     let clock: Arc<dyn Clock> = Arc::new(SystemClock);
     let t0 = clock.now_ns();
-    let recorder = start_recorder(loaded, opts, t0, &db)?;
+    let record_failed = Arc::new(AtomicBool::new(false));
+    let recorder = start_recorder(loaded, opts, t0, &db, record_failed.clone())?;
     let bus_names: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
     let joint_names: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
     let journal = recorder
@@ -278,6 +297,8 @@ pub fn run_gateway(
         reset_asked,
         status_line: opts.status_line,
         sim: None,
+        record_stop: (opts.on_record_failure == OnRecordFailure::Stop)
+            .then(|| record_failed.clone()),
     };
     let control = Control {
         realtime: &realtime,
@@ -300,6 +321,10 @@ pub fn run_gateway(
     summary.recording = recording;
     if let Some(sig) = stop.signal() {
         summary.interrupted_by(sig.name());
+    } else if opts.on_record_failure == OnRecordFailure::Stop
+        && record_failed.load(Ordering::Relaxed)
+    {
+        summary.stopped_by_recording_failure();
     }
     Ok(summary)
 }
@@ -379,6 +404,7 @@ fn start_recorder(
     opts: &RunOptions,
     t0: u64,
     db: &Arc<crate::dbc::Database>,
+    failed: Arc<AtomicBool>,
 ) -> anyhow::Result<Option<Recorder>> {
     let Some(path) = &opts.record else {
         return Ok(None);
@@ -389,8 +415,13 @@ fn start_recorder(
         opts.wait_for_reset.to_string(),
     );
     let nl = if opts.status_line { "\n" } else { "" };
+    let then = match opts.on_record_failure {
+        OnRecordFailure::Continue => "the run goes on unrecorded",
+        OnRecordFailure::Stop => "the run stops (--on-record-failure stop)",
+    };
     let on_failure = Box::new(move |e: &RecordError| {
-        eprintln!("{nl}warning: recording failed: {e}; the run goes on unrecorded");
+        failed.store(true, Ordering::Relaxed);
+        eprintln!("{nl}warning: recording failed: {e}; {then}");
     });
     match Recorder::start_watched(path, o, Some(on_failure)) {
         Ok(r) => Ok(Some(r)),

@@ -25,6 +25,9 @@ pub enum Outcome {
     /// A signal (SIGINT, SIGTERM, SIGHUP, SIGQUIT) ended it with a controlled stop, and no
     /// stop had ended it before (the summary's `signal` names it).
     Interrupted,
+    /// The recording failed and `--on-record-failure stop` ended the run with a controlled
+    /// stop, and no stop had ended it before.
+    RecordingFailed,
 }
 
 impl Outcome {
@@ -35,6 +38,7 @@ impl Outcome {
             Outcome::ProtectiveStop => crate::exit::PROTECTIVE_STOP,
             Outcome::NotStarted => crate::exit::RUNTIME,
             Outcome::Interrupted => crate::exit::INTERRUPTED,
+            Outcome::RecordingFailed => crate::exit::RUNTIME,
             Outcome::Completed => crate::exit::OK,
         }
     }
@@ -43,8 +47,20 @@ impl Outcome {
     /// it before (3 and 4 stay).
     pub fn after_signal(self) -> Outcome {
         match self {
-            Outcome::Completed | Outcome::NotStarted | Outcome::Interrupted => Outcome::Interrupted,
+            Outcome::Completed
+            | Outcome::NotStarted
+            | Outcome::Interrupted
+            | Outcome::RecordingFailed => Outcome::Interrupted,
             Outcome::ProtectiveStop | Outcome::EmergencyStop => self,
+        }
+    }
+
+    /// The outcome when a failed recording stopped the run (`--on-record-failure stop`): a
+    /// stop before it keeps its outcome.
+    pub fn after_recording_failure(self) -> Outcome {
+        match self {
+            Outcome::Completed | Outcome::NotStarted => Outcome::RecordingFailed,
+            other => other,
         }
     }
 
@@ -56,6 +72,7 @@ impl Outcome {
             Outcome::EmergencyStop => "emergency stop",
             Outcome::NotStarted => "not started",
             Outcome::Interrupted => "interrupted",
+            Outcome::RecordingFailed => "stopped: the recording failed",
         }
     }
 }
@@ -148,6 +165,12 @@ impl Summary {
     /// (emergency stop) or 5 (interrupted by a signal).
     pub fn exit_code(&self) -> u8 {
         self.result.exit_code()
+    }
+
+    /// The recording failed and `--on-record-failure stop` stopped the run: unless a stop
+    /// had already ended it (3 or 4), it ended for that (exit 1).
+    pub fn stopped_by_recording_failure(&mut self) {
+        self.result = self.result.after_recording_failure();
     }
 
     /// The run was asked to stop by `signal`: unless a stop had already ended it (which keeps
@@ -413,5 +436,20 @@ mod tests {
         assert_eq!(Outcome::Interrupted.exit_code(), crate::exit::INTERRUPTED);
         let json = serde_json::to_string(&Outcome::Interrupted).expect("json");
         assert_eq!(json, "\"interrupted\"");
+    }
+
+    #[test]
+    fn a_failed_recording_ends_a_run_with_exit_1_unless_a_stop_ended_it_first() {
+        let failed = Outcome::Completed.after_recording_failure();
+        assert_eq!(failed, Outcome::RecordingFailed);
+        assert_eq!(failed.exit_code(), crate::exit::RUNTIME);
+        assert_eq!(
+            Outcome::EmergencyStop.after_recording_failure(),
+            Outcome::EmergencyStop
+        );
+        assert_eq!(
+            serde_json::to_string(&failed).expect("json"),
+            "\"recording_failed\""
+        );
     }
 }

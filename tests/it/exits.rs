@@ -288,16 +288,11 @@ fn a_closed_stdout_keeps_the_estop_code_and_the_json_summary() {
     assert_eq!(others(dir.path(), &["s.json"]), Vec::<String>::new());
 }
 
-/// Defect 2 and "ENOSPC is never named": `run --record` onto a 1 MiB tmpfs that fills up
-/// during the run. The run warns at once naming ENOSPC, goes on, and ends with its summary,
-/// its E-stop, exit 4 and the recording's failure (text and JSON); the existing file at the
-/// path is left as it was and the part recorded is kept under its temporary name.
-///
-/// Needs root for the mount (CI runs as root); it runs in a private mount namespace
-/// (`unshare -m`), so nothing stays mounted. A refused mount fails the test, saying why.
-#[test]
-fn a_full_disk_mid_run_keeps_the_summary_the_stops_and_the_exit_code() {
-    let _g = crate::resim::live_runs();
+/// Runs `run --sim` on the 50 Hz config with `args`, recording onto a 1 MiB tmpfs (in a
+/// private mount namespace) with about 60 KB left: the recording fails at its first chunk.
+/// Returns the directory holding `stdout`, `stderr`, `rc`, `s.json`, `rec.mcap` (what is at
+/// the path afterwards), `partial.mcap` and `ls`, and the tmpfs path.
+fn run_on_a_full_disk(args: &str) -> (tempfile::TempDir, PathBuf) {
     let out_dir = tempfile::tempdir().expect("tempdir");
     let small = out_dir.path().join("small");
     std::fs::create_dir(&small).expect("mkdir");
@@ -309,7 +304,7 @@ fn a_full_disk_mid_run_keeps_the_summary_the_stops_and_the_exit_code() {
         printf 'an earlier recording' > "$SMALL/rec.mcap"
         head -c 987136 /dev/zero > "$SMALL/filler"
         set +e
-        "$CANGATE" run --sim --spin-us 0 --config "$CONFIG" --fault estop@3 \
+        "$CANGATE" run --sim --spin-us 0 --config "$CONFIG" $ARGS \
             --record "$SMALL/rec.mcap" --summary-json "$OUT/s.json" > "$OUT/stdout" 2> "$OUT/stderr"
         echo $? > "$OUT/rc"
         cp "$SMALL/rec.mcap" "$OUT/rec.mcap"
@@ -322,6 +317,7 @@ fn a_full_disk_mid_run_keeps_the_summary_the_stops_and_the_exit_code() {
         .env("OUT", out_dir.path())
         .env("CANGATE", CANGATE)
         .env("CONFIG", faults_config())
+        .env("ARGS", args)
         .output();
     let run = match run {
         Ok(r) => r,
@@ -333,6 +329,20 @@ fn a_full_disk_mid_run_keeps_the_summary_the_stops_and_the_exit_code() {
         run.status.code(),
         text(&run.stderr)
     );
+    (out_dir, small)
+}
+
+/// Defect 2 and "ENOSPC is never named": `run --record` onto a 1 MiB tmpfs that fills up
+/// during the run. The run warns at once naming ENOSPC, goes on, and ends with its summary,
+/// its E-stop, exit 4 and the recording's failure (text and JSON); the existing file at the
+/// path is left as it was and the part recorded is kept under its temporary name.
+///
+/// Needs root for the mount (CI runs as root); it runs in a private mount namespace
+/// (`unshare -m`), so nothing stays mounted. A refused mount fails the test, saying why.
+#[test]
+fn a_full_disk_mid_run_keeps_the_summary_the_stops_and_the_exit_code() {
+    let _g = crate::resim::live_runs();
+    let (out_dir, small) = run_on_a_full_disk("--fault estop@3");
     let read = |n: &str| std::fs::read_to_string(out_dir.path().join(n)).unwrap_or_default();
     let (stdout, stderr) = (read("stdout"), read("stderr"));
     assert_eq!(read("rc").trim(), "4", "{stdout}{stderr}");
@@ -397,6 +407,35 @@ fn a_recording_onto_dev_full_names_enospc() {
     );
     // Refused at the start (exit 1) or reported at the end next to the E-stop (exit 4).
     assert!(matches!(out.status.code(), Some(1 | 4)), "{err}");
+}
+
+/// Issue 13: a full disk "stops in a controlled way, as configured": with
+/// `--on-record-failure stop` the failed recording ends the run (a controlled stop, exit 1),
+/// and the summary says why.
+#[test]
+fn a_failed_recording_stops_the_run_when_asked() {
+    let _g = crate::resim::live_runs();
+    let (out_dir, _) = run_on_a_full_disk("--on-record-failure stop --duration 8");
+    let read = |n: &str| std::fs::read_to_string(out_dir.path().join(n)).unwrap_or_default();
+    let (stdout, err) = (read("stdout"), read("stderr"));
+    assert_eq!(read("rc").trim(), "1", "{stdout}{err}");
+    assert!(
+        err.contains("No space left on device (os error 28)")
+            && err.contains("the run stops (--on-record-failure stop)"),
+        "{err}"
+    );
+    assert!(
+        stdout.starts_with("run stopped: the recording failed after "),
+        "{stdout}"
+    );
+    let j = json(&out_dir.path().join("s.json"));
+    assert_eq!(j["result"], "recording_failed", "{j}");
+    assert_eq!(j["recording"]["complete"], false, "{j}");
+    // It stopped at the failure (the first chunk, about 1 s in), not at --duration.
+    let d = j["duration_s"].as_f64().expect("duration");
+    assert!(d < 4.0, "ran {d} s");
+    // The existing file at the path is untouched.
+    assert_eq!(read("rec.mcap"), "an earlier recording");
 }
 
 /// The recording at `path`: complete (summary, footer, end record), readable to the end, and

@@ -68,11 +68,17 @@ pub(super) struct Terminal {
     pub(super) reset_asked: Arc<AtomicBool>,
     pub(super) status_line: bool,
     pub(super) sim: Option<std::thread::JoinHandle<Result<(), String>>>,
+    /// Set when the recording failed and `--on-record-failure stop` asks for a stop then.
+    pub(super) record_stop: Option<Arc<AtomicBool>>,
 }
 
 impl Operator for Terminal {
     fn shutdown_asked(&self) -> bool {
         self.stop.asked()
+            || self
+                .record_stop
+                .as_ref()
+                .is_some_and(|f| f.load(Ordering::Relaxed))
     }
 
     fn take_reset(&self) -> bool {
