@@ -8,7 +8,7 @@ use clap::Parser;
 use tracing_subscriber::EnvFilter;
 
 use cangate::app::cli::{Cli, Command};
-use cangate::app::{self, OutputError, UsageError};
+use cangate::app::{self, OutputError, UsageError, message};
 use cangate::exit;
 
 fn main() -> ExitCode {
@@ -102,23 +102,6 @@ fn input_error(err: anyhow::Error) -> anyhow::Error {
         };
     }
     anyhow::Error::new(UsageError(message(&err)))
-}
-
-/// The error and its causes, `: `-separated as `{:#}` writes them, leaving out a cause whose
-/// text the message already ends with: the library's errors name their cause in their own
-/// text and also keep it as the `source` (for the chain walk above).
-fn message(err: &anyhow::Error) -> String {
-    let mut msg = String::new();
-    for cause in err.chain() {
-        let text = cause.to_string();
-        if msg.is_empty() {
-            msg = text;
-        } else if !msg.ends_with(&text) {
-            msg.push_str(": ");
-            msg.push_str(&text);
-        }
-    }
-    msg
 }
 
 #[cfg(test)]

@@ -88,6 +88,23 @@ pub async fn shutdown_signal() -> StopSignal {
     }
 }
 
+/// The error and its causes, `: `-separated as `{:#}` writes them, leaving out a cause whose
+/// text the message already ends with: the library's errors name their cause in their own
+/// text and also keep it as the `source` (for the chain walk in `main`).
+pub fn message(err: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if msg.is_empty() {
+            msg = text;
+        } else if !msg.ends_with(&text) {
+            msg.push_str(": ");
+            msg.push_str(&text);
+        }
+    }
+    msg
+}
+
 /// Bad usage, a bad file or a bad config: exit code 2.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]

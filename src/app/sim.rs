@@ -156,7 +156,7 @@ pub fn run(args: &SimArgs) -> anyhow::Result<u8> {
             Ok(exit::OK)
         }
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", super::message(&e));
             Ok(exit::RUNTIME)
         }
     }
