@@ -117,17 +117,10 @@ fn open_log(path: &str) -> io::Result<File> {
     use std::os::unix::fs::FileTypeExt;
     let f = File::open(path)?;
     let ft = f.metadata()?.file_type();
-    let what = if ft.is_file() || ft.is_fifo() {
+    if ft.is_file() || ft.is_fifo() {
         return Ok(f);
-    } else if ft.is_dir() {
-        "a directory"
-    } else if ft.is_char_device() {
-        "a character device"
-    } else if ft.is_block_device() {
-        "a block device"
-    } else {
-        "not a file"
-    };
+    }
+    let what = crate::files::kind_of(ft);
     Err(io::Error::new(
         io::ErrorKind::InvalidInput,
         format!("not a candump log ({what}; give a file, a FIFO or - for stdin)"),
