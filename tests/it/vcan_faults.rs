@@ -434,7 +434,42 @@ fn recording_of(summary: &Path) -> PathBuf {
 /// `cangate resim --check` on the recording of a run over vcan0: the commands and safety
 /// events on the SocketCAN path re-run bit for bit. Returns resim's report.
 fn resim_check(summary: &Path) -> String {
+    resim_check_of(&recording_of(summary), 0)
+}
+
+/// A killed run's recording: under its temporary name beside the `--record` path
+/// (`.NAME.XXXXXX.partial`, README "How `run` ends"), never at the path itself.
+fn killed_recording_of(summary: &Path) -> PathBuf {
     let rec = recording_of(summary);
+    assert!(
+        !rec.exists(),
+        "a killed run left a file at {}",
+        rec.display()
+    );
+    let dir = rec.parent().expect("the recording's directory");
+    let prefix = format!(
+        ".{}.",
+        rec.file_name().expect("a file name").to_string_lossy()
+    );
+    let found: Vec<PathBuf> = std::fs::read_dir(dir)
+        .expect("read the directory")
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name().is_some_and(|n| {
+                let n = n.to_string_lossy();
+                n.starts_with(&prefix) && n.ends_with(".partial")
+            })
+        })
+        .collect();
+    assert_eq!(found.len(), 1, "the killed run's recording: {found:?}");
+    found[0].clone()
+}
+
+/// `cangate resim --check` on `rec`, which must exit with `code` (1 for a recording cut
+/// short: it is damaged, and resim says so) and compare identical as far as it goes.
+fn resim_check_of(rec: &Path, code: i32) -> String {
+    let rec = rec.to_path_buf();
     let out = Command::new(CANGATE)
         .args(["resim", "--check", "-o"])
         .arg(rec.with_extension("resim.mcap"))
@@ -448,7 +483,11 @@ fn resim_check(summary: &Path) -> String {
     );
     let _ = std::fs::remove_file(rec.with_extension("resim.mcap"));
     let _ = std::fs::remove_file(&rec);
-    assert_eq!(out.status.code(), Some(0), "resim of the vcan run: {text}");
+    assert_eq!(
+        out.status.code(),
+        Some(code),
+        "resim of the vcan run: {text}"
+    );
     assert_eq!(text.matches("identical").count(), 2, "{text}");
     text
 }
@@ -1052,7 +1091,7 @@ async fn kill9_once(ids: &Ids, facts: &Facts) -> Result<String, String> {
     }
     // The killed gateway's recording is readable up to its last complete chunk, and what it
     // holds re-runs bit for bit.
-    let resim = resim_check(&summary.0);
+    let resim = resim_check_of(&killed_recording_of(&summary.0), 1);
     assert!(
         resim.contains("end record"),
         "a killed run has no end record: {resim}"
