@@ -98,6 +98,25 @@ fn print_report(r: &ResimReport, path: &str, source: &str, output: &Path) -> Str
             Some(d) => format!("\n  first difference: {d}"),
         }
     );
+    if !r.collision_threshold_nm.is_empty() {
+        let pair = |(m, t): (&f64, &f64)| format!("{m:.2}/{t:.1}");
+        let all: Vec<String> = r
+            .residual_max_nm
+            .iter()
+            .zip(&r.collision_threshold_nm)
+            .map(pair)
+            .collect();
+        let _ = writeln!(
+            out,
+            "  external torque estimate, largest while running / collision threshold: {} N·m{}",
+            all.join(", "),
+            if r.identical() {
+                ""
+            } else {
+                " (the commands differ from the recording's, so the estimate is not the recorded run's)"
+            }
+        );
+    }
     for c in &r.caveats {
         let _ = writeln!(out, "  note: {c}");
     }

@@ -44,6 +44,14 @@ pub struct ResimReport {
     /// Part of the recording was lost (damage, or a file cut short): the comparison covers
     /// only what is left.
     pub damaged: bool,
+    /// Per joint, the largest external-torque estimate (the momentum observer's residual) while
+    /// the supervisor was running, N·m: on a nominal recording, what the collision threshold
+    /// is set against. It is the recorded run's own only when the frames sent are identical
+    /// (the observer is fed the commands the gateway sent).
+    pub residual_max_nm: Vec<f64>,
+    /// Per joint, the collision threshold of the config resim ran with, N·m (empty when the
+    /// config checks none).
+    pub collision_threshold_nm: Vec<f64>,
 }
 
 impl ResimReport {
@@ -396,6 +404,9 @@ pub fn resim(j: &Journaled, loaded: &Loaded, output: &Path) -> Result<ResimRepor
         .unwrap_or_default();
     report.events = produced.len() as u64;
     report.first_event_difference = compare_events(&j.events, &produced, truncated);
+    let joints = loaded.file.joints.len();
+    report.residual_max_nm = engine.gw.metrics().residual_max_nm[..joints].to_vec();
+    report.collision_threshold_nm = engine.gw.supervisor().collision_threshold_nm().to_vec();
     drop(engine);
     let stats = recorder.finish()?;
     caveats(j, &mut report, port.beyond, stats.dropped);

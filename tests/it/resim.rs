@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use cangate::config::{Loaded, load, parse};
 use cangate::engine::journal::{Journal, recording_options};
-use cangate::engine::resim::{read_journal, resim};
+use cangate::engine::resim::{attached_config, read_journal, resim};
 use cangate::harness::lockstep::Lockstep;
 use cangate::record::recorder::Recorder;
 
@@ -594,4 +594,63 @@ fn a_recording_of_another_journal_format_is_refused_with_a_clear_message() {
             }
         }
     }
+}
+
+/// The collision threshold holds on a recorded nominal run: `default-nominal.mcap` is a live
+/// `cangate run` of `config/gateway.toml` on this project's 2-core CI host (real-time
+/// scheduling, 10 overruns, a longest stall of 5.5 ms, no stop). Re-run through today's
+/// pipeline it must send exactly what the live gateway sent (otherwise the observer is fed other
+/// commands than the robot got, and the figure is not the recorded run's: re-record the
+/// fixture with `cangate run --record`), and the momentum observer's largest residual must stay
+/// under a third of each joint's collision threshold, the margin docs/ARCHITECTURE.md
+/// ("Collision thresholds are calibrated") documents.
+#[test]
+fn the_collision_threshold_holds_on_a_recorded_nominal_run() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/recordings/default-nominal.mcap");
+    let buf = std::fs::read(&fixture).expect("read the fixture");
+    let j = read_journal(&buf, "default-nominal.mcap").expect("journal");
+    assert!(j.damage.is_empty(), "{:?}", j.damage);
+    let attached = attached_config(&j, "default-nominal.mcap").expect("attached config");
+    let out = tmp("nominal.resim.mcap");
+    let r = resim(&j, &attached.loaded, &out).expect("resim");
+    assert!(
+        r.identical(),
+        "the nominal recording no longer resims identically (re-record it): {r:?}"
+    );
+    assert!(r.ticks > 6000 && r.recorded_events == 0, "{r:?}");
+    assert_eq!(r.collision_threshold_nm, vec![12.0, 8.0]);
+    assert_eq!(r.residual_max_nm.len(), 2);
+    for (j, (m, t)) in r
+        .residual_max_nm
+        .iter()
+        .zip(&r.collision_threshold_nm)
+        .enumerate()
+    {
+        // Zero would mean the observer never ran (nothing was checked).
+        assert!(*m > 0.0, "joint {j}: no residual at all: {r:?}");
+        assert!(
+            *m < t / 3.0,
+            "joint {j}: residual {m:.2} N·m is not under a third of its threshold {t} N·m"
+        );
+    }
+    // The command prints the same figures.
+    let o = Command::new(CANGATE)
+        .arg("resim")
+        .arg(&fixture)
+        .arg("-o")
+        .arg(tmp("nominal.cli.mcap"))
+        .output()
+        .expect("resim");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let want = format!(
+        "external torque estimate, largest while running / collision threshold: {:.2}/12.0, {:.2}/8.0 N·m\n",
+        r.residual_max_nm[0], r.residual_max_nm[1]
+    );
+    assert!(text.contains(&want), "{text}");
 }
