@@ -11,13 +11,14 @@
 //! Sections (see `config/gateway.toml` for a commented example):
 //! `[gateway]` (with `[gateway.realtime]`), `[[bus]]`, `[model]`, `[[joint]]` (with
 //! `encoder`, `drive`, `torque_sensor`, `limits`), `[imu]`, `[ft]`, `[estop]`, `[distance]`,
-//! `[[heartbeat]]`, `[controller]`, `[trajectory]`, `[safety]`.
+//! `[[heartbeat]]`, `[controller]`, `[trajectory]`, `[safety]`, `[sim]`.
 
 pub mod check;
 mod motion;
 pub mod raw;
 #[cfg(test)]
 mod realtime_tests;
+mod sim_table;
 #[cfg(test)]
 mod tests;
 mod validate;
@@ -28,7 +29,7 @@ pub use raw::*;
 
 use crate::devices::Roles;
 use crate::safety::config::SafetyParams;
-use crate::sim::SimSpec;
+use crate::sim::{SimOptions, SimSpec};
 
 /// A config problem: the file, the key (dotted path) and what is wrong.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -67,6 +68,27 @@ pub struct Config {
     /// How the threads that keep time are scheduled (`[gateway.realtime]`); `None` when
     /// `enabled = false`: nothing is applied.
     pub realtime: Option<Realtime>,
+    /// How the built-in simulated robot starts (`[sim]`).
+    pub sim: SimSetup,
+}
+
+/// `[sim]`, validated, defaults filled in: what every command that builds the simulated robot
+/// from the config (`run`, also with `--sim`, `sim`, `check`, the lockstep harness) builds it
+/// with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimSetup {
+    /// The robot's options; `q0_rad` is `[sim].start_rad`, else the trajectory's first point
+    /// (`None` for `hold`: q = 0).
+    pub options: SimOptions,
+    /// Seed of the noise and biases (`[sim].seed`, default 1; `--seed` overrides it).
+    pub seed: u64,
+}
+
+impl SimSetup {
+    /// The seed: `given` (a command line's `--seed`) when there is one, else the config's.
+    pub fn seed_or(&self, given: Option<u64>) -> u64 {
+        given.unwrap_or(self.seed)
+    }
 }
 
 /// `[gateway.realtime]`, validated, defaults filled in (docs/ARCHITECTURE.md, "Threads").

@@ -20,7 +20,7 @@ pub struct RecordArgs {
     /// SocketCAN interfaces to record (repeatable), e.g. --bus can0 --bus can1.
     #[arg(long, required = true)]
     pub bus: Vec<String>,
-    /// Output file (default: cangate-<unix time>.mcap).
+    /// Output file (default: `cangate-<unix time>.mcap`).
     #[arg(short = 'o', long)]
     pub output: Option<PathBuf>,
     /// DBC files: frames they describe are also written decoded (`/can/<bus>/<Message>`), and

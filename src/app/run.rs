@@ -1,7 +1,8 @@
 //! `cangate run [--config F] [--duration S] [--fault SPEC]... [--record F.mcap | --no-record]
 //! [--summary-json F]`: the gateway. With the default config it drives the simulated arm
 //! through its demo trajectory and prints how well it did. It records by default, into
-//! `cangate-run-<unix time>.mcap` in the current directory (`cangate resim` re-runs it).
+//! `cangate-run-<unix time>.mcap` in the current directory (`cangate resim` re-runs it). The
+//! simulated robot, when attached, is built from the config's `[sim]` table.
 
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -43,7 +44,7 @@ pub struct RunArgs {
     /// A fault for the built-in simulated robot, e.g. `estop@4`, `drop:imu@2`, `busoff@2`.
     #[arg(long = "fault", value_name = "SPEC")]
     pub faults: Vec<String>,
-    /// Record into this MCAP file (default: cangate-run-<unix time>.mcap).
+    /// Record into this MCAP file (default: `cangate-run-<unix time>.mcap`).
     #[arg(long, value_name = "F.mcap")]
     pub record: Option<PathBuf>,
     /// After a stop, wait for an operator reset (type `r` and Enter) instead of ending the run;
@@ -57,9 +58,10 @@ pub struct RunArgs {
     /// Write the summary as JSON to this file.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
-    /// Seed of the simulated robot's noise.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// Seed of the simulated robot's noise and biases; when given, it overrides the config's
+    /// `[sim].seed` (default 1).
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
     /// The control loop spins this long before each deadline, µs (0: sleep only; for machines
     /// with a single or emulated CPU, where spinning starves the other processes).
     #[arg(long, default_value_t = 200)]
@@ -95,8 +97,8 @@ pub struct RunOptions {
     pub record: Option<PathBuf>,
     /// The control loop spins this long before each deadline, µs.
     pub spin_us: u64,
-    /// Seed of the simulated robot's noise.
-    pub seed: u64,
+    /// Seed of the simulated robot's noise; `None`: the config's `[sim].seed`.
+    pub seed: Option<u64>,
     /// Print a live status line to stderr.
     pub status_line: bool,
     /// Give up when the robot has not started moving this long after start, s.
@@ -114,7 +116,7 @@ impl Default for RunOptions {
             faults: Vec::new(),
             record: None,
             spin_us: 200,
-            seed: 1,
+            seed: None,
             status_line: false,
             startup_timeout_s: 5.0,
             wait_for_reset: false,
@@ -214,25 +216,25 @@ fn checked(args: &RunArgs) -> anyhow::Result<(Loaded, Config)> {
     Ok((loaded, config))
 }
 
-/// Whether the config's buses are the built-in simulated robot (all `sim`) or real ones (a mix,
-/// or `--fault` on real buses, is bad usage).
-fn uses_sim(cfg: &Config, opts: &RunOptions) -> anyhow::Result<bool> {
-    let sim_buses = cfg
+/// The SocketCAN interface of every bus, or `None` when the buses are the built-in simulated
+/// robot (`--fault` on real buses is bad usage). A validated config has no mix of `sim` and
+/// SocketCAN buses (`config::validate` refuses it, and `--sim` sets every bus), so the buses
+/// are real when the first one is.
+fn can_interfaces<'c>(cfg: &'c Config, opts: &RunOptions) -> anyhow::Result<Option<Vec<&'c str>>> {
+    let names: Option<Vec<&str>> = cfg
         .buses
         .iter()
-        .filter(|b| b.interface == Interface::Sim)
-        .count();
-    if sim_buses != 0 && sim_buses != cfg.buses.len() {
-        return Err(usage(
-            "either every bus is `sim` (the built-in robot) or none is",
-        ));
-    }
-    if sim_buses == 0 && !opts.faults.is_empty() {
+        .map(|b| match &b.interface {
+            Interface::SocketCan(name) => Some(name.as_str()),
+            Interface::Sim => None,
+        })
+        .collect();
+    if names.is_some() && !opts.faults.is_empty() {
         return Err(usage(
             "--fault is for the built-in simulated robot; on real buses, pass it to `cangate sim`",
         ));
     }
-    Ok(sim_buses > 0)
+    Ok(names)
 }
 
 /// Where the gateway's ports go: the built-in simulated robot on one in-process bus, or the
@@ -339,13 +341,14 @@ fn open_link(
     gw: &Gateway,
     rt: &tokio::runtime::Runtime,
 ) -> anyhow::Result<Link> {
-    Ok(if uses_sim(cfg, opts)? {
-        let robot = Box::new(build_sim(loaded, opts, db)?);
-        let vbus = VirtualBus::new("sim");
-        let ports = sim_ports(&vbus, gw, cfg);
-        Link::Sim { vbus, robot, ports }
-    } else {
-        Link::Can(socketcan_ports(cfg, rt)?)
+    Ok(match can_interfaces(cfg, opts)? {
+        Some(names) => Link::Can(socketcan_ports(cfg, &names, rt)?),
+        None => {
+            let robot = Box::new(build_sim(loaded, cfg, opts, db)?);
+            let vbus = VirtualBus::new("sim");
+            let ports = sim_ports(&vbus, gw, cfg);
+            Link::Sim { vbus, robot, ports }
+        }
     })
 }
 
@@ -443,24 +446,22 @@ fn sim_ports(vbus: &VirtualBus, gw: &Gateway, cfg: &Config) -> LivePorts<Virtual
     LivePorts::shared(node, cfg.buses.len(), routes, "sim")
 }
 
-/// One SocketCAN interface per config bus, opened in the runtime (sockets register with its
-/// reactor when they open).
+/// One SocketCAN interface per config bus (`names`, in the buses' order), opened in the
+/// runtime (sockets register with its reactor when they open).
 fn socketcan_ports(
     cfg: &Config,
+    names: &[&str],
     rt: &tokio::runtime::Runtime,
 ) -> anyhow::Result<LivePorts<SocketCanBus>> {
     let _g = rt.enter();
     let mut buses = Vec::with_capacity(cfg.buses.len());
-    for b in &cfg.buses {
+    for (b, name) in cfg.buses.iter().zip(names) {
         let o = SocketCanOptions {
             fd: b.fd,
             ..SocketCanOptions::default()
         };
-        let Interface::SocketCan(name) = &b.interface else {
-            bail!("bus {}: either every bus is `sim` or none is", b.name);
-        };
         let sock = SocketCanBus::open(name, &o).map_err(|e| anyhow!("bus {}: {e}", b.name))?;
-        buses.push((Arc::new(sock), name.clone()));
+        buses.push((Arc::new(sock), name.to_string()));
     }
     Ok(LivePorts::one_per_bus(buses))
 }
@@ -528,27 +529,26 @@ impl Control<'_> {
     }
 }
 
-/// The simulated robot of the config with the run's faults (a fault on a stream the robot
-/// does not have is bad usage).
+/// The simulated robot of the config's `[sim]` table (the seed `--seed` when given) with the
+/// run's faults (a fault on a stream the robot does not have is bad usage, and so is a robot
+/// that does not build: `check` warns about it on a real robot's config, for `--sim`).
 fn build_sim(
     loaded: &Loaded,
+    cfg: &Config,
     opts: &RunOptions,
     db: &crate::dbc::Database,
 ) -> anyhow::Result<SimRobot> {
-    let cfg = &loaded.file;
-    // The robot starts at rest at its home pose: the trajectory's first point (the 6-joint
-    // arm's q = 0 is stretched out level, more than its shoulder can hold).
-    let sim_opts = crate::sim::SimOptions {
-        q0_rad: cfg.trajectory.points_rad.first().cloned(),
-        ..Default::default()
-    };
+    // By default the robot starts at rest at its home pose, the trajectory's first point (the
+    // 6-joint arm's q = 0 is stretched out level, more than its shoulder can hold); the
+    // gateway's approach moves it there from any other `[sim].start_rad`.
     let mut sim = SimRobot::with_options(
         &cfg.sim_spec(),
-        cfg.model.build(loaded.base_dir())?,
+        cfg.file.model.build(loaded.base_dir())?,
         db,
-        opts.seed,
-        sim_opts,
-    )?;
+        cfg.sim.seed_or(opts.seed),
+        cfg.sim.options.clone(),
+    )
+    .map_err(|e| usage(format!("{}: simulated robot: {e}", loaded.path.display())))?;
     for f in &opts.faults {
         // One the robot does not have (`encoder3` on two joints) is bad usage too.
         sim.add_fault_spec(f)

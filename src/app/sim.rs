@@ -2,6 +2,7 @@
 //! SIGTERM, SIGHUP, SIGQUIT or `--duration`. A thin shell: files and signals here, the robot
 //! in [`crate::sim`].
 //!
+//! The robot is built from the config's `[sim]` table (start pose, seed, noise, physics rate).
 //! The bus is `--bus IFACE` (a SocketCAN interface), else the config's bus of the first joint.
 //! When that is the in-process `sim` bus, the robot runs on a private in-process bus with
 //! nobody else on it (useful as a smoke test; `cangate run` puts its gateway on the same
@@ -39,16 +40,18 @@ pub struct SimArgs {
     /// Stop after this many seconds (default: until Ctrl-C, SIGTERM, SIGHUP or SIGQUIT).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
-    /// Seed of the sensor noise and biases.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
+    /// Seed of the sensor noise and biases; when given, it overrides the config's `[sim].seed`
+    /// (default 1).
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
 }
 
-/// Builds the robot of a config file with its faults. Errors are usage errors (exit 2).
+/// Builds the robot of a config file (its `[sim]` table, the seed `seed` when given) with its
+/// faults. Errors are usage errors (exit 2).
 pub fn build_robot(
     config_path: &Path,
     faults: &[String],
-    seed: u64,
+    seed: Option<u64>,
 ) -> anyhow::Result<(SimRobot, config::Config)> {
     let loaded = config::load(config_path).map_err(|e| usage(e.to_string()))?;
     let file_name = config_path.display().to_string();
@@ -72,8 +75,14 @@ pub fn build_robot(
         .model
         .build(loaded.base_dir())
         .map_err(|e| usage(format!("{file_name}: model: {e}")))?;
-    let mut sim = SimRobot::new(&loaded.file.sim_spec(), model, &db, seed)
-        .map_err(|e| usage(format!("{file_name}: {e}")))?;
+    let mut sim = SimRobot::with_options(
+        &config.sim_spec(),
+        model,
+        &db,
+        config.sim.seed_or(seed),
+        config.sim.options.clone(),
+    )
+    .map_err(|e| usage(format!("{file_name}: {e}")))?;
     for f in faults {
         sim.add_fault_spec(f)
             .map_err(|e| super::fault_usage(f, &e))?;

@@ -6,8 +6,8 @@
 //! `[[joint]]`; that every stream has a rate; and that each bus's worst-case load, from IDs,
 //! lengths and rates with worst-case bit stuffing (`can::load`), stays at or below 70 %.
 //! Last, it builds what `run` builds from the config (the device layer with its freshness
-//! bounds, and the simulated robot on `sim` buses), so that `check` accepts only what `run`
-//! accepts.
+//! bounds, and the simulated robot of `[sim]`: on `sim` buses, or as `run --sim` would on
+//! real ones), so that `check` accepts only what `run` accepts.
 
 mod built;
 mod bus_load;
@@ -159,7 +159,7 @@ pub fn check(loaded: &Loaded) -> Report {
     if let (Some(cfg), Some(db)) = (&config, &db)
         && p.list.is_empty()
     {
-        built::build_as_run(&mut p, loaded, cfg, db);
+        built::build_as_run(&mut p, &mut warnings, loaded, cfg, db);
     }
     let config = config.filter(|_| p.list.is_empty());
     Report {

@@ -45,6 +45,10 @@ pub struct ConfigFile {
     pub controller: ControllerConfig,
     pub trajectory: TrajectoryConfig,
     pub safety: SafetyConfig,
+    /// `[sim]`: how the built-in simulated robot starts (every key has a default; the section
+    /// may be left out).
+    #[serde(default)]
+    pub sim: SimSection,
 }
 
 impl ConfigFile {
@@ -317,4 +321,31 @@ impl<'de> Deserialize<'de> for SupervisorSection {
             params,
         })
     }
+}
+
+/// `[sim]` as written: the built-in simulated robot's start pose, seed, noise, physics rate
+/// and the human-distance sensor's far distance. Numbers are read wide so that validation can
+/// name a bad one; the defaults are filled in there ([`super::SimSetup`]). Used wherever the
+/// simulated robot is built from the config: `run` (also `run --sim`), `sim`, `check` and the
+/// lockstep harness.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimSection {
+    /// Joint positions at the start, one per joint, rad, within each joint's soft position
+    /// limits (default: the trajectory's first point, or 0 for `hold`).
+    #[serde(default)]
+    pub start_rad: Option<Vec<f64>>,
+    /// Seed of the sensor noise and biases, 0 to 2⁶³ − 1 (default 1; `--seed` overrides it).
+    #[serde(default)]
+    pub seed: Option<i64>,
+    /// Scale of the sensor noise and biases, ≥ 0: 1 (default) the simulator's own, 0 none.
+    #[serde(default)]
+    pub noise_scale: Option<f64>,
+    /// Physics rate, Hz, 1000 to 100000 (default 4000).
+    #[serde(default)]
+    pub physics_hz: Option<f64>,
+    /// The human-distance sensor's reading when no fault brings a person closer, m, ≥ 0
+    /// (default 5; only with a `[distance]` sensor).
+    #[serde(default)]
+    pub far_distance_m: Option<f64>,
 }

@@ -350,3 +350,112 @@ fn an_imu_filter_that_the_gateway_would_not_run_is_refused() {
     );
     assert!(problems(&shipped("gateway.toml").text).is_empty());
 }
+
+/// The default config's text without its `[sim]` table (and its comment).
+fn without_sim_table() -> String {
+    let text = shipped("gateway.toml").text;
+    let (before, _) = text
+        .split_once("# ---- the built-in simulated robot")
+        .expect("gateway.toml has a [sim] table at the end");
+    before.to_string()
+}
+
+fn validated(text: &str) -> Config {
+    let l = parse(text, Path::new("sim.toml")).unwrap_or_else(|e| panic!("{e}"));
+    validate(&l).unwrap_or_else(|e| panic!("{e:#?}"))
+}
+
+#[test]
+fn without_a_sim_table_the_robot_starts_as_it_always_did() {
+    let c = validated(&without_sim_table());
+    assert_eq!(c.sim.seed, 1);
+    assert_eq!(c.sim.seed_or(None), 1);
+    assert_eq!(c.sim.seed_or(Some(9)), 9, "--seed overrides the table");
+    let first = c.file.trajectory.points_rad[0].clone();
+    assert_eq!(
+        c.sim.options,
+        crate::sim::SimOptions {
+            q0_rad: Some(first),
+            ..crate::sim::SimOptions::default()
+        }
+    );
+    // The shipped table spells out the defaults: the same setup.
+    assert_eq!(validated(&shipped("gateway.toml").text).sim, c.sim);
+    // `hold` has no first point: q = 0, as before.
+    let hold = without_sim_table()
+        .replace("kind = \"via_points\"", "kind = \"hold\"")
+        .replace("repeat = 1\n", "");
+    let hold: String = hold
+        .lines()
+        .filter(|l| !l.starts_with("points_rad") && !l.starts_with("times_s"))
+        .filter(|l| !l.starts_with("blend_acceleration_rad_s2"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_eq!(validated(&hold).sim.options.q0_rad, None);
+}
+
+#[test]
+fn the_sim_table_sets_the_start_pose_seed_noise_rate_and_far_distance() {
+    let text = format!(
+        "{}[sim]\nstart_rad = [0.25, -1.5]\nseed = 42\nnoise_scale = 0.0\nphysics_hz = 8000.0\n\
+         far_distance_m = 3.5\n",
+        without_sim_table()
+    );
+    let c = validated(&text);
+    assert_eq!(c.sim.seed, 42);
+    assert_eq!(
+        c.sim.options,
+        crate::sim::SimOptions {
+            physics_hz: 8000.0,
+            q0_rad: Some(vec![0.25, -1.5]),
+            noise_scale: 0.0,
+            far_distance_m: 3.5,
+        }
+    );
+}
+
+#[test]
+fn a_bad_sim_table_is_refused_naming_the_key() {
+    let with = |table: &str| problems(&format!("{}[sim]\n{table}\n", without_sim_table()));
+    for (table, expected) in [
+        (
+            "start_rad = [0.1, 0.2, 0.3]",
+            "bad.toml: sim.start_rad: expected 2 values (one per joint), got 3",
+        ),
+        (
+            "start_rad = [-2.61, 0.0]",
+            "bad.toml: sim.start_rad[0] (shoulder): -2.61 rad is outside the joint's soft \
+             position limits [-2.6, 2.6] rad",
+        ),
+        (
+            "start_rad = [0.0, inf]",
+            "bad.toml: sim.start_rad[1] (elbow): must be finite, not inf",
+        ),
+        ("seed = -1", "bad.toml: sim.seed: a seed is 0 to 9223372036854775807, not -1"),
+        ("noise_scale = nan", "bad.toml: sim.noise_scale: must be finite and ≥ 0"),
+        ("physics_hz = 200000.0", "bad.toml: sim.physics_hz: must be in [1000, 100000] Hz"),
+        ("far_distance_m = -1.0", "bad.toml: sim.far_distance_m: must be finite and ≥ 0 m"),
+    ] {
+        let list = with(table);
+        assert!(has(&list, expected), "{table}: {list:#?}");
+        assert_eq!(list.len(), 1, "{table}: {list:#?}");
+    }
+    // A key that is accepted is used: no [distance] sensor, no far distance.
+    let no_distance = without_sim_table().replace("[distance]", "[unused_distance]");
+    let (before, after) = no_distance.split_once("[unused_distance]").expect("distance");
+    let after = after.split_once("\n\n").map_or("", |(_, rest)| rest);
+    let text = format!("{before}{after}[sim]\nfar_distance_m = 2.0\n");
+    assert!(
+        has(
+            &problems(&text),
+            "bad.toml: sim.far_distance_m: the config has no [distance] sensor for it to set"
+        ),
+        "{:#?}",
+        problems(&text)
+    );
+    // A misspelt key is refused with its line.
+    let typo = format!("{}[sim]\nsed = 3\n", without_sim_table());
+    let err = parse(&typo, Path::new("typo.toml")).expect_err("unknown key");
+    assert!(err.to_string().starts_with("typo.toml: line "), "{err}");
+    assert!(err.to_string().contains("sed"), "{err}");
+}

@@ -44,6 +44,7 @@ pub(super) fn build(f: &ConfigFile, p: &mut Problems) -> Option<Config> {
     let trajectory = trajectory(f, p);
     let safety = safety(f, p);
     let realtime = realtime(f, p);
+    let sim = super::sim_table::sim(f, p);
     Some(Config {
         file: f.clone(),
         roles: f.roles(),
@@ -56,6 +57,7 @@ pub(super) fn build(f: &ConfigFile, p: &mut Problems) -> Option<Config> {
         stop_ramp_ms: f.safety.stop_ramp_ms,
         healthy_interval_ms: f.safety.healthy_interval_ms,
         realtime,
+        sim,
     })
 }
 

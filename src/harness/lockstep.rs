@@ -3,7 +3,8 @@
 //! with its step's time on the bus the config gives its ID (bus errors on the first bus), and
 //! the gateway ticks every control period. It drives the gateway through the same
 //! [`Engine`] as the live loop and resim. Deterministic: the same config, seed and faults give
-//! the same frames.
+//! the same frames. The robot is built from the config's `[sim]` table, as `run` builds it,
+//! unless [`Lockstep::with_options`] gives its options explicitly.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -73,17 +74,35 @@ pub enum LockstepError {
 }
 
 impl Lockstep {
-    /// The pair for a loaded config, with the robot's noise seeded and `faults` injected.
+    /// The pair for a loaded config, the robot as its `[sim]` table says with `seed` instead of
+    /// `[sim].seed` (as `run --seed` does) and `faults` injected.
     pub fn new(cfg: &Loaded, seed: u64, faults: &[&str]) -> Result<Lockstep, LockstepError> {
-        Self::with_options(cfg, seed, faults, SimOptions::default())
+        Self::build(cfg, Some(seed), faults, None)
     }
 
-    /// [`Lockstep::new`] with the robot's [`SimOptions`] (its start pose, say).
+    /// The pair for a loaded config, the robot exactly as its `[sim]` table says (its seed
+    /// too), with `faults` injected: what `run` attaches without `--seed`.
+    pub fn configured(cfg: &Loaded, faults: &[&str]) -> Result<Lockstep, LockstepError> {
+        Self::build(cfg, None, faults, None)
+    }
+
+    /// [`Lockstep::new`] with the robot's [`SimOptions`] given here (its start pose, say),
+    /// instead of the config's `[sim]` table.
     pub fn with_options(
         cfg: &Loaded,
         seed: u64,
         faults: &[&str],
         opts: SimOptions,
+    ) -> Result<Lockstep, LockstepError> {
+        Self::build(cfg, Some(seed), faults, Some(opts))
+    }
+
+    /// The pair: the seed `seed` (else `[sim].seed`), the options `opts` (else `[sim]`'s).
+    fn build(
+        cfg: &Loaded,
+        seed: Option<u64>,
+        faults: &[&str],
+        opts: Option<SimOptions>,
     ) -> Result<Lockstep, LockstepError> {
         let config = crate::config::validate(cfg).map_err(LockstepError::Config)?;
         let db = cfg.database()?;
@@ -94,8 +113,8 @@ impl Lockstep {
             &config.sim_spec(),
             cfg.file.model.build(cfg.base_dir())?,
             &db,
-            seed,
-            opts,
+            config.sim.seed_or(seed),
+            opts.unwrap_or_else(|| config.sim.options.clone()),
         )?;
         for f in faults {
             sim.add_fault_spec(f)?;

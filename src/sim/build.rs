@@ -32,8 +32,14 @@ impl SimRobot {
         let q = check_options(cfg, n, &opts)?;
         let dt_ns = (1e9 / opts.physics_hz).round() as u64;
         let mut rng = SplitMix64::new(seed);
-        let noise = opts.noise;
-        let mut bias = |a: f64| if noise { rng.symmetric(a) } else { 0.0 };
+        let noise = opts.noise_scale;
+        let mut bias = |a: f64| {
+            if noise > 0.0 {
+                rng.symmetric(a * noise)
+            } else {
+                0.0
+            }
+        };
         let (drives, rx_ids, mut streams) = joints(cfg, db, &mut bias)?;
         let imu = match &cfg.imu {
             Some(ic) => Some(imu_streams(
@@ -57,11 +63,7 @@ impl SimRobot {
             CommandDecoder::new(cfg, db).map_err(|e| cfg_err("joint.drive", e.to_string()))?;
         let bus = robot_bus(cfg)?;
         let gravity = gravity_of(&spec.model);
-        let far = if opts.far_distance_m.is_finite() && opts.far_distance_m >= 0.0 {
-            opts.far_distance_m
-        } else {
-            5.0
-        };
+        let far = opts.far_distance_m;
         Ok(SimRobot {
             n,
             dt_ns,
@@ -108,6 +110,18 @@ fn check_options(cfg: &Roles, n: usize, opts: &SimOptions) -> Result<[f64; MAX_J
         return Err(cfg_err(
             "physics_hz",
             format!("{} Hz is not in [1000, 100000]", opts.physics_hz),
+        ));
+    }
+    if !(opts.noise_scale.is_finite() && opts.noise_scale >= 0.0) {
+        return Err(cfg_err(
+            "noise_scale",
+            format!("{} is not finite and ≥ 0", opts.noise_scale),
+        ));
+    }
+    if !(opts.far_distance_m.is_finite() && opts.far_distance_m >= 0.0) {
+        return Err(cfg_err(
+            "far_distance_m",
+            format!("{} m is not finite and ≥ 0", opts.far_distance_m),
         ));
     }
     let mut q = [0.0; MAX_JOINTS];

@@ -112,9 +112,12 @@ pub struct SimOptions {
     pub physics_hz: f64,
     /// Initial joint positions, rad; default all zero.
     pub q0_rad: Option<Vec<f64>>,
-    /// Sensor noise and bias (quantisation is always there); default on.
-    pub noise: bool,
-    /// Distance of the human-distance sensor's person when no fault brings one closer, m.
+    /// Scale of every sensor's noise σ and bias bound, finite and ≥ 0: 1 (the default) is the
+    /// noise the module docs give, 0 none at all (the readings are the quantised truth, and no
+    /// random number is drawn). Quantisation is always there.
+    pub noise_scale: f64,
+    /// Distance of the human-distance sensor's person when no fault brings one closer, m
+    /// (finite and ≥ 0; default 5).
     pub far_distance_m: f64,
 }
 
@@ -123,7 +126,7 @@ impl Default for SimOptions {
         SimOptions {
             physics_hz: 4000.0,
             q0_rad: None,
-            noise: true,
+            noise_scale: 1.0,
             far_distance_m: 5.0,
         }
     }
@@ -204,7 +207,8 @@ pub struct SimRobot {
     was_active: Vec<bool>,
     next_error_ns: u64,
     rng: SplitMix64,
-    noise: bool,
+    /// [`SimOptions::noise_scale`].
+    noise: f64,
     imu: Option<Imu>,
     tool_mass_kg: f64,
     wall: Option<Wall>,

@@ -216,9 +216,13 @@ impl SimRobot {
         }
     }
 
-    /// Gaussian noise of σ `s` (0 with noise off).
+    /// Gaussian noise of σ `s` times the noise scale (0, and nothing drawn, with noise off).
     fn nrm(&mut self, s: f64) -> f64 {
-        if self.noise { self.rng.normal(s) } else { 0.0 }
+        if self.noise > 0.0 {
+            self.rng.normal(s * self.noise)
+        } else {
+            0.0
+        }
     }
 
     /// The encoder's raw count of joint `j` (see the module docs), as the signal value.
@@ -272,8 +276,8 @@ impl SimRobot {
                 _ => (Vector3::zeros(), Vector3::zeros(), 0.0),
             };
             for k in 0..3 {
-                let e = if noise {
-                    b[k] + self.rng.normal(s)
+                let e = if noise > 0.0 {
+                    b[k] + self.rng.normal(s * noise)
                 } else {
                     0.0
                 };

@@ -28,7 +28,7 @@ fn setup(opts: SimOptions) -> (SimRobot, Database) {
 #[test]
 fn imu_sees_gravity_plus_the_link_points_acceleration() {
     let (mut sim, _) = setup(SimOptions {
-        noise: false,
+        noise_scale: 0.0,
         ..Default::default()
     });
     sim.q[0] = 0.4;

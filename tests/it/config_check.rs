@@ -11,7 +11,7 @@ use std::sync::Arc;
 use cangate::config::check::check;
 use cangate::config::{self, Loaded};
 use cangate::gateway::Gateway;
-use cangate::sim::{SimOptions, SimRobot};
+use cangate::sim::SimRobot;
 
 const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
 
@@ -203,6 +203,48 @@ fn cases() -> Vec<Case> {
             "a freshness bound of 1e302 ms is not usable",
         ),
         (
+            "sim_start_count",
+            vec![("# start_rad = [0.3, -0.5]", "start_rad = [0.3]".into())],
+            "sim.start_rad",
+            "expected 2 values (one per joint), got 1",
+        ),
+        (
+            "sim_start_outside",
+            vec![("# start_rad = [0.3, -0.5]", "start_rad = [0.3, 2.7]".into())],
+            "sim.start_rad[1] (elbow)",
+            "2.7 rad is outside the joint's soft position limits [-2.6, 2.6] rad",
+        ),
+        (
+            "sim_start_nan",
+            vec![("# start_rad = [0.3, -0.5]", "start_rad = [nan, 0.0]".into())],
+            "sim.start_rad[0] (shoulder)",
+            "must be finite, not NaN",
+        ),
+        (
+            "sim_seed",
+            vec![("seed = 1 ", "seed = -3 ".into())],
+            "sim.seed",
+            "a seed is 0 to 9223372036854775807, not -3",
+        ),
+        (
+            "sim_noise",
+            vec![("noise_scale = 1.0", "noise_scale = -0.5".into())],
+            "sim.noise_scale",
+            "must be finite and ≥ 0 (1: the simulator's own noise, 0: none), not -0.5",
+        ),
+        (
+            "sim_physics",
+            vec![("physics_hz = 4000.0", "physics_hz = 500.0".into())],
+            "sim.physics_hz",
+            "must be in [1000, 100000] Hz, not 500",
+        ),
+        (
+            "sim_far",
+            vec![("far_distance_m = 5.0", "far_distance_m = inf".into())],
+            "sim.far_distance_m",
+            "must be finite and ≥ 0 m, not inf",
+        ),
+        (
             "blend_too_low",
             vec![(
                 "blend_acceleration_rad_s2 = [4.0, 4.0]",
@@ -284,6 +326,9 @@ fn check_and_run_both_exit_2_naming_the_file_and_the_key() {
         "bus_mix",
         "three_values",
         "joint_name",
+        "sim_start_count",
+        "sim_start_outside",
+        "sim_seed",
     ];
     for (name, e, key, why) in cases().into_iter().filter(|c| key_cases.contains(&c.0)) {
         let m = mutated(name, &edits(&e));
@@ -430,7 +475,7 @@ fn what_check_accepts_run_builds() {
 
 /// What `app::run` builds before it starts: the gateway (device layer, encoders,
 /// controllers, plan, supervisor, stream count) and, on `sim` buses, the simulated robot
-/// started at the trajectory's first point.
+/// of the `[sim]` table (at the trajectory's first point unless `start_rad` says otherwise).
 fn build_as_run(loaded: &Loaded, cfg: &config::Config) -> Result<(), String> {
     let db = loaded.database().map_err(|e| e.to_string())?;
     let model = cfg
@@ -439,15 +484,13 @@ fn build_as_run(loaded: &Loaded, cfg: &config::Config) -> Result<(), String> {
         .build(loaded.base_dir())
         .map_err(|e| e.to_string())?;
     Gateway::new(cfg, &db, Arc::from(model)).map_err(|e| e.to_string())?;
-    let opts = SimOptions {
-        q0_rad: cfg.file.trajectory.points_rad.first().cloned(),
-        ..SimOptions::default()
-    };
     let model = cfg
         .file
         .model
         .build(loaded.base_dir())
         .map_err(|e| e.to_string())?;
-    SimRobot::with_options(&cfg.sim_spec(), model, &db, 1, opts).map_err(|e| e.to_string())?;
+    let opts = cfg.sim.options.clone();
+    SimRobot::with_options(&cfg.sim_spec(), model, &db, cfg.sim.seed, opts)
+        .map_err(|e| e.to_string())?;
     Ok(())
 }

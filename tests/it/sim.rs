@@ -564,7 +564,7 @@ fn the_sim_command_runs_for_its_duration_and_refuses_bad_faults() {
         bus: None,
         fault: vec!["estop@0.05".into()],
         duration: Some(0.15),
-        seed: 1,
+        seed: Some(1),
     };
     let t = std::time::Instant::now();
     assert_eq!(run(&args).expect("runs"), cangate::exit::OK);

@@ -1,24 +1,32 @@
 //! What `run` builds from a validated config, built once more by `check`: the device layer
-//! (every role resolved against the DBC, with its freshness bounds) and, when every bus is the
-//! built-in simulated robot, that robot. A config `check` accepts therefore builds in `run`;
-//! each refusal is reported under the config key it names (docs/ARCHITECTURE.md, "Layers":
-//! one validated config, and consumers never re-validate).
+//! (every role resolved against the DBC, with its freshness bounds) and the simulated robot,
+//! from the config's `[sim]` table as `run` starts it. A config `check` accepts therefore builds
+//! in `run`; each refusal is reported under the config key it names (docs/ARCHITECTURE.md,
+//! "Layers": one validated config, and consumers never re-validate).
+//!
+//! On a config whose buses are all `sim` the robot is what `run` attaches, and a robot that
+//! does not build is a problem. On a real robot's config it is what `run --sim` would attach:
+//! the config is still right for the real robot, so a robot that does not build is a warning
+//! (`run --sim` would refuse it), not a problem.
 
 use crate::config::{Config, Interface, Loaded, Problems};
 use crate::dbc::Database;
 use crate::devices::DeviceLayer;
-use crate::sim::{SimError, SimOptions, SimRobot};
+use crate::sim::{SimError, SimRobot};
 
-/// Builds the device layer and (on `sim` buses) the simulated robot as `run` does, adding what
-/// they refuse to `p`.
-pub(super) fn build_as_run(p: &mut Problems, loaded: &Loaded, cfg: &Config, db: &Database) {
+/// Builds the device layer and the simulated robot as `run` (or `run --sim`) does, adding what
+/// they refuse to `p` (or, for the robot of a real-bus config, to `warnings`).
+pub(super) fn build_as_run(
+    p: &mut Problems,
+    warnings: &mut Vec<String>,
+    loaded: &Loaded,
+    cfg: &Config,
+    db: &Database,
+) {
     if let Err(e) = DeviceLayer::new(&cfg.roles, db) {
         let (key, what) = split_key(&e.to_string());
         p.add(config_key(cfg, &key), what);
         // The robot resolves the same roles: it would only say it again.
-        return;
-    }
-    if !cfg.buses.iter().all(|b| b.interface == Interface::Sim) {
         return;
     }
     let model = match loaded.file.model.build(loaded.base_dir()) {
@@ -26,16 +34,27 @@ pub(super) fn build_as_run(p: &mut Problems, loaded: &Loaded, cfg: &Config, db: 
         // Reported with the model's other checks.
         Err(_) => return,
     };
-    // As `run` starts it: at rest at the trajectory's first point.
-    let opts = SimOptions {
-        q0_rad: loaded.file.trajectory.points_rad.first().cloned(),
-        ..SimOptions::default()
+    // As `run` starts it: the `[sim]` table (at rest at the trajectory's first point unless
+    // `start_rad` says otherwise).
+    let built = SimRobot::with_options(
+        &cfg.sim_spec(),
+        model,
+        db,
+        cfg.sim.seed,
+        cfg.sim.options.clone(),
+    );
+    let Err(e) = built else { return };
+    let (key, what) = match e {
+        SimError::Config { key, what } => (config_key(cfg, &key), what),
+        other => ("(simulated robot)".to_string(), other.to_string()),
     };
-    if let Err(e) = SimRobot::with_options(&cfg.sim_spec(), model, db, 1, opts) {
-        match e {
-            SimError::Config { key, what } => p.add(config_key(cfg, &key), what),
-            other => p.add("(simulated robot)", other.to_string()),
-        }
+    if cfg.buses.iter().all(|b| b.interface == Interface::Sim) {
+        p.add(key, what);
+    } else {
+        warnings.push(format!(
+            "run --sim would refuse this config: the simulated robot does not build: {key}: \
+             {what}"
+        ));
     }
 }
 
