@@ -22,4 +22,5 @@ mod resim;
 mod run_sim;
 mod safety;
 mod sim;
+mod sim_table;
 mod vcan;

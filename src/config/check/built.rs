@@ -78,3 +78,46 @@ fn config_key(cfg: &Config, key: &str) -> String {
     }
     key.to_string()
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+
+    /// A shipped config, validated, with its DBC.
+    fn shipped(name: &str) -> (Loaded, Config, Database) {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config")
+            .join(name);
+        let loaded = crate::config::load(&path).unwrap_or_else(|e| panic!("{e}"));
+        let cfg = crate::config::validate(&loaded).unwrap_or_else(|e| panic!("{e:#?}"));
+        let db = loaded.database().expect("dbc");
+        (loaded, cfg, db)
+    }
+
+    /// `check` builds the simulated robot of a real robot's config too, as `run --sim` would:
+    /// a robot that does not build is a warning there (the config is right for the real
+    /// robot), and a problem on `sim` buses, where `run` attaches it.
+    #[test]
+    fn the_robot_of_run_sim_is_built_for_a_real_robots_config_too() {
+        for (name, real) in [("vcan.toml", true), ("gateway.toml", false)] {
+            let (loaded, mut cfg, db) = shipped(name);
+            let (mut p, mut warnings) = (Problems::new(name), Vec::new());
+            build_as_run(&mut p, &mut warnings, &loaded, &cfg, &db);
+            assert!(p.list.is_empty() && warnings.is_empty(), "{name}: {:?}", p.list);
+            // Past validation only by hand: a start pose of the wrong length.
+            cfg.sim.options.q0_rad = Some(vec![0.0; 3]);
+            build_as_run(&mut p, &mut warnings, &loaded, &cfg, &db);
+            let said = if real {
+                assert!(p.list.is_empty(), "{name}: {:?}", p.list);
+                warnings.join("\n")
+            } else {
+                assert!(warnings.is_empty(), "{name}: {warnings:?}");
+                p.list.iter().map(ToString::to_string).collect()
+            };
+            assert!(said.contains("q0_rad: needs 2 finite values"), "{name}: {said}");
+            assert_eq!(said.contains("run --sim would refuse"), real, "{said}");
+        }
+    }
+}
