@@ -17,10 +17,7 @@ pub(super) fn sim(f: &ConfigFile, p: &mut Problems) -> SimSetup {
     let seed = match s.seed {
         None => 1,
         Some(x) => u64::try_from(x).unwrap_or_else(|_| {
-            p.add(
-                "sim.seed",
-                format!("a seed is 0 to {}, not {x}", i64::MAX),
-            );
+            p.add("sim.seed", format!("a seed is 0 to {}, not {x}", i64::MAX));
             1
         }),
     };
@@ -78,10 +75,7 @@ fn start_pose(f: &ConfigFile, q: &[f64], p: &mut Problems) -> bool {
     if q.len() != n {
         p.add(
             "sim.start_rad",
-            format!(
-                "expected {n} values (one per joint), got {}",
-                q.len()
-            ),
+            format!("expected {n} values (one per joint), got {}", q.len()),
         );
         return false;
     }

@@ -431,10 +431,22 @@ fn a_bad_sim_table_is_refused_naming_the_key() {
             "start_rad = [0.0, inf]",
             "bad.toml: sim.start_rad[1] (elbow): must be finite, not inf",
         ),
-        ("seed = -1", "bad.toml: sim.seed: a seed is 0 to 9223372036854775807, not -1"),
-        ("noise_scale = nan", "bad.toml: sim.noise_scale: must be finite and ≥ 0"),
-        ("physics_hz = 200000.0", "bad.toml: sim.physics_hz: must be in [1000, 100000] Hz"),
-        ("far_distance_m = -1.0", "bad.toml: sim.far_distance_m: must be finite and ≥ 0 m"),
+        (
+            "seed = -1",
+            "bad.toml: sim.seed: a seed is 0 to 9223372036854775807, not -1",
+        ),
+        (
+            "noise_scale = nan",
+            "bad.toml: sim.noise_scale: must be finite and ≥ 0",
+        ),
+        (
+            "physics_hz = 200000.0",
+            "bad.toml: sim.physics_hz: must be in [1000, 100000] Hz",
+        ),
+        (
+            "far_distance_m = -1.0",
+            "bad.toml: sim.far_distance_m: must be finite and ≥ 0 m",
+        ),
     ] {
         let list = with(table);
         assert!(has(&list, expected), "{table}: {list:#?}");
@@ -442,7 +454,9 @@ fn a_bad_sim_table_is_refused_naming_the_key() {
     }
     // A key that is accepted is used: no [distance] sensor, no far distance.
     let no_distance = without_sim_table().replace("[distance]", "[unused_distance]");
-    let (before, after) = no_distance.split_once("[unused_distance]").expect("distance");
+    let (before, after) = no_distance
+        .split_once("[unused_distance]")
+        .expect("distance");
     let after = after.split_once("\n\n").map_or("", |(_, rest)| rest);
     let text = format!("{before}{after}[sim]\nfar_distance_m = 2.0\n");
     assert!(

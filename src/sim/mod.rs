@@ -21,7 +21,8 @@
 //!   fault CommandTimeout (3) until `ClearFault`. The status frame reports state, fault,
 //!   position, velocity, phase current τ / (kt · gear) and 30 °C.
 //! - **Sensors**, at the role's `rate_hz` or else the message's DBC cycle time, quantised by
-//!   the DBC scaling, with seeded noise and bias ([`rng::SplitMix64`]), alive counters
+//!   the DBC scaling, with seeded noise and bias ([`rng::SplitMix64`]; both scaled by
+//!   [`SimOptions::noise_scale`]), alive counters
 //!   advancing by one per frame and CRC-8 by [`crate::devices::e2e::frame_crc`]:
 //!   encoders (counts = round(q / rad_per_count) + zero_offset_counts, wrapped to the counter
 //!   width: motor side, ×4, so q · gear · 4 · lines / 2π), joint torque sensors (the drive's

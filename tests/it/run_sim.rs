@@ -79,3 +79,34 @@ fn a_closed_stdout_keeps_the_exit_code_and_the_json_summary() {
     assert_eq!(out.status.code(), Some(expected), "{s} {stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `--fault` is for the built-in robot: on a real robot's config it is bad usage (exit 2),
+/// found before any CAN interface is opened (there is no `vcan0` here); with `--sim` on the
+/// same config it is the in-process robot's fault (the E-stop at 0.05 s, during the start-up:
+/// the robot does not start, exit 1, and the E-stop is named).
+#[test]
+fn a_fault_on_real_buses_is_bad_usage_and_with_sim_it_is_the_robots() {
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/vcan.toml");
+    let run = |extra: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_cangate"))
+            .args(["run", "--no-record", "--spin-us", "0", "--duration", "0.2"])
+            .args(["--fault", "estop@0.05", "--config"])
+            .arg(&config)
+            .args(extra)
+            .output()
+            .expect("run");
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, err) = run(&[]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("--fault is for the built-in simulated robot"),
+        "{err}"
+    );
+    let (code, err) = run(&["--sim"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("estop"), "{err}");
+}

@@ -76,10 +76,15 @@ fn values(db: &Database, frames: &[Frame], msg: &str, signal: &str) -> Vec<f64> 
 fn encoder_rad(db: &Database, frames: &[Frame], j: usize) -> Vec<f64> {
     let per_count = std::f64::consts::TAU / (4096.0 * 4.0 * 50.0);
     let n = j + 1;
-    values(db, frames, &format!("Encoder_J{n}"), &format!("Counts_J{n}"))
-        .into_iter()
-        .map(|c| (c as u32 as i32) as f64 * per_count)
-        .collect()
+    values(
+        db,
+        frames,
+        &format!("Encoder_J{n}"),
+        &format!("Counts_J{n}"),
+    )
+    .into_iter()
+    .map(|c| (c as u32 as i32) as f64 * per_count)
+    .collect()
 }
 
 #[test]
@@ -92,14 +97,17 @@ fn the_start_pose_is_in_the_first_encoder_readings_and_the_demo_approaches_it_sm
     let first = robot_frames(&mut Lockstep::configured(&cfg, &[]).expect("lockstep"), 2);
     let mut ls = Lockstep::configured(&cfg, &[]).expect("lockstep");
     ls.run(0.002);
-    for j in 0..2 {
+    for (j, &s) in start.iter().enumerate() {
         let q = encoder_rad(&db, &first, j);
         assert!(!q.is_empty(), "joint {j}: no encoder frame");
-        assert!((q[0] - start[j]).abs() < 1e-5, "joint {j}: first {}", q[0]);
-        assert!((ls.gw().q()[j] - start[j]).abs() < 1e-4, "{:?}", ls.gw().q());
+        assert!((q[0] - s).abs() < 1e-5, "joint {j}: first {}", q[0]);
+        assert!((ls.gw().q()[j] - s).abs() < 1e-4, "{:?}", ls.gw().q());
     }
     // Without the key: the trajectory's first point, q = 0.
-    let default = robot_frames(&mut Lockstep::configured(&with_sim(&[]), &[]).unwrap(), 2);
+    let default = robot_frames(
+        &mut Lockstep::configured(&with_sim(&[]), &[]).expect("ls"),
+        2,
+    );
     assert!(encoder_rad(&db, &default, 1)[0].abs() < 1e-5);
 
     // The demo: the reference starts where the robot stands (no jump to the first point
@@ -123,9 +131,9 @@ fn the_start_pose_is_in_the_first_encoder_readings_and_the_demo_approaches_it_sm
         ls.gw().supervisor().stops()
     );
     let (q_ref, q) = first_ref.expect("the demo ran");
-    for j in 0..2 {
-        assert!((q_ref[j] - q[j]).abs() < 0.01, "ref {q_ref:?}, robot {q:?}");
-        assert!((q[j] - start[j]).abs() < 0.05, "robot {q:?} at the start");
+    for ((r, x), s) in q_ref.iter().zip(&q).zip(start) {
+        assert!((r - x).abs() < 0.01, "ref {q_ref:?}, robot {q:?}");
+        assert!((x - s).abs() < 0.05, "robot {q:?} at the start");
     }
     // The via points' own speed tops 1 rad/s; the limit is 3 rad/s.
     assert!(ref_speed < 3.0 * 0.5, "reference speed {ref_speed}");
@@ -164,7 +172,10 @@ fn noise_scale_zero_gives_the_exact_quantised_values_and_a_half_halves_the_noise
             ("seed = 1 ", &format!("seed = {seed} ")),
         ]);
         let db = cfg.database().expect("dbc");
-        let f = robot_frames(&mut Lockstep::configured(&cfg, &[]).expect("lockstep"), 2000);
+        let f = robot_frames(
+            &mut Lockstep::configured(&cfg, &[]).expect("lockstep"),
+            2000,
+        );
         (db, f)
     };
     // The drives are disabled (0 N·m), no tool, nobody near (5 m): the truth is exact.
@@ -179,14 +190,20 @@ fn noise_scale_zero_gives_the_exact_quantised_values_and_a_half_halves_the_noise
     let (db, quiet) = run("0.0", "1");
     // The truth quantised as the DBC scales it: raw = round((x − offset) / factor).
     let quantised = |msg: &str, sig: &str, x: f64| {
-        let s = db.message_by_name(msg).and_then(|m| m.signal(sig)).expect("signal");
+        let s = db
+            .message_by_name(msg)
+            .and_then(|m| m.signal(sig))
+            .expect("signal");
         ((x - s.offset) / s.factor).round() * s.factor + s.offset
     };
     for (msg, sig, truth) in exact {
         let v = values(&db, &quiet, msg, sig);
         let q = quantised(msg, sig, truth);
         assert!(v.len() >= 90, "{msg}.{sig}: {} frames", v.len());
-        assert!(v.iter().all(|&x| x == q), "{msg}.{sig}: {q} expected: {v:?}");
+        assert!(
+            v.iter().all(|&x| x == q),
+            "{msg}.{sig}: {q} expected: {v:?}"
+        );
     }
     // Nothing random is left: another seed, the same frames.
     assert_eq!(quiet, run("0.0", "77").1);

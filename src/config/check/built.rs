@@ -105,7 +105,11 @@ mod tests {
             let (loaded, mut cfg, db) = shipped(name);
             let (mut p, mut warnings) = (Problems::new(name), Vec::new());
             build_as_run(&mut p, &mut warnings, &loaded, &cfg, &db);
-            assert!(p.list.is_empty() && warnings.is_empty(), "{name}: {:?}", p.list);
+            assert!(
+                p.list.is_empty() && warnings.is_empty(),
+                "{name}: {:?}",
+                p.list
+            );
             // Past validation only by hand: a start pose of the wrong length.
             cfg.sim.options.q0_rad = Some(vec![0.0; 3]);
             build_as_run(&mut p, &mut warnings, &loaded, &cfg, &db);
@@ -116,7 +120,10 @@ mod tests {
                 assert!(warnings.is_empty(), "{name}: {warnings:?}");
                 p.list.iter().map(ToString::to_string).collect()
             };
-            assert!(said.contains("q0_rad: needs 2 finite values"), "{name}: {said}");
+            assert!(
+                said.contains("q0_rad: needs 2 finite values"),
+                "{name}: {said}"
+            );
             assert_eq!(said.contains("run --sim would refuse"), real, "{said}");
         }
     }
