@@ -217,9 +217,9 @@ fn checked(args: &RunArgs) -> anyhow::Result<(Loaded, Config)> {
 }
 
 /// The SocketCAN interface of every bus, or `None` when the buses are the built-in simulated
-/// robot (`--fault` on real buses is bad usage). A validated config has no mix of `sim` and
-/// SocketCAN buses (`config::validate` refuses it, and `--sim` sets every bus), so the buses
-/// are real when the first one is.
+/// robot (`--fault` on real buses is bad usage). A validated config never mixes `sim` and
+/// SocketCAN buses (`config::validate` refuses it, and `--sim` sets every bus to `sim`), so
+/// there is no third case to refuse here.
 fn can_interfaces<'c>(cfg: &'c Config, opts: &RunOptions) -> anyhow::Result<Option<Vec<&'c str>>> {
     let names: Option<Vec<&str>> = cfg
         .buses
