@@ -2,8 +2,9 @@
 //!
 //! can-dbc locates syntax errors (its Pest error has line and column). For semantic problems
 //! the AST has no positions, so [`LineIndex`] scans the text once for the `BO_`, `SG_`,
-//! `SG_MUL_VAL_` and `SIG_VALTYPE_` lines.
+//! `SG_MUL_VAL_`, `SIG_VALTYPE_` and long-name `BA_` lines.
 
+mod long_names;
 mod messages;
 mod mux;
 mod syntax;
@@ -16,6 +17,7 @@ use can_dbc::{Dbc, MessageId};
 use super::error::{DbcError, Diagnostic};
 use super::{Database, LoadOptions, Message};
 use crate::can::CanId;
+use long_names::LongKey;
 use messages::compile_message;
 use syntax::parse;
 
@@ -51,6 +53,8 @@ struct LineIndex {
     mul_val: HashMap<(u64, String), usize>,
     /// (raw DBC id, signal name) → line, for SIG_VALTYPE_.
     valtype: HashMap<(u64, String), usize>,
+    /// Long-name `BA_` lines (the last one per object, as the last one applies).
+    long: HashMap<LongKey, usize>,
 }
 
 impl LineIndex {
@@ -98,10 +102,28 @@ impl LineIndex {
                         map.entry((id, sig.to_string())).or_insert(lineno);
                     }
                 }
+                Some("BA_") => {
+                    if let Some(key) = long_key(&trimmed[3..]) {
+                        ix.long.insert(key, lineno);
+                    }
+                }
                 _ => {}
             }
         }
         ix
+    }
+}
+
+/// The object of a long-name attribute line (the text after `BA_`).
+fn long_key(rest: &str) -> Option<LongKey> {
+    let mut it = rest.split_whitespace();
+    let attr = it.next()?.trim_matches('"');
+    let (kind, a, b) = (it.next()?, it.next()?, it.next());
+    match (attr, kind) {
+        (long_names::NODE_ATTR, "BU_") => Some(LongKey::Node(a.to_string())),
+        (long_names::MESSAGE_ATTR, "BO_") => Some(LongKey::Message(a.parse().ok()?)),
+        (long_names::SIGNAL_ATTR, "SG_") => Some(LongKey::Signal(a.parse().ok()?, b?.to_string())),
+        _ => None,
     }
 }
 
@@ -176,8 +198,10 @@ pub(super) fn compile(text: &str, file: &str, opts: &LoadOptions) -> Result<Part
     let dbc = parse(text, file)?;
     let ix = LineIndex::scan(text);
     let mut problems = Problems::new(file);
+    let mut notes = Problems::new(file);
     let mut messages = Vec::new();
     let mut lines = Vec::new();
+    let mut ids = Vec::new();
     for (ordinal, m) in dbc.messages.iter().enumerate() {
         if m.name == INDEPENDENT_SIGNALS {
             continue;
@@ -202,13 +226,21 @@ pub(super) fn compile(text: &str, file: &str, opts: &LoadOptions) -> Result<Part
         ) {
             messages.push(msg);
             lines.push(bo_loc.map(|l| l.0));
+            ids.push(m.id);
         }
     }
     check_mul_val_refs(&dbc, &ix, &mut problems);
-    let list = problems.into_list();
+    let compiled = long_names::Compiled {
+        messages: &mut messages,
+        ids: &ids,
+        lines: &lines,
+    };
+    long_names::apply(&dbc, compiled, &ix, &mut problems, &mut notes);
+    let mut list = problems.into_list();
     if !opts.lenient && !list.is_empty() {
         return Err(DbcError::Semantic(list));
     }
+    list.extend(notes.into_list());
     Ok(Part {
         messages,
         lines,
@@ -270,8 +302,13 @@ pub(super) fn merge(parts: Vec<Part>, opts: &LoadOptions) -> Result<Database, Db
                     )
                 })
                 .or_else(|| {
-                    db.message_by_name(&m.name)
-                        .map(|o| ("name".to_string(), o.name.clone(), o.source.clone()))
+                    let short = format!("short name {}", m.short_name);
+                    [(&m.name, "name".to_string()), (&m.short_name, short)]
+                        .into_iter()
+                        .find_map(|(n, what)| {
+                            db.message_by_name(n)
+                                .map(|o| (what, o.name.clone(), o.source.clone()))
+                        })
                 });
             if let Some((what, other, other_file)) = clash {
                 if errors.len() >= MAX_PROBLEMS {
@@ -298,6 +335,7 @@ pub(super) fn merge(parts: Vec<Part>, opts: &LoadOptions) -> Result<Database, Db
                 }
             }
             db.by_name.insert(m.name.clone(), idx - 1);
+            db.by_name.insert(m.short_name.clone(), idx - 1);
             db.max_signals = db.max_signals.max(m.signals.len());
             db.messages.push(m);
         }

@@ -87,7 +87,12 @@ pub(super) enum Conversion {
 /// A signal of a message.
 #[derive(Clone, Debug)]
 pub struct Signal {
+    /// The name everything prints: the Vector long name (`SystemSignalLongSymbol`) when the
+    /// DBC gives one, else the name on the `SG_` line.
     pub name: String,
+    /// The name on the `SG_` line (at most 32 characters in files Vector tools write); equal
+    /// to `name` when there is no long name. Lookups accept it as an alias.
+    pub(super) short_name: String,
     /// Unit text (may be empty).
     pub unit: String,
     /// Physical minimum, `None` when the DBC gives no range (`[0|0]`).
@@ -113,6 +118,16 @@ pub struct Signal {
 }
 
 impl Signal {
+    /// The name on the `SG_` line; [`Signal::name`] when the DBC gives no long name.
+    pub fn short_name(&self) -> &str {
+        &self.short_name
+    }
+
+    /// Whether `name` is this signal's name or its short name.
+    pub fn is_called(&self, name: &str) -> bool {
+        self.name == name || self.short_name == name
+    }
+
     /// The raw bits as an integer: sign-extended for signed signals, else zero-extended.
     pub fn raw_as_i128(&self, raw: u64) -> i128 {
         match self.value_type {
@@ -138,7 +153,12 @@ impl Signal {
 /// A message of the database.
 #[derive(Clone, Debug)]
 pub struct Message {
+    /// The name everything prints: the Vector long name (`SystemMessageLongSymbol`) when the
+    /// DBC gives one, else the name on the `BO_` line.
     pub name: String,
+    /// The name on the `BO_` line; equal to `name` when there is no long name. Lookups
+    /// ([`super::Database::message_by_name`]) accept it as an alias.
+    pub(super) short_name: String,
     pub id: CanId,
     /// The DBC length in bytes.
     pub len: usize,
@@ -149,7 +169,7 @@ pub struct Message {
     pub is_fd: bool,
     /// `GenMsgCycleTime` in ms (with the attribute default); `None` when absent or 0.
     pub cycle_time_ms: Option<u32>,
-    /// Sending node, if named.
+    /// Sending node, if named (by its `SystemNodeLongSymbol` long name when it has one).
     pub transmitter: Option<String>,
     pub(super) signals: Vec<Signal>,
     /// Signal indices, multiplexors before the signals they select.
@@ -159,19 +179,25 @@ pub struct Message {
 }
 
 impl Message {
+    /// The name on the `BO_` line; [`Message::name`] when the DBC gives no long name.
+    pub fn short_name(&self) -> &str {
+        &self.short_name
+    }
+
     /// The signals, in DBC order.
     pub fn signals(&self) -> &[Signal] {
         &self.signals
     }
 
-    /// The index of the signal called `name`.
+    /// The index of the signal called `name` (its long or its short name; the loader makes
+    /// sure no two signals of a message share one).
     pub fn signal_index(&self, name: &str) -> Option<usize> {
-        self.signals.iter().position(|s| s.name == name)
+        self.signals.iter().position(|s| s.is_called(name))
     }
 
-    /// The signal called `name`.
+    /// The signal called `name` (its long or its short name).
     pub fn signal(&self, name: &str) -> Option<&Signal> {
-        self.signals.iter().find(|s| s.name == name)
+        self.signals.iter().find(|s| s.is_called(name))
     }
 
     /// The file the message was defined in.

@@ -107,7 +107,8 @@ impl Database {
         self.messages.get(i.checked_sub(1)? as usize)
     }
 
-    /// The message called `name`.
+    /// The message called `name`: its name or, when the DBC gives it a Vector long name, the
+    /// short name on its `BO_` line.
     pub fn message_by_name(&self, name: &str) -> Option<&Message> {
         let i = *self.by_name.get(name)?;
         self.messages.get(i as usize)

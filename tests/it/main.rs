@@ -7,6 +7,7 @@ mod config_check;
 mod damage;
 mod dbc;
 mod dbc_input;
+mod dbc_long_names;
 mod decode_cli;
 mod devices;
 mod exits;

@@ -104,6 +104,7 @@ pub(super) fn compile_message(
     check_overlaps(&signals, &m.name, problems, &sig_loc);
     Some(Message {
         name: m.name.clone(),
+        short_name: m.name.clone(),
         id,
         len,
         frame_len,
@@ -237,6 +238,7 @@ fn compile_signal(
     let conv = conversion(s, value_type);
     Some(Signal {
         name: s.name.clone(),
+        short_name: s.name.clone(),
         unit: s.unit.clone(),
         min,
         max,
