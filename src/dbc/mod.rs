@@ -13,7 +13,9 @@
 //! any position, classic and FD (up to 64-byte) messages, unsigned, two's-complement signed and
 //! IEEE float32/float64 (`SIG_VALTYPE_`) signals, factor and offset, min/max, value tables
 //! (`VAL_`), simple multiplexing and extended multiplexing (`SG_MUL_VAL_`, with ranges and nested
-//! multiplexors), extended IDs (bit 31 of the DBC ID) and `GenMsgCycleTime` (with its default).
+//! multiplexors), extended IDs (bit 31 of the DBC ID), `GenMsgCycleTime` (with its default) and
+//! Vector long names (`SystemMessageLongSymbol`, `SystemSignalLongSymbol`, `SystemNodeLongSymbol`:
+//! the long name is the name, the name on the `BO_`/`SG_` line an alias that lookups accept).
 //!
 //! Physical values follow cantools: a non-float signal whose factor and offset are both
 //! integral decodes to [`Value::Int`], everything else to [`Value::Float`].

@@ -88,7 +88,10 @@ fn names_agree_with_cantools_for_every_message_signal_and_sender() {
         }
     }
     // The files do use long names: a loader that ignores them fails above.
-    assert!(checked.0 >= 30 && checked.1 >= 50 && checked.2 >= 5, "{checked:?}");
+    assert!(
+        checked.0 >= 30 && checked.1 >= 50 && checked.2 >= 5,
+        "{checked:?}"
+    );
 }
 
 fn tmp(name: &str, text: &str) -> (tempfile::TempDir, PathBuf) {
@@ -269,8 +272,8 @@ fn encode_accepts_long_and_short_names_and_gives_the_same_frame() {
             assert_eq!(long, short, "{name}: {}", m.name);
             // The frame decodes to the case's values again.
             let (_d, p) = tmp("enc.log", &long);
-            let v: Json = serde_json::from_str(run_decode(path, &p, true, false).trim())
-                .expect("json");
+            let v: Json =
+                serde_json::from_str(run_decode(path, &p, true, false).trim()).expect("json");
             assert_eq!(v["name"], c["message"]);
             for (k, want) in c["signals"].as_object().expect("signals") {
                 let got = v["signals"][k].as_f64().expect("number");
@@ -356,7 +359,8 @@ fn a_long_name_that_is_another_name_is_an_error_naming_both_and_the_line() {
     std::fs::write(&b, other).expect("b");
     let e = Database::load(&[&a, &b], &LoadOptions::default()).expect_err("clash");
     assert!(
-        e.to_string().contains("message Alpha: name is already used by message Alpha"),
+        e.to_string()
+            .contains("message Alpha: name is already used by message Alpha"),
         "{e}"
     );
 }

@@ -250,9 +250,9 @@ fn apply_signals(
                 .find(|&(j, s)| j != i && &s.short_name == long)
                 .map(|(_, s)| format!("the name of signal {}", s.short_name))
                 .or_else(|| {
-                    taken.get(long).map(|&j| {
-                        format!("the long name of signal {}", m.signals[j].short_name)
-                    })
+                    taken
+                        .get(long)
+                        .map(|&j| format!("the long name of signal {}", m.signals[j].short_name))
                 });
             match other {
                 Some(other) => problems.add(
