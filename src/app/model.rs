@@ -1,6 +1,7 @@
 //! `cangate model`: evaluate a robot model (two-link arm from a config, or a URDF chain) at one
-//! state and print the tool pose, Jacobian, gravity torques, mass matrix and inverse-dynamics
-//! torques. A thin shell: file reading and printing here, the maths in [`crate::model`].
+//! state and print the tool pose, Jacobian, gravity torques, mass matrix, the rigid-body
+//! inverse-dynamics torques and, apart, the joint friction. A thin shell: file reading and
+//! printing here, the maths in [`crate::model`].
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -110,8 +111,12 @@ pub struct ModelReport {
     pub gravity: Vec<f64>,
     /// B(q), dof x dof rows, kg·m².
     pub mass_matrix: Vec<Vec<f64>>,
-    /// τ = B q̈ + C q̇ + g + friction, N·m.
+    /// The rigid-body inverse dynamics τ = B q̈ + C q̇ + g (B with the armature), N·m: what
+    /// Pinocchio's `rnea` computes. Friction is not in it.
     pub tau: Vec<f64>,
+    /// The model's joint friction and damping at q̇ (URDF `<dynamics damping friction>`, or the
+    /// config's), N·m: what a friction-compensating controller adds to `tau`.
+    pub tau_friction: Vec<f64>,
 }
 
 /// Evaluate the model chosen by `args` at its state.
@@ -130,6 +135,8 @@ pub fn evaluate(args: &ModelArgs) -> anyhow::Result<(Box<dyn RobotModel>, ModelR
     model.mass_matrix(&q, &mut b)?;
     let mut tau = vec![0.0; n];
     model.inverse_dynamics(&q, &qd, &qdd, &mut tau)?;
+    let mut tau_friction = vec![0.0; n];
+    model.friction(&qd, &mut tau_friction)?;
     let rows = |r: usize, c: usize, f: &dyn Fn(usize, usize) -> f64| -> Vec<Vec<f64>> {
         (0..r).map(|i| (0..c).map(|j| f(i, j)).collect()).collect()
     };
@@ -139,6 +146,7 @@ pub fn evaluate(args: &ModelArgs) -> anyhow::Result<(Box<dyn RobotModel>, ModelR
         gravity,
         mass_matrix: rows(n, n, &|i, j| b[(i, j)]),
         tau,
+        tau_friction,
     };
     Ok((model, report))
 }
@@ -174,8 +182,13 @@ pub fn run_to(args: &ModelArgs, out: &mut dyn Write) -> anyhow::Result<u8> {
     }
     writeln!(
         out,
-        "tau = B qdd + C qd + g + friction [N·m]:\n  {}",
+        "tau = B qdd + C qd + g (rigid body) [N·m]:\n  {}",
         fmt_row(&r.tau)
+    )?;
+    writeln!(
+        out,
+        "tau_friction (joint friction and damping at qd) [N·m]:\n  {}",
+        fmt_row(&r.tau_friction)
     )?;
     Ok(crate::exit::OK)
 }

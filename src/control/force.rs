@@ -164,8 +164,12 @@ impl ForceController {
         out.n = n;
         self.model
             .inverse_dynamics(q, qd, &y[..n], &mut out.tau_nm[..n])?;
+        // n̂ includes the model's joint friction (10.5), which the rigid-body τ leaves out.
+        let mut fr = [0.0; MAX_JOINTS];
+        self.model.friction(qd, &mut fr[..n])?;
         // + Jᵀ f (10.46).
         for j in 0..n {
+            out.tau_nm[j] += fr[j];
             let mut t = 0.0;
             for k in 0..6 {
                 t += self.jac[(k, j)] * f[k];

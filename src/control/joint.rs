@@ -244,6 +244,105 @@ impl Controller for InverseDynamicsController {
         {
             return fail(out, n, e.into());
         }
+        // u = B̂ y + n̂ (10.14), n̂ with the model's joint friction F_v q' (10.5): the rigid-body τ
+        // leaves friction out, the controller compensates it.
+        let mut fr = [0.0; MAX_JOINTS];
+        if let Err(e) = self.model.friction(s.qd(), &mut fr[..n]) {
+            return fail(out, n, e.into());
+        }
+        for i in 0..n {
+            out.tau_nm[i] += fr[i];
+        }
         saturate(out, n, &self.tau_max[..n])
+    }
+}
+
+#[cfg(test)]
+mod friction_tests {
+    //! The model's τ is rigid-body only: the model-compensating controllers add its joint
+    //! friction themselves, so their output differs from the frictionless model's by exactly
+    //! friction(q̇).
+    use super::*;
+    use crate::control::{ForceController, ForceGains, TaskTarget};
+    use crate::model::{Friction, TwoLinkArm, TwoLinkParams};
+
+    fn arm(friction: bool) -> Arc<dyn RobotModel> {
+        let mut p = TwoLinkParams::book(1.0, 0.8, 2.0, 1.0, 9.81);
+        if friction {
+            p.friction = [
+                Friction {
+                    viscous_nm_s_rad: 0.7,
+                    coulomb_nm: 1.5,
+                    smoothing_rad_s: 0.05,
+                },
+                Friction {
+                    viscous_nm_s_rad: 0.2,
+                    coulomb_nm: 0.4,
+                    smoothing_rad_s: 0.05,
+                },
+            ];
+        }
+        Arc::new(TwoLinkArm::new(p).expect("valid"))
+    }
+
+    fn friction_at(qd: &[f64]) -> [f64; 2] {
+        let mut fr = [0.0; 2];
+        arm(true).friction(qd, &mut fr).expect("sizes");
+        assert!(fr.iter().all(|f| f.abs() > 0.1), "{fr:?}");
+        fr
+    }
+
+    #[test]
+    fn inverse_dynamics_controller_adds_the_model_friction() {
+        let gains = InverseDynamicsGains {
+            kp_1_s2: vec![400.0, 400.0],
+            kd_1_s: vec![40.0, 40.0],
+            tau_max_nm: vec![1000.0, 1000.0],
+        };
+        let (q, qd) = ([0.3, 0.9], [0.8, -0.6]);
+        let s = JointState::new(&q, &qd).expect("state");
+        let r = Reference::hold(&[0.35, 0.8]).expect("reference");
+        let mut out = [JointCommand::zeros(2), JointCommand::zeros(2)];
+        for (k, friction) in [false, true].into_iter().enumerate() {
+            let mut c = InverseDynamicsController::new(arm(friction), &gains).expect("gains");
+            c.step(&s, &r, 1e-3, &mut out[k]).expect("step");
+        }
+        let fr = friction_at(&qd);
+        for i in 0..2 {
+            let d = out[1].tau_nm[i] - out[0].tau_nm[i];
+            assert!((d - fr[i]).abs() < 1e-12, "joint {i}: {d} vs {}", fr[i]);
+        }
+    }
+
+    #[test]
+    fn force_controller_adds_the_model_friction() {
+        let gains = ForceGains {
+            axes: [true, true, false, false, false, false],
+            force_axes: [true, false, false, false, false, false],
+            kp_1_s2: [2500.0, 2500.0, 0.0, 0.0, 0.0, 0.0],
+            kd_1_s: [100.0, 100.0, 0.0, 0.0, 0.0, 0.0],
+            bc_kg: [50.0, 1.0, 1.0, 1.0, 1.0, 1.0],
+            fc_n_s_m: [1000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            min_pivot: 1e-3,
+            tau_max_nm: vec![500.0, 500.0],
+        };
+        let (q, qd) = ([0.3, 0.9], [0.8, -0.6]);
+        let mut s = JointState::new(&q, &qd).expect("state");
+        s.wrench = Some([5.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let mut r = Reference::hold(&q).expect("reference");
+        r.task = Some(TaskTarget::at(
+            arm(false).forward_kinematics(&[0.32, 0.85]).expect("fk"),
+        ));
+        r.wrench = Some([10.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        let mut out = [JointCommand::zeros(2), JointCommand::zeros(2)];
+        for (k, friction) in [false, true].into_iter().enumerate() {
+            let mut c = ForceController::new(arm(friction), gains.clone()).expect("gains");
+            c.step(&s, &r, 1e-3, &mut out[k]).expect("step");
+        }
+        let fr = friction_at(&qd);
+        for i in 0..2 {
+            let d = out[1].tau_nm[i] - out[0].tau_nm[i];
+            assert!((d - fr[i]).abs() < 1e-9, "joint {i}: {d} vs {}", fr[i]);
+        }
     }
 }

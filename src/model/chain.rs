@@ -361,11 +361,6 @@ impl RobotModel for ChainModel {
         self.check_q("qdd", qdd)?;
         self.check_q("tau", tau)?;
         self.rnea(q, qd, qdd, &self.gravity_m_s2, tau);
-        if self.has_friction {
-            for (i, b) in self.bodies.iter().enumerate() {
-                tau[i] += b.friction.torque_nm(qd[i]);
-            }
-        }
         Ok(())
     }
 
@@ -601,6 +596,12 @@ mod tests {
         let (q, qd, qdd) = ([0.4, 0.12], [1.5, -0.3], [0.7, 2.0]);
         let mut tau = [0.0; 2];
         m.inverse_dynamics(&q, &qd, &qdd, &mut tau).expect("ok");
+        // The rigid-body τ leaves friction out; the physical robot needs τ + friction.
+        let mut fr = [0.0; 2];
+        m.friction(&qd, &mut fr).expect("ok");
+        assert!((fr[0] - (0.2 * 1.5 + 0.1 * (1.5f64 / 0.01).tanh())).abs() < 1e-12);
+        assert_eq!(fr[1], 0.0);
+        tau[0] += fr[0];
         let mut back = [0.0; 2];
         m.forward_dynamics(&q, &qd, &tau, &mut back).expect("ok");
         assert!((back[0] - qdd[0]).abs() < 1e-10 && (back[1] - qdd[1]).abs() < 1e-10);

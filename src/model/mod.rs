@@ -179,8 +179,13 @@ pub(crate) fn check_len(what: &'static str, expected: usize, got: usize) -> Resu
     Ok(())
 }
 
-/// A rigid-body robot model (book ch. 5: τ = B(q) q̈ + C(q, q̇) q̇ + g(q), eq. 5.56, plus the
-/// joint friction of eq. 10.5).
+/// A rigid-body robot model (book ch. 5: τ = B(q) q̈ + C(q, q̇) q̇ + g(q), eq. 5.56), with the
+/// joint friction of eq. 10.5 kept apart.
+///
+/// The asymmetry is deliberate: [`RobotModel::inverse_dynamics`] is the rigid-body τ alone
+/// (what Pinocchio's `rnea` computes, armature included), and a controller that compensates
+/// friction adds [`RobotModel::friction`] itself; [`RobotModel::forward_dynamics`] is the
+/// physical robot, τ minus friction drives it (book 10.9), as the simulated robot integrates.
 ///
 /// Slices are indexed by joint, in the order of [`RobotModel::joint_names`]. No method
 /// allocates; all return [`ModelError::Dimension`] for slices of the wrong length.
@@ -203,7 +208,8 @@ pub trait RobotModel: Send + Sync {
     fn gravity(&self, q: &[f64], out: &mut [f64]) -> Result<(), ModelError>;
     /// Joint friction torques in N·m at joint velocities `qd`; zero when no friction is set.
     fn friction(&self, qd: &[f64], out: &mut [f64]) -> Result<(), ModelError>;
-    /// τ = B(q) q̈ + C(q, q̇) q̇ + g(q) + friction(q̇), in N·m.
+    /// The rigid-body inverse dynamics τ = B(q) q̈ + C(q, q̇) q̇ + g(q), in N·m, B with the
+    /// joints' armature on its diagonal; friction is not included (see [`RobotModel::friction`]).
     fn inverse_dynamics(
         &self,
         q: &[f64],
@@ -211,7 +217,8 @@ pub trait RobotModel: Send + Sync {
         qdd: &[f64],
         tau: &mut [f64],
     ) -> Result<(), ModelError>;
-    /// q̈ = B⁻¹ (τ − C q̇ − g − friction) (book 10.9), in rad/s².
+    /// q̈ = B⁻¹ (τ − C q̇ − g − friction(q̇)) (book 10.9), in rad/s²: the physical robot, so
+    /// unlike [`RobotModel::inverse_dynamics`] it includes friction.
     fn forward_dynamics(
         &self,
         q: &[f64],

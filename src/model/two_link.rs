@@ -356,10 +356,7 @@ impl RobotModel for TwoLinkArm {
         let qd = arr2("qd", qd)?;
         let qdd = arr2("qdd", qdd)?;
         check_len("tau", 2, tau.len())?;
-        let t = self.tau(q, qd, qdd);
-        let f = self.friction2(qd);
-        tau[0] = t[0] + f[0];
-        tau[1] = t[1] + f[1];
+        tau.copy_from_slice(&self.tau(q, qd, qdd));
         Ok(())
     }
 
@@ -596,6 +593,12 @@ mod tests {
         let (q, qd, qdd) = ([0.2, 0.9], [0.5, -0.4], [1.0, -2.0]);
         let mut tau = [0.0; 2];
         a.inverse_dynamics(&q, &qd, &qdd, &mut tau).expect("sizes");
+        assert_eq!(tau, a.tau(q, qd, qdd), "τ is the rigid-body part only");
+        let mut fr = [0.0; 2];
+        a.friction(&qd, &mut fr).expect("sizes");
+        assert!(close(fr[0], 0.15, 1e-12) && close(fr[1], -0.5, 1e-9));
+        tau[0] += fr[0];
+        tau[1] += fr[1];
         let mut back = [0.0; 2];
         a.forward_dynamics(&q, &qd, &tau, &mut back).expect("sizes");
         assert!(close(back[0], qdd[0], 1e-12) && close(back[1], qdd[1], 1e-12));

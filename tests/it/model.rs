@@ -128,7 +128,14 @@ fn model_command_two_link_json_matches_book_vectors() {
     sorted.sort_unstable();
     assert_eq!(
         sorted,
-        ["gravity", "jacobian", "mass_matrix", "tau", "tool_pose"]
+        [
+            "gravity",
+            "jacobian",
+            "mass_matrix",
+            "tau",
+            "tau_friction",
+            "tool_pose"
+        ]
     );
     let pose = matf(&v["tool_pose"]);
     assert_eq!(pose.len(), 4);
