@@ -231,6 +231,11 @@ pub fn run(args: &CheckArgs) -> anyhow::Result<u8> {
     if let Some(c) = &report.config {
         print_margins(&loaded, c, &mut out);
     }
+    if let Some(l) = (loaded.file.model.build(loaded.base_dir()).ok())
+        .and_then(|m| crate::model::locked_summary(m.locked()))
+    {
+        let _ = writeln!(out, "model: {l}");
+    }
     let joints: Vec<&str> = cfg.joints.iter().map(|j| j.name.as_str()).collect();
     let _ = writeln!(
         out,

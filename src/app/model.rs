@@ -10,7 +10,7 @@ use anyhow::{Context, bail};
 use nalgebra::{DMatrix, Matrix6xX};
 use serde::Deserialize;
 
-use crate::model::{ChainModel, ModelConfig, RobotModel};
+use crate::model::{LockedJoint, ModelConfig, RobotModel, UrdfModelConfig, locked_summary};
 
 /// Arguments of `cangate model`.
 #[derive(clap::Args, Debug, Clone, Default)]
@@ -40,9 +40,21 @@ pub struct ModelArgs {
     /// Joint accelerations, comma-separated, rad/s² or m/s² (default zeros).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub qdd: Option<Vec<f64>>,
-    /// Tool link (URDF only; default: the last link of the chain).
+    /// Tool link (URDF only): the chain runs from the root to it; default: the tree's one tip.
     #[arg(long, value_name = "LINK")]
     pub tool: Option<String>,
+    /// Positions of locked side-branch joints (URDF only), comma-separated JOINT=VALUE, rad or
+    /// m; the others are locked at 0.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "JOINT=Q",
+        allow_hyphen_values = true
+    )]
+    pub lock: Option<Vec<String>>,
+    /// Armature per model joint (URDF only), comma-separated, kg·m².
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub armature: Option<Vec<f64>>,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -66,8 +78,17 @@ pub fn load_model_config(path: &Path) -> anyhow::Result<ModelConfig> {
 fn build_model(args: &ModelArgs) -> anyhow::Result<Box<dyn RobotModel>> {
     match (&args.config, &args.urdf) {
         (Some(cfg), None) => {
-            if args.tool.is_some() {
-                bail!("--tool applies to --urdf only (a config sets `tool` in its [model] table)");
+            for (flag, given) in [
+                ("--tool", args.tool.is_some()),
+                ("--lock", args.lock.is_some()),
+                ("--armature", args.armature.is_some()),
+            ] {
+                if given {
+                    bail!(
+                        "{flag} applies to --urdf only (a config sets `tool_link`, \
+                         `locked_positions` and `armature_kg_m2` in its [model] table)"
+                    );
+                }
             }
             let mc = load_model_config(cfg)?;
             let base = cfg.parent().unwrap_or_else(|| Path::new("."));
@@ -75,11 +96,52 @@ fn build_model(args: &ModelArgs) -> anyhow::Result<Box<dyn RobotModel>> {
                 .with_context(|| format!("--config {}: [model]", cfg.display()))
         }
         (None, Some(urdf)) => {
-            let m = ChainModel::from_urdf_file(urdf, args.tool.as_deref()).context("--urdf")?;
+            if let Some(bad) = args.armature.iter().flatten().find(|x| !x.is_finite()) {
+                bail!("--armature: values must be finite, got {bad}");
+            }
+            let u = UrdfModelConfig {
+                path: urdf.clone(),
+                tool_link: args.tool.clone(),
+                gravity_m_s2: None,
+                locked_positions: locked_positions(args.lock.as_deref())?,
+                armature_kg_m2: args.armature.clone(),
+                rotor_inertia_kg_m2: None,
+                gear_ratio: None,
+            };
+            let m = u.build_chain(urdf).map_err(|e| match e {
+                crate::model::ModelError::InvalidParam { field, reason }
+                    if field.starts_with("armature_kg_m2") =>
+                {
+                    anyhow::anyhow!("--armature: {reason}")
+                }
+                e => anyhow::Error::new(e).context("--urdf"),
+            })?;
             Ok(Box::new(m))
         }
         _ => bail!("give exactly one of --config F or --urdf F"),
     }
+}
+
+/// `--lock j1=0.04,j2=0` as joint positions.
+fn locked_positions(
+    given: Option<&[String]>,
+) -> anyhow::Result<std::collections::BTreeMap<String, f64>> {
+    let mut out = std::collections::BTreeMap::new();
+    for item in given.unwrap_or_default() {
+        let Some((joint, v)) = item.split_once('=') else {
+            bail!("--lock: expected JOINT=VALUE, got '{item}'");
+        };
+        let q: f64 = v
+            .trim()
+            .parse()
+            .ok()
+            .filter(|q: &f64| q.is_finite())
+            .with_context(|| format!("--lock {joint}: '{v}' is not a finite number"))?;
+        if out.insert(joint.trim().to_string(), q).is_some() {
+            bail!("--lock: joint {joint} is given twice");
+        }
+    }
+    Ok(out)
 }
 
 fn vector(flag: &str, given: Option<&[f64]>, n: usize) -> anyhow::Result<Vec<f64>> {
@@ -117,6 +179,8 @@ pub struct ModelReport {
     /// The model's joint friction and damping at q̇ (URDF `<dynamics damping friction>`, or the
     /// config's), N·m: what a friction-compensating controller adds to `tau`.
     pub tau_friction: Vec<f64>,
+    /// Side-branch joints of a URDF tree locked by the loader.
+    pub locked: Vec<LockedJoint>,
 }
 
 /// Evaluate the model chosen by `args` at its state.
@@ -147,6 +211,7 @@ pub fn evaluate(args: &ModelArgs) -> anyhow::Result<(Box<dyn RobotModel>, ModelR
         mass_matrix: rows(n, n, &|i, j| b[(i, j)]),
         tau,
         tau_friction,
+        locked: model.locked().to_vec(),
     };
     Ok((model, report))
 }
@@ -167,6 +232,9 @@ pub fn run_to(args: &ModelArgs, out: &mut dyn Write) -> anyhow::Result<u8> {
             .join(" ")
     };
     writeln!(out, "joints: {}", model.joint_names().join(", "))?;
+    if let Some(line) = locked_summary(&r.locked) {
+        writeln!(out, "{line}")?;
+    }
     writeln!(out, "tool pose (base frame, m):")?;
     for row in &r.tool_pose {
         writeln!(out, "  {}", fmt_row(row))?;

@@ -361,6 +361,7 @@ fn new_gateway(
 ) -> anyhow::Result<Gateway> {
     let model: Arc<dyn crate::model::RobotModel> =
         Arc::from(cfg.file.model.build(loaded.base_dir())?);
+    crate::model::locked_summary(model.locked()).inspect(|l| eprintln!("model: {l}"));
     let mut gw = Gateway::new(cfg, db, model)?;
     gw.set_wait_for_reset(opts.wait_for_reset);
     Ok(gw)

@@ -1,5 +1,5 @@
 //! A serial chain of rigid bodies: its kinematics and dynamics (the chain is built from a URDF
-//! in `model/urdf.rs`).
+//! in `model/urdf/`).
 //!
 //! * Joints: revolute, continuous (= revolute without limits), prismatic, fixed. Fixed joints
 //!   are merged into the moving body they hang from (their links' inertias are added to it);
@@ -9,6 +9,8 @@
 //! * Dynamics: recursive Newton–Euler (RNEA) for τ(q, q̇, q̈), g(q) and C(q, q̇) q̇; the
 //!   composite-rigid-body algorithm (CRBA, spatial 6-vectors, Featherstone ordering
 //!   [angular; linear]) for B(q). Both correspond to the book's τ = B q̈ + C q̇ + g (5.56).
+//! * Armature: each joint's reflected rotor inertia (I_rotor N²) adds to the diagonal of B(q),
+//!   so to τ as armature · q̈, as Pinocchio's `model.armature` does.
 //!
 //! No method of the [`RobotModel`] implementation allocates: scratch space is stack arrays of
 //! [`MAX_JOINTS`] entries.
@@ -18,7 +20,9 @@ use nalgebra::{
     Vector3, Vector6,
 };
 
-use super::{Friction, ModelError, RobotModel, check_len, cholesky_solve_in_place};
+use super::{
+    Friction, LockedJoint, ModelError, RobotModel, check_len, check_nonneg, cholesky_solve_in_place,
+};
 use crate::joints::MAX_JOINTS;
 
 /// Kind of a moving joint.
@@ -48,6 +52,8 @@ pub(super) struct Body {
     /// Spatial inertia at the body origin (Featherstone ordering).
     pub(super) spatial_inertia: Matrix6<f64>,
     pub(super) friction: Friction,
+    /// Armature (reflected rotor inertia) of the joint, kg·m² (kg for prismatic joints).
+    pub(super) armature_kg_m2: f64,
 }
 
 impl Body {
@@ -89,6 +95,8 @@ pub struct ChainModel {
     pub(super) tool_link: String,
     pub(super) gravity_m_s2: Vector3<f64>,
     pub(super) has_friction: bool,
+    /// Side-branch joints the loader locked.
+    pub(super) locked: Vec<LockedJoint>,
 }
 
 pub(super) fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -114,6 +122,33 @@ impl ChainModel {
         Ok(self)
     }
 
+    /// Set each joint's armature (reflected rotor inertia I_rotor N², kg·m²), in joint order;
+    /// it adds to the diagonal of B(q). Refuses a wrong length and negative or non-finite
+    /// values, naming `field`.
+    pub fn with_armature(mut self, armature: &[f64], field: &str) -> Result<Self, ModelError> {
+        if armature.len() != self.bodies.len() {
+            return Err(ModelError::InvalidParam {
+                field: field.to_string(),
+                reason: format!(
+                    "expected {} values (one per model joint: {}), got {}",
+                    self.bodies.len(),
+                    self.joint_names.join(", "),
+                    armature.len()
+                ),
+            });
+        }
+        for (i, (b, a)) in self.bodies.iter_mut().zip(armature).enumerate() {
+            check_nonneg(&format!("{field}[{i}]"), *a)?;
+            b.armature_kg_m2 = *a;
+        }
+        Ok(self)
+    }
+
+    /// Each joint's armature, kg·m², in joint order.
+    pub fn armature(&self) -> impl Iterator<Item = f64> + '_ {
+        self.bodies.iter().map(|b| b.armature_kg_m2)
+    }
+
     /// The tool link's name.
     pub fn tool_link(&self) -> &str {
         &self.tool_link
@@ -133,7 +168,8 @@ impl ChainModel {
         check_len(what, self.bodies.len(), s.len())
     }
 
-    /// Recursive Newton–Euler: joint forces for (q, q̇, q̈) under gravity `grav` (no friction).
+    /// Recursive Newton–Euler: joint forces for (q, q̇, q̈) under gravity `grav`, armature
+    /// included (no friction).
     /// Sizes are checked by the callers.
     fn rnea(&self, q: &[f64], qd: &[f64], qdd: &[f64], grav: &Vector3<f64>, tau: &mut [f64]) {
         let n = self.bodies.len();
@@ -189,7 +225,7 @@ impl ChainModel {
             tau[i] = match b.kind {
                 JointKind::Revolute => ni.dot(&b.axis),
                 JointKind::Prismatic => fi.dot(&b.axis),
-            };
+            } + b.armature_kg_m2 * qdd[i];
             f_next = fi;
             n_next = ni;
         }
@@ -218,7 +254,7 @@ impl ChainModel {
             }
             let si = self.bodies[i].motion_subspace();
             let mut f = ic[i] * si;
-            h[i * n + i] = si.dot(&f);
+            h[i * n + i] = si.dot(&f) + self.bodies[i].armature_kg_m2;
             let mut j = i;
             while j > 0 {
                 f = xf[j].transpose() * f;
@@ -275,6 +311,10 @@ impl RobotModel for ChainModel {
 
     fn joint_names(&self) -> &[String] {
         &self.joint_names
+    }
+
+    fn locked(&self) -> &[LockedJoint] {
+        &self.locked
     }
 
     fn forward_kinematics(&self, q: &[f64]) -> Result<Isometry3<f64>, ModelError> {

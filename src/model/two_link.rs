@@ -15,7 +15,8 @@ use nalgebra::{
 use serde::Deserialize;
 
 use super::{
-    Friction, ModelError, RobotModel, check_finite, check_len, check_nonneg, check_positive,
+    Friction, ModelError, RobotModel, armature_from_keys, check_finite, check_len, check_nonneg,
+    check_positive,
 };
 
 /// Parameters of the two-link arm (all SI). Deserialized from a config's `[model]` table.
@@ -47,6 +48,15 @@ pub struct TwoLinkParams {
     /// Joint friction (joint 1, joint 2); default none.
     #[serde(default)]
     pub friction: [Friction; 2],
+    /// Armature (reflected rotor inertia) of joints 1 and 2, kg·m²; added to B's diagonal.
+    #[serde(default)]
+    pub armature_kg_m2: Option<Vec<f64>>,
+    /// Rotor inertia of joints 1 and 2, kg·m² (with `gear_ratio`: armature = I_rotor N²).
+    #[serde(default)]
+    pub rotor_inertia_kg_m2: Option<Vec<f64>>,
+    /// Gear ratio N of joints 1 and 2 (with `rotor_inertia_kg_m2`).
+    #[serde(default)]
+    pub gear_ratio: Option<Vec<f64>>,
 }
 
 fn default_gravity() -> f64 {
@@ -67,6 +77,9 @@ impl TwoLinkParams {
             i2_kg_m2: 0.0,
             gravity_m_s2,
             friction: [Friction::default(); 2],
+            armature_kg_m2: None,
+            rotor_inertia_kg_m2: None,
+            gear_ratio: None,
         }
     }
 
@@ -106,6 +119,8 @@ pub struct TwoLinkArm {
     p: TwoLinkParams,
     names: Vec<String>,
     has_friction: bool,
+    /// Armature of joints 1 and 2, kg·m².
+    armature: [f64; 2],
 }
 
 impl TwoLinkArm {
@@ -116,10 +131,21 @@ impl TwoLinkArm {
             .friction
             .iter()
             .any(|f| f.viscous_nm_s_rad != 0.0 || f.coulomb_nm != 0.0);
+        let names = vec!["joint1".to_string(), "joint2".to_string()];
+        let armature = match armature_from_keys(
+            p.armature_kg_m2.as_deref(),
+            p.rotor_inertia_kg_m2.as_deref(),
+            p.gear_ratio.as_deref(),
+            &names,
+        )? {
+            Some(a) => [a[0], a[1]],
+            None => [0.0; 2],
+        };
         Ok(Self {
             p,
-            names: vec!["joint1".to_string(), "joint2".to_string()],
+            names,
             has_friction,
+            armature,
         })
     }
 
@@ -220,7 +246,8 @@ impl TwoLinkArm {
         [t[0], t[1]]
     }
 
-    /// Inertia matrix B(q) in kg·m²; with the book's point masses this is eq. (5.58).
+    /// Inertia matrix B(q) in kg·m²; with the book's point masses this is eq. (5.58). The
+    /// joints' armature adds to its diagonal.
     pub fn b_matrix(&self, q: [f64; 2]) -> Matrix2<f64> {
         let p = &self.p;
         let c2 = q[1].cos();
@@ -230,7 +257,8 @@ impl TwoLinkArm {
             + p.m1_kg * p.r1_m * p.r1_m
             + p.i2_kg_m2
             + p.m2_kg * (p.l1_m * p.l1_m + p.r2_m * p.r2_m + 2.0 * p.l1_m * p.r2_m * c2);
-        Matrix2::new(b11, b12, b12, b22)
+        let [a1, a2] = self.armature;
+        Matrix2::new(b11 + a1, b12, b12, b22 + a2)
     }
 
     /// The book's Coriolis factorisation C(q, q̇), eq. (5.59) generalised with
@@ -613,6 +641,35 @@ mod tests {
         let mut jac = Matrix6xX::zeros(2);
         a.jacobian(&q, &mut jac).expect("sized");
         assert_eq!(jac[(5, 1)], 1.0);
+    }
+
+    #[test]
+    fn armature_adds_to_the_diagonal_and_to_tau() {
+        let plain = book_arm();
+        let mut p = TwoLinkParams::book(1.0, 1.0, 1.0, 1.0, 9.81);
+        p.rotor_inertia_kg_m2 = Some(vec![2e-5, 1e-5]);
+        p.gear_ratio = Some(vec![100.0, 160.0]);
+        let a = TwoLinkArm::new(p).expect("valid");
+        let q = [0.4, 1.1];
+        let d = a.b_matrix(q) - plain.b_matrix(q);
+        assert!(
+            close(d[(0, 0)], 0.2, 1e-12) && close(d[(1, 1)], 0.256, 1e-12),
+            "{d}"
+        );
+        assert!(d[(0, 1)] == 0.0 && d[(1, 0)] == 0.0);
+        let (qd, qdd) = ([0.3, -0.8], [1.5, -2.0]);
+        let (t, t0) = (a.tau(q, qd, qdd), plain.tau(q, qd, qdd));
+        assert!(close(t[0] - t0[0], 0.2 * 1.5, 1e-12) && close(t[1] - t0[1], -0.256 * 2.0, 1e-12));
+        let mut back = [0.0; 2];
+        a.forward_dynamics(&q, &qd, &t, &mut back).expect("sizes");
+        assert!(close(back[0], qdd[0], 1e-12) && close(back[1], qdd[1], 1e-12));
+        let e = toml::from_str::<TwoLinkParams>(
+            "l1_m=1.0\nl2_m=1.0\nm1_kg=1.0\nm2_kg=1.0\nr1_m=0.5\nr2_m=0.5\narmature_kg_m2=[0.1]\n",
+        )
+        .expect("parses");
+        assert!(
+            matches!(TwoLinkArm::new(e), Err(ModelError::InvalidParam { field, .. }) if field == "armature_kg_m2")
+        );
     }
 
     #[test]

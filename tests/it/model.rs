@@ -131,6 +131,7 @@ fn model_command_two_link_json_matches_book_vectors() {
         [
             "gravity",
             "jacobian",
+            "locked",
             "mass_matrix",
             "tau",
             "tau_friction",
@@ -201,13 +202,15 @@ fn model_command_config_with_urdf_kind_resolves_relative_path() {
     .expect("write");
     let v = run_json(&ModelArgs {
         config: Some(cfg.clone()),
-        q: vec![0.0; 6],
+        q: vec![0.0; 5],
         json: true,
         ..Default::default()
     });
-    // Tool on link 5: the last joint does not move it.
+    // Tool on link 5: the chain ends there, the last joint is a side branch, locked at 0.
     let jac = matf(&v["jacobian"]);
-    assert!(jac.iter().all(|row| row[5] == 0.0));
+    assert!(jac.iter().all(|row| row.len() == 5));
+    assert_eq!(v["locked"][0]["joint"], "wrist_3");
+    assert_eq!(v["locked"][0]["off_link"], "link5");
     std::fs::remove_dir_all(&dir).ok();
 }
 
