@@ -25,3 +25,4 @@ mod safety;
 mod sim;
 mod sim_table;
 mod vcan;
+mod vendor_urdf;

@@ -257,12 +257,17 @@ impl<'t, 'a> Walker<'t, 'a> {
                 format!("must be finite, got {q}")
             } else if locked.iter().any(|l| &l.joint == name) {
                 continue;
+            } else if self
+                .tree
+                .parent_of
+                .values()
+                .any(|j| &j.name == name && !moves(j))
+            {
+                format!("joint {name} is fixed")
             } else if self.on_chain.contains(name.as_str()) {
                 format!(
                     "joint {name} is on the chain to the tool: only side-branch joints are locked"
                 )
-            } else if self.tree.parent_of.values().any(|j| &j.name == name) {
-                format!("joint {name} is fixed")
             } else {
                 format!("the URDF has no joint {name}")
             };
