@@ -121,3 +121,29 @@ fn a_urdf_file_is_read_only_when_regular() {
         Some("URDF /dev/zero: not a regular file (a character device)")
     );
 }
+
+/// A long fixed side branch (a cable model, a CAD export of many frames) is merged without
+/// deep recursion, and without a tool the tip is found in one pass.
+#[test]
+fn a_long_side_branch_is_merged_iteratively() {
+    let n = 5_000;
+    let mut xml = String::from(
+        r#"<robot name="t"><link name="base"/><link name="l1"><inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>"#,
+    );
+    xml.push_str(
+        r#"<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/></joint>"#,
+    );
+    let mut parent = "l1".to_string();
+    for k in 0..n {
+        let link = format!("c{k}");
+        xml.push_str(&format!(
+            r#"<link name="{link}"><inertial><origin xyz="0.001 0 0"/><mass value="0.001"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link><joint name="f{k}" type="fixed"><origin xyz="0.0001 0 0"/><parent link="{parent}"/><child link="{link}"/></joint>"#
+        ));
+        parent = link;
+    }
+    xml.push_str("</robot>");
+    let m = ChainModel::from_urdf_str(&xml, Some("l1")).expect("loads");
+    assert!((m.moving_mass_kg() - (1.0 + n as f64 * 0.001)).abs() < 1e-9);
+    let auto = ChainModel::from_urdf_str(&xml, None).expect("loads");
+    assert_eq!(auto.tool_link(), format!("c{}", n - 1));
+}

@@ -150,11 +150,30 @@ impl<'a> Tree<'a> {
             .collect()
     }
 
+    /// The links from the root, parents before children, and the number of moving joints on
+    /// each link's root path. One pass: a tree of any size costs its size.
+    fn moving_depths(&self) -> (Vec<&'a str>, HashMap<&'a str, usize>) {
+        let mut bfs = vec![self.root];
+        let mut depth = HashMap::from([(self.root, 0usize)]);
+        let mut k = 0;
+        while let Some(&l) = bfs.get(k) {
+            k += 1;
+            let d = depth[l];
+            for j in self.children.get(l).into_iter().flatten() {
+                let c = j.child.link.as_str();
+                depth.insert(c, d + usize::from(moves(j)));
+                bfs.push(c);
+            }
+        }
+        (bfs, depth)
+    }
+
     /// Leaves reached through at least one moving joint: where a tool could be.
     pub(super) fn candidate_tips(&self) -> Vec<&'a str> {
+        let (_, depth) = self.moving_depths();
         self.leaves()
             .into_iter()
-            .filter(|l| self.path_to(l).iter().any(|j| moves(j)))
+            .filter(|l| depth.get(l).is_some_and(|d| *d > 0))
             .collect()
     }
 
@@ -175,33 +194,39 @@ impl<'a> Tree<'a> {
         if n_moving == 0 {
             return Err(structure("the URDF has no moving joints".to_string()));
         }
-        let full: Vec<Vec<&'a urdf_rs::Joint>> = self
-            .leaves()
-            .into_iter()
-            .map(|l| self.path_to(l))
-            .filter(|p| p.iter().filter(|j| moves(j)).count() == n_moving)
-            .collect();
-        let Some(first) = full.first() else {
+        let (bfs, depth) = self.moving_depths();
+        // Leaves whose path holds every moving joint, counted per subtree (children first).
+        let mut full: HashMap<&str, usize> = HashMap::new();
+        for l in self.leaves() {
+            if depth.get(l) == Some(&n_moving) {
+                full.insert(l, 1);
+            }
+        }
+        let total = full.values().sum::<usize>();
+        if total == 0 {
             return Err(structure(format!(
                 "the tree has several candidate tool links ({}): choose one with --tool or \
                  [model] tool_link",
                 self.candidate_tips().join(", ")
             )));
-        };
-        // The longest common prefix of those paths ends at the tip.
-        let mut len = first.len();
-        for p in &full[1..] {
-            len = len.min(
-                first
-                    .iter()
-                    .zip(p)
-                    .take_while(|(a, b)| a.name == b.name)
-                    .count(),
-            );
         }
-        Ok(match len {
-            0 => self.root,
-            k => first[k - 1].child.link.as_str(),
-        })
+        for l in bfs.iter().rev() {
+            if let Some(j) = self.parent_of.get(l) {
+                let c = full.get(l).copied().unwrap_or(0);
+                *full.entry(j.parent.link.as_str()).or_insert(0) += c;
+            }
+        }
+        // Descend from the root while one child's subtree holds them all.
+        let mut tip = self.root;
+        while let Some(j) = self
+            .children
+            .get(tip)
+            .into_iter()
+            .flatten()
+            .find(|j| full.get(j.child.link.as_str()) == Some(&total))
+        {
+            tip = j.child.link.as_str();
+        }
+        Ok(tip)
     }
 }
