@@ -297,3 +297,56 @@ fn model_args_parse_with_clap() {
     assert!(Cli::try_parse_from(["x", "--q", "1"]).is_err());
     assert!(Cli::try_parse_from(["x", "--urdf", "a", "--config", "b", "--q", "1"]).is_err());
 }
+
+/// The shipped 6-joint example's `[model]` carries its armature (I_rotor N²) into the model
+/// that `run` gives the gateway and the simulated robot; both armature forms at once, or a
+/// wrong length, are refused naming the key.
+#[test]
+fn shipped_arm6_model_carries_its_armature() {
+    let path = fixture("../../config/examples/arm6-fd.toml");
+    let loaded = cangate::config::load(&path).expect("config");
+    let with = loaded.file.model.build(loaded.base_dir()).expect("model");
+    let without =
+        ChainModel::from_urdf_file(&fixture("urdf/arm6.urdf"), Some("tool0")).expect("urdf");
+    let q = [0.3, -1.2, 0.8, -1.5, 0.4, 0.2];
+    let (mut b1, mut b0) = (DMatrix::zeros(6, 6), DMatrix::zeros(6, 6));
+    with.mass_matrix(&q, &mut b1).expect("B");
+    without.mass_matrix(&q, &mut b0).expect("B");
+    let want = [0.4, 0.4, 0.3, 0.1, 0.1, 0.1];
+    for i in 0..6 {
+        for j in 0..6 {
+            let d = b1[(i, j)] - b0[(i, j)];
+            let w = if i == j { want[i] } else { 0.0 };
+            assert!((d - w).abs() < 1e-12, "B[{i}][{j}] grew by {d}");
+        }
+    }
+    let text = std::fs::read_to_string(&path).expect("read");
+    for (extra, key) in [
+        (
+            "armature_kg_m2 = [0.1, 0.1, 0.1, 0.1, 0.1, 0.1]\n",
+            "armature_kg_m2",
+        ),
+        ("", "gear_ratio"),
+    ] {
+        let edited = match extra {
+            "" => text.replace(
+                "gear_ratio = [100.0, 100.0, 100.0, 100.0, 100.0, 100.0]\n",
+                "gear_ratio = [100.0]\n",
+            ),
+            _ => text.replace(
+                "tool_link = \"tool0\"\n",
+                &format!("tool_link = \"tool0\"\n{extra}"),
+            ),
+        };
+        assert_ne!(edited, text);
+        let loaded = cangate::config::parse(&edited, &path).expect("parses");
+        let e = loaded
+            .file
+            .model
+            .build(loaded.base_dir())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(e.contains(key), "{e}");
+    }
+}
