@@ -14,14 +14,13 @@
 // rejects NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
-use std::path::{Path, PathBuf};
-
 use nalgebra::{DMatrix, Isometry3, Matrix6xX};
 use serde::Deserialize;
 
 use crate::joints::MAX_JOINTS;
 
 pub mod chain;
+mod config;
 pub mod two_link;
 mod urdf;
 
@@ -29,7 +28,50 @@ mod urdf;
 mod proptests;
 
 pub use chain::ChainModel;
+pub use config::{ModelConfig, UrdfModelConfig, armature_from_keys};
 pub use two_link::{TwoLinkArm, TwoLinkParams};
+pub use urdf::UrdfOptions;
+
+/// A moving joint on a side branch of a URDF tree (a finger, a gripper jaw) that the loader
+/// locked: its inertia is merged into the body of the chain link it hangs off.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LockedJoint {
+    /// The joint's name.
+    pub joint: String,
+    /// Where it is locked, rad (revolute) or m (prismatic).
+    pub position: f64,
+    /// The chain link whose side branch it is on.
+    pub off_link: String,
+}
+
+/// The locked joints in one line, grouped by the chain link they hang off, e.g.
+/// `locked: panda_finger_joint1 at 0, panda_finger_joint2 at 0 (side branches off panda_hand)`;
+/// `None` when nothing was locked.
+pub fn locked_summary(locked: &[LockedJoint]) -> Option<String> {
+    let mut groups: Vec<(&str, Vec<String>)> = Vec::new();
+    for l in locked {
+        let item = format!("{} at {}", l.joint, l.position);
+        match groups.iter_mut().find(|(off, _)| *off == l.off_link) {
+            Some((_, items)) => items.push(item),
+            None => groups.push((&l.off_link, vec![item])),
+        }
+    }
+    if groups.is_empty() {
+        return None;
+    }
+    let parts: Vec<String> = groups
+        .iter()
+        .map(|(off, items)| {
+            let what = if items.len() == 1 {
+                "side branch"
+            } else {
+                "side branches"
+            };
+            format!("{} ({what} off {off})", items.join(", "))
+        })
+        .collect();
+    Some(format!("locked: {}", parts.join("; ")))
+}
 
 /// Errors of model construction and evaluation.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
@@ -179,8 +221,13 @@ pub(crate) fn check_len(what: &'static str, expected: usize, got: usize) -> Resu
     Ok(())
 }
 
-/// A rigid-body robot model (book ch. 5: τ = B(q) q̈ + C(q, q̇) q̇ + g(q), eq. 5.56, plus the
-/// joint friction of eq. 10.5).
+/// A rigid-body robot model (book ch. 5: τ = B(q) q̈ + C(q, q̇) q̇ + g(q), eq. 5.56), with the
+/// joint friction of eq. 10.5 kept apart.
+///
+/// The asymmetry is deliberate: [`RobotModel::inverse_dynamics`] is the rigid-body τ alone
+/// (what Pinocchio's `rnea` computes, armature included), and a controller that compensates
+/// friction adds [`RobotModel::friction`] itself; [`RobotModel::forward_dynamics`] is the
+/// physical robot, τ minus friction drives it (book 10.9), as the simulated robot integrates.
 ///
 /// Slices are indexed by joint, in the order of [`RobotModel::joint_names`]. No method
 /// allocates; all return [`ModelError::Dimension`] for slices of the wrong length.
@@ -203,7 +250,8 @@ pub trait RobotModel: Send + Sync {
     fn gravity(&self, q: &[f64], out: &mut [f64]) -> Result<(), ModelError>;
     /// Joint friction torques in N·m at joint velocities `qd`; zero when no friction is set.
     fn friction(&self, qd: &[f64], out: &mut [f64]) -> Result<(), ModelError>;
-    /// τ = B(q) q̈ + C(q, q̇) q̇ + g(q) + friction(q̇), in N·m.
+    /// The rigid-body inverse dynamics τ = B(q) q̈ + C(q, q̇) q̇ + g(q), in N·m, B with the
+    /// joints' armature on its diagonal; friction is not included (see [`RobotModel::friction`]).
     fn inverse_dynamics(
         &self,
         q: &[f64],
@@ -211,7 +259,8 @@ pub trait RobotModel: Send + Sync {
         qdd: &[f64],
         tau: &mut [f64],
     ) -> Result<(), ModelError>;
-    /// q̈ = B⁻¹ (τ − C q̇ − g − friction) (book 10.9), in rad/s².
+    /// q̈ = B⁻¹ (τ − C q̇ − g − friction(q̇)) (book 10.9), in rad/s²: the physical robot, so
+    /// unlike [`RobotModel::inverse_dynamics`] it includes friction.
     fn forward_dynamics(
         &self,
         q: &[f64],
@@ -219,6 +268,10 @@ pub trait RobotModel: Send + Sync {
         tau: &[f64],
         qdd: &mut [f64],
     ) -> Result<(), ModelError>;
+    /// The side-branch joints the model was built with locked (URDF trees); default none.
+    fn locked(&self) -> &[LockedJoint] {
+        &[]
+    }
     /// Pose of link `link` in the base frame (translation in m): 0 is the base, k the body moved
     /// by joint k (its frame at that joint). For sensors mounted on a link (the simulated IMU).
     /// Default: [`ModelError::InvalidParam`], for models without per-link kinematics.
@@ -278,66 +331,6 @@ pub(crate) fn cholesky_solve_in_place(
     Ok(())
 }
 
-/// The `[model]` table of a config file, tagged by `kind`.
-///
-/// ```toml
-/// [model]
-/// kind = "two_link"
-/// l1_m = 1.0
-/// # ... the other TwoLinkParams fields
-/// ```
-/// or
-/// ```toml
-/// [model]
-/// kind = "urdf"
-/// path = "arm6.urdf"   # relative to the config file
-/// tool = "tool0"       # optional, default: the last link of the chain
-/// ```
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum ModelConfig {
-    /// The book's planar two-link arm (ch. 5).
-    TwoLink(TwoLinkParams),
-    /// A serial chain from a URDF file.
-    Urdf(UrdfModelConfig),
-}
-
-/// The URDF variant of [`ModelConfig`].
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct UrdfModelConfig {
-    /// Path to the URDF, relative to the config file's directory unless absolute.
-    pub path: PathBuf,
-    /// Tool link name; default: the last link of the chain.
-    #[serde(default)]
-    pub tool: Option<String>,
-    /// Gravity vector in the base frame, m/s²; default (0, 0, −9.81).
-    #[serde(default, deserialize_with = "crate::joints::exact_array_opt")]
-    pub gravity_m_s2: Option<[f64; 3]>,
-}
-
-impl ModelConfig {
-    /// Build the model. `base_dir` is the directory relative paths are resolved against
-    /// (normally the config file's directory).
-    pub fn build(&self, base_dir: &Path) -> Result<Box<dyn RobotModel>, ModelError> {
-        match self {
-            ModelConfig::TwoLink(p) => Ok(Box::new(TwoLinkArm::new(p.clone())?)),
-            ModelConfig::Urdf(u) => {
-                let path = if u.path.is_absolute() {
-                    u.path.clone()
-                } else {
-                    base_dir.join(&u.path)
-                };
-                let mut chain = ChainModel::from_urdf_file(&path, u.tool.as_deref())?;
-                if let Some(g) = u.gravity_m_s2 {
-                    chain = chain.with_gravity(nalgebra::Vector3::new(g[0], g[1], g[2]))?;
-                }
-                Ok(Box::new(chain))
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -377,17 +370,5 @@ mod tests {
             ..f
         };
         assert!(bad.validate("friction[0]").is_err());
-    }
-
-    #[test]
-    fn model_config_parses_both_kinds() {
-        let t: toml::Table =
-            toml::from_str("[model]\nkind = \"urdf\"\npath = \"a.urdf\"\ntool = \"tool0\"\n")
-                .expect("toml");
-        let m: ModelConfig = t["model"].clone().try_into().expect("model");
-        assert!(matches!(m, ModelConfig::Urdf(ref u) if u.tool.as_deref() == Some("tool0")));
-        let bad: Result<ModelConfig, _> =
-            toml::from_str("kind = \"urdf\"\npath = \"a.urdf\"\nbogus = 1\n");
-        assert!(bad.is_err());
     }
 }
