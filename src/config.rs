@@ -206,6 +206,15 @@ impl ControllerSpec {
             ControllerSpec::InverseDynamics { .. } => "inverse_dynamics",
         }
     }
+
+    /// The torque each joint's command is saturated to, N·m.
+    pub fn tau_max_nm(&self) -> &[f64] {
+        match self {
+            ControllerSpec::Pd { tau_max_nm, .. }
+            | ControllerSpec::PdGravity { tau_max_nm, .. }
+            | ControllerSpec::InverseDynamics { tau_max_nm, .. } => tau_max_nm,
+        }
+    }
 }
 
 /// The MIT-style impedance the drives add to the feed-forward torque, per joint (all zeros:

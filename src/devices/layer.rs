@@ -439,18 +439,14 @@ impl DeviceLayer {
             .drives
             .get(joint)
             .ok_or(DeviceError::NoSuchJoint(joint))?;
-        let fields = ["position", "velocity", "kp", "kd", "torque"];
         let values = [pos_rad, vel_rad_s, kp, kd, torque_nm];
         let mut set = [(0usize, 0.0f64); 5];
         for k in 0..5 {
-            let (field, value, idx) = (fields[k], values[k], d.cmd_sig[k]);
+            let (field, value, idx) = (DRIVE_COMMAND_FIELDS[k], values[k], d.cmd_sig[k]);
             if !value.is_finite() {
                 return Err(DeviceError::NotFinite { field, value });
             }
-            if let Some(s) = d.cmd.signals().get(idx) {
-                let (lo, hi) = super::resolve::bit_range(s);
-                let min = s.min.unwrap_or(lo);
-                let max = s.max.unwrap_or(hi);
+            if let Some((min, max)) = command_range(&d.cmd, idx) {
                 if !(value >= min && value <= max) {
                     return Err(DeviceError::CommandOutOfRange {
                         joint,
@@ -464,6 +460,16 @@ impl DeviceLayer {
             set[k] = (idx, value);
         }
         Ok(encode_with(&d.cmd, &mut self.scratch, &set)?.to_frame()?)
+    }
+
+    /// The range [min, max] that field `field` (an index into [`DRIVE_COMMAND_FIELDS`]) of
+    /// joint `joint`'s motion command accepts: its DBC signal's range, else what its bits
+    /// carry. `None` when there is no such joint or field. [`DeviceLayer::drive_command`]
+    /// refuses a value outside it, so `check` compares the config's constant gains and limits
+    /// with it.
+    pub fn drive_command_range(&self, joint: usize, field: usize) -> Option<(f64, f64)> {
+        let d = self.spec.drives.get(joint)?;
+        command_range(&d.cmd, *d.cmd_sig.get(field)?)
     }
 
     /// The control frame of joint `joint`: enable, disable or clear a fault. Its counter (when
@@ -592,4 +598,15 @@ fn staleness(spec: &StreamSpec, st: &StreamState, now_ns: u64) -> Option<Stalene
             (age_ns > spec.bound_ns).then_some(Staleness::Stale { age_ns })
         }
     }
+}
+
+/// The fields of a drive's motion command, in [`DeviceLayer::drive_command`]'s order.
+pub const DRIVE_COMMAND_FIELDS: [&str; 5] = ["position", "velocity", "kp", "kd", "torque"];
+
+/// The physical range signal `idx` of `msg` accepts: its DBC [min|max] where given, else what
+/// its bits carry.
+fn command_range(msg: &crate::dbc::Message, idx: usize) -> Option<(f64, f64)> {
+    let s = msg.signals().get(idx)?;
+    let (lo, hi) = super::resolve::bit_range(s);
+    Some((s.min.unwrap_or(lo), s.max.unwrap_or(hi)))
 }

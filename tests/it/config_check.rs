@@ -253,6 +253,38 @@ fn cases() -> Vec<Case> {
             "trajectory",
             "joint 0",
         ),
+        // What the gateway puts into a drive command must fit its DBC signal (robot.dbc:
+        // Kd_J1 [0|5], Kp_J2 [0|500], TorqueFf_J1 [-60|60]), or the device
+        // layer refuses the command in the middle of the demo: a stop for nothing.
+        (
+            "drive_kd_range",
+            vec![(
+                "kd_1_s = [80.0, 80.0]",
+                "kd_1_s = [80.0, 80.0]\ndrive_kp_nm_rad = [0.0, 0.0]\ndrive_kd_nm_s_rad = [6.5, 0.0]"
+                    .into(),
+            )],
+            "controller.drive_kd_nm_s_rad[0] (shoulder)",
+            "6.5 does not fit the drive command's kd signal, whose DBC range is [0, 5]",
+        ),
+        (
+            "drive_kp_range",
+            vec![(
+                "kd_1_s = [80.0, 80.0]",
+                "kd_1_s = [80.0, 80.0]\ndrive_kp_nm_rad = [0.0, 600.0]\ndrive_kd_nm_s_rad = [0.0, 0.0]"
+                    .into(),
+            )],
+            "controller.drive_kp_nm_rad[1] (elbow)",
+            "600 does not fit the drive command's kp signal, whose DBC range is [0, 500]",
+        ),
+        (
+            "tau_max_range",
+            vec![(
+                "kd_1_s = [80.0, 80.0]",
+                "kd_1_s = [80.0, 80.0]\ntau_max_nm = [70.0, 30.0]".into(),
+            )],
+            "controller.tau_max_nm[0] (shoulder)",
+            "[-70, 70] does not fit the drive command's torque signal, whose DBC range is [-60, 60]",
+        ),
     ]
 }
 

@@ -12,6 +12,8 @@
 use crate::config::{Config, Interface, Loaded, Problems};
 use crate::dbc::Database;
 use crate::devices::DeviceLayer;
+use crate::devices::layer::DRIVE_COMMAND_FIELDS;
+use crate::joints::Num;
 use crate::sim::{SimError, SimRobot};
 
 /// Builds the device layer and the simulated robot as `run` (or `run --sim`) does, adding what
@@ -23,12 +25,16 @@ pub(super) fn build_as_run(
     cfg: &Config,
     db: &Database,
 ) {
-    if let Err(e) = DeviceLayer::new(&cfg.roles, db) {
-        let (key, what) = split_key(&e.to_string());
-        p.add(config_key(cfg, &key), what);
-        // The robot resolves the same roles: it would only say it again.
-        return;
-    }
+    let layer = match DeviceLayer::new(&cfg.roles, db) {
+        Ok(l) => l,
+        Err(e) => {
+            let (key, what) = split_key(&e.to_string());
+            p.add(config_key(cfg, &key), what);
+            // The robot resolves the same roles: it would only say it again.
+            return;
+        }
+    };
+    command_ranges(p, cfg, &layer);
     let model = match loaded.file.model.build(loaded.base_dir()) {
         Ok(m) => m,
         // Reported with the model's other checks.
@@ -55,6 +61,60 @@ pub(super) fn build_as_run(
             "run --sim would refuse this config: the simulated robot does not build: {key}: \
              {what}"
         ));
+    }
+}
+
+/// What the gateway will put into each drive's motion command fits the command's range as the
+/// device layer judges it (the DBC range, else what the bits carry): the constant drive gains
+/// and the controller's torque saturation (the joint's position and velocity limits are
+/// checked against the DBC with the roles, `check::check_drive_command`). The device layer
+/// refuses a command outside its range, and a refused command is a stop: a config that would
+/// send one in normal motion stops the robot for nothing.
+fn command_ranges(p: &mut Problems, cfg: &Config, layer: &DeviceLayer) {
+    let tau_max = cfg.controller.tau_max_nm();
+    for (j, joint) in cfg.file.joints.iter().enumerate() {
+        let name = &joint.name;
+        let gain = |v: &[f64]| v.get(j).copied().unwrap_or(0.0);
+        let tau = tau_max.get(j).copied().unwrap_or(joint.limits.torque_nm);
+        let wanted: [(usize, String, [f64; 2]); 3] = [
+            (
+                2,
+                format!("controller.drive_kp_nm_rad[{j}] ({name})"),
+                [gain(&cfg.drive_gains.kp_nm_rad); 2],
+            ),
+            (
+                3,
+                format!("controller.drive_kd_nm_s_rad[{j}] ({name})"),
+                [gain(&cfg.drive_gains.kd_nm_s_rad); 2],
+            ),
+            (
+                4,
+                format!("controller.tau_max_nm[{j}] ({name})"),
+                [-tau, tau],
+            ),
+        ];
+        for (field, key, [lo, hi]) in wanted {
+            let Some((min, max)) = layer.drive_command_range(j, field) else {
+                continue;
+            };
+            if lo < min || hi > max {
+                let shown = if lo == hi {
+                    format!("{}", Num(lo))
+                } else {
+                    format!("[{}, {}]", Num(lo), Num(hi))
+                };
+                p.add(
+                    key,
+                    format!(
+                        "{shown} does not fit the drive command's {} signal, whose DBC range is \
+                         [{}, {}]: the gateway would refuse its own command and stop the robot",
+                        DRIVE_COMMAND_FIELDS[field],
+                        Num(min),
+                        Num(max)
+                    ),
+                );
+            }
+        }
     }
 }
 
