@@ -446,16 +446,16 @@ impl DeviceLayer {
             if !value.is_finite() {
                 return Err(DeviceError::NotFinite { field, value });
             }
-            if let Some((min, max)) = command_range(&d.cmd, idx) {
-                if !(value >= min && value <= max) {
-                    return Err(DeviceError::CommandOutOfRange {
-                        joint,
-                        field,
-                        value,
-                        min,
-                        max,
-                    });
-                }
+            if let Some((min, max)) = command_range(&d.cmd, idx)
+                && !(value >= min && value <= max)
+            {
+                return Err(DeviceError::CommandOutOfRange {
+                    joint,
+                    field,
+                    value,
+                    min,
+                    max,
+                });
             }
             set[k] = (idx, value);
         }
