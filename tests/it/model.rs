@@ -13,7 +13,7 @@ fn fixture(rel: &str) -> PathBuf {
         .join(rel)
 }
 
-fn vecf(v: &Value) -> Vec<f64> {
+pub(crate) fn vecf(v: &Value) -> Vec<f64> {
     v.as_array()
         .expect("array")
         .iter()
@@ -21,7 +21,7 @@ fn vecf(v: &Value) -> Vec<f64> {
         .collect()
 }
 
-fn matf(v: &Value) -> Vec<Vec<f64>> {
+pub(crate) fn matf(v: &Value) -> Vec<Vec<f64>> {
     v.as_array().expect("array").iter().map(vecf).collect()
 }
 

@@ -10,6 +10,8 @@ use cangate::model::{ChainModel, ModelConfig, RobotModel, UrdfOptions};
 use nalgebra::{DMatrix, Matrix6xX};
 use serde_json::Value;
 
+use super::model::{matf, vecf};
+
 const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
 
 fn root() -> &'static Path {
@@ -18,18 +20,6 @@ fn root() -> &'static Path {
 
 fn fixture(rel: &str) -> PathBuf {
     root().join("tests/fixtures").join(rel)
-}
-
-fn vecf(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| x.as_f64().expect("number"))
-        .collect()
-}
-
-fn matf(v: &Value) -> Vec<Vec<f64>> {
-    v.as_array().expect("array").iter().map(vecf).collect()
 }
 
 /// The case's `[model]` table as a config writes it, built as `cangate run` builds it.
