@@ -23,7 +23,7 @@ pub struct ModelArgs {
         required_unless_present = "urdf"
     )]
     pub config: Option<PathBuf>,
-    /// URDF file of a serial chain.
+    /// URDF file (a tree: the model is the chain from its root to the tool link).
     #[arg(long, value_name = "F")]
     pub urdf: Option<PathBuf>,
     /// Joint positions, comma-separated, rad (revolute) or m (prismatic).
