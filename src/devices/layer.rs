@@ -462,7 +462,7 @@ impl DeviceLayer {
         Ok(encode_with(&d.cmd, &mut self.scratch, &set)?.to_frame()?)
     }
 
-    /// The range [min, max] that field `field` (an index into [`DRIVE_COMMAND_FIELDS`]) of
+    /// The range [min, max] that field `field` (an index into `DRIVE_COMMAND_FIELDS`) of
     /// joint `joint`'s motion command accepts: its DBC signal's range, else what its bits
     /// carry. `None` when there is no such joint or field. [`DeviceLayer::drive_command`]
     /// refuses a value outside it, so `check` compares the config's constant gains and limits
