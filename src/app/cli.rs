@@ -40,6 +40,8 @@ pub enum Command {
     Replay(crate::app::replay::ReplayArgs),
     /// Re-run a gateway recording through the pipeline and compare (--check: exit 1 if not identical).
     Resim(crate::app::resim::ResimArgs),
+    /// Commission one joint's drive: its status, clear a fault, or set its zero (the gateway not running).
+    Drive(crate::app::drive::DriveArgs),
     /// Convert a candump log to MCAP or back.
     Convert(crate::app::convert::ConvertArgs),
 }

@@ -11,6 +11,7 @@ pub mod check;
 pub mod cli;
 pub mod convert;
 pub mod decode;
+pub mod drive;
 pub mod encode;
 pub mod model;
 pub mod realtime;

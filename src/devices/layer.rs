@@ -679,6 +679,18 @@ impl DeviceLayer {
         Ok(buf)
     }
 
+    /// The frames that make joint `joint`'s present position its drive's zero (a profile's
+    /// set-zero sequence); a DBC drive has no such message.
+    pub fn drive_set_zero(&mut self, joint: usize) -> Result<FrameBuf, DeviceError> {
+        let mut buf = FrameBuf::new();
+        match self.spec.drives.get_mut(joint) {
+            Some(DriveTx::Profile(p)) => p.codec.set_zero(&mut |f| buf.push(f)),
+            Some(DriveTx::Dbc(_)) => return Err(DeviceError::NoSetZero(joint)),
+            None => return Err(DeviceError::NoSuchJoint(joint)),
+        }
+        Ok(buf)
+    }
+
     /// The last fault joint `joint`'s profile drive reported, with the vendor's code and name.
     pub fn drive_vendor_fault(&self, joint: usize) -> Option<VendorFault> {
         match self.spec.drives.get(joint)? {

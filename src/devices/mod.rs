@@ -549,6 +549,10 @@ pub enum DeviceError {
     },
     #[error("no joint {0}")]
     NoSuchJoint(usize),
+    #[error(
+        "joint {0}'s drive is described by a DBC, which has no set-zero message (a drive profile has one)"
+    )]
+    NoSetZero(usize),
     #[error("no heartbeat node {0}")]
     NoSuchNode(usize),
     #[error("the config has no [gateway] heartbeat")]

@@ -10,6 +10,7 @@ mod dbc_input;
 mod dbc_long_names;
 mod decode_cli;
 mod devices;
+mod drive_cli;
 mod exits;
 mod fuzz;
 mod gateway;
