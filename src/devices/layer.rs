@@ -270,7 +270,7 @@ impl DeviceLayer {
                     position_rad: fb.position_rad,
                     velocity_rad_s: fb.velocity_rad_s,
                     current_a: None,
-                    torque_nm: Some(fb.torque_nm),
+                    torque_nm: fb.torque_nm.is_finite().then_some(fb.torque_nm),
                     temperature_c: fb.temperature_c,
                     vendor_fault: fb.fault,
                     t_ns: now_ns,

@@ -38,6 +38,12 @@ pub(super) struct Estimate {
     pub t_sample_ns: u64,
     pub tau_meas: [f64; MAX_JOINTS],
     pub have_tau: [bool; MAX_JOINTS],
+    /// Per joint: the torque its (profile) drive reported last, N·m, for a joint with no
+    /// joint torque sensor: the torque the momentum observer integrates and the measured
+    /// torque the supervisor checks.
+    pub tau_drive: [Option<f64>; MAX_JOINTS],
+    /// Per joint: it has a joint torque sensor (whose samples are the measured torque).
+    pub torque_sensor: [bool; MAX_JOINTS],
     pub human: Option<HumanInput>,
     pub drive: [DriveState; MAX_JOINTS],
     /// Per joint: what its drive reported last.
@@ -63,7 +69,11 @@ pub(super) struct Applied<'a> {
 }
 
 impl Estimate {
-    pub fn new(enc: Vec<Option<JointEncoder>>, streams: Vec<(StreamId, StreamClass)>) -> Self {
+    pub fn new(
+        enc: Vec<Option<JointEncoder>>,
+        streams: Vec<(StreamId, StreamClass)>,
+        torque_sensor: [bool; MAX_JOINTS],
+    ) -> Self {
         let n = enc.len();
         Estimate {
             n,
@@ -75,6 +85,8 @@ impl Estimate {
             t_sample_ns: 0,
             tau_meas: [0.0; MAX_JOINTS],
             have_tau: [false; MAX_JOINTS],
+            tau_drive: [None; MAX_JOINTS],
+            torque_sensor,
             human: None,
             drive: [DriveState::Disabled; MAX_JOINTS],
             drive_motion: [None; MAX_JOINTS],
@@ -178,6 +190,15 @@ impl Estimate {
             DeviceEvent::DriveStatus(d) => {
                 if d.joint < self.n {
                     self.drive[d.joint] = d.state;
+                    // A motor that reports its torque is the joint's torque measurement
+                    // when the joint has no torque sensor of its own.
+                    if let Some(tau) = d.torque_nm.filter(|t| t.is_finite())
+                        && !self.torque_sensor[d.joint]
+                    {
+                        self.tau_drive[d.joint] = Some(tau);
+                        self.tau_meas[d.joint] = tau;
+                        self.have_tau[d.joint] = true;
+                    }
                     self.drive_motion[d.joint] = Some(DriveReport {
                         q_rad: d.position_rad,
                         qd_rad_s: d.velocity_rad_s,
@@ -255,6 +276,14 @@ impl Estimate {
         self.external_torque(&mut t, now_ns, model, applied, dt_s);
         t.qd_cmd_rad_s[..n].copy_from_slice(&applied.reference.qd[..n]);
         t.drive[..n].copy_from_slice(&self.drive_motion[..n]);
+        // A joint whose position is its drive's own report has no second source to hold
+        // against it: a repeated position there is the drive's resolution at low speed, not
+        // an encoder that stopped while the drive moves.
+        for j in 0..n {
+            if matches!(self.enc.get(j), Some(None)) {
+                t.drive[j] = None;
+            }
+        }
         t.t_sample_ns = self.t_sample_ns;
         if model.jacobian(&self.q[..n], &mut self.jac).is_ok() {
             // The tool's linear velocity: the Jacobian's top three rows times q̇ (book ch. 4),
@@ -304,9 +333,15 @@ impl Estimate {
         // commanded last (the joint torque sensors come too slowly to integrate between
         // samples while the torque swings). With `drive_kp`/`drive_kd` the drive adds its own
         // impedance to that torque, on the reference sent with it.
+        // A motor that reports its torque says what it applies (its own impedance loop at its
+        // own rate, its own clamp): that is integrated instead.
         let (q, qd) = (self.q, self.qd);
         let mut tau = *a.tau_cmd;
         for j in 0..n {
+            if let Some(t) = self.tau_drive[j] {
+                tau[j] = t;
+                continue;
+            }
             let (kp, kd, qd_ref) = impedance(a.drive_kp, a.drive_kd, a.reference, j);
             if kp > 0.0 || kd > 0.0 {
                 tau[j] += kp * (a.reference.q[j] - q[j]) + kd * (qd_ref - qd[j]);

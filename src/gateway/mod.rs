@@ -340,7 +340,11 @@ impl Gateway {
             controllers(&cfg.controller, n, &model).map_err(GatewayError::Controller)?;
         let plan = plan(cfg)?;
         let sup = supervisor(cfg)?;
-        let est = Estimate::new(enc, safety_streams(&dev)?);
+        let mut torque_sensor = [false; MAX_JOINTS];
+        for (j, t) in torque_sensor.iter_mut().enumerate().take(n) {
+            *t = dev.stream(StreamKind::JointTorque { joint: j }).is_some();
+        }
+        let est = Estimate::new(enc, safety_streams(&dev)?, torque_sensor);
         let metrics = Metrics::new(
             cfg.buses
                 .iter()

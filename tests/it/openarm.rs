@@ -108,6 +108,15 @@ fn an_over_current_on_joint3_stops_naming_the_damiao_drive() {
     assert!(t.contains("damiao DM4310 id 0x08"), "{t}");
 }
 
+#[test]
+fn a_push_on_the_hand_is_a_collision_seen_in_the_motors_torque() {
+    // No joint torque sensors on OpenArm: the momentum observer integrates the torque each
+    // Damiao motor reports. 15 N on the hand, about half a metre out, is over the
+    // shoulder's 8 N·m threshold.
+    let t = first_stop(&load(), 5, &["contact:15@2"], 3.0);
+    assert!(t.starts_with("collision: "), "{t}");
+}
+
 /// Without `--sim` the config needs its can0: absent, `run` is refused before anything is
 /// sent, naming the bus and the interface.
 #[test]

@@ -98,6 +98,14 @@ fn a_drive_fault_stops_and_names_the_vendors_fault() {
 }
 
 #[test]
+fn a_push_on_the_tool_is_a_collision_seen_in_the_motors_torque() {
+    // No joint torque sensors: the momentum observer integrates the torque each motor reports
+    // (book §12.2). 40 N on the tool of the 2 m arm is tens of N·m at the shoulder.
+    let t = first_stop(&edited(&[]), 3, &["contact:40@2"], 4.0);
+    assert!(t.starts_with("collision: "), "{t}");
+}
+
+#[test]
 fn a_drive_that_stops_answering_is_stale() {
     let t = first_stop(&edited(&[]), 3, &["drop:status2@2"], 4.0);
     assert!(

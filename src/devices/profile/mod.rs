@@ -67,7 +67,8 @@ pub struct Feedback {
     pub position_rad: f64,
     /// Output-shaft velocity, rad/s.
     pub velocity_rad_s: f64,
-    /// Output torque the drive reports (measured or commanded), N·m.
+    /// Output torque the drive reports (measured or commanded), N·m; NaN while the drive has
+    /// not said (an ODrive before its first Get_Torques).
     pub torque_nm: f64,
     /// Drive (or motor) temperature, °C.
     pub temperature_c: Option<f64>,

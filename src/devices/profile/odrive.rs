@@ -112,7 +112,9 @@ impl Codec {
             fault,
             position_rad: q,
             velocity_rad_s: qd,
-            torque_nm: self.torque_est.unwrap_or(self.torque_cmd),
+            // What the ODrive measures (Get_Torques); unknown (NaN) until it sent one: the
+            // command would leave out its own position loop's torque.
+            torque_nm: self.torque_est.unwrap_or(f64::NAN),
             temperature_c: None,
         })
     }
