@@ -158,6 +158,8 @@ pub struct Summary {
     pub realtime: Option<super::realtime::RealtimeReport>,
     /// The recording, `null` with `--no-record` (set by `run_gateway`).
     pub recording: Option<RecordingSummary>,
+    /// The IMU's largest residuals against the encoders (`null` without an `[imu]`).
+    pub imu: Option<crate::gateway::imu::ImuSummary>,
 }
 
 impl Summary {
@@ -263,6 +265,7 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         not_started: stats.not_started.clone(),
         realtime: None,
         recording: None,
+        imu: gw.imu().map(|i| i.summary()),
     }
 }
 
@@ -333,6 +336,13 @@ pub fn print_summary(
             out,
             "  external torque estimate, largest while running / collision threshold: {} N·m",
             all.join(", ")
+        )?;
+    }
+    if let Some(i) = &s.imu {
+        writeln!(
+            out,
+            "  IMU on link {} against the encoders, largest: rate {:.3}/{:.3} rad/s, tilt {:.4}/{:.4} rad (worst: {})",
+            i.link, i.rate_max_rad_s, i.rate_limit_rad_s, i.tilt_max_rad, i.tilt_limit_rad, i.worst
         )?;
     }
     writeln!(

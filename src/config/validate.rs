@@ -370,11 +370,22 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
     let n = f.joints.len();
     if let Some(imu) = &f.imu {
         bus_ref(f, p, "imu.bus", &imu.bus);
-        p.require(
-            (1..=n.max(1)).contains(&imu.link),
-            "imu.link",
-            format!("must name a link 1..={n}, not {}", imu.link),
-        );
+        if imu.base_imu {
+            p.require(
+                imu.link == 0,
+                "imu.link",
+                format!("must be 0 (the base) with base_imu = true, not {}", imu.link),
+            );
+        } else {
+            p.require(
+                (1..=n.max(1)).contains(&imu.link),
+                "imu.link",
+                format!(
+                    "must name a link 1..={n}, not {} (0, the base, needs base_imu = true)",
+                    imu.link
+                ),
+            );
+        }
         p.require(
             imu.position_m.iter().all(|x| x.is_finite()),
             "imu.position_m",
@@ -385,15 +396,12 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
         );
         check_rate(p, "imu.accel.rate_hz", imu.accel.rate_hz);
         check_rate(p, "imu.gyro.rate_hz", imu.gyro.rate_hz);
-        // A key that is accepted is used, or it is an error: the gateway does not run the
-        // orientation filter yet, so a `[imu.filter]` would be silently ignored.
-        if imu.filter.is_some() {
-            p.add(
-                "imu.filter",
-                "the gateway does not fuse the IMU yet (its frames are checked for freshness and \
-                 E2E only), so this filter would never run; remove the key"
-                    .to_string(),
-            );
+        // The gateway runs the filter and the check on every IMU sample (gateway/imu.rs).
+        if let Some(e) = imu.filter.as_ref().and_then(|f| f.validate().err()) {
+            p.add(&format!("imu.filter.{}", e.field), e.reason.to_string());
+        }
+        if let Some((k, v)) = imu.check.as_ref().and_then(|c| c.invalid()) {
+            p.add(&format!("imu.check.{k}"), format!("must be finite and > 0, not {v}"));
         }
     }
     if let Some(ft) = &f.ft {

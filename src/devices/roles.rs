@@ -10,6 +10,7 @@ use serde::Deserialize;
 use super::profile::ProfileRole;
 use crate::fusion::encoder::EncoderConfig;
 use crate::fusion::imu::ImuConfig;
+use crate::fusion::imu_check::ImuCheckConfig;
 
 /// Everything the device layer resolves against the DBC: the buses, each joint's roles, the
 /// optional sensors, the watched heartbeats, the gateway's own heartbeat and the freshness rule.
@@ -279,8 +280,12 @@ pub struct Vector3Signals {
 #[serde(deny_unknown_fields)]
 pub struct ImuRole {
     pub bus: String,
-    /// The link it is mounted on (1 = the link after joint 1).
+    /// The link it is mounted on (1 = the link after joint 1; 0, the base, with `base_imu`).
     pub link: usize,
+    /// The IMU is on the base (`link = 0`): its gravity direction is the model's gravity for
+    /// a base that is not level (taken each time the drives are about to be enabled).
+    #[serde(default)]
+    pub base_imu: bool,
     /// Position on the link, in the link frame, m.
     #[serde(default, deserialize_with = "crate::joints::exact_array")]
     pub position_m: [f64; 3],
@@ -290,6 +295,9 @@ pub struct ImuRole {
     pub mag: Option<Vector3Signals>,
     #[serde(default)]
     pub filter: Option<ImuConfig>,
+    /// `[imu.check]`: the plausibility check against the encoders (defaults when absent).
+    #[serde(default)]
+    pub check: Option<ImuCheckConfig>,
 }
 
 /// Half of a force-torque sample.

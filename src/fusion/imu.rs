@@ -373,6 +373,11 @@ impl ImuFilter {
         self.q
     }
 
+    /// The sensor → link mounting rotation (`mounting_rpy_rad`).
+    pub fn mounting(&self) -> UnitQuaternion<f64> {
+        self.mount
+    }
+
     /// Current gyro bias estimate (link frame), rad/s.
     pub fn gyro_bias(&self) -> Vector3<f64> {
         self.bias

@@ -24,6 +24,7 @@
 pub mod encoder;
 pub mod external_torque;
 pub mod imu;
+pub mod imu_check;
 pub mod momentum;
 pub mod wrench;
 

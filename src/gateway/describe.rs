@@ -273,6 +273,12 @@ impl Words<'_> {
                 value,
             } => self.signal(usize::from(stream), usize::from(signal), value),
             FaultDetail::Plausibility { .. } => self.plausibility(detail),
+            FaultDetail::Imu { value, limit, .. } => {
+                self.set_value(value, Some(limit));
+                let (text, joint) = super::imu::words(&detail, self.names.joints, |x| self.v(x));
+                self.fields.joint = joint;
+                text
+            }
         }
     }
 

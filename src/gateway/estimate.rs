@@ -51,6 +51,8 @@ pub(super) struct Estimate {
     pub was_stale: [bool; MAX_STREAMS],
     /// When the last tick ran, ns (the momentum observer integrates over the real interval).
     pub last_tick_ns: Option<u64>,
+    /// The IMU's filter and plausibility check (gateway/imu.rs), with an `[imu]`.
+    pub imu: Option<super::imu::GatewayImu>,
 }
 
 /// The torque the drives apply, for the momentum observer: the torque command, plus the
@@ -84,6 +86,7 @@ impl Estimate {
             streams,
             was_stale: [false; MAX_STREAMS],
             last_tick_ns: None,
+            imu: None,
         }
     }
 
@@ -198,7 +201,8 @@ impl Estimate {
                 });
                 None
             }
-            DeviceEvent::Imu(_) | DeviceEvent::Heartbeat(_) => None,
+            DeviceEvent::Imu(s) => self.imu_sample(&s, t_rx),
+            DeviceEvent::Heartbeat(_) => None,
             DeviceEvent::Fault(f) => {
                 metrics.device_faults += 1;
                 Some(device_fault(f, t_rx))

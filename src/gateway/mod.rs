@@ -21,6 +21,7 @@
 mod commands;
 pub mod describe;
 mod estimate;
+pub mod imu;
 pub mod input;
 pub mod metrics;
 pub mod outbox;
@@ -79,6 +80,9 @@ pub enum GatewayError {
         "the config has {streams} input streams; the safety supervisor watches at most {MAX_STREAMS}"
     )]
     TooManyStreams { streams: usize },
+    /// The IMU's filter or `base_imu` cannot be built.
+    #[error("{0}")]
+    Imu(String),
 }
 
 /// Where the run is.
@@ -147,6 +151,8 @@ pub struct Gateway {
     allow_masked: Vec<(CanId, u32)>,
     est: Estimate,
     model: Arc<dyn RobotModel>,
+    /// The controller the config asks for (rebuilt on a base IMU's gravity).
+    controller_spec: ControllerSpec,
     ctrl: Box<dyn Controller>,
     hold: Box<dyn Controller>,
     plan: Plan,
@@ -340,7 +346,8 @@ impl Gateway {
             controllers(&cfg.controller, n, &model).map_err(GatewayError::Controller)?;
         let plan = plan(cfg)?;
         let sup = supervisor(cfg)?;
-        let est = Estimate::new(enc, safety_streams(&dev)?);
+        let mut est = Estimate::new(enc, safety_streams(&dev)?);
+        est.imu = imu::GatewayImu::new(cfg, &model)?;
         let metrics = Metrics::new(
             cfg.buses
                 .iter()
@@ -355,6 +362,7 @@ impl Gateway {
             dev,
             est,
             model,
+            controller_spec: cfg.controller.clone(),
             ctrl,
             hold,
             plan,

@@ -182,6 +182,7 @@ impl Gateway {
             self.reference.q[..n].copy_from_slice(&self.est.q[..n]);
             self.reference.qd = [0.0; MAX_JOINTS];
             self.reference.qdd = [0.0; MAX_JOINTS];
+            self.take_base_gravity();
             self.phase = Phase::Enabling { since_ns: now_ns };
         } else {
             self.apply_stop_action(action, now_ns, out, false);

@@ -305,6 +305,17 @@ impl ChainModel {
 }
 
 impl RobotModel for ChainModel {
+    fn gravity_vector(&self) -> Option<Vector3<f64>> {
+        Some(self.gravity_m_s2)
+    }
+
+    fn with_gravity_vector(
+        &self,
+        g_m_s2: Vector3<f64>,
+    ) -> Result<std::sync::Arc<dyn RobotModel>, ModelError> {
+        Ok(std::sync::Arc::new(self.clone().with_gravity(g_m_s2)?))
+    }
+
     fn dof(&self) -> usize {
         self.bodies.len()
     }

@@ -14,7 +14,7 @@
 // rejects NaN.
 #![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
 
-use nalgebra::{DMatrix, Isometry3, Matrix6xX};
+use nalgebra::{DMatrix, Isometry3, Matrix6xX, Vector3};
 use serde::Deserialize;
 
 use crate::joints::MAX_JOINTS;
@@ -268,6 +268,23 @@ pub trait RobotModel: Send + Sync {
         tau: &[f64],
         qdd: &mut [f64],
     ) -> Result<(), ModelError>;
+    /// The gravity vector in the base frame, m/s² (what [`RobotModel::gravity`] holds
+    /// against); `None` for a model that does not say.
+    fn gravity_vector(&self) -> Option<Vector3<f64>> {
+        None
+    }
+    /// The same model under another gravity vector (base frame, m/s²): a base that is not
+    /// level (the gateway's `base_imu`). Default: [`ModelError::InvalidParam`].
+    fn with_gravity_vector(
+        &self,
+        g_m_s2: Vector3<f64>,
+    ) -> Result<std::sync::Arc<dyn RobotModel>, ModelError> {
+        let _ = g_m_s2;
+        Err(ModelError::InvalidParam {
+            field: "gravity_m_s2".into(),
+            reason: "this model cannot change its gravity vector".into(),
+        })
+    }
     /// The side-branch joints the model was built with locked (URDF trees); default none.
     fn locked(&self) -> &[LockedJoint] {
         &[]

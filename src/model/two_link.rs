@@ -305,6 +305,11 @@ fn arr2(what: &'static str, s: &[f64]) -> Result<[f64; 2], ModelError> {
 }
 
 impl RobotModel for TwoLinkArm {
+    /// Gravity along −y (§5.4).
+    fn gravity_vector(&self) -> Option<Vector3<f64>> {
+        Some(Vector3::new(0.0, -self.params().gravity_m_s2, 0.0))
+    }
+
     fn dof(&self) -> usize {
         2
     }

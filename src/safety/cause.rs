@@ -301,6 +301,22 @@ pub enum FaultDetail {
         /// Ticks the encoder's position has not changed.
         ticks: u32,
     },
+    /// The IMU disagrees with the encoders and the kinematics at its link (`fusion::imu_check`):
+    /// encoder slip or a broken IMU.
+    Imu {
+        /// The tilt residual (rad) tripped; else the rate residual (rad/s).
+        tilt: bool,
+        /// The IMU's link (0: the base).
+        link: u8,
+        /// The residual at the decision.
+        value: f64,
+        /// Its threshold.
+        limit: f64,
+        /// Bit j: joint j's axis explains the residual.
+        joints: u16,
+        /// How long it lasted, ms.
+        duration_ms: f64,
+    },
 }
 
 /// Fault class plus detail.
@@ -346,6 +362,8 @@ impl Cause {
             FaultDetail::Stream { .. } | FaultDetail::Stall { .. } => Some(Quantity::Duration),
             FaultDetail::NotFinite { quantity, .. } => Some(quantity),
             FaultDetail::Plausibility { .. } => Some(Quantity::Velocity),
+            FaultDetail::Imu { tilt: true, .. } => Some(Quantity::Position),
+            FaultDetail::Imu { tilt: false, .. } => Some(Quantity::Velocity),
             FaultDetail::None
             | FaultDetail::E2e { .. }
             | FaultDetail::Drive { .. }
@@ -428,6 +446,23 @@ impl fmt::Display for Cause {
                     pos(drive_q_rad),
                     v(drive_qd_rad_s),
                     v(limit_rad_s)
+                )
+            }
+            FaultDetail::Imu {
+                tilt,
+                link,
+                value,
+                limit,
+                joints,
+                duration_ms,
+            } => {
+                let what = if tilt { "tilt" } else { "rate" };
+                write!(
+                    f,
+                    ": IMU on link {link}: {what} residual {} (limit {}) for {duration_ms} ms, \
+                     joints {joints:#b}: encoder slip or a broken IMU",
+                    v(value),
+                    v(limit)
                 )
             }
         }

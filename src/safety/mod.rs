@@ -247,6 +247,14 @@ pub enum SafetyInput {
         /// Receive time of the error frame, ns.
         t_rx_ns: u64,
     },
+    /// The IMU disagrees with the encoders (a plausibility fault; the detail is
+    /// [`FaultDetail::Imu`]).
+    ImuDisagrees {
+        /// What disagrees.
+        detail: FaultDetail,
+        /// Receive time of the IMU sample that decided it, ns.
+        t_rx_ns: u64,
+    },
     /// The TX queue of a bus refused a frame (ENOBUFS).
     TxQueueFull {
         /// Bus index.

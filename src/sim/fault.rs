@@ -20,6 +20,8 @@
 //! | `estop` | the E-stop button is pressed (Pressed = 1, PressedInv = 0) |
 //! | `human:DIST_M` | a person walks (1.6 m/s) from far away to DIST_M metres, and away again at the end |
 //! | `contact:FORCE_N` | a force of FORCE_N newtons pushes on the tool along the base frame's −x |
+//! | `slip:encoderN:COUNTS` | encoder N jumps by COUNTS (an integer, may be negative) and stays offset while active: a slipped coupling |
+//! | `stuck:gyro` | the gyro repeats its last values (alive counter and CRC good) while the accelerometer stays live |
 //!
 //! STREAM is `encoderN`, `torqueN`, `statusN`, `heartbeatN` (N from 1: the joint, or for
 //! heartbeats the `[[heartbeat]]` entry), `imu` (accelerometer and gyro frames), `ft` (both
@@ -129,6 +131,10 @@ pub enum InjectedFault {
     Human { distance_m: f64 },
     /// A contact force on the tool, N (along the base frame's −x).
     Contact { force_n: f64 },
+    /// Joint `joint`'s encoder (0-based) reads `counts` more than the truth.
+    Slip { joint: usize, counts: i64 },
+    /// The gyro repeats its last values; the accelerometer stays live.
+    StuckGyro,
 }
 
 /// A fault and when it is active, relative to the start of the simulation.
@@ -354,12 +360,49 @@ fn parse_kind(
                 force_n: p.number(target, "a force in N (contact:50)")?,
             }
         }
+        "slip" => slip(p, target, arg)?,
+        "stuck" => match target {
+            Some("gyro") => {
+                p.no_arg(arg)?;
+                InjectedFault::StuckGyro
+            }
+            Some(t) => return Err(p.err(t, "the only stuck sensor is gyro (stuck:gyro)".into())),
+            None => return Err(p.err(kind_s, "stuck needs a sensor: stuck:gyro".into())),
+        },
         other => return Err(p.err(other, unknown_kind(other))),
     })
 }
 
+/// `slip:encoderN:COUNTS`: the joint (1-based in the SPEC) and the jump in counts.
+fn slip(
+    p: &Parts<'_>,
+    target: Option<&str>,
+    arg: Option<&str>,
+) -> Result<InjectedFault, FaultSpecError> {
+    let t = target.ok_or_else(|| {
+        p.err(
+            p.kind_s,
+            "slip needs an encoder and counts: slip:encoder2:500".into(),
+        )
+    })?;
+    let joint = match t.parse::<SimStream>() {
+        Ok(SimStream::Encoder(j)) => j,
+        _ => return Err(p.err(t, "the target must be encoderN, N from 1".into())),
+    };
+    let a = arg.ok_or_else(|| p.err(t, "slip needs counts: slip:encoder2:500".into()))?;
+    match a.parse::<i64>() {
+        Ok(counts) if counts != 0 && counts.unsigned_abs() < 1 << 40 => {
+            Ok(InjectedFault::Slip { joint, counts })
+        }
+        _ => Err(p.err(
+            a,
+            "the slip must be a whole number of counts, not 0, e.g. 500 or -500".into(),
+        )),
+    }
+}
+
 /// The fault kinds, in the order of the table in the module docs.
-pub const KINDS: [&str; 14] = [
+pub const KINDS: [&str; 16] = [
     "drop",
     "delay",
     "freeze",
@@ -374,6 +417,8 @@ pub const KINDS: [&str; 14] = [
     "estop",
     "human",
     "contact",
+    "slip",
+    "stuck",
 ];
 
 /// What is wrong with an unknown kind: the known ones, and the one meant when it differs only
@@ -539,7 +584,7 @@ mod tests {
         assert!(
             e.what.starts_with(
                 "unknown kind; one of drop, delay, freeze, nan, range, counter, crc, errors, \
-                 passive, busoff, drivefault, estop, human, contact"
+                 passive, busoff, drivefault, estop, human, contact, slip, stuck"
             ),
             "{e}"
         );
@@ -551,6 +596,41 @@ mod tests {
             let e = parse(k).err().map(|e| e.what).unwrap_or_default();
             assert!(!e.starts_with("unknown kind"), "{k}: {e}");
         }
+    }
+
+    #[test]
+    fn slip_and_stuck_gyro_parse_and_bad_parts_are_named() {
+        assert_eq!(
+            parse("slip:encoder2:500@1.5").map(|f| (f.kind, f.start_ns)),
+            Ok((
+                InjectedFault::Slip {
+                    joint: 1,
+                    counts: 500
+                },
+                1_500_000_000
+            ))
+        );
+        assert_eq!(
+            parse("slip:encoder1:-7").map(|f| f.kind),
+            Ok(InjectedFault::Slip {
+                joint: 0,
+                counts: -7
+            })
+        );
+        assert_eq!(
+            parse("stuck:gyro@2").map(|f| f.kind),
+            Ok(InjectedFault::StuckGyro)
+        );
+        let e = |s: &str| parse(s).expect_err(s).part;
+        assert_eq!(e("slip:torque1:5"), "torque1");
+        assert_eq!(e("slip:encoder0:5"), "encoder0");
+        assert_eq!(e("slip:encoder1:0"), "0");
+        assert_eq!(e("slip:encoder1:1.5"), "1.5");
+        assert_eq!(e("slip:encoder1"), "encoder1");
+        assert_eq!(e("slip"), "slip");
+        assert_eq!(e("stuck:accel"), "accel");
+        assert_eq!(e("stuck"), "stuck");
+        assert_eq!(e("stuck:gyro:3"), "3");
     }
 
     /// The device layer names its streams with these targets (the summary's `stream`), so a

@@ -181,9 +181,11 @@ impl SimRobot {
                 bits,
                 gray,
             } => {
+                // `slip:encoderN:COUNTS`: the count jumps and stays offset while active.
+                let slip = self.slip_counts(j, rel);
                 set[0] = (
                     counts,
-                    self.encoder_raw(j, rad_per_count, offset, bits, gray),
+                    self.encoder_raw(j, rad_per_count, offset.wrapping_add(slip), bits, gray),
                 )
             }
             Source::Torque { j, torque, bias } => {
@@ -199,6 +201,8 @@ impl SimRobot {
                 temp,
             } => self.sample_status(&mut set, j, [state, fault, pos, vel, cur], temp),
             Source::Accel(xyz) => self.sample_imu(&mut set, xyz, true),
+            // `stuck:gyro`: nothing sampled, so the frame repeats its last values.
+            Source::Gyro(_) if self.active(rel, |k| *k == InjectedFault::StuckGyro) => {}
             Source::Gyro(xyz) => self.sample_imu(&mut set, xyz, false),
             Source::Mag(xyz) => self.sample_mag(&mut set, xyz),
             Source::FtForce(xyz) => self.sample_ft(&mut set, xyz, true),
@@ -335,6 +339,18 @@ impl SimRobot {
             };
             set[k] = (xyz[k], v);
         }
+    }
+
+    /// The counts by which joint `j`'s encoder has slipped at `rel` (`slip:encoderN:COUNTS`).
+    fn slip_counts(&self, j: usize, rel: u64) -> i64 {
+        self.faults
+            .iter()
+            .filter(|f| f.active(rel))
+            .map(|f| match f.kind {
+                InjectedFault::Slip { joint, counts } if joint == j => counts,
+                _ => 0,
+            })
+            .fold(0i64, i64::wrapping_add)
     }
 
     /// The IMU's specific force and angular velocity in the link frame (no noise), or `None`.

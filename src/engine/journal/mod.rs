@@ -15,6 +15,7 @@
 //! | `/safety/events` | `cangate.SafetyEvent` | every stop: cause, category, latency, state at the decision |
 //! | `/gateway/metrics` | `cangate.GatewayMetrics` | once a second: frame and fault counters |
 //! | `/tf` | `foxglove.FrameTransforms` | 50 times a second: the pose of every link and the tool |
+//! | `/gateway/imu` | `cangate.ImuEstimate` | per IMU sample: the filter's orientation, bias and the residuals against the encoders (gateway/imu.rs) |
 //!
 //! Every one of these is computed from the gateway's inputs and their `now`, so resim can
 //! re-run the inputs and get the same bytes; wall-clock figures (loop lateness, compute time)
@@ -58,6 +59,8 @@ pub const COMMAND_TOPIC: &str = "/gateway/command";
 pub const METRICS_TOPIC: &str = "/gateway/metrics";
 /// Topic of the link frames.
 pub const TF_TOPIC: &str = "/tf";
+/// Topic of the IMU's estimate and residuals.
+pub const IMU_TOPIC: &str = "/gateway/imu";
 /// Topic of the wall-clock timing figures (live runs only).
 pub const TIMING_TOPIC: &str = "/gateway/timing";
 
@@ -89,6 +92,11 @@ pub static COMMAND_SCHEMA: Schema = Schema {
 pub static METRICS_SCHEMA: Schema = Schema {
     name: "cangate.GatewayMetrics",
     text: r#"{"title":"cangate.GatewayMetrics","description":"Counters since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"ticks":{"type":"integer"},"device_faults":{"type":"integer"},"stale_events":{"type":"integer"},"stops":{"type":"integer"},"buses":{"type":"array","items":{"type":"object","properties":{"bus":{"type":"string"},"rx":{"type":"integer"},"tx":{"type":"integer"},"errors":{"type":"integer"},"tx_full":{"type":"integer"},"wire_us":{"type":"number","description":"worst-case wire time of the frames so far, us"}}}}},"required":["t_ns","ticks"]}"#,
+};
+
+pub static IMU_SCHEMA: Schema = Schema {
+    name: "cangate.ImuEstimate",
+    text: r#"{"title":"cangate.ImuEstimate","description":"The IMU's orientation filter and its plausibility check against the encoders, per IMU sample","type":"object","properties":{"t_ns":{"type":"integer","description":"receive time of the sample, ns"},"orientation_xyzw":{"type":"array","items":{"type":"number"},"description":"the link in the filter's world (z up)"},"valid":{"type":"boolean"},"accel_used":{"type":"boolean"},"gyro_bias_rad_s":{"type":"array","items":{"type":"number"}},"rate_residual_rad_s":{"type":"number","description":"|gyro - bias - J q'|"},"tilt_residual_rad":{"type":["number","null"],"description":"filter gravity against forward kinematics"}},"required":["t_ns","orientation_xyzw","valid","rate_residual_rad_s"]}"#,
 };
 
 pub static TIMING_SCHEMA: Schema = Schema {

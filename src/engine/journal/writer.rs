@@ -29,6 +29,8 @@ pub struct Journal {
     stops_seen: usize,
     next_tf_ns: u64,
     next_metrics_ns: u64,
+    /// IMU samples already written.
+    imu_seen: u64,
     /// When set, a copy of every safety event written (resim compares them).
     pub kept_events: Option<Vec<Vec<u8>>>,
 }
@@ -42,6 +44,7 @@ struct Topics {
     metrics: Arc<str>,
     tf: Arc<str>,
     timing: Arc<str>,
+    imu: Arc<str>,
 }
 
 #[derive(Serialize)]
@@ -177,10 +180,12 @@ impl Journal {
                 metrics: t(METRICS_TOPIC),
                 tf: t(TF_TOPIC),
                 timing: t(TIMING_TOPIC),
+                imu: t(IMU_TOPIC),
             },
             stops_seen: 0,
             next_tf_ns: 0,
             next_metrics_ns: 0,
+            imu_seen: 0,
             kept_events: None,
         }
     }
@@ -212,6 +217,14 @@ impl Journal {
             self.flushed(f, now_ns);
         }
         self.safety_events(gw, now_ns);
+        if let Some(imu) = gw.imu()
+            && imu.samples() != self.imu_seen
+            && let Some(e) = imu.estimate()
+        {
+            self.imu_seen = imu.samples();
+            self.rec
+                .json(&self.topics.imu, &IMU_SCHEMA, now_ns, to_json(e));
+        }
         if matches!(input, Input::Tick) {
             self.state(gw, now_ns);
         }

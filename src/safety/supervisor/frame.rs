@@ -69,6 +69,10 @@ impl Supervisor {
                 state,
                 t_rx_ns,
             } => self.on_bus(bus, state, t_rx_ns, t_ns),
+            SafetyInput::ImuDisagrees { detail, t_rx_ns } => {
+                let lat = t_ns.saturating_sub(t_rx_ns);
+                self.fault(FaultClass::Plausibility, detail, lat, t_ns, false);
+            }
             SafetyInput::TxQueueFull { bus, t_ns: t_seen } => {
                 let lat = t_ns.saturating_sub(t_seen);
                 self.fault(
