@@ -265,7 +265,7 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         not_started: stats.not_started.clone(),
         realtime: None,
         recording: None,
-        imu: gw.imu().map(|i| i.summary()),
+        imu: gw.imu().map(|i| i.summary(&joints)),
     }
 }
 
@@ -344,6 +344,9 @@ pub fn print_summary(
             "  IMU on link {} against the encoders, largest: rate {:.3}/{:.3} rad/s, tilt {:.4}/{:.4} rad (worst: {})",
             i.link, i.rate_max_rad_s, i.rate_limit_rad_s, i.tilt_max_rad, i.tilt_limit_rad, i.worst
         )?;
+        if let Some(f) = &i.fault {
+            writeln!(out, "  IMU check: {f}")?;
+        }
     }
     writeln!(
         out,

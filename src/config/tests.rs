@@ -336,18 +336,23 @@ fn an_unknown_supervisor_key_is_refused_with_its_line() {
 }
 
 #[test]
-fn an_imu_filter_that_the_gateway_would_not_run_is_refused() {
-    // A key that is accepted is used, or it is an error: the orientation filter is not wired
-    // into the gateway, so `[imu.filter]` is refused instead of ignored.
+fn an_imu_filter_and_check_are_validated_naming_the_key() {
+    // The gateway runs `[imu.filter]` and `[imu.check]` (gateway/imu.rs): good values pass,
+    // bad ones are refused naming the key.
     let with_filter = edited(
         "position_m = [0.5, 0.0, 0.0]\n",
         "position_m = [0.5, 0.0, 0.0]\nfilter = { kp = 1.0, ki = 0.0 }\n",
     );
-    let text = problems(&with_filter);
-    assert!(
-        has(&text, "imu.filter: the gateway does not fuse the IMU yet"),
-        "{text:#?}"
+    assert!(problems(&with_filter).is_empty());
+    let bad = edited(
+        "position_m = [0.5, 0.0, 0.0]\n",
+        "position_m = [0.5, 0.0, 0.0]\nfilter = { kp = -1.0 }\ncheck = { tilt_rad = 0.0 }\n",
     );
+    let text = problems(&bad);
+    assert!(has(&text, "imu.filter.kp: must be finite and >= 0"), "{text:#?}");
+    assert!(has(&text, "imu.check.tilt_rad: must be finite and > 0"), "{text:#?}");
+    let base = edited("link = 2\n", "link = 0\n");
+    assert!(has(&problems(&base), "imu.link: must name a link 1..=2, not 0"));
     assert!(problems(&shipped("gateway.toml").text).is_empty());
 }
 

@@ -30,7 +30,7 @@ pub const IMPLICATE_COS: f64 = 0.9;
 const MIN_TILT_LEVER: f64 = 0.2;
 
 fn d_rate() -> f64 {
-    0.5
+    0.2
 }
 fn d_tilt() -> f64 {
     0.12
@@ -321,7 +321,7 @@ mod tests {
         // 200 ms at 10 ms per sample: the 20th sample fills the bucket.
         assert_eq!(k, 19);
         assert_eq!(t.residual, ImuResidual::Rate);
-        assert!((t.value - 1.0).abs() < 1e-12 && t.limit == 0.5);
+        assert!((t.value - 1.0).abs() < 1e-12 && t.limit == 0.2);
         assert_eq!(t.joints, 0b001);
     }
 

@@ -72,6 +72,9 @@ pub struct ImuSummary {
     pub worst: &'static str,
     /// With `base_imu`: the gravity the model was given, base frame, m/s².
     pub base_gravity_m_s2: Option<[f64; 3]>,
+    /// The check's first plausibility fault, in words (also when another stop came first and
+    /// the supervisor kept that one as the cause).
+    pub fault: Option<String>,
 }
 
 /// The filter, the check and what they found.
@@ -87,6 +90,7 @@ pub struct GatewayImu {
     rate_max: f64,
     tilt_max: f64,
     base_gravity: Option<Vector3<f64>>,
+    first_fault: Option<FaultDetail>,
 }
 
 impl GatewayImu {
@@ -117,6 +121,7 @@ impl GatewayImu {
             rate_max: 0.0,
             tilt_max: 0.0,
             base_gravity: None,
+            first_fault: None,
         }))
     }
 
@@ -130,8 +135,8 @@ impl GatewayImu {
         self.samples
     }
 
-    /// The largest residuals so far.
-    pub fn summary(&self) -> ImuSummary {
+    /// The largest residuals so far, and the first fault with the joints' names `joints`.
+    pub fn summary(&self, joints: &[String]) -> ImuSummary {
         let c = self.check.config();
         let worst = if self.tilt_max / c.tilt_rad > self.rate_max / c.rate_rad_s {
             ImuResidual::Tilt
@@ -147,6 +152,15 @@ impl GatewayImu {
             tilt_limit_rad: c.tilt_rad,
             worst: worst.name(),
             base_gravity_m_s2: self.base_gravity.map(|g| [g.x, g.y, g.z]),
+            fault: self.first_fault.map(|d| {
+                let q = if matches!(d, FaultDetail::Imu { tilt: true, .. }) {
+                    crate::safety::Quantity::Position
+                } else {
+                    crate::safety::Quantity::Velocity
+                };
+                let v = |x: f64| format!("{:.*} {}", q.decimals(), x, q.unit());
+                format!("plausibility: {}", words(&d, joints, v).0)
+            }),
         }
     }
 
@@ -238,6 +252,7 @@ impl GatewayImu {
             joints: trip.joints,
             duration_ms: self.check.config().duration_ms,
         };
+        self.first_fault.get_or_insert(detail);
         Some(SafetyInput::ImuDisagrees {
             detail,
             t_rx_ns: t_rx,
@@ -351,4 +366,160 @@ pub(super) fn words(
     );
     let one = (implicated.len() == 1).then(|| implicated[0].clone());
     (text, one)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Loaded, validate};
+    use nalgebra::Matrix6xX;
+
+    fn arm6(edits: &[(&str, &str)]) -> Loaded {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/arm6-classic.toml");
+        let mut text = std::fs::read_to_string(&path).expect("arm6");
+        for (from, to) in edits {
+            assert!(text.contains(from), "arm6-classic.toml has no {from:?}");
+            text = text.replacen(from, to, 1);
+        }
+        crate::config::parse(&text, &path).expect("config")
+    }
+
+    fn gateway(l: &Loaded) -> Gateway {
+        let cfg = validate(l).expect("valid");
+        let model: Arc<dyn RobotModel> = Arc::from(l.file.model.build(l.base_dir()).expect("model"));
+        Gateway::new(&cfg, &l.database().expect("dbc"), model).expect("gateway")
+    }
+
+    fn sample(accel: Vector3<f64>, gyro: Vector3<f64>) -> ImuSample {
+        ImuSample {
+            accel_m_s2: accel.into(),
+            gyro_rad_s: gyro.into(),
+            mag_ut: None,
+            t_ns: 0,
+        }
+    }
+
+    /// The finite-difference link Jacobian against the model's own analytical tool Jacobian:
+    /// the tool is fixed to link 6, so their angular rows (base frame) are the same.
+    #[test]
+    fn the_link_jacobian_matches_the_models_tool_jacobian() {
+        let l = arm6(&[("link = 3\n", "link = 6\n")]);
+        let gw = gateway(&l);
+        let imu = gw.imu().expect("imu");
+        let q = [0.3, -0.7, 1.1, 0.4, -0.9, 0.2];
+        let qd = [0.5, -0.2, 0.8, -1.0, 0.3, 0.6];
+        let p = imu.predicted(&q, &qd).expect("predicted");
+        let mut jac = Matrix6xX::zeros(6);
+        gw.model().jacobian(&q, &mut jac).expect("jacobian");
+        let r = gw.model().link_pose(&q, 6).expect("pose").rotation;
+        let mut w = Vector3::zeros();
+        for j in 0..6 {
+            let col = Vector3::new(jac[(3, j)], jac[(4, j)], jac[(5, j)]);
+            assert!((r * p.axes[j] - col).norm() < 1e-8, "joint {j}");
+            w += col * qd[j];
+        }
+        assert!((r * p.omega - w).norm() < 1e-8);
+        // Up is the model's −g in the link frame.
+        assert!((r * p.up - Vector3::z()).norm() < 1e-12);
+        // On link 3 the wrist joints do not move the IMU.
+        let l3 = gateway(&arm6(&[]));
+        let p3 = l3.imu().expect("imu").predicted(&q, &qd).expect("p");
+        assert!(p3.axes[3..6].iter().all(|a| a.norm() == 0.0));
+        assert!(p3.axes[..3].iter().all(|a| (a.norm() - 1.0).abs() < 1e-8));
+    }
+
+    /// A level IMU that agrees with the encoders never trips; one whose link is pitched by
+    /// 0.3 rad more than the encoders say trips after `duration_ms` and names the joints
+    /// with a horizontal axis parallel to the pitch.
+    #[test]
+    fn a_lasting_tilt_names_the_joints_that_explain_it() {
+        let l = arm6(&[]);
+        let mut gw = gateway(&l);
+        let n = 6;
+        let q = [0.0, -0.5, 0.8, 0.0, 0.0, 0.0];
+        gw.est.q[..n].copy_from_slice(&q);
+        gw.est.have_q[..n].fill(true);
+        let r = gw.model().link_pose(&q, 3).expect("pose").rotation;
+        let g = 9.80665;
+        let truth_up = r.inverse() * Vector3::z();
+        for k in 0..100u64 {
+            let s = sample(truth_up * g, Vector3::zeros());
+            assert!(gw.est.imu_sample(&s, 1_000_000_000 + k * 10_000_000).is_none());
+        }
+        let sum = gw.imu().expect("imu").summary(&[]);
+        assert!(sum.tilt_max_rad < 1e-6 && sum.rate_max_rad_s < 1e-9, "{sum:?}");
+        // Joint 2 (shoulder_lift) really turned 0.3 rad more: the link's true rotation.
+        let mut q2 = q;
+        q2[1] += 0.3;
+        let r2 = gw.model().link_pose(&q2, 3).expect("pose").rotation;
+        let up2 = r2.inverse() * Vector3::z();
+        let mut trip = None;
+        for k in 100..300u64 {
+            let s = sample(up2 * g, Vector3::zeros());
+            if let Some(t) = gw.est.imu_sample(&s, 1_000_000_000 + k * 10_000_000) {
+                trip = Some((k, t));
+                break;
+            }
+        }
+        let (k, t) = trip.expect("a plausibility fault");
+        let SafetyInput::ImuDisagrees { detail, .. } = t else {
+            panic!("{t:?}")
+        };
+        let FaultDetail::Imu { tilt, joints, .. } = detail else {
+            panic!("{detail:?}")
+        };
+        assert!(tilt, "{detail:?}");
+        // shoulder_lift and elbow have parallel horizontal axes; the base's is vertical.
+        assert_eq!(joints, 0b110, "{detail:?}");
+        // The filter (k_P = 1/s) takes a while to follow, then 200 ms of disagreement.
+        assert!(k > 120 && k < 200, "{k}");
+        let names: Vec<String> = l.file.joints.iter().map(|j| j.name.clone()).collect();
+        let (text, one) = words(&detail, &names, |x| format!("{x:.3}"));
+        assert!(text.contains("joint shoulder_lift or elbow"), "{text}");
+        assert!(text.ends_with("encoder slip or a broken IMU"), "{text}");
+        assert_eq!(one, None);
+    }
+
+    /// `base_imu`: the IMU on a base tilted 0.2 rad about x and 0.1 rad about y gives the
+    /// model that gravity; its gravity torques are those of the model built with the rotated
+    /// gravity vector directly.
+    #[test]
+    fn a_tilted_base_imu_sets_the_models_gravity() {
+        let l = arm6(&[("link = 3\n", "link = 0\nbase_imu = true\n")]);
+        let mut gw = gateway(&l);
+        let q = [0.2, -0.6, 0.9, 0.3, -0.4, 0.1];
+        let mut level = [0.0; 6];
+        gw.model().gravity(&q, &mut level).expect("g");
+        let tilt = UnitQuaternion::from_euler_angles(0.2, 0.1, 0.0);
+        let g = 9.81;
+        // At rest the accelerometer reads the reaction to gravity, in the base frame.
+        let accel = tilt.inverse() * Vector3::new(0.0, 0.0, 9.80665);
+        for k in 0..50u64 {
+            let s = sample(accel, Vector3::zeros());
+            assert!(gw.est.imu_sample(&s, 1_000_000_000 + k * 10_000_000).is_none());
+        }
+        gw.take_base_gravity();
+        let want = tilt.inverse() * Vector3::new(0.0, 0.0, -g);
+        let got = gw.model().gravity_vector().expect("g");
+        assert!((got - want).norm() < 1e-9, "{got} vs {want}");
+        let expected = l
+            .file
+            .model
+            .build(l.base_dir())
+            .expect("model")
+            .with_gravity_vector(want)
+            .expect("chain");
+        let mut a = [0.0; 6];
+        let mut b = [0.0; 6];
+        gw.model().gravity(&q, &mut a).expect("g");
+        expected.gravity(&q, &mut b).expect("g");
+        for j in 0..6 {
+            assert!((a[j] - b[j]).abs() < 1e-9, "joint {j}: {a:?} vs {b:?}");
+        }
+        // And it is not the level base's.
+        assert!(a.iter().zip(&level).any(|(x, y)| (x - y).abs() > 0.5), "{a:?} {level:?}");
+        let sum = gw.imu().expect("imu").summary(&[]);
+        assert_eq!(sum.base_gravity_m_s2.map(|v| (v[0] - want.x).abs() < 1e-9), Some(true));
+    }
 }

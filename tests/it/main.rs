@@ -13,6 +13,7 @@ mod devices;
 mod exits;
 mod fuzz;
 mod gateway;
+mod imu_fusion;
 mod layers;
 mod margins;
 mod memory;

@@ -1,0 +1,131 @@
+//! The IMU in the product (issue 16): the gateway's orientation filter and its plausibility
+//! check against the encoders, on the shipped configs with an IMU, run in lockstep against
+//! the simulated robot (gateway/imu.rs, fusion/imu_check.rs).
+
+use std::path::{Path, PathBuf};
+
+use cangate::config::{Loaded, load};
+use cangate::gateway::Phase;
+use cangate::gateway::describe::{Names, describe};
+use cangate::gateway::imu::ImuSummary;
+use cangate::harness::lockstep::Lockstep;
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+/// Every shipped config with an `[imu]`.
+const WITH_IMU: [&str; 3] = [
+    "config/gateway.toml",
+    "config/examples/arm6-classic.toml",
+    "config/examples/arm6-fd.toml",
+];
+
+fn cfg(p: &str) -> Loaded {
+    load(&repo(p)).expect("config")
+}
+
+/// What a lockstep run found: the IMU summary, the first stop's text, the phase at the end.
+struct Ran {
+    imu: ImuSummary,
+    stop: Option<String>,
+    phase: Phase,
+}
+
+/// A lockstep run of `cfg` (noise seed `seed`) with `faults`, until the run is done or `secs`.
+fn run(cfg: &Loaded, seed: u64, faults: &[String], secs: f64) -> Ran {
+    let faults: Vec<&str> = faults.iter().map(String::as_str).collect();
+    let mut b = Lockstep::new(cfg, seed, &faults).expect("lockstep");
+    let mut t = 0.0;
+    while t < secs && b.gw().phase() != Phase::Done {
+        b.run(0.25);
+        t += 0.25;
+    }
+    let gw = b.gw();
+    let joints: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
+    let buses: Vec<String> = cfg.file.buses.iter().map(|b| b.name.clone()).collect();
+    let names = Names {
+        dev: gw.devices(),
+        joints: &joints,
+        buses: &buses,
+    };
+    Ran {
+        imu: gw.imu().expect("an IMU").summary(&joints),
+        stop: gw
+            .supervisor()
+            .stops()
+            .first()
+            .map(|s| describe(&s.cause, &names).text),
+        phase: gw.phase(),
+    }
+}
+
+/// Nominal demos (the simulator's noise and IMU biases, drawn per seed) never trip the check,
+/// and the residuals stay under half their thresholds (measured: rate ≤ 0.027 rad/s against
+/// 0.2, tilt ≤ 0.042 rad against 0.12 on the two-link arm, ≤ 0.010 rad on the 6-joint arm).
+#[test]
+fn nominal_demos_of_every_shipped_config_with_an_imu_agree() {
+    for (p, seeds) in [
+        (WITH_IMU[0], &[1u64, 2][..]),
+        (WITH_IMU[1], &[1, 2][..]),
+        (WITH_IMU[2], &[3][..]),
+    ] {
+        let c = cfg(p);
+        for &seed in seeds {
+            let r = run(&c, seed, &[], 12.0);
+            assert_eq!(r.stop, None, "{p} seed {seed}: a false stop");
+            assert_eq!(r.phase, Phase::Done, "{p} seed {seed}");
+            let i = &r.imu;
+            assert!(i.samples > 500 && i.fault.is_none(), "{p} seed {seed}: {i:?}");
+            assert!(i.rate_max_rad_s < i.rate_limit_rad_s / 3.0, "{p} seed {seed}: {i:?}");
+            assert!(i.tilt_max_rad > 0.0 && i.tilt_max_rad < i.tilt_limit_rad / 2.0, "{p} {i:?}");
+        }
+    }
+}
+
+/// A coupling that slips by 40 000 counts (0.153 rad) over 200 ms, slowly enough for the
+/// encoder's velocity checks: the IMU's tilt disagrees with the kinematics, and the stop names
+/// shoulder_lift (and elbow, whose axis is parallel: one IMU cannot tell them apart).
+#[test]
+fn a_creeping_encoder_slip_stops_the_robot_naming_the_joint() {
+    let c = cfg(WITH_IMU[1]);
+    let faults: Vec<String> = (0..40)
+        .map(|k| format!("slip:encoder2:1000@{}", 1.5 + 0.005 * f64::from(k)))
+        .collect();
+    let r = run(&c, 1, &faults, 3.0);
+    let stop = r.stop.expect("a stop");
+    assert!(
+        stop.starts_with("plausibility: the IMU on link 3 disagrees: its tilt"),
+        "{stop}"
+    );
+    assert!(stop.contains("joint shoulder_lift or elbow"), "{stop}");
+    assert!(stop.ends_with("encoder slip or a broken IMU"), "{stop}");
+}
+
+/// An abrupt slip is an implausible encoder velocity first (the supervisor's own check); the
+/// IMU check names the joint all the same (the summary's `imu.fault`).
+#[test]
+fn an_abrupt_encoder_slip_is_named_by_the_imu_check() {
+    let c = cfg(WITH_IMU[1]);
+    let r = run(&c, 2, &["slip:encoder2:40000@1.5".into()], 3.0);
+    let stop = r.stop.expect("a stop");
+    assert!(stop.contains("shoulder_lift"), "{stop}");
+    let f = r.imu.fault.expect("the IMU check's fault");
+    assert!(f.contains("shoulder_lift"), "{f}");
+    assert!(f.ends_with("encoder slip or a broken IMU"), "{f}");
+}
+
+/// A gyro that repeats its last value while the arm moves: the rate residual trips (the
+/// accelerometer stays live, so it is the gyro's frames that lie).
+#[test]
+fn a_stuck_gyro_is_detected_while_the_arm_moves() {
+    for p in [WITH_IMU[0], WITH_IMU[1]] {
+        let r = run(&cfg(p), 1, &["stuck:gyro@1.5".into()], 3.0);
+        let stop = r.stop.expect("a stop");
+        assert!(
+            stop.starts_with("plausibility: the IMU on link") && stop.contains("its rate"),
+            "{p}: {stop}"
+        );
+        assert!(stop.ends_with("encoder slip or a broken IMU"), "{stop}");
+    }
+}
