@@ -344,7 +344,7 @@ pub fn print_summary(
             "  IMU on link {} against the encoders, largest: rate {:.3}/{:.3} rad/s, tilt {:.4}/{:.4} rad (worst: {})",
             i.link, i.rate_max_rad_s, i.rate_limit_rad_s, i.tilt_max_rad, i.tilt_limit_rad, i.worst
         )?;
-        if let Some(f) = &i.fault {
+        for f in [&i.rate_fault, &i.tilt_fault].into_iter().flatten() {
             writeln!(out, "  IMU check: {f}")?;
         }
     }

@@ -349,10 +349,19 @@ fn an_imu_filter_and_check_are_validated_naming_the_key() {
         "position_m = [0.5, 0.0, 0.0]\nfilter = { kp = -1.0 }\ncheck = { tilt_rad = 0.0 }\n",
     );
     let text = problems(&bad);
-    assert!(has(&text, "imu.filter.kp: must be finite and >= 0"), "{text:#?}");
-    assert!(has(&text, "imu.check.tilt_rad: must be finite and > 0"), "{text:#?}");
+    assert!(
+        has(&text, "imu.filter.kp: must be finite and >= 0"),
+        "{text:#?}"
+    );
+    assert!(
+        has(&text, "imu.check.tilt_rad: must be finite and > 0"),
+        "{text:#?}"
+    );
     let base = edited("link = 2\n", "link = 0\n");
-    assert!(has(&problems(&base), "imu.link: must name a link 1..=2, not 0"));
+    assert!(has(
+        &problems(&base),
+        "imu.link: must name a link 1..=2, not 0"
+    ));
     assert!(problems(&shipped("gateway.toml").text).is_empty());
 }
 

@@ -374,7 +374,10 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
             p.require(
                 imu.link == 0,
                 "imu.link",
-                format!("must be 0 (the base) with base_imu = true, not {}", imu.link),
+                format!(
+                    "must be 0 (the base) with base_imu = true, not {}",
+                    imu.link
+                ),
             );
         } else {
             p.require(
@@ -398,10 +401,13 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
         check_rate(p, "imu.gyro.rate_hz", imu.gyro.rate_hz);
         // The gateway runs the filter and the check on every IMU sample (gateway/imu.rs).
         if let Some(e) = imu.filter.as_ref().and_then(|f| f.validate().err()) {
-            p.add(&format!("imu.filter.{}", e.field), e.reason.to_string());
+            p.add(format!("imu.filter.{}", e.field), e.reason.to_string());
         }
         if let Some((k, v)) = imu.check.as_ref().and_then(|c| c.invalid()) {
-            p.add(&format!("imu.check.{k}"), format!("must be finite and > 0, not {v}"));
+            p.add(
+                format!("imu.check.{k}"),
+                format!("must be finite and > 0, not {v}"),
+            );
         }
     }
     if let Some(ft) = &f.ft {

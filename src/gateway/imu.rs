@@ -72,9 +72,11 @@ pub struct ImuSummary {
     pub worst: &'static str,
     /// With `base_imu`: the gravity the model was given, base frame, m/s².
     pub base_gravity_m_s2: Option<[f64; 3]>,
-    /// The check's first plausibility fault, in words (also when another stop came first and
-    /// the supervisor kept that one as the cause).
-    pub fault: Option<String>,
+    /// The check's first plausibility fault of each residual (rate, tilt), in words, also when
+    /// another stop came first and the supervisor kept that one as the cause. For an encoder
+    /// slip the tilt names the joint: the rate disagrees only while the arm moves.
+    pub rate_fault: Option<String>,
+    pub tilt_fault: Option<String>,
 }
 
 /// The filter, the check and what they found.
@@ -90,7 +92,8 @@ pub struct GatewayImu {
     rate_max: f64,
     tilt_max: f64,
     base_gravity: Option<Vector3<f64>>,
-    first_fault: Option<FaultDetail>,
+    /// The first fault of the rate and of the tilt residual.
+    first_fault: [Option<FaultDetail>; 2],
 }
 
 impl GatewayImu {
@@ -121,7 +124,7 @@ impl GatewayImu {
             rate_max: 0.0,
             tilt_max: 0.0,
             base_gravity: None,
-            first_fault: None,
+            first_fault: [None; 2],
         }))
     }
 
@@ -152,15 +155,8 @@ impl GatewayImu {
             tilt_limit_rad: c.tilt_rad,
             worst: worst.name(),
             base_gravity_m_s2: self.base_gravity.map(|g| [g.x, g.y, g.z]),
-            fault: self.first_fault.map(|d| {
-                let q = if matches!(d, FaultDetail::Imu { tilt: true, .. }) {
-                    crate::safety::Quantity::Position
-                } else {
-                    crate::safety::Quantity::Velocity
-                };
-                let v = |x: f64| format!("{:.*} {}", q.decimals(), x, q.unit());
-                format!("plausibility: {}", words(&d, joints, v).0)
-            }),
+            rate_fault: self.first_fault[0].map(|d| fault_text(&d, joints)),
+            tilt_fault: self.first_fault[1].map(|d| fault_text(&d, joints)),
         }
     }
 
@@ -252,7 +248,7 @@ impl GatewayImu {
             joints: trip.joints,
             duration_ms: self.check.config().duration_ms,
         };
-        self.first_fault.get_or_insert(detail);
+        self.first_fault[usize::from(trip.residual == ImuResidual::Tilt)].get_or_insert(detail);
         Some(SafetyInput::ImuDisagrees {
             detail,
             t_rx_ns: t_rx,
@@ -323,6 +319,17 @@ impl Gateway {
     }
 }
 
+/// The summary's text of a fault: as the stop's cause would read.
+fn fault_text(d: &FaultDetail, joints: &[String]) -> String {
+    let q = if matches!(d, FaultDetail::Imu { tilt: true, .. }) {
+        crate::safety::Quantity::Position
+    } else {
+        crate::safety::Quantity::Velocity
+    };
+    let v = |x: f64| format!("{:.*} {}", q.decimals(), x, q.unit());
+    format!("plausibility: {}", words(d, joints, v).0)
+}
+
 /// A [`FaultDetail::Imu`] in words, with the joint names: the text and the one joint the
 /// fields name (when exactly one is implicated). `v` shows a value of its quantity.
 pub(super) fn words(
@@ -341,7 +348,12 @@ pub(super) fn words(
     else {
         return (String::new(), None);
     };
-    let name = |j: usize| joints.get(j).cloned().unwrap_or_else(|| format!("joint[{j}]"));
+    let name = |j: usize| {
+        joints
+            .get(j)
+            .cloned()
+            .unwrap_or_else(|| format!("joint[{j}]"))
+    };
     let implicated: Vec<String> = (0..16).filter(|j| mask & (1 << j) != 0).map(name).collect();
     let place = if link == 0 {
         "the base".to_string()
@@ -375,8 +387,8 @@ mod tests {
     use nalgebra::Matrix6xX;
 
     fn arm6(edits: &[(&str, &str)]) -> Loaded {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/arm6-classic.toml");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("config/examples/arm6-classic.toml");
         let mut text = std::fs::read_to_string(&path).expect("arm6");
         for (from, to) in edits {
             assert!(text.contains(from), "arm6-classic.toml has no {from:?}");
@@ -387,7 +399,8 @@ mod tests {
 
     fn gateway(l: &Loaded) -> Gateway {
         let cfg = validate(l).expect("valid");
-        let model: Arc<dyn RobotModel> = Arc::from(l.file.model.build(l.base_dir()).expect("model"));
+        let model: Arc<dyn RobotModel> =
+            Arc::from(l.file.model.build(l.base_dir()).expect("model"));
         Gateway::new(&cfg, &l.database().expect("dbc"), model).expect("gateway")
     }
 
@@ -445,10 +458,17 @@ mod tests {
         let truth_up = r.inverse() * Vector3::z();
         for k in 0..100u64 {
             let s = sample(truth_up * g, Vector3::zeros());
-            assert!(gw.est.imu_sample(&s, 1_000_000_000 + k * 10_000_000).is_none());
+            assert!(
+                gw.est
+                    .imu_sample(&s, 1_000_000_000 + k * 10_000_000)
+                    .is_none()
+            );
         }
         let sum = gw.imu().expect("imu").summary(&[]);
-        assert!(sum.tilt_max_rad < 1e-6 && sum.rate_max_rad_s < 1e-9, "{sum:?}");
+        assert!(
+            sum.tilt_max_rad < 1e-6 && sum.rate_max_rad_s < 1e-9,
+            "{sum:?}"
+        );
         // Joint 2 (shoulder_lift) really turned 0.3 rad more: the link's true rotation.
         let mut q2 = q;
         q2[1] += 0.3;
@@ -497,7 +517,11 @@ mod tests {
         let accel = tilt.inverse() * Vector3::new(0.0, 0.0, 9.80665);
         for k in 0..50u64 {
             let s = sample(accel, Vector3::zeros());
-            assert!(gw.est.imu_sample(&s, 1_000_000_000 + k * 10_000_000).is_none());
+            assert!(
+                gw.est
+                    .imu_sample(&s, 1_000_000_000 + k * 10_000_000)
+                    .is_none()
+            );
         }
         gw.take_base_gravity();
         let want = tilt.inverse() * Vector3::new(0.0, 0.0, -g);
@@ -518,8 +542,14 @@ mod tests {
             assert!((a[j] - b[j]).abs() < 1e-9, "joint {j}: {a:?} vs {b:?}");
         }
         // And it is not the level base's.
-        assert!(a.iter().zip(&level).any(|(x, y)| (x - y).abs() > 0.5), "{a:?} {level:?}");
+        assert!(
+            a.iter().zip(&level).any(|(x, y)| (x - y).abs() > 0.5),
+            "{a:?} {level:?}"
+        );
         let sum = gw.imu().expect("imu").summary(&[]);
-        assert_eq!(sum.base_gravity_m_s2.map(|v| (v[0] - want.x).abs() < 1e-9), Some(true));
+        assert_eq!(
+            sum.base_gravity_m_s2.map(|v| (v[0] - want.x).abs() < 1e-9),
+            Some(true)
+        );
     }
 }

@@ -273,9 +273,15 @@ impl SimRobot {
                 return Err(bad("the force must be finite".into()));
             }
             InjectedFault::Slip { joint, .. }
-                if !self.streams.iter().any(|x| x.id == SimStream::Encoder(joint)) =>
+                if !self
+                    .streams
+                    .iter()
+                    .any(|x| x.id == SimStream::Encoder(joint)) =>
             {
-                return Err(bad(format!("this robot has no stream encoder{}", joint + 1)));
+                return Err(bad(format!(
+                    "this robot has no stream encoder{}",
+                    joint + 1
+                )));
             }
             InjectedFault::StuckGyro if self.imu.is_none() => {
                 return Err(bad("this robot has no IMU".into()));

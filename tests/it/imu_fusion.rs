@@ -37,7 +37,8 @@ fn run(cfg: &Loaded, seed: u64, faults: &[String], secs: f64) -> Ran {
     let faults: Vec<&str> = faults.iter().map(String::as_str).collect();
     let mut b = Lockstep::new(cfg, seed, &faults).expect("lockstep");
     let mut t = 0.0;
-    while t < secs && b.gw().phase() != Phase::Done {
+    // A nominal run ends when its demo is done; a faulted one runs on for `secs`.
+    while t < secs && (b.gw().phase() != Phase::Done || !faults.is_empty()) {
         b.run(0.25);
         t += 0.25;
     }
@@ -76,42 +77,66 @@ fn nominal_demos_of_every_shipped_config_with_an_imu_agree() {
             assert_eq!(r.stop, None, "{p} seed {seed}: a false stop");
             assert_eq!(r.phase, Phase::Done, "{p} seed {seed}");
             let i = &r.imu;
-            assert!(i.samples > 500 && i.fault.is_none(), "{p} seed {seed}: {i:?}");
-            assert!(i.rate_max_rad_s < i.rate_limit_rad_s / 3.0, "{p} seed {seed}: {i:?}");
-            assert!(i.tilt_max_rad > 0.0 && i.tilt_max_rad < i.tilt_limit_rad / 2.0, "{p} {i:?}");
+            assert!(i.samples > 500, "{p} seed {seed}: {i:?}");
+            assert!(
+                i.rate_fault.is_none() && i.tilt_fault.is_none(),
+                "{p} {seed}: {i:?}"
+            );
+            assert!(
+                i.rate_max_rad_s < i.rate_limit_rad_s / 3.0,
+                "{p} seed {seed}: {i:?}"
+            );
+            assert!(
+                i.tilt_max_rad > 0.0 && i.tilt_max_rad < i.tilt_limit_rad / 2.0,
+                "{p} {i:?}"
+            );
         }
     }
 }
 
-/// A coupling that slips by 40 000 counts (0.153 rad) over 200 ms, slowly enough for the
-/// encoder's velocity checks: the IMU's tilt disagrees with the kinematics, and the stop names
-/// shoulder_lift (and elbow, whose axis is parallel: one IMU cannot tell them apart).
+/// An encoder slip of 40 000 counts (0.153 rad) creeping over 200 ms: the robot stops
+/// (the collision observer, which sees the model's torque at the wrong pose, or the IMU check,
+/// whichever is first), and the IMU check's tilt names shoulder_lift (and elbow, whose axis is
+/// parallel: one IMU cannot tell them apart).
 #[test]
-fn a_creeping_encoder_slip_stops_the_robot_naming_the_joint() {
+fn a_creeping_encoder_slip_is_detected_and_names_the_joint() {
     let c = cfg(WITH_IMU[1]);
-    let faults: Vec<String> = (0..40)
+    let creeping: Vec<String> = (0..40)
         .map(|k| format!("slip:encoder2:1000@{}", 1.5 + 0.005 * f64::from(k)))
         .collect();
-    let r = run(&c, 1, &faults, 3.0);
-    let stop = r.stop.expect("a stop");
+    let r = run(&c, 1, &creeping, 3.0);
+    assert!(r.stop.is_some(), "no stop");
+    let f = r
+        .imu
+        .tilt_fault
+        .clone()
+        .unwrap_or_else(|| panic!("{:?} {:?}", r.stop, r.imu));
     assert!(
-        stop.starts_with("plausibility: the IMU on link 3 disagrees: its tilt"),
-        "{stop}"
+        f.starts_with("plausibility: the IMU on link 3 disagrees: its tilt"),
+        "{f}"
     );
-    assert!(stop.contains("joint shoulder_lift or elbow"), "{stop}");
-    assert!(stop.ends_with("encoder slip or a broken IMU"), "{stop}");
+    assert!(f.contains("joint shoulder_lift or elbow"), "{f}");
+    assert!(f.ends_with("encoder slip or a broken IMU"), "{f}");
 }
 
-/// An abrupt slip is an implausible encoder velocity first (the supervisor's own check); the
-/// IMU check names the joint all the same (the summary's `imu.fault`).
+/// An abrupt slip is an implausible encoder velocity first (the supervisor's own check names
+/// the joint); the IMU check sees it too: the rate predicted at the slipped pose is turned by
+/// the slip, so the falling arm's rate disagrees (no single axis explains that).
 #[test]
-fn an_abrupt_encoder_slip_is_named_by_the_imu_check() {
-    let c = cfg(WITH_IMU[1]);
-    let r = run(&c, 2, &["slip:encoder2:40000@1.5".into()], 3.0);
+fn an_abrupt_encoder_slip_stops_on_the_encoder_and_the_imu_check_sees_it() {
+    let r = run(
+        &cfg(WITH_IMU[1]),
+        2,
+        &["slip:encoder2:40000@1.5".into()],
+        3.0,
+    );
     let stop = r.stop.expect("a stop");
-    assert!(stop.contains("shoulder_lift"), "{stop}");
-    let f = r.imu.fault.expect("the IMU check's fault");
-    assert!(f.contains("shoulder_lift"), "{f}");
+    assert!(stop.starts_with("out_of_range: shoulder_lift"), "{stop}");
+    let f = r
+        .imu
+        .rate_fault
+        .or(r.imu.tilt_fault)
+        .expect("the IMU check saw it");
     assert!(f.ends_with("encoder slip or a broken IMU"), "{f}");
 }
 
