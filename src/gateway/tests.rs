@@ -101,7 +101,9 @@ impl Script {
             };
             v.extend(s.drive_status(&status).ok());
         }
-        v.extend(s.imu_accel([0.0, 0.0, 9.81]).ok());
+        // At rest at q = 0 the book's arm's links point along x, gravity along −y (§5.4):
+        // the IMU reads +y, as its plausibility check (gateway/imu.rs) expects.
+        v.extend(s.imu_accel([0.0, 9.81, 0.0]).ok());
         v.extend(s.imu_gyro([0.0; 3]).ok());
         v.extend(s.imu_mag([20.0, 0.0, -40.0]).ok());
         if let Ok(ft) = s.ft(0, [0.0; 3], [0.0; 3]) {
