@@ -14,6 +14,7 @@ mod drive_cli;
 mod exits;
 mod fuzz;
 mod gateway;
+mod imu_fusion;
 mod layers;
 mod margins;
 mod memory;
