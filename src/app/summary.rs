@@ -133,6 +133,12 @@ pub struct Summary {
     /// running, N·m, and the collision threshold it is checked against (empty: none set).
     pub residual_max_nm: Vec<f64>,
     pub collision_threshold_nm: Vec<f64>,
+    /// Per joint, the largest measured |acceleration|, rad/s², and the limit it is checked
+    /// against (`acceleration_rad_s2` × (1 + `acceleration_tolerance`)).
+    pub acceleration_max_rad_s2: Vec<f64>,
+    pub acceleration_limit_rad_s2: Vec<f64>,
+    /// The largest compensated F/T contact force, N (`null`: no `[ft]`, or never tared).
+    pub worst_contact_force_n: Option<f64>,
     /// Lateness of each control tick past its deadline.
     pub jitter_us: Quantiles,
     /// Control step compute time.
@@ -250,6 +256,13 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         tracking_max_rad: m.tracking_max[..n].to_vec(),
         residual_max_nm: m.residual_max_nm[..n].to_vec(),
         collision_threshold_nm: gw.supervisor().collision_threshold_nm().to_vec(),
+        acceleration_max_rad_s2: gw.acceleration_max_rad_s2().to_vec(),
+        acceleration_limit_rad_s2: cfg
+            .joints
+            .iter()
+            .map(|j| j.limits.acceleration_rad_s2 * (1.0 + gw.supervisor().acceleration_tolerance()))
+            .collect(),
+        worst_contact_force_n: gw.worst_contact_force_n(),
         jitter_us: Quantiles::of(&stats.lateness),
         compute_us: Quantiles::of(&stats.compute),
         overruns: stats.overruns,
@@ -333,6 +346,20 @@ pub fn print_summary(
             out,
             "  external torque estimate, largest while running / collision threshold: {} N·m",
             all.join(", ")
+        )?;
+    }
+    let acc: Vec<String> = (s.acceleration_max_rad_s2.iter().zip(&s.acceleration_limit_rad_s2))
+        .map(|(m, l)| format!("{m:.1}/{l:.1}"))
+        .collect();
+    writeln!(
+        out,
+        "  joint acceleration, largest measured / limit: {} rad/s²",
+        acc.join(", ")
+    )?;
+    if let Some(f) = s.worst_contact_force_n {
+        writeln!(
+            out,
+            "  contact force (F/T, tared, tool weight removed): largest {f:.1} N"
         )?;
     }
     writeln!(

@@ -398,11 +398,9 @@ fn roles(f: &ConfigFile, p: &mut Problems) {
     }
     if let Some(ft) = &f.ft {
         bus_ref(f, p, "ft.bus", &ft.bus);
-        p.require(
-            positive(ft.force_limit_n),
-            "ft.force_limit_n",
-            format!("must be finite and > 0, not {}", Num(ft.force_limit_n)),
-        );
+        for (key, reason) in ft.contact_problems() {
+            p.add(key, reason);
+        }
         p.require(
             ft.tool_mass_kg.is_finite() && ft.tool_mass_kg >= 0.0,
             "ft.tool_mass_kg",
@@ -540,7 +538,7 @@ fn safety(f: &ConfigFile, p: &mut Problems) -> Option<SafetyParams> {
     }
     if let Some(v) = one_of(
         p,
-        ("ft.force_limit_n", f.ft.as_ref().map(|ft| ft.force_limit_n)),
+        ("ft.force_limit_n", f.ft.as_ref().and_then(|ft| ft.force_limit_n)),
         (
             "safety.supervisor.contact_force_limit_n",
             sup.contact_force_limit_n,

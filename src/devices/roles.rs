@@ -313,11 +313,74 @@ pub struct FtRole {
     pub bus: String,
     pub force: FtPart,
     pub torque: FtPart,
-    /// Contact force limit (magnitude), N (> 0).
-    pub force_limit_n: f64,
+    /// An explicit cap on the compensated contact force (magnitude, any duration), N (> 0,
+    /// at most the body region's quasi-static limit); with no region, the only limit.
+    #[serde(default)]
+    pub force_limit_n: Option<f64>,
     /// Mass of the tool below the sensor, kg (≥ 0), for weight compensation.
     #[serde(default)]
     pub tool_mass_kg: f64,
+    /// The tool's centre of mass in the sensor frame, m.
+    #[serde(default, deserialize_with = "crate::joints::exact_array")]
+    pub tool_com_m: [f64; 3],
+    /// The sensor's origin in the model's tool frame (the frame forward kinematics ends in,
+    /// where contacts act), m.
+    #[serde(default, deserialize_with = "crate::joints::exact_array")]
+    pub sensor_xyz_m: [f64; 3],
+    /// The sensor frame's orientation in the tool frame, roll, pitch, yaw (R = Rz·Ry·Rx), rad.
+    #[serde(default, deserialize_with = "crate::joints::exact_array")]
+    pub sensor_rpy_rad: [f64; 3],
+    /// The body region of book Table 12.3 the tool may touch: its contact limits apply.
+    #[serde(default)]
+    pub body_region: Option<crate::safety::BodyRegion>,
+}
+
+impl FtRole {
+    /// The contact keys' problems, each with its key: the body region (its Table 12.3 limits
+    /// apply to the compensated contact force; required unless an explicit cap is the only
+    /// limit), the cap (within the region's quasi-static limit: above it, it would never act
+    /// before the region's), the geometry (finite).
+    pub fn contact_problems(&self) -> Vec<(&'static str, String)> {
+        use crate::joints::Num;
+        let mut out = Vec::new();
+        if self.body_region.is_none() && self.force_limit_n.is_none() {
+            out.push((
+                "ft.body_region",
+                "missing: the body region of book Table 12.3 the tool may touch (e.g. \"palm\", \
+                 \"forearm\", \"sternum\"); its quasi-static and transient force limits apply \
+                 to the compensated contact force"
+                    .to_string(),
+            ));
+        }
+        if let Some(cap) = self.force_limit_n {
+            let qs = self
+                .body_region
+                .and_then(|r| r.quasi_static())
+                .map(|l| l.force_n);
+            if !(cap.is_finite() && cap > 0.0 && qs.is_none_or(|q| cap <= q)) {
+                let within = qs.map_or(String::new(), |q| format!(" ({} N)", Num(q)));
+                out.push((
+                    "ft.force_limit_n",
+                    format!(
+                        "must be finite, > 0 and at most the body region's quasi-static \
+                         limit{within}, not {}",
+                        Num(cap)
+                    ),
+                ));
+            }
+        }
+        for (key, v) in [
+            ("ft.tool_com_m", self.tool_com_m),
+            ("ft.sensor_xyz_m", self.sensor_xyz_m),
+            ("ft.sensor_rpy_rad", self.sensor_rpy_rad),
+        ] {
+            if !v.iter().all(|x| x.is_finite()) {
+                let v = v.map(|x| Num(x).to_string()).join(", ");
+                out.push((key, format!("must be finite, not [{v}]")));
+            }
+        }
+        out
+    }
 }
 
 /// `[estop]`: two channels, the second inverted.

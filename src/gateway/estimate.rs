@@ -51,6 +51,10 @@ pub(super) struct Estimate {
     pub was_stale: [bool; MAX_STREAMS],
     /// When the last tick ran, ns (the momentum observer integrates over the real interval).
     pub last_tick_ns: Option<u64>,
+    /// The F/T sensor: tare, compensation, contact (`gateway/wrench.rs`).
+    pub wrench: Option<super::wrench::ToolWrench>,
+    /// The measured joint acceleration (`gateway/accel.rs`).
+    pub accel: super::accel::AccelEstimate,
 }
 
 /// The torque the drives apply, for the momentum observer: the torque command, plus the
@@ -84,6 +88,8 @@ impl Estimate {
             streams,
             was_stale: [false; MAX_STREAMS],
             last_tick_ns: None,
+            wrench: None,
+            accel: Default::default(),
         }
     }
 
@@ -167,10 +173,7 @@ impl Estimate {
                     t_rx_ns: t_rx,
                 })
             }
-            DeviceEvent::Wrench(w) => Some(SafetyInput::Wrench {
-                force_n: w.force_n,
-                t_rx_ns: t_rx,
-            }),
+            DeviceEvent::Wrench(w) => self.on_wrench(&w, t_rx),
             DeviceEvent::EStop(e) => Some(SafetyInput::EStop {
                 pressed: e.pressed,
                 t_rx_ns: t_rx,
@@ -252,6 +255,7 @@ impl Estimate {
             .last_tick_ns
             .map_or(period_s, |t0| now_ns.saturating_sub(t0) as f64 * 1e-9);
         self.last_tick_ns = Some(now_ns);
+        t.qdd_rad_s2 = self.accel.update(&self.qd[..n], dt_s);
         self.external_torque(&mut t, now_ns, model, applied, dt_s);
         t.qd_cmd_rad_s[..n].copy_from_slice(&applied.reference.qd[..n]);
         t.drive[..n].copy_from_slice(&self.drive_motion[..n]);
@@ -266,6 +270,7 @@ impl Estimate {
             t.tool_speed_m_s = Some((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt());
         }
         t.human = self.human;
+        t.contact = self.contact_input();
         t.late_ns = late_ns;
         self.stream_ages(&mut t, now_ns.saturating_sub(late_ns), dev, metrics);
         t

@@ -18,6 +18,7 @@
 //! action allows: motion commands (clamped by the supervisor's gate), the ramp or hold of a
 //! stop, or disable frames.
 
+mod accel;
 mod commands;
 pub mod describe;
 mod estimate;
@@ -25,6 +26,7 @@ pub mod input;
 pub mod metrics;
 pub mod outbox;
 mod sequence;
+mod wrench;
 #[cfg(test)]
 mod tests;
 
@@ -48,6 +50,7 @@ use crate::safety::supervisor::{ResetRefused, Supervisor};
 use crate::safety::{FaultClass, MAX_STREAMS, SafetyInput, StopRecord, StreamClass};
 
 pub use input::{Input, Op, TxErrorKind};
+pub use wrench::WrenchStatus;
 pub use metrics::{BusCounters, Metrics};
 pub use outbox::Outbox;
 
@@ -79,6 +82,8 @@ pub enum GatewayError {
         "the config has {streams} input streams; the safety supervisor watches at most {MAX_STREAMS}"
     )]
     TooManyStreams { streams: usize },
+    #[error("ft: {0}")]
+    Ft(#[from] crate::fusion::wrench::FtConfigError),
 }
 
 /// Where the run is.
@@ -340,7 +345,7 @@ impl Gateway {
             controllers(&cfg.controller, n, &model).map_err(GatewayError::Controller)?;
         let plan = plan(cfg)?;
         let sup = supervisor(cfg)?;
-        let est = Estimate::new(enc, safety_streams(&dev)?);
+        let est = Estimate::new(enc, safety_streams(&dev)?).with_wrench(cfg, &model)?;
         let metrics = Metrics::new(
             cfg.buses
                 .iter()

@@ -177,7 +177,8 @@ impl Gateway {
                 }
                 self.phase = Phase::Stopped { since_ns: now_ns };
             }
-        } else if matches!(action, Action::Run) {
+        } else if matches!(action, Action::Run) && self.est.wrench_ready() {
+            // (The F/T sensor tares during the healthy interval, drives off: gateway/wrench.rs.)
             let n = self.n;
             self.reference.q[..n].copy_from_slice(&self.est.q[..n]);
             self.reference.qd = [0.0; MAX_JOINTS];

@@ -145,6 +145,15 @@ impl UrdfModelConfig {
 }
 
 impl ModelConfig {
+    /// Gravity in the base frame, m/s², as the model applies it (the two-link arm's plane:
+    /// along −y; a URDF chain: `gravity_m_s2`, default (0, 0, −9.81)).
+    pub fn gravity_vector_m_s2(&self) -> [f64; 3] {
+        match self {
+            ModelConfig::TwoLink(p) => [0.0, -p.gravity_m_s2, 0.0],
+            ModelConfig::Urdf(u) => u.gravity_m_s2.unwrap_or([0.0, 0.0, -9.81]),
+        }
+    }
+
     /// Build the model. `base_dir` is the directory relative paths are resolved against
     /// (normally the config file's directory).
     pub fn build(&self, base_dir: &Path) -> Result<Box<dyn RobotModel>, ModelError> {

@@ -4,10 +4,10 @@
 //! Contact with the face, skull or forehead is not permissible (book §12.3.4): those regions
 //! have no allowance, so any contact with them is a fault.
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 /// A body region of Table 12.3, plus the three where no contact is permissible.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
 #[allow(missing_docs)]
 pub enum BodyRegion {

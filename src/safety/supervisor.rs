@@ -279,6 +279,11 @@ impl Supervisor {
         &self.collision_nm[..self.n]
     }
 
+    /// The measurement allowance of the acceleration limits (`acceleration_tolerance`).
+    pub fn acceleration_tolerance(&self) -> f64 {
+        self.acceleration_tolerance
+    }
+
     /// The current state.
     pub fn state(&self) -> SupervisorState {
         self.state

@@ -17,7 +17,7 @@ use crate::model::{ModelConfig, RobotModel};
 
 use super::drives::{Drive, MitCommand, ProfileSim};
 use super::rng::SplitMix64;
-use super::sensors::Imu;
+use super::sensors::{FtMount, Imu};
 use super::stream::{Source, Stream, alive_of, crc_byte, msg, opt_sig, period_ns, sig};
 use super::{SimDriveState, SimError, SimOptions, SimRobot, SimSpec, SimStats, SimStream, cfg_err};
 
@@ -55,7 +55,7 @@ impl SimRobot {
             )?),
             None => None,
         };
-        let tool_mass_kg = ft_streams(cfg, db, &mut streams)?;
+        let ft = ft_streams(cfg, db, &mut bias, &mut streams)?;
         safety_streams(cfg, db, &mut streams)?;
         heartbeat_streams(cfg, db, &mut streams)?;
         // Phases: stream i starts i physics steps after the start, so frames spread out.
@@ -87,7 +87,7 @@ impl SimRobot {
             rng,
             noise,
             imu,
-            tool_mass_kg,
+            ft,
             wall: None,
             f_ext: Vector3::zeros(),
             jac: Matrix6xX::zeros(n),
@@ -377,10 +377,16 @@ fn imu_streams(
     Ok(imu)
 }
 
-/// The F/T sensor's force and torque streams; the tool mass, kg (0 without the sensor).
-fn ft_streams(cfg: &Roles, db: &Database, streams: &mut Vec<Stream>) -> Result<f64, SimError> {
+/// The F/T sensor's force and torque streams; its mounting, the tool it carries and its bias
+/// (drawn now; none without the sensor).
+fn ft_streams(
+    cfg: &Roles,
+    db: &Database,
+    bias: &mut impl FnMut(f64) -> f64,
+    streams: &mut Vec<Stream>,
+) -> Result<FtMount, SimError> {
     let Some(ft) = &cfg.ft else {
-        return Ok(0.0);
+        return Ok(FtMount::none());
     };
     for (part, p, is_force) in [
         ("ft.force", &ft.force, true),
@@ -406,7 +412,7 @@ fn ft_streams(cfg: &Roles, db: &Database, streams: &mut Vec<Stream>) -> Result<f
             xyz.to_vec(),
         ));
     }
-    Ok(ft.tool_mass_kg)
+    Ok(FtMount::new(ft, bias))
 }
 
 /// The E-stop node's and the human-distance sensor's streams, when configured.

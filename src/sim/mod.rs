@@ -82,7 +82,7 @@ pub struct SimSpec {
     pub model: ModelConfig,
 }
 use rng::SplitMix64;
-use sensors::Imu;
+use sensors::{FtMount, Imu};
 use stream::Stream;
 
 /// Why a simulated robot could not be built, or a fault not added.
@@ -211,7 +211,8 @@ pub struct SimRobot {
     /// [`SimOptions::noise_scale`].
     noise: f64,
     imu: Option<Imu>,
-    tool_mass_kg: f64,
+    /// The F/T sensor's mounting, the tool it carries and its bias.
+    ft: FtMount,
     wall: Option<Wall>,
     /// Force on the tool from the environment, base frame, N.
     f_ext: Vector3<f64>,

@@ -2,7 +2,9 @@
 //! quantisation), the injected stream faults applied (drop, delay, freeze, invalid values,
 //! counter and CRC errors), and the delayed frames released.
 
-use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+
+use crate::devices::roles::FtRole;
 
 use crate::can::{BusEvent, Frame};
 use crate::joints::MAX_JOINTS;
@@ -17,6 +19,53 @@ pub(super) struct Imu {
     pub(super) pos_m: Vector3<f64>,
     pub(super) accel_bias: Vector3<f64>,
     pub(super) gyro_bias: Vector3<f64>,
+}
+
+/// The F/T sensor as the robot carries it: its pose in the tool frame (the frame forward
+/// kinematics ends in, where contacts act), the tool's mass and centre of mass (sensor frame)
+/// beyond it, and the sensor's own zero offset (bias), force in N and moment in N·m.
+#[derive(Clone, Debug)]
+pub(super) struct FtMount {
+    pub(super) sensor_in_tool: Isometry3<f64>,
+    pub(super) mass_kg: f64,
+    pub(super) com_m: Vector3<f64>,
+    pub(super) force_bias_n: Vector3<f64>,
+    pub(super) torque_bias_nm: Vector3<f64>,
+}
+
+/// The largest bias drawn per force axis, N, and per moment axis, N·m, at noise scale 1
+/// (a few per mille of a 300 N / 30 N·m sensor's range).
+const FT_FORCE_BIAS_N: f64 = 2.0;
+const FT_TORQUE_BIAS_NM: f64 = 0.1;
+
+impl FtMount {
+    /// No sensor: nothing mounted, no bias.
+    pub(super) fn none() -> Self {
+        Self {
+            sensor_in_tool: Isometry3::identity(),
+            mass_kg: 0.0,
+            com_m: Vector3::zeros(),
+            force_bias_n: Vector3::zeros(),
+            torque_bias_nm: Vector3::zeros(),
+        }
+    }
+
+    /// From `[ft]` (validated), with the bias drawn from `bias` (± its argument).
+    pub(super) fn new(ft: &FtRole, bias: &mut impl FnMut(f64) -> f64) -> Self {
+        let [x, y, z] = ft.sensor_xyz_m;
+        let [r, p, yw] = ft.sensor_rpy_rad;
+        let mut b3 = |a: f64| Vector3::new(bias(a), bias(a), bias(a));
+        Self {
+            sensor_in_tool: Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_euler_angles(r, p, yw),
+            ),
+            mass_kg: ft.tool_mass_kg,
+            com_m: Vector3::from(ft.tool_com_m),
+            force_bias_n: b3(FT_FORCE_BIAS_N),
+            torque_bias_nm: b3(FT_TORQUE_BIAS_NM),
+        }
+    }
 }
 
 /// The signal values of one sample: (signal index, value); unused slots have index
@@ -318,23 +367,39 @@ impl SimRobot {
         }
     }
 
-    /// The F/T sensor's force (`force`) or torque, in the tool frame, plus noise.
+    /// The F/T sensor's force (`force`) or moment: what the tool exerts on it, in the sensor
+    /// frame, plus its bias and noise.
     fn sample_ft(&mut self, set: &mut Samples, xyz: [usize; 3], force: bool) {
+        let (f, m) = self.ft_truth();
+        let (v, b, s) = if force {
+            (f, self.ft.force_bias_n, 0.05)
+        } else {
+            (m, self.ft.torque_bias_nm, 0.002)
+        };
+        for k in 0..3 {
+            let e = self.nrm(s);
+            set[k] = (xyz[k], v[k] + b[k] + e);
+        }
+    }
+
+    /// The wrench the tool side exerts on the F/T sensor, sensor frame, no bias or noise: the
+    /// tool's weight m·g at its centre of mass and the environment's force `f_ext` at the tool
+    /// point, their moments about the sensor's origin (statics, the tool at rest in the
+    /// sensor's frame; its inertia is not modelled).
+    pub(super) fn ft_truth(&self) -> (Vector3<f64>, Vector3<f64>) {
         let n = self.n;
-        let rot = self
+        let tool = self
             .model
             .forward_kinematics(&self.q[..n])
-            .map(|p| p.rotation)
-            .unwrap_or_else(|_| UnitQuaternion::identity());
-        let f = rot.inverse() * (self.f_ext + self.gravity * self.tool_mass_kg);
-        for k in 0..3 {
-            let v = if force {
-                f[k] + self.nrm(0.05)
-            } else {
-                self.nrm(0.002)
-            };
-            set[k] = (xyz[k], v);
-        }
+            .unwrap_or_else(|_| Isometry3::identity());
+        let sensor = tool * self.ft.sensor_in_tool;
+        let r = sensor.rotation;
+        let weight = self.gravity * self.ft.mass_kg;
+        let to_tool = tool.translation.vector - sensor.translation.vector;
+        let to_com = r * self.ft.com_m;
+        let f = self.f_ext + weight;
+        let m = to_tool.cross(&self.f_ext) + to_com.cross(&weight);
+        (r.inverse() * f, r.inverse() * m)
     }
 
     /// The IMU's specific force and angular velocity in the link frame (no noise), or `None`.

@@ -11,6 +11,7 @@ mod dbc_long_names;
 mod decode_cli;
 mod devices;
 mod exits;
+mod ft_compensation;
 mod fuzz;
 mod gateway;
 mod layers;

@@ -14,6 +14,7 @@
 //! | `/gateway/command` | `cangate.JointCommand` | per tick: the torque command, the phase and the safety state |
 //! | `/safety/events` | `cangate.SafetyEvent` | every stop: cause, category, latency, state at the decision |
 //! | `/gateway/metrics` | `cangate.GatewayMetrics` | once a second: frame and fault counters |
+//! | `/gateway/wrench` | `cangate.ToolWrench` | each compensated F/T sample: the contact wrench at the tool point in base axes (tare and tool weight removed), the contact and its region's limit |
 //! | `/tf` | `foxglove.FrameTransforms` | 50 times a second: the pose of every link and the tool |
 //!
 //! Every one of these is computed from the gateway's inputs and their `now`, so resim can
@@ -58,6 +59,8 @@ pub const COMMAND_TOPIC: &str = "/gateway/command";
 pub const METRICS_TOPIC: &str = "/gateway/metrics";
 /// Topic of the link frames.
 pub const TF_TOPIC: &str = "/tf";
+/// Topic of the compensated F/T wrench.
+pub const WRENCH_TOPIC: &str = "/gateway/wrench";
 /// Topic of the wall-clock timing figures (live runs only).
 pub const TIMING_TOPIC: &str = "/gateway/timing";
 
@@ -89,6 +92,11 @@ pub static COMMAND_SCHEMA: Schema = Schema {
 pub static METRICS_SCHEMA: Schema = Schema {
     name: "cangate.GatewayMetrics",
     text: r#"{"title":"cangate.GatewayMetrics","description":"Counters since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"ticks":{"type":"integer"},"device_faults":{"type":"integer"},"stale_events":{"type":"integer"},"stops":{"type":"integer"},"buses":{"type":"array","items":{"type":"object","properties":{"bus":{"type":"string"},"rx":{"type":"integer"},"tx":{"type":"integer"},"errors":{"type":"integer"},"tx_full":{"type":"integer"},"wire_us":{"type":"number","description":"worst-case wire time of the frames so far, us"}}}}},"required":["t_ns","ticks"]}"#,
+};
+
+pub static WRENCH_SCHEMA: Schema = Schema {
+    name: "cangate.ToolWrench",
+    text: r#"{"title":"cangate.ToolWrench","description":"A compensated F/T sample: the wrench the environment applies to the tool, tare and tool weight removed","type":"object","properties":{"t_ns":{"type":"integer","description":"the sample's receive time, ns"},"sample":{"type":"integer","description":"compensated samples so far"},"force_base_n":{"type":"array","items":{"type":"number"},"description":"force, base axes, N"},"torque_tool_base_nm":{"type":"array","items":{"type":"number"},"description":"moment about the tool point, base axes, N·m"},"force_n":{"type":"number"},"region":{"type":["string","null"],"description":"the configured body region (book Table 12.3)"},"contact":{"type":"boolean"},"transient":{"type":"boolean","description":"the contact is younger than 50 ms"},"limit_n":{"type":["number","null"],"description":"the region's force limit that applies now"}},"required":["t_ns","sample","force_base_n","torque_tool_base_nm","force_n","contact","transient"]}"#,
 };
 
 pub static TIMING_SCHEMA: Schema = Schema {

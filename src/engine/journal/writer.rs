@@ -29,6 +29,8 @@ pub struct Journal {
     stops_seen: usize,
     next_tf_ns: u64,
     next_metrics_ns: u64,
+    /// The last compensated F/T sample written to `/gateway/wrench`.
+    wrench_sample: u64,
     /// When set, a copy of every safety event written (resim compares them).
     pub kept_events: Option<Vec<Vec<u8>>>,
 }
@@ -42,6 +44,7 @@ struct Topics {
     metrics: Arc<str>,
     tf: Arc<str>,
     timing: Arc<str>,
+    wrench: Arc<str>,
 }
 
 #[derive(Serialize)]
@@ -177,10 +180,12 @@ impl Journal {
                 metrics: t(METRICS_TOPIC),
                 tf: t(TF_TOPIC),
                 timing: t(TIMING_TOPIC),
+                wrench: t(WRENCH_TOPIC),
             },
             stops_seen: 0,
             next_tf_ns: 0,
             next_metrics_ns: 0,
+            wrench_sample: 0,
             kept_events: None,
         }
     }
@@ -332,6 +337,11 @@ impl Journal {
         if now_ns >= self.next_tf_ns {
             self.next_tf_ns = now_ns + TF_PERIOD_NS;
             self.transforms(gw, now_ns);
+        }
+        if let Some(w) = gw.wrench().filter(|w| w.sample != self.wrench_sample) {
+            self.wrench_sample = w.sample;
+            self.rec
+                .json(&self.topics.wrench, &WRENCH_SCHEMA, now_ns, to_json(&w));
         }
         if now_ns >= self.next_metrics_ns {
             self.next_metrics_ns = now_ns + METRICS_PERIOD_NS;
