@@ -260,7 +260,9 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         acceleration_limit_rad_s2: cfg
             .joints
             .iter()
-            .map(|j| j.limits.acceleration_rad_s2 * (1.0 + gw.supervisor().acceleration_tolerance()))
+            .map(|j| {
+                j.limits.acceleration_rad_s2 * (1.0 + gw.supervisor().acceleration_tolerance())
+            })
             .collect(),
         worst_contact_force_n: gw.worst_contact_force_n(),
         jitter_us: Quantiles::of(&stats.lateness),
@@ -348,9 +350,12 @@ pub fn print_summary(
             all.join(", ")
         )?;
     }
-    let acc: Vec<String> = (s.acceleration_max_rad_s2.iter().zip(&s.acceleration_limit_rad_s2))
-        .map(|(m, l)| format!("{m:.1}/{l:.1}"))
-        .collect();
+    let acc: Vec<String> = (s
+        .acceleration_max_rad_s2
+        .iter()
+        .zip(&s.acceleration_limit_rad_s2))
+    .map(|(m, l)| format!("{m:.1}/{l:.1}"))
+    .collect();
     writeln!(
         out,
         "  joint acceleration, largest measured / limit: {} rad/s²",

@@ -50,7 +50,10 @@ fn the_default_config_is_valid() {
         ControllerSpec::InverseDynamics { ref kp_1_s2, .. } if kp_1_s2 == &[1600.0, 1600.0]
     ));
     assert_eq!(c.safety.collision_threshold_nm, vec![12.0, 8.0]);
-    assert_eq!(c.safety.contact_force_limit_n, 140.0);
+    assert_eq!(
+        c.roles.ft.as_ref().and_then(|f| f.body_region),
+        Some(crate::safety::BodyRegion::Palm)
+    );
     assert!(matches!(
         c.trajectory,
         TrajectorySpec::ViaPoints { repeat: 1, .. }
@@ -186,7 +189,15 @@ fn a_value_set_in_two_sections_is_refused_naming_both_keys_unless_equal() {
         ),
         "{text:#?}"
     );
-    let text = both(
+    // (The shipped config sets a body region, no cap: add one.)
+    let capped = |from: &str, to: &str| {
+        problems(&edited(from, to).replacen(
+            "body_region = \"palm\"\n",
+            "body_region = \"palm\"\nforce_limit_n = 140.0\n",
+            1,
+        ))
+    };
+    let text = capped(
         "[safety.supervisor]\n",
         "[safety.supervisor]\ncontact_force_limit_n = 130.0\n",
     );
@@ -198,7 +209,7 @@ fn a_value_set_in_two_sections_is_refused_naming_both_keys_unless_equal() {
         "{text:#?}"
     );
     // Equal values in both places are one value.
-    let same = both(
+    let same = capped(
         "[safety.supervisor]\n",
         "[safety.supervisor]\nreduced_speed_m_s = 0.25\ncontact_force_limit_n = 140.0\n",
     );

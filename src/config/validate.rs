@@ -538,7 +538,10 @@ fn safety(f: &ConfigFile, p: &mut Problems) -> Option<SafetyParams> {
     }
     if let Some(v) = one_of(
         p,
-        ("ft.force_limit_n", f.ft.as_ref().and_then(|ft| ft.force_limit_n)),
+        (
+            "ft.force_limit_n",
+            f.ft.as_ref().and_then(|ft| ft.force_limit_n),
+        ),
         (
             "safety.supervisor.contact_force_limit_n",
             sup.contact_force_limit_n,

@@ -26,9 +26,9 @@ pub mod input;
 pub mod metrics;
 pub mod outbox;
 mod sequence;
-mod wrench;
 #[cfg(test)]
 mod tests;
+mod wrench;
 
 use std::sync::Arc;
 
@@ -50,9 +50,9 @@ use crate::safety::supervisor::{ResetRefused, Supervisor};
 use crate::safety::{FaultClass, MAX_STREAMS, SafetyInput, StopRecord, StreamClass};
 
 pub use input::{Input, Op, TxErrorKind};
-pub use wrench::WrenchStatus;
 pub use metrics::{BusCounters, Metrics};
 pub use outbox::Outbox;
+pub use wrench::WrenchStatus;
 
 use commands::Repeats;
 use estimate::Estimate;

@@ -30,8 +30,8 @@ use crate::fusion::wrench::{FtConfig, FtSensor, Wrench, WrenchReading};
 use crate::model::RobotModel;
 use crate::safety::{BodyRegion, ContactInput, SafetyInput};
 
-use super::{Gateway, GatewayError};
 use super::estimate::Estimate;
+use super::{Gateway, GatewayError};
 
 /// Samples averaged into the tare (100 ms at the sensor's 100 Hz).
 pub const TARE_SAMPLES: u32 = 10;
@@ -211,10 +211,7 @@ impl Estimate {
 
     /// The largest compensated contact force so far, N (`None` before the tare).
     pub fn worst_contact_force_n(&self) -> Option<f64> {
-        self.wrench
-            .as_ref()
-            .filter(|w| w.tared)
-            .map(|w| w.worst_n)
+        self.wrench.as_ref().filter(|w| w.tared).map(|w| w.worst_n)
     }
 
     /// The tick's contact for the supervisor: a contact on the configured body region, with

@@ -99,7 +99,11 @@ fn the_compensated_wrench_is_near_zero_at_every_pose_and_the_weight_is_not() {
         let cfg = edited(path, &[]);
         let (b, seen) = watch(&cfg, 3, &[], 12.0);
         assert!(b.gw().supervisor().stops().is_empty(), "{path}");
-        assert!(seen.force_n.len() > 500, "{path}: {} samples", seen.force_n.len());
+        assert!(
+            seen.force_n.len() > 500,
+            "{path}: {} samples",
+            seen.force_n.len()
+        );
         let worst_f = seen.force_n.iter().map(|f| f.norm()).fold(0.0, f64::max);
         let worst_m = seen.moment_nm.iter().map(|m| m.norm()).fold(0.0, f64::max);
         assert!(worst_f < 0.5, "{path}: residual force {worst_f:.3} N");
@@ -114,7 +118,10 @@ fn the_compensated_wrench_is_near_zero_at_every_pose_and_the_weight_is_not() {
             um = um.max((m - m0).norm());
         }
         assert!(uf > 4.0, "{path}: the weight changes by {uf:.2} N only");
-        assert!(um > 0.05, "{path}: the weight's moment changes by {um:.3} N·m only");
+        assert!(
+            um > 0.05,
+            "{path}: the weight's moment changes by {um:.3} N·m only"
+        );
         let worst = b.gw().worst_contact_force_n().expect("tared");
         assert!((worst - worst_f).abs() < 1e-9, "{worst} vs {worst_f}");
     }
@@ -194,7 +201,10 @@ fn a_contact_stops_at_the_palms_quasi_static_or_transient_limit() {
                 } else {
                     (0.0, 0.015)
                 };
-                assert!((lo..hi).contains(&t), "{fault}: stopped {t:.4} s after the push");
+                assert!(
+                    (lo..hi).contains(&t),
+                    "{fault}: stopped {t:.4} s after the push"
+                );
             }
             (l, s) => panic!("{fault}: expected a stop at {l:?}, got {s:?}"),
         }
@@ -205,14 +215,20 @@ fn a_contact_stops_at_the_palms_quasi_static_or_transient_limit() {
 /// limits; one above the region's quasi-static limit is refused, naming the key.
 #[test]
 fn an_explicit_cap_stops_sooner_and_one_above_the_region_is_refused() {
-    let cfg = held_stretched(&[("body_region = \"palm\"", "body_region = \"palm\"\nforce_limit_n = 100.0")]);
+    let cfg = held_stretched(&[(
+        "body_region = \"palm\"",
+        "body_region = \"palm\"\nforce_limit_n = 100.0",
+    )]);
     let (stop, _) = contact_run(&cfg, "contact:120@3+0.03");
     let s = stop.expect("a stop");
     assert_eq!(s.cause.class, FaultClass::ContactForce, "{}", s.cause);
     let text = std::fs::read_to_string(repo("config/gateway.toml")).expect("config");
     let palm = "body_region = \"palm\"\n";
     for (to, names) in [
-        ("body_region = \"palm\"\nforce_limit_n = 150.0\n", "ft.force_limit_n"),
+        (
+            "body_region = \"palm\"\nforce_limit_n = 150.0\n",
+            "ft.force_limit_n",
+        ),
         ("body_region = \"elbow\"\n", "elbow"),
         ("", "ft.body_region"),
     ] {
@@ -220,7 +236,11 @@ fn an_explicit_cap_stops_sooner_and_one_above_the_region_is_refused() {
         let err = match config::parse(&t, &repo("config/gateway.toml")) {
             Err(e) => e.to_string(),
             Ok(l) => match config::validate(&l) {
-                Err(es) => es.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "),
+                Err(es) => es
+                    .iter()
+                    .map(ToString::to_string)
+                    .collect::<Vec<_>>()
+                    .join("; "),
                 Ok(_) => String::new(),
             },
         };
@@ -272,7 +292,12 @@ fn the_acceleration_limit_trips_on_a_joint_shoved_too_fast() {
     b.run(4.5);
     let s = *b.gw().supervisor().stops().first().expect("a stop");
     assert_eq!(s.cause.class, FaultClass::AccelerationLimit, "{}", s.cause);
-    let FaultDetail::Joint { joint, value, limit } = s.cause.detail else {
+    let FaultDetail::Joint {
+        joint,
+        value,
+        limit,
+    } = s.cause.detail
+    else {
         panic!("{:?}", s.cause.detail);
     };
     // The elbow, lighter, accelerates first.

@@ -418,18 +418,22 @@ fn estop_human_drive_fault_and_contact() {
     let late = st.iter().zip(&fl).filter(|(s, _)| s.0 > 101 * MS);
     assert!(late.clone().count() > 100);
     assert!(late.clone().all(|(s, f)| s.1 == 2.0 && f.1 == 2.0));
-    // The F/T sensor feels the push, 50 N in magnitude.
+    // The F/T sensor feels the push, 50 N in magnitude, over what it read before (its bias
+    // and the tool's weight, the arm standing still).
     let fx = r.values("FtForce", "Fx");
     let fy = r.values("FtForce", "Fy");
     let fz = r.values("FtForce", "Fz");
+    let before = |v: &[(u64, f64)]| v.first().map_or(0.0, |s| s.1);
+    let (bx, by, bz) = (before(&fx), before(&fy), before(&fz));
     for ((x, y), z) in fx.iter().zip(&fy).zip(&fz).filter(|v| v.0.0.0 > 201 * MS) {
-        let n = (x.1 * x.1 + y.1 * y.1 + z.1 * z.1).sqrt();
+        let (dx, dy, dz) = (x.1 - bx, y.1 - by, z.1 - bz);
+        let n = (dx * dx + dy * dy + dz * dz).sqrt();
         assert!((n - 50.0).abs() < 0.5, "{n}");
     }
     assert!(
         fx.iter()
             .filter(|v| v.0 < 200 * MS)
-            .all(|v| v.1.abs() < 0.5)
+            .all(|v| (v.1 - bx).abs() < 0.5)
     );
     // The two halves of each sample share their counter.
     let c1 = r.values("FtForce", "FtSample");
@@ -467,7 +471,12 @@ fn a_wall_pushes_back_on_the_tool() {
     r.run(1000, hold);
     let f = r.sim.contact_force_n();
     assert!(f.x < -1.0 && f.x > -25.0, "{f}");
-    let fx: Vec<f64> = r.values("FtForce", "Fx").iter().map(|v| v.1).collect();
+    // Over the first reading (the sensor's bias; the tool's weight is across x here).
+    let raw: Vec<f64> = r.values("FtForce", "Fx").iter().map(|v| v.1).collect();
+    let fx: Vec<f64> = raw
+        .iter()
+        .map(|v| v - raw.first().copied().unwrap_or(0.0))
+        .collect();
     assert!(
         fx.iter().take(3).all(|v| v.abs() < 0.5 || *v < 0.0),
         "{fx:?}"
