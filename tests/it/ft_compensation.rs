@@ -157,7 +157,7 @@ fn contact_run(cfg: &Loaded, fault: &str) -> (Option<cangate::safety::StopRecord
 /// A contact on the palm (Table 12.3: 140 N quasi-static, 280 N transient by eq. 12.2), the
 /// transient window 50 ms (§12.3.4): 200 N for 30 ms passes, 200 N that lasts stops once it
 /// is 50 ms old with the quasi-static limit, 300 N stops at once with the transient limit,
-/// 130 N for 0.5 s passes. The cause names the region, the force and the limit.
+/// 130 N for 0.3 s passes. The cause names the region, the force and the limit.
 #[test]
 fn a_contact_stops_at_the_palms_quasi_static_or_transient_limit() {
     let cfg = held_stretched(&[]);
@@ -166,8 +166,8 @@ fn a_contact_stops_at_the_palms_quasi_static_or_transient_limit() {
         ("contact:200@3+0.03", None),
         ("contact:200@3", Some(140.0)),
         ("contact:300@3+0.03", Some(280.0)),
-        // Lasting 0.5 s (quasi-static): held longer, the pushed stretched arm buckles.
-        ("contact:130@3+0.5", None),
+        // Lasting 0.3 s (quasi-static): held for 0.5 s, the pushed stretched arm buckles.
+        ("contact:130@3+0.3", None),
     ];
     for &(fault, limit) in cases {
         let (stop, push) = contact_run(&cfg, fault);

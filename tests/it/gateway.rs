@@ -77,7 +77,7 @@ fn each_injected_fault_reaches_its_stop() {
         ("human:0.3@3", &[F::Separation, F::ReducedSpeed], &[1, 2]),
         (
             "contact:400@3",
-            &[F::ContactForce, F::Collision, F::Pfl],
+            &[F::ContactForce, F::Collision, F::Pfl, F::AccelerationLimit],
             &[0, 1, 2],
         ),
     ];

@@ -423,7 +423,7 @@ fn estop_human_drive_fault_and_contact() {
     let fx = r.values("FtForce", "Fx");
     let fy = r.values("FtForce", "Fy");
     let fz = r.values("FtForce", "Fz");
-    let before = |v: &[(u64, f64)]| v.first().map_or(0.0, |s| s.1);
+    let before = |v: &[(u64, f64, bool)]| v.first().map_or(0.0, |s| s.1);
     let (bx, by, bz) = (before(&fx), before(&fy), before(&fz));
     for ((x, y), z) in fx.iter().zip(&fy).zip(&fz).filter(|v| v.0.0.0 > 201 * MS) {
         let (dx, dy, dz) = (x.1 - bx, y.1 - by, z.1 - bz);
