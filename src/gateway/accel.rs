@@ -52,8 +52,8 @@ impl AccelEstimate {
             return None;
         }
         let a = dt_s / (ACCEL_FILTER_S + dt_s);
-        for j in 0..n {
-            let raw = (qd[j] - self.prev_qd[j]) / dt_s;
+        for (j, &v) in qd.iter().enumerate().take(n) {
+            let raw = (v - self.prev_qd[j]) / dt_s;
             self.qdd[j] += a * (raw - self.qdd[j]);
             self.max_abs[j] = self.max_abs[j].max(self.qdd[j].abs());
         }
