@@ -59,9 +59,9 @@ pub struct WrenchStatus {
     pub force_n: f64,
     /// The configured body region (`None`: only the explicit cap applies).
     pub region: Option<BodyRegion>,
-    /// A contact (force above [`CONTACT_ONSET_N`]).
+    /// A contact (force above 5 N, `CONTACT_ONSET_N`).
     pub contact: bool,
-    /// The contact is transient (younger than [`TRANSIENT_NS`]).
+    /// The contact is transient (younger than 50 ms, book §12.3.4).
     pub transient: bool,
     /// The region's force limit that applies now, N (0: no contact permissible).
     pub limit_n: Option<f64>,
@@ -270,7 +270,8 @@ impl Gateway {
         self.est.wrench_status()
     }
 
-    /// [`Estimate::tool_wrench_base`]: the contact wrench at the tool point, base axes.
+    /// The wrench the environment applies to the tool, at the tool point, in base axes, the
+    /// bias and the tool's weight removed (`None` before the tare or without `[ft]`).
     pub fn tool_wrench_base(&self) -> Option<Wrench> {
         self.est.tool_wrench_base()
     }
