@@ -443,7 +443,11 @@ fn estop_human_drive_fault_and_contact() {
 
 #[test]
 fn a_wall_pushes_back_on_the_tool() {
-    let mut r = Rig::new(SimOptions::default());
+    // No noise, so no F/T bias either (the tool's weight is across x here).
+    let mut r = Rig::new(SimOptions {
+        noise_scale: 0.0,
+        ..SimOptions::default()
+    });
     // A wall 1 cm inside the stretched-out arm's reach (tool at x = 2 m), held by stiff drives.
     r.sim.set_wall(Some(cangate::sim::Wall {
         point_m: nalgebra::Vector3::new(1.99, 0.0, 0.0),
@@ -471,12 +475,7 @@ fn a_wall_pushes_back_on_the_tool() {
     r.run(1000, hold);
     let f = r.sim.contact_force_n();
     assert!(f.x < -1.0 && f.x > -25.0, "{f}");
-    // Over the first reading (the sensor's bias; the tool's weight is across x here).
-    let raw: Vec<f64> = r.values("FtForce", "Fx").iter().map(|v| v.1).collect();
-    let fx: Vec<f64> = raw
-        .iter()
-        .map(|v| v - raw.first().copied().unwrap_or(0.0))
-        .collect();
+    let fx: Vec<f64> = r.values("FtForce", "Fx").iter().map(|v| v.1).collect();
     assert!(
         fx.iter().take(3).all(|v| v.abs() < 0.5 || *v < 0.0),
         "{fx:?}"
