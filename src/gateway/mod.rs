@@ -18,6 +18,7 @@
 //! action allows: motion commands (clamped by the supervisor's gate), the ramp or hold of a
 //! stop, or disable frames.
 
+mod accel;
 mod commands;
 pub mod describe;
 mod estimate;
@@ -28,6 +29,7 @@ pub mod outbox;
 mod sequence;
 #[cfg(test)]
 mod tests;
+mod wrench;
 
 use std::sync::Arc;
 
@@ -51,6 +53,7 @@ use crate::safety::{FaultClass, MAX_STREAMS, SafetyInput, StopRecord, StreamClas
 pub use input::{Input, Op, TxErrorKind};
 pub use metrics::{BusCounters, Metrics};
 pub use outbox::Outbox;
+pub use wrench::WrenchStatus;
 
 use commands::Repeats;
 use estimate::Estimate;
@@ -83,6 +86,8 @@ pub enum GatewayError {
     /// The IMU's filter or `base_imu` cannot be built.
     #[error("{0}")]
     Imu(String),
+    #[error("ft: {0}")]
+    Ft(#[from] crate::fusion::wrench::FtConfigError),
 }
 
 /// Where the run is.
@@ -350,7 +355,8 @@ impl Gateway {
         for (j, t) in torque_sensor.iter_mut().enumerate().take(n) {
             *t = dev.stream(StreamKind::JointTorque { joint: j }).is_some();
         }
-        let mut est = Estimate::new(enc, safety_streams(&dev)?, torque_sensor);
+        let mut est = Estimate::new(enc, safety_streams(&dev)?, torque_sensor)
+            .with_wrench(cfg, &model)?;
         est.imu = imu::GatewayImu::new(cfg, &model)?;
         let metrics = Metrics::new(
             cfg.buses

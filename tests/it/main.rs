@@ -12,6 +12,7 @@ mod decode_cli;
 mod devices;
 mod drive_cli;
 mod exits;
+mod ft_compensation;
 mod fuzz;
 mod gateway;
 mod imu_fusion;

@@ -418,18 +418,22 @@ fn estop_human_drive_fault_and_contact() {
     let late = st.iter().zip(&fl).filter(|(s, _)| s.0 > 101 * MS);
     assert!(late.clone().count() > 100);
     assert!(late.clone().all(|(s, f)| s.1 == 2.0 && f.1 == 2.0));
-    // The F/T sensor feels the push, 50 N in magnitude.
+    // The F/T sensor feels the push, 50 N in magnitude, over what it read before (its bias
+    // and the tool's weight, the arm standing still).
     let fx = r.values("FtForce", "Fx");
     let fy = r.values("FtForce", "Fy");
     let fz = r.values("FtForce", "Fz");
+    let before = |v: &[(u64, f64, bool)]| v.first().map_or(0.0, |s| s.1);
+    let (bx, by, bz) = (before(&fx), before(&fy), before(&fz));
     for ((x, y), z) in fx.iter().zip(&fy).zip(&fz).filter(|v| v.0.0.0 > 201 * MS) {
-        let n = (x.1 * x.1 + y.1 * y.1 + z.1 * z.1).sqrt();
+        let (dx, dy, dz) = (x.1 - bx, y.1 - by, z.1 - bz);
+        let n = (dx * dx + dy * dy + dz * dz).sqrt();
         assert!((n - 50.0).abs() < 0.5, "{n}");
     }
     assert!(
         fx.iter()
             .filter(|v| v.0 < 200 * MS)
-            .all(|v| v.1.abs() < 0.5)
+            .all(|v| (v.1 - bx).abs() < 0.5)
     );
     // The two halves of each sample share their counter.
     let c1 = r.values("FtForce", "FtSample");
@@ -439,7 +443,11 @@ fn estop_human_drive_fault_and_contact() {
 
 #[test]
 fn a_wall_pushes_back_on_the_tool() {
-    let mut r = Rig::new(SimOptions::default());
+    // No noise, so no F/T bias either (the tool's weight is across x here).
+    let mut r = Rig::new(SimOptions {
+        noise_scale: 0.0,
+        ..SimOptions::default()
+    });
     // A wall 1 cm inside the stretched-out arm's reach (tool at x = 2 m), held by stiff drives.
     r.sim.set_wall(Some(cangate::sim::Wall {
         point_m: nalgebra::Vector3::new(1.99, 0.0, 0.0),

@@ -14,6 +14,7 @@
 //! | `/gateway/command` | `cangate.JointCommand` | per tick: the torque command, the phase and the safety state |
 //! | `/safety/events` | `cangate.SafetyEvent` | every stop: cause, category, latency, state at the decision |
 //! | `/gateway/metrics` | `cangate.GatewayMetrics` | once a second: frame and fault counters |
+//! | `/gateway/wrench` | `cangate.ToolWrench` | each compensated F/T sample: the contact wrench at the tool point in base axes (tare and tool weight removed), the contact and its region's limit |
 //! | `/tf` | `foxglove.FrameTransforms` | 50 times a second: the pose of every link and the tool |
 //! | `/gateway/imu` | `cangate.ImuEstimate` | per IMU sample: the filter's orientation, bias and the residuals against the encoders (gateway/imu.rs) |
 //!
@@ -61,6 +62,8 @@ pub const METRICS_TOPIC: &str = "/gateway/metrics";
 pub const TF_TOPIC: &str = "/tf";
 /// Topic of the IMU's estimate and residuals.
 pub const IMU_TOPIC: &str = "/gateway/imu";
+/// Topic of the compensated F/T wrench.
+pub const WRENCH_TOPIC: &str = "/gateway/wrench";
 /// Topic of the wall-clock timing figures (live runs only).
 pub const TIMING_TOPIC: &str = "/gateway/timing";
 
@@ -97,6 +100,11 @@ pub static METRICS_SCHEMA: Schema = Schema {
 pub static IMU_SCHEMA: Schema = Schema {
     name: "cangate.ImuEstimate",
     text: r#"{"title":"cangate.ImuEstimate","description":"The IMU's orientation filter and its plausibility check against the encoders, per IMU sample","type":"object","properties":{"t_ns":{"type":"integer","description":"receive time of the sample, ns"},"orientation_xyzw":{"type":"array","items":{"type":"number"},"description":"the link in the filter's world (z up)"},"valid":{"type":"boolean"},"accel_used":{"type":"boolean"},"gyro_bias_rad_s":{"type":"array","items":{"type":"number"}},"rate_residual_rad_s":{"type":"number","description":"|gyro - bias - J q'|"},"tilt_residual_rad":{"type":["number","null"],"description":"filter gravity against forward kinematics"}},"required":["t_ns","orientation_xyzw","valid","rate_residual_rad_s"]}"#,
+};
+
+pub static WRENCH_SCHEMA: Schema = Schema {
+    name: "cangate.ToolWrench",
+    text: r#"{"title":"cangate.ToolWrench","description":"A compensated F/T sample: the wrench the environment applies to the tool, tare and tool weight removed","type":"object","properties":{"t_ns":{"type":"integer","description":"the sample's receive time, ns"},"sample":{"type":"integer","description":"compensated samples so far"},"force_base_n":{"type":"array","items":{"type":"number"},"description":"force, base axes, N"},"torque_tool_base_nm":{"type":"array","items":{"type":"number"},"description":"moment about the tool point, base axes, N·m"},"force_n":{"type":"number"},"region":{"type":["string","null"],"description":"the configured body region (book Table 12.3)"},"contact":{"type":"boolean"},"transient":{"type":"boolean","description":"the contact is younger than 50 ms"},"limit_n":{"type":["number","null"],"description":"the region's force limit that applies now"}},"required":["t_ns","sample","force_base_n","torque_tool_base_nm","force_n","contact","transient"]}"#,
 };
 
 pub static TIMING_SCHEMA: Schema = Schema {
