@@ -158,6 +158,10 @@ pub struct Summary {
     pub realtime: Option<super::realtime::RealtimeReport>,
     /// The recording, `null` with `--no-record` (set by `run_gateway`).
     pub recording: Option<RecordingSummary>,
+    /// Speed and separation monitoring's override, `null` when no person was seen.
+    pub ssm: Option<crate::gateway::ssm::SsmSummary>,
+    /// The reduced speed, m/s (for the override's line).
+    pub reduced_speed_m_s: f64,
 }
 
 impl Summary {
@@ -263,6 +267,8 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         not_started: stats.not_started.clone(),
         realtime: None,
         recording: None,
+        ssm: crate::gateway::ssm::SsmSummary::of(gw.speed_override(), t0_ns),
+        reduced_speed_m_s: gw.supervisor().reduced_speed_m_s(),
     }
 }
 
@@ -365,6 +371,9 @@ pub fn print_summary(
     }
     if s.stale_events > 0 {
         writeln!(out, "  inputs gone stale: {} times", s.stale_events)?;
+    }
+    if let Some(x) = &s.ssm {
+        writeln!(out, "  {}", x.line(s.reduced_speed_m_s))?;
     }
     if s.stops.is_empty() {
         writeln!(out, "  no stops")?;

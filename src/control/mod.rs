@@ -24,6 +24,7 @@ pub mod force;
 pub mod joint;
 pub mod margin;
 pub mod task;
+pub mod time_scale;
 pub mod trajectory;
 
 pub use force::{ForceController, ForceGains};

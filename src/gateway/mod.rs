@@ -25,6 +25,7 @@ pub mod input;
 pub mod metrics;
 pub mod outbox;
 mod sequence;
+pub mod ssm;
 #[cfg(test)]
 mod tests;
 
@@ -174,6 +175,10 @@ pub struct Gateway {
     ended_by_stop: bool,
     /// The length of the supervisor's stop log at the last accepted operator reset.
     stops_at_reset: usize,
+    /// The speed override of speed and separation monitoring.
+    ovr: ssm::SpeedOverride,
+    /// Per joint, the acceleration limit, rad/s² (the override's rate bound).
+    acc_limit: Vec<f64>,
     metrics: Metrics,
 }
 
@@ -339,6 +344,10 @@ impl Gateway {
         let (ctrl, hold) =
             controllers(&cfg.controller, n, &model).map_err(GatewayError::Controller)?;
         let plan = plan(cfg)?;
+        let acc_limit: Vec<f64> = (cfg.file.joints.iter())
+            .map(|j| j.limits.acceleration_rad_s2)
+            .collect();
+        let ovr = ssm::SpeedOverride::new(&cfg.safety, plan.traj.as_deref(), &acc_limit);
         let sup = supervisor(cfg)?;
         let est = Estimate::new(enc, safety_streams(&dev)?);
         let metrics = Metrics::new(
@@ -373,6 +382,8 @@ impl Gateway {
             commanded: [false; MAX_JOINTS],
             ended_by_stop: false,
             stops_at_reset: 0,
+            ovr,
+            acc_limit,
             metrics,
         })
     }
@@ -480,6 +491,11 @@ impl Gateway {
 
     pub fn metrics(&self) -> &Metrics {
         &self.metrics
+    }
+
+    /// The speed override of speed and separation monitoring.
+    pub fn speed_override(&self) -> &ssm::SpeedOverride {
+        &self.ovr
     }
 
     pub fn dof(&self) -> usize {

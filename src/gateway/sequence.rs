@@ -60,8 +60,8 @@ impl Gateway {
             return;
         }
         self.commanded = [false; MAX_JOINTS];
-        if let Phase::Running { since_ns } = self.phase {
-            self.sample_reference(now_ns, since_ns);
+        if let Phase::Running { .. } = self.phase {
+            self.sample_reference(now_ns);
         }
         let applied = Applied {
             tau_cmd: &self.cmd.tau_nm,
@@ -86,6 +86,9 @@ impl Gateway {
                 *m = m.max(x.abs());
             }
         }
+        if let Phase::Running { .. } = self.phase {
+            self.ovr.observe(&input);
+        }
         let action = self.sup.on_tick(&input, now_ns);
         // A stop decided on the tick (stale data, limits seen on the tick) is handled now.
         self.react(None, now_ns, out);
@@ -106,9 +109,10 @@ impl Gateway {
 
     /// The reference for this tick: first the approach from where the robot was to where the
     /// trajectory starts, then the trajectory (repeated as configured).
-    fn sample_reference(&mut self, now_ns: u64, since_ns: u64) {
+    fn sample_reference(&mut self, now_ns: u64) {
         let n = self.n;
-        let mut t_s = now_ns.saturating_sub(since_ns) as f64 * 1e-9;
+        // The path time τ of the speed override (gateway/ssm.rs), dτ/dt = s.
+        let mut t_s = self.ovr.step(now_ns, self.est.human);
         let r = &mut self.reference;
         let mut approaching = false;
         if let Some(a) = &self.plan.approach {
@@ -139,6 +143,9 @@ impl Gateway {
                 r.qdd = [0.0; MAX_JOINTS];
             }
         }
+        self.ovr
+            .observe_path(self.model.as_ref(), &r.q[..n], &r.qd[..n], &r.qdd[..n]);
+        self.ovr.scale(&mut r.qd[..n], &mut r.qdd[..n]);
         // (Still approaching counts as t = -1 s: never past the end.)
         if (!approaching && t_s >= self.plan.total_s) || self.shutdown {
             self.phase = Phase::Finishing { since_ns: now_ns };
@@ -197,6 +204,8 @@ impl Gateway {
         self.track(CommandKind::Motion, out);
         if self.est.all_enabled() {
             self.plan.approach = self.plan.approach_from(&self.est.q[..self.n]);
+            let a = self.plan.approach.as_ref().map(|a| a as &dyn Trajectory);
+            self.ovr.restart(a, &self.acc_limit);
             self.phase = Phase::Running { since_ns: now_ns };
         }
     }

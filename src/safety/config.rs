@@ -54,7 +54,8 @@ pub struct SsmParams {
     pub reaction_time_ms: f64,
     /// T_s: robot stopping time, ms.
     pub stopping_time_ms: f64,
-    /// S_s: robot stopping distance, m.
+    /// A fixed part of S_s, m (default 0): S_s = this + v_r·T_s/2, the distance of a
+    /// constant deceleration from the current speed over T_s (src/safety/ssm.rs).
     pub stopping_distance_m: f64,
     /// C: intrusion distance (ISO 13855), m.
     pub intrusion_m: f64,
@@ -64,6 +65,12 @@ pub struct SsmParams {
     pub robot_uncertainty_m: f64,
     /// v_h when the person's speed is not measured, m/s (ISO 13855: 1.6 m/s).
     pub human_speed_m_s: f64,
+    /// The speed override's hold ends when the separation exceeds S_p by this much, m
+    /// (book §12.3.3: resume at ≥ S_p; the hysteresis avoids chattering).
+    pub resume_hysteresis_m: f64,
+    /// Below this tool speed the robot counts as standing still for the separation check:
+    /// a separation under S_p is then not a violation (the override holds), m/s.
+    pub standstill_speed_m_s: f64,
 }
 
 impl Default for SsmParams {
@@ -71,11 +78,13 @@ impl Default for SsmParams {
         Self {
             reaction_time_ms: 100.0,
             stopping_time_ms: 300.0,
-            stopping_distance_m: 0.15,
+            stopping_distance_m: 0.0,
             intrusion_m: 0.05,
             human_uncertainty_m: 0.10,
             robot_uncertainty_m: 0.02,
             human_speed_m_s: 1.6,
+            resume_hysteresis_m: 0.05,
+            standstill_speed_m_s: 0.02,
         }
     }
 }
@@ -233,6 +242,8 @@ impl SafetyParams {
         f.non_negative("ssm.human_uncertainty_m", s.human_uncertainty_m);
         f.non_negative("ssm.robot_uncertainty_m", s.robot_uncertainty_m);
         f.positive("ssm.human_speed_m_s", s.human_speed_m_s);
+        f.non_negative("ssm.resume_hysteresis_m", s.resume_hysteresis_m);
+        f.non_negative("ssm.standstill_speed_m_s", s.standstill_speed_m_s);
         f.positive("reduced_speed_m_s", self.reduced_speed_m_s);
         f.non_negative("near_distance_m", self.near_distance_m);
         f.positive("contact_force_limit_n", self.contact_force_limit_n);

@@ -6,12 +6,16 @@
 //! S_p = S_h + S_r + S_s + C + Z_d + Z_r
 //! S_h = v_h (T_r + T_s)     the person's approach during reaction and stopping
 //! S_r = v_r T_r             robot travel toward the person during the reaction time
-//! S_s                       robot stopping distance
+//! S_s = S_0 + v_r T_s / 2    robot stopping distance: a constant deceleration from v_r over
+//!                           T_s (the ∫ v_s dt of ISO/TS 15066 §5.5.4), plus a fixed part S_0
 //! C, Z_d, Z_r               intrusion distance, human and robot position uncertainty
 //! ```
 //!
-//! Trigger (book §12.3.3): the measured separation < S_p. The book allows resuming at
-//! separation ≥ S_p; the supervisor still latches (docs/ARCHITECTURE.md, "Safety model").
+//! Trigger (book §12.3.3): the measured separation < S_p while the robot moves. The gateway's
+//! speed override (`gateway/ssm.rs`) slows the robot so that it does not happen, and holds it
+//! at S_p; the book allows resuming at separation ≥ S_p, which the override does by itself
+//! (with a hysteresis). A stop the supervisor decides still latches (docs/ARCHITECTURE.md,
+//! "Safety model").
 
 use super::config::SsmParams;
 
@@ -40,7 +44,7 @@ pub fn protective_separation(p: &SsmParams, v_r_m_s: f64, v_h_m_s: Option<f64>) 
     let v_r = v_r_m_s.max(0.0);
     let s_h = v_h * (t_r + t_s);
     let s_r = v_r * t_r;
-    let s_s = p.stopping_distance_m;
+    let s_s = p.stopping_distance_m + v_r * t_s / 2.0;
     let margins = p.intrusion_m + p.human_uncertainty_m + p.robot_uncertainty_m;
     let mut s_p = s_h + s_r + s_s + margins;
     if !s_p.is_finite() || v_r_m_s.is_nan() || v_h_m_s.is_some_and(f64::is_nan) {
@@ -52,6 +56,31 @@ pub fn protective_separation(p: &SsmParams, v_r_m_s: f64, v_h_m_s: Option<f64>) 
         s_s_m: s_s,
         margins_m: margins,
         s_p_m: s_p,
+    }
+}
+
+/// The largest robot speed toward the person, m/s, for which S_p + `margin_m` stays within
+/// the separation `distance_m`: eq. 12.1 solved for v_r, with the stopping time
+/// `max(T_s, stop_time_s)` (the time the caller's own stop takes, if longer). Negative when even
+/// a robot at standstill is too close (then it must not move). A non-finite input gives
+/// −∞ (fail safe).
+pub fn allowed_robot_speed(
+    p: &SsmParams,
+    distance_m: f64,
+    v_h_m_s: Option<f64>,
+    margin_m: f64,
+    stop_time_s: f64,
+) -> f64 {
+    let at_rest = protective_separation(p, 0.0, v_h_m_s).s_p_m;
+    let t_s = (p.stopping_time_ms * 1e-3).max(stop_time_s);
+    let per_speed = p.reaction_time_ms * 1e-3 + t_s / 2.0;
+    let v = (distance_m - margin_m - at_rest) / per_speed;
+    if v.is_finite() {
+        v
+    } else if v == f64::INFINITY && per_speed == 0.0 && distance_m - margin_m >= at_rest {
+        f64::MAX
+    } else {
+        f64::NEG_INFINITY
     }
 }
 
@@ -74,6 +103,29 @@ mod tests {
             protective_separation(&SsmParams::default(), f64::NAN, None)
                 .s_p_m
                 .is_infinite()
+        );
+    }
+
+    /// Solved for v_r, then put back into S_p: the same separation.
+    #[test]
+    fn allowed_speed_inverts_the_distance() {
+        let p = SsmParams::default();
+        for (d, v_h) in [(1.06, Some(1.6)), (1.2, None), (0.5, Some(0.0)), (2.0, Some(0.7))] {
+            let v = allowed_robot_speed(&p, d, v_h, 0.0, 0.0);
+            let back = protective_separation(&p, v, v_h).s_p_m;
+            assert!((back - d).abs() < 1e-12, "{d} m, {v_h:?}: v {v}, S_p {back}");
+        }
+        // The digest vector: 1.06 m at v_h 1.6 allows exactly 1 m/s.
+        assert!((allowed_robot_speed(&p, 1.06, Some(1.6), 0.0, 0.0) - 1.0).abs() < 1e-12);
+        // Too close even at rest: negative. A longer own stop allows less.
+        assert!(allowed_robot_speed(&p, 0.5, Some(1.6), 0.0, 0.0) < 0.0);
+        assert!(
+            allowed_robot_speed(&p, 1.06, Some(1.6), 0.0, 0.5)
+                < allowed_robot_speed(&p, 1.06, Some(1.6), 0.0, 0.0)
+        );
+        assert_eq!(
+            allowed_robot_speed(&p, f64::NAN, None, 0.0, 0.0),
+            f64::NEG_INFINITY
         );
     }
 }

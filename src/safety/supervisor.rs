@@ -279,6 +279,11 @@ impl Supervisor {
         &self.collision_nm[..self.n]
     }
 
+    /// The reduced tool speed with a person near, m/s.
+    pub fn reduced_speed_m_s(&self) -> f64 {
+        self.reduced_speed_m_s
+    }
+
     /// The current state.
     pub fn state(&self) -> SupervisorState {
         self.state

@@ -18,7 +18,7 @@
 //! | `busoff` | a bus-off report; the robot sends nothing until the end, then "restarted" |
 //! | `drivefault:jointN[:CODE]` | drive N faults with CODE (a number or a `Fault_Jn` choice name; default OverCurrent) and stays faulted while active |
 //! | `estop` | the E-stop button is pressed (Pressed = 1, PressedInv = 0) |
-//! | `human:DIST_M` | a person walks (1.6 m/s) from far away to DIST_M metres, and away again at the end |
+//! | `human:DIST_M` | a person walks (1.6 m/s) from far away to be at DIST_M metres at the start (setting off at the simulation's start at the latest), stays, and walks away again at the end |
 //! | `contact:FORCE_N` | a force of FORCE_N newtons pushes on the tool along the base frame's −x |
 //!
 //! STREAM is `encoderN`, `torqueN`, `statusN`, `heartbeatN` (N from 1: the joint, or for

@@ -19,27 +19,34 @@ impl SimRobot {
         self.integrate(&tau, dt);
     }
 
-    /// The person walks at [`HUMAN_SPEED_M_S`] towards the closest distance an active fault
-    /// asks for (or the far distance).
+    /// The person walks at [`HUMAN_SPEED_M_S`] towards where the `human` faults want them
+    /// (or the far distance): to be at DIST_M when a fault starts, they set off that long
+    /// before it (at the simulation's start at the latest, then arriving later), stay while it
+    /// lasts and walk away after. The approach speed is the walk's, positive toward the robot.
     fn walk_person(&mut self, rel: u64, dt: f64) {
         let target = self
             .faults
             .iter()
-            .filter(|f| f.active(rel))
+            .filter(|f| {
+                f.duration_ns
+                    .is_none_or(|d| rel < f.start_ns.saturating_add(d))
+            })
             .filter_map(|f| match f.kind {
-                InjectedFault::Human { distance_m } => Some(distance_m),
+                InjectedFault::Human { distance_m } => {
+                    let ahead_s = f.start_ns.saturating_sub(rel) as f64 * 1e-9;
+                    Some(distance_m + HUMAN_SPEED_M_S * ahead_s)
+                }
                 _ => None,
             })
             .fold(self.far_m, f64::min);
         let step = HUMAN_SPEED_M_S * dt;
-        let diff = target - self.human_m;
-        if diff.abs() <= step {
-            self.human_speed = 0.0;
-            self.human_m = target;
+        let before = self.human_m;
+        self.human_m += (target - self.human_m).clamp(-step, step);
+        self.human_speed = if dt > 0.0 {
+            (before - self.human_m) / dt
         } else {
-            self.human_speed = -HUMAN_SPEED_M_S * diff.signum();
-            self.human_m += step * diff.signum();
-        }
+            0.0
+        };
     }
 
     /// The total joint torques of the step: the drives', plus the environment's force on the

@@ -383,7 +383,7 @@ fn bad_counters_crcs_nan_and_range() {
 fn estop_human_drive_fault_and_contact() {
     let mut r = rig_with(Fault::at(InjectedFault::EStop, 0.05, None));
     for f in [
-        Fault::at(InjectedFault::Human { distance_m: 0.4 }, 0.1, None),
+        Fault::at(InjectedFault::Human { distance_m: 0.4 }, 3.0, None),
         Fault::at(InjectedFault::DriveFault { joint: 1, code: 2 }, 0.1, None),
         Fault::at(InjectedFault::Contact { force_n: 50.0 }, 0.2, None),
     ] {

@@ -222,10 +222,12 @@ impl Supervisor {
             };
             self.fault(FaultClass::ReducedSpeed, d, lat, t_ns, true);
         }
-        // Book eq. 12.1 / S7: separation below S_p. Unknown robot speed ⇒ S_p = ∞.
+        // Book eq. 12.1 / S7: separation below S_p while the robot moves (at standstill the
+        // speed override holds it: no violation). Unknown robot speed ⇒ S_p = ∞.
         let v_r = h.robot_speed_toward_m_s.or(tool).unwrap_or(f64::INFINITY);
         let s_p = protective_separation(&self.ssm, v_r, h.speed_m_s).s_p_m;
-        if dist < s_p {
+        let moving = v_r.is_nan() || v_r > self.ssm.standstill_speed_m_s;
+        if dist < s_p && moving {
             let d = FaultDetail::Value {
                 value: dist,
                 limit: s_p,
