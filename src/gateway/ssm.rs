@@ -48,6 +48,8 @@ pub struct SsmSample {
     pub s_target: f64,
     /// The person's separation, m (`None`: nobody seen).
     pub separation_m: Option<f64>,
+    /// The person's measured speed toward the robot, m/s (`None`: not measured).
+    pub human_speed_m_s: Option<f64>,
     /// S_p at the override's own speed s·v_path, m.
     pub s_p_m: Option<f64>,
     /// Holding (s driven to 0 by the separation).
@@ -120,6 +122,7 @@ impl SpeedOverride {
                 s: 1.0,
                 s_target: 1.0,
                 separation_m: None,
+                human_speed_m_s: None,
                 s_p_m: None,
                 held: false,
             },
@@ -182,6 +185,7 @@ impl SpeedOverride {
             s,
             s_target: target,
             separation_m: separation,
+            human_speed_m_s: human.and_then(|h| h.speed_m_s),
             s_p_m: s_p,
             held: self.held,
         };

@@ -74,7 +74,8 @@ fn each_injected_fault_reaches_its_stop() {
         ("drivefault:joint1@3", &[F::DriveFault], &[0, 1]),
         ("drop:heartbeat2@3", &[F::Heartbeat], &[0, 1, 2]),
         ("drop:estop@3", &[F::Stale], &[0, 1]),
-        ("human:0.3@3", &[F::Separation, F::ReducedSpeed], &[1, 2]),
+        // A person (`human:…`) no longer stops the demo: the SSM speed override slows and
+        // holds it (tests/it/ssm.rs).
         (
             "contact:400@3",
             &[F::ContactForce, F::Collision, F::Pfl],

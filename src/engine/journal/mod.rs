@@ -11,7 +11,7 @@
 //! | `/gateway/input` | `cangate.GatewayInput` | the control ticks and the other inputs (late, shutdown, reset) |
 //! | `/gateway/tx_error` | `cangate.TxError` | a frame the bus refused (the [`Input::TxRefused`] the engine fed back follows from it) |
 //! | `/gateway/joint_state` | `cangate.JointState` | per tick: fused position and velocity, reference, error |
-//! | `/gateway/command` | `cangate.JointCommand` | per tick: the torque command, the phase and the safety state |
+//! | `/gateway/command` | `cangate.JointCommand` | per tick: the torque command, the phase, the safety state, the SSM speed override s, the separation and S_p |
 //! | `/safety/events` | `cangate.SafetyEvent` | every stop: cause, category, latency, state at the decision |
 //! | `/gateway/metrics` | `cangate.GatewayMetrics` | once a second: frame and fault counters |
 //! | `/tf` | `foxglove.FrameTransforms` | 50 times a second: the pose of every link and the tool |
@@ -83,7 +83,7 @@ pub static JOINT_STATE_SCHEMA: Schema = Schema {
 
 pub static COMMAND_SCHEMA: Schema = Schema {
     name: "cangate.JointCommand",
-    text: r#"{"title":"cangate.JointCommand","description":"The controller's torque command per tick, with the phase and safety state","type":"object","properties":{"t_ns":{"type":"integer"},"phase":{"type":"string"},"safety":{"type":"string"},"effort":{"type":"array","items":{"type":["number","null"]},"description":"N m"}},"required":["t_ns","phase","safety","effort"]}"#,
+    text: r#"{"title":"cangate.JointCommand","description":"The controller's torque command per tick, with the phase and safety state","type":"object","properties":{"t_ns":{"type":"integer"},"phase":{"type":"string"},"safety":{"type":"string"},"effort":{"type":"array","items":{"type":["number","null"]},"description":"N m"},"speed_override":{"type":"number","description":"the SSM speed override s, 0 to 1"},"separation_m":{"type":["number","null"],"description":"the person's separation, m"},"s_p_m":{"type":["number","null"],"description":"the protective separation distance S_p at the override's speed, m"}},"required":["t_ns","phase","safety","effort"]}"#,
 };
 
 pub static METRICS_SCHEMA: Schema = Schema {

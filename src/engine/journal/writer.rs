@@ -61,6 +61,10 @@ struct CommandMsg<'a> {
     phase: &'static str,
     safety: &'static str,
     effort: &'a [f64],
+    /// The SSM speed override s, its separation and S_p (gateway/ssm.rs).
+    speed_override: f64,
+    separation_m: Option<f64>,
+    s_p_m: Option<f64>,
 }
 
 #[derive(Serialize)]
@@ -326,6 +330,9 @@ impl Journal {
             phase: gw.phase().name(),
             safety: gw.supervisor().state().name(),
             effort: gw.tau_cmd(),
+            speed_override: gw.speed_override().sample().s,
+            separation_m: gw.speed_override().sample().separation_m,
+            s_p_m: gw.speed_override().sample().s_p_m,
         };
         self.rec
             .json(&self.topics.command, &COMMAND_SCHEMA, now_ns, to_json(&cmd));
