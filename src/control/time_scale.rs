@@ -185,7 +185,11 @@ mod tests {
         for _ in 0..10 {
             up.step(1.0, 1e-3);
         }
-        assert!((up.s() - 10.0 * RISE_SHARE * 1e-2).abs() < 1e-12, "{}", up.s());
+        assert!(
+            (up.s() - 10.0 * RISE_SHARE * 1e-2).abs() < 1e-12,
+            "{}",
+            up.s()
+        );
         assert!((ts.tau_s() - 0.1).abs() < 1e-12);
         // Down to 0 takes 1/ṡ_max = 0.1 s; τ gains the ramp's mean, 0.05 s.
         for _ in 0..100 {

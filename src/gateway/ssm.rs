@@ -220,10 +220,7 @@ impl SpeedOverride {
         }
         let v_path = self.path_speed.max(1e-6);
         let stop_t = 1.0 / self.scale.sdot_max();
-        let v_h = h
-            .speed_m_s
-            .unwrap_or(self.ssm.human_speed_m_s)
-            .max(0.0);
+        let v_h = h.speed_m_s.unwrap_or(self.ssm.human_speed_m_s).max(0.0);
         let lead_m = v_h * (stop_t + self.ssm.reaction_time_ms * 1e-3);
         let mut target: f64 = 1.0;
         if d < self.near_m + lead_m {
@@ -256,7 +253,9 @@ impl SpeedOverride {
         for h in [0.0, 0.5 * LOOKAHEAD_S, LOOKAHEAD_S] {
             let mut v = [0.0f64; 3];
             for (r, vr) in v.iter_mut().enumerate() {
-                *vr = (0..n).map(|j| self.jac[(r, j)] * (qd[j] + qdd[j] * h)).sum();
+                *vr = (0..n)
+                    .map(|j| self.jac[(r, j)] * (qd[j] + qdd[j] * h))
+                    .sum();
             }
             v_max = v_max.max((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt());
         }

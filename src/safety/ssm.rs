@@ -110,10 +110,18 @@ mod tests {
     #[test]
     fn allowed_speed_inverts_the_distance() {
         let p = SsmParams::default();
-        for (d, v_h) in [(1.06, Some(1.6)), (1.2, None), (0.5, Some(0.0)), (2.0, Some(0.7))] {
+        for (d, v_h) in [
+            (1.06, Some(1.6)),
+            (1.2, None),
+            (0.5, Some(0.0)),
+            (2.0, Some(0.7)),
+        ] {
             let v = allowed_robot_speed(&p, d, v_h, 0.0, 0.0);
             let back = protective_separation(&p, v, v_h).s_p_m;
-            assert!((back - d).abs() < 1e-12, "{d} m, {v_h:?}: v {v}, S_p {back}");
+            assert!(
+                (back - d).abs() < 1e-12,
+                "{d} m, {v_h:?}: v {v}, S_p {back}"
+            );
         }
         // The digest vector: 1.06 m at v_h 1.6 allows exactly 1 m/s.
         assert!((allowed_robot_speed(&p, 1.06, Some(1.6), 0.0, 0.0) - 1.0).abs() < 1e-12);

@@ -26,6 +26,6 @@ mod run_sim;
 mod safety;
 mod sim;
 mod sim_table;
+mod ssm;
 mod vcan;
 mod vendor_urdf;
-mod ssm;

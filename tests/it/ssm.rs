@@ -112,7 +112,12 @@ fn run_checked(b: &mut Lockstep, secs: f64) -> Seen {
                 model.jacobian(b.gw().q(), &mut jac).expect("jacobian");
                 let qd = b.gw().qd();
                 let v: f64 = (0..3)
-                    .map(|r| (0..qd.len()).map(|j| jac[(r, j)] * qd[j]).sum::<f64>().powi(2))
+                    .map(|r| {
+                        (0..qd.len())
+                            .map(|j| jac[(r, j)] * qd[j])
+                            .sum::<f64>()
+                            .powi(2)
+                    })
                     .sum::<f64>()
                     .sqrt();
                 let v_h = s.human_speed_m_s.unwrap_or(1.6).max(0.0);
@@ -178,15 +183,28 @@ fn the_override_follows_the_formula_holds_and_resumes() {
 fn a_person_who_stays_is_held_for_and_one_who_leaves_is_resumed_for() {
     let mut b = bench("config/gateway.toml", 1, &["human:0.05@1"]);
     let seen = run_checked(&mut b, 8.0);
-    assert!(b.gw().supervisor().stops().is_empty(), "{:?}", b.gw().supervisor().stops());
-    assert!(matches!(b.gw().phase(), Phase::Running { .. }), "still holding");
+    assert!(
+        b.gw().supervisor().stops().is_empty(),
+        "{:?}",
+        b.gw().supervisor().stops()
+    );
+    assert!(
+        matches!(b.gw().phase(), Phase::Running { .. }),
+        "still holding"
+    );
     assert_eq!(seen.violations, 0, "{seen:?}");
-    assert!(seen.below_at_rest > 1000, "below S_p at standstill: {seen:?}");
+    assert!(
+        seen.below_at_rest > 1000,
+        "below S_p at standstill: {seen:?}"
+    );
     let o = b.gw().speed_override();
     assert!(o.sample().held && o.sample().s == 0.0);
     assert!(o.report().resumed_ns.is_none());
     let drives_on = b.gw().supervisor().state() == cangate::safety::SupervisorState::Running;
-    assert!(drives_on, "the supervisor still runs: position held under power");
+    assert!(
+        drives_on,
+        "the supervisor still runs: position held under power"
+    );
 
     let mut b = bench("config/gateway.toml", 1, &["human:0.05@1+3"]);
     let seen = run_checked(&mut b, 12.0);
@@ -215,7 +233,12 @@ fn the_scaled_run_keeps_the_path() {
     };
     let (path, _) = collect(&[]);
     let (r, q) = collect(&["human:0.4@1+2"]);
-    assert!(r.len() > path.len() + 500, "slower: {} vs {}", r.len(), path.len());
+    assert!(
+        r.len() > path.len() + 500,
+        "slower: {} vs {}",
+        r.len(),
+        path.len()
+    );
     let off = |p: &[f64; 2]| {
         path.iter()
             .map(|a| ((a[0] - p[0]).powi(2) + (a[1] - p[1]).powi(2)).sqrt())
@@ -223,7 +246,10 @@ fn the_scaled_run_keeps_the_path() {
     };
     let worst_ref = r.iter().map(off).fold(0.0, f64::max);
     let worst_q = q.iter().map(off).fold(0.0, f64::max);
-    assert!(worst_ref < 1.5e-3, "reference off the path by {worst_ref} rad");
+    assert!(
+        worst_ref < 1.5e-3,
+        "reference off the path by {worst_ref} rad"
+    );
     assert!(worst_q < 0.02, "robot off the path by {worst_q} rad");
 }
 
@@ -240,7 +266,10 @@ fn no_false_stops_on_the_configs_with_a_distance_sensor() {
         assert_eq!(seen.lowest_s, 1.0, "seed {seed}: never slowed");
     }
     // The 6-joint examples are slow in a debug build: 4 s nominal, 6 s with the person.
-    for cfg in ["config/examples/arm6-classic.toml", "config/examples/arm6-fd.toml"] {
+    for cfg in [
+        "config/examples/arm6-classic.toml",
+        "config/examples/arm6-fd.toml",
+    ] {
         let mut b = bench(cfg, 2, &[]);
         let seen = run_checked(&mut b, 4.0);
         assert!(b.gw().supervisor().stops().is_empty(), "{cfg}");
@@ -268,7 +297,14 @@ fn run_with_a_person_completes_and_records_the_override() {
     let (json, rec) = (dir.join("summary.json"), dir.join("run.mcap"));
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_cangate"))
-        .args(["run", "--fault", "human:0.4@1+2", "--spin-us", "0", "--config"])
+        .args([
+            "run",
+            "--fault",
+            "human:0.4@1+2",
+            "--spin-us",
+            "0",
+            "--config",
+        ])
         .arg(&config)
         .arg("--summary-json")
         .arg(&json)
@@ -277,13 +313,24 @@ fn run_with_a_person_completes_and_records_the_override() {
         .output()
         .expect("cangate run");
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(0), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let line = text
         .lines()
         .find(|l| l.contains("speed override: slowed from"))
         .unwrap_or_else(|| panic!("no override line: {text}"));
-    assert!(line.contains("held 1 time(s)") && line.contains("full speed again"), "{line}");
-    assert!(line.contains("closest separation 0.4") && line.contains("S_p"), "{line}");
+    assert!(
+        line.contains("held 1 time(s)") && line.contains("full speed again"),
+        "{line}"
+    );
+    assert!(
+        line.contains("closest separation 0.4") && line.contains("S_p"),
+        "{line}"
+    );
     let s: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&json).expect("json")).expect("parses");
     assert_eq!(s["ssm"]["lowest_s"], 0.0, "{}", s["ssm"]);
@@ -303,6 +350,9 @@ fn run_with_a_person_completes_and_records_the_override() {
         held += usize::from(o == 0.0);
         s_p += usize::from(v["s_p_m"].as_f64().is_some_and(|x| x > 0.1));
     }
-    assert!(n > 5000 && slowed > 500 && held > 100 && s_p > 5000, "{n} {slowed} {held} {s_p}");
+    assert!(
+        n > 5000 && slowed > 500 && held > 100 && s_p > 5000,
+        "{n} {slowed} {held} {s_p}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
