@@ -132,7 +132,7 @@ impl TimeScale {
 }
 
 /// The rate bound of the module doc: half of min over joints of (a_max − max|q''|) / max|q'|,
-/// the peaks taken over [`PEAK_SAMPLES`] samples of `traj`. A joint that never moves does not
+/// the peaks taken over 2000 samples of `traj`. A joint that never moves does not
 /// bound it. `None` when a joint's trajectory already needs all of its acceleration limit (no
 /// room for a time scaling), or the counts disagree.
 pub fn rate_bound(traj: &dyn Trajectory, acc_limit_rad_s2: &[f64]) -> Option<f64> {
