@@ -166,6 +166,10 @@ pub struct Summary {
     pub recording: Option<RecordingSummary>,
     /// The IMU's largest residuals against the encoders (`null` without an `[imu]`).
     pub imu: Option<crate::gateway::imu::ImuSummary>,
+    /// Speed and separation monitoring's override, `null` when no person was seen.
+    pub ssm: Option<crate::gateway::ssm::SsmSummary>,
+    /// The reduced speed, m/s (for the override's line).
+    pub reduced_speed_m_s: f64,
 }
 
 impl Summary {
@@ -281,6 +285,8 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         realtime: None,
         recording: None,
         imu: gw.imu().map(|i| i.summary(&joints)),
+        ssm: crate::gateway::ssm::SsmSummary::of(gw.speed_override(), t0_ns),
+        reduced_speed_m_s: gw.supervisor().reduced_speed_m_s(),
     }
 }
 
@@ -410,6 +416,9 @@ pub fn print_summary(
     }
     if s.stale_events > 0 {
         writeln!(out, "  inputs gone stale: {} times", s.stale_events)?;
+    }
+    if let Some(x) = &s.ssm {
+        writeln!(out, "  {}", x.line(s.reduced_speed_m_s))?;
     }
     if s.stops.is_empty() {
         writeln!(out, "  no stops")?;

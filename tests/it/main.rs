@@ -29,5 +29,6 @@ mod run_sim;
 mod safety;
 mod sim;
 mod sim_table;
+mod ssm;
 mod vcan;
 mod vendor_urdf;
