@@ -53,7 +53,7 @@ pub struct ForceGains {
 }
 
 /// Force control with inner inverse-dynamics loop (§10.3.1, §10.3.2, parallel composition).
-/// Needs the measured wrench in `state.wrench`. The pose target x_d is `reference.task`, or,
+/// Needs the measured wrench in `state.wrench` when it has force axes. The pose target x_d is `reference.task`, or,
 /// when absent, the tool pose at the first step (held).
 pub struct ForceController {
     n: usize,
@@ -65,6 +65,7 @@ pub struct ForceController {
     xc: [f64; 6],
     xcd: [f64; 6],
     hold: Option<TaskTarget>,
+    deadband_n: f64,
 }
 
 /// Step of the finite difference for J' q', s.
@@ -118,7 +119,15 @@ impl ForceController {
             xc: [0.0; 6],
             xcd: [0.0; 6],
             hold: None,
+            deadband_n: 0.0,
         })
+    }
+
+    /// Ignore force errors up to `f0` N in the outer loop (10.48): the force on the translational
+    /// force axes is shrunk by f0 in magnitude (f·max(|f| − f0, 0)/|f|), so sensor noise does not
+    /// integrate into motion. The inner loop's Jᵀ f (10.46) keeps the whole measured force.
+    pub fn set_deadband(&mut self, f0: f64) {
+        self.deadband_n = if f0.is_finite() { f0.max(0.0) } else { 0.0 };
     }
 
     /// Reset the force loop's integrators and the held pose.
@@ -131,6 +140,16 @@ impl ForceController {
     /// Current compliance offset x_c (m, rad) of the outer loop.
     pub fn offset(&self) -> [f64; 6] {
         self.xc
+    }
+
+    /// Current compliance velocity x_c' (m/s, rad/s) of the outer loop.
+    pub fn offset_velocity(&self) -> [f64; 6] {
+        self.xcd
+    }
+
+    /// The held pose target x_d (set at the first step without a task reference).
+    pub fn held_pose(&self) -> Option<Isometry3<f64>> {
+        self.hold.map(|h| h.pose)
     }
 
     fn compute(
@@ -148,11 +167,16 @@ impl ForceController {
                 reason: "must be > 0".to_string(),
             });
         }
-        let f = s.wrench.ok_or(ControlError::MissingInput("state.wrench"))?;
+        // Without force axes (§10.2.4) no wrench is needed: the Jᵀ f of (10.46) is then zero.
+        let f = match s.wrench {
+            Some(f) => f,
+            None if !self.gains.force_axes.contains(&true) => [0.0; 6],
+            None => return Err(ControlError::MissingInput("state.wrench")),
+        };
         let f_r = r.wrench.unwrap_or([0.0; 6]);
         let x = self.model.forward_kinematics(s.q())?;
         let xd_target = self.pose_target(r, x);
-        let xcdd = self.outer_loop(&f_r, &f, dt_s);
+        let xcdd = self.outer_loop(&f_r, &self.outer_force(&f), dt_s);
         let q = s.q();
         let qd = s.qd();
         self.jacobians(q, qd)?;
@@ -191,6 +215,25 @@ impl ForceController {
                 h
             }
         }
+    }
+
+    /// The measured force as the outer loop sees it: shrunk by the deadband on the
+    /// translational force axes.
+    fn outer_force(&self, f: &[f64; 6]) -> [f64; 6] {
+        let mut g = *f;
+        if self.deadband_n > 0.0 {
+            let on = |k: usize| self.gains.force_axes[k];
+            let m = (0..3).filter(|&k| on(k)).map(|k| f[k] * f[k]).sum::<f64>().sqrt();
+            let k_m = if m > self.deadband_n {
+                (m - self.deadband_n) / m
+            } else {
+                0.0
+            };
+            for k in (0..3).filter(|&k| on(k)) {
+                g[k] = f[k] * k_m;
+            }
+        }
+        g
     }
 
     /// Outer loop (10.47)–(10.49): integrates x_c', x_c on the force axes; returns x_c''.

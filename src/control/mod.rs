@@ -20,12 +20,14 @@ use nalgebra::{Isometry3, Matrix6xX};
 
 use crate::model::ModelError;
 
+pub mod admittance;
 pub mod force;
 pub mod joint;
 pub mod margin;
 pub mod task;
 pub mod trajectory;
 
+pub use admittance::{AdmittanceController, AdmittanceGains, ControlReport};
 pub use force::{ForceController, ForceGains};
 pub use joint::{
     InverseDynamicsController, InverseDynamicsGains, PdController, PdGains, PdGravityController,
@@ -231,6 +233,13 @@ pub trait Controller: Send {
         dt_s: f64,
         out: &mut JointCommand,
     ) -> Result<(), ControlError>;
+    /// What a task-space or admittance controller measured so far (tool error, force, motion);
+    /// `None` for the joint-space laws.
+    fn report(&self) -> Option<ControlReport> {
+        None
+    }
+    /// The drives were enabled (again): forget held poses and integrator states.
+    fn restart(&mut self) {}
 }
 
 pub(crate) fn check_n(what: &'static str, expected: usize, got: usize) -> Result<(), ControlError> {

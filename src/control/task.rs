@@ -266,3 +266,141 @@ impl Controller for InverseJacobianController {
         }
     }
 }
+
+/// Task-space tracking of a joint trajectory mapped through the kinematics: the reference is
+/// x_r = k(q_r), x_r' = J(q_r) q_r' (10.33) and x_r'' = J(q_r) q_r'' + J'(q_r, q_r') q_r'
+/// (10.34), tracked by inverse-dynamics control in external coordinates, u = B̂ y + n̂ (10.31)
+/// with y from (10.40) (the [`super::ForceController`] with no force axes). With an exact
+/// model the tool's pose error obeys x~'' + K_d x~' + K_p x~ = 0 (10.38) on every axis.
+///
+/// It measures the tool position error |p_r − p| at every step ([`ControlReport::TaskSpace`]).
+pub struct TaskSpaceTracker {
+    n: usize,
+    inner: super::ForceController,
+    model: Arc<dyn RobotModel>,
+    jac: Matrix6xX<f64>,
+    jac_ahead: Matrix6xX<f64>,
+    err_max_m: f64,
+    err_sq_sum_m2: f64,
+    steps: u64,
+}
+
+/// Step of the finite difference for J'(q_r, q_r') q_r', s.
+const JDOT_H_S: f64 = 1e-6;
+
+impl TaskSpaceTracker {
+    /// Build for `model` (J must be square: six joints) with the inner loop's gains K_p (1/s²)
+    /// and K_d (1/s) per task axis [x, y, z, rx, ry, rz].
+    pub fn new(
+        model: Arc<dyn RobotModel>,
+        kp_1_s2: [f64; 6],
+        kd_1_s: [f64; 6],
+        tau_max_nm: &[f64],
+    ) -> Result<Self, ControlError> {
+        let n = model.dof();
+        let gains = super::ForceGains {
+            axes: [true; 6],
+            force_axes: [false; 6],
+            kp_1_s2,
+            kd_1_s,
+            bc_kg: [0.0; 6],
+            fc_n_s_m: [0.0; 6],
+            min_pivot: default_min_pivot(),
+            tau_max_nm: tau_max_nm.to_vec(),
+        };
+        let inner = super::ForceController::new(model.clone(), gains)?;
+        Ok(Self {
+            n,
+            inner,
+            model,
+            jac: Matrix6xX::zeros(n),
+            jac_ahead: Matrix6xX::zeros(n),
+            err_max_m: 0.0,
+            err_sq_sum_m2: 0.0,
+            steps: 0,
+        })
+    }
+
+    /// The task target of the joint reference `r` (10.33, 10.34).
+    fn target(&mut self, r: &Reference) -> Result<super::TaskTarget, ControlError> {
+        let n = self.n;
+        let (q, qd, qdd) = (&r.q[..n], &r.qd[..n], &r.qdd[..n]);
+        let pose = self.model.forward_kinematics(q)?;
+        self.model.jacobian(q, &mut self.jac)?;
+        let mut ahead = [0.0; MAX_JOINTS];
+        for j in 0..n {
+            ahead[j] = q[j] + qd[j] * JDOT_H_S;
+        }
+        self.model.jacobian(&ahead[..n], &mut self.jac_ahead)?;
+        let mut t = super::TaskTarget::at(pose);
+        for k in 0..6 {
+            for j in 0..n {
+                let jd = (self.jac_ahead[(k, j)] - self.jac[(k, j)]) / JDOT_H_S;
+                t.twist[k] += self.jac[(k, j)] * qd[j];
+                t.accel[k] += self.jac[(k, j)] * qdd[j] + jd * qd[j];
+            }
+        }
+        Ok(t)
+    }
+
+    fn compute(
+        &mut self,
+        s: &JointState,
+        r: &Reference,
+        dt_s: f64,
+        out: &mut JointCommand,
+    ) -> Result<(), ControlError> {
+        check_io(self.n, s, r)?;
+        let mut rt = *r;
+        rt.task = Some(self.target(r)?);
+        rt.wrench = None;
+        let mut st = *s;
+        st.wrench = None;
+        self.inner.step(&st, &rt, dt_s, out)?;
+        if let Some(t) = rt.task {
+            let x = self.model.forward_kinematics(s.q())?;
+            let e = (t.pose.translation.vector - x.translation.vector).norm();
+            self.err_max_m = self.err_max_m.max(e);
+            self.err_sq_sum_m2 += e * e;
+            self.steps += 1;
+        }
+        Ok(())
+    }
+}
+
+impl Controller for TaskSpaceTracker {
+    fn dof(&self) -> usize {
+        self.n
+    }
+
+    fn step(
+        &mut self,
+        s: &JointState,
+        r: &Reference,
+        dt_s: f64,
+        out: &mut JointCommand,
+    ) -> Result<(), ControlError> {
+        let n = self.n;
+        match self.compute(s, r, dt_s, out) {
+            Ok(()) => Ok(()),
+            Err(e) => fail(out, n, e),
+        }
+    }
+
+    fn report(&self) -> Option<super::ControlReport> {
+        let rms = if self.steps > 0 {
+            (self.err_sq_sum_m2 / self.steps as f64).sqrt()
+        } else {
+            0.0
+        };
+        Some(super::ControlReport::TaskSpace {
+            tool_error_max_mm: self.err_max_m * 1e3,
+            tool_error_rms_mm: rms * 1e3,
+            steps: self.steps,
+        })
+    }
+
+    fn restart(&mut self) {
+        self.inner.reset();
+    }
+}
