@@ -15,6 +15,7 @@
 
 pub mod check;
 mod motion;
+mod motion_task;
 pub mod raw;
 #[cfg(test)]
 mod realtime_tests;
@@ -195,6 +196,22 @@ pub enum ControllerSpec {
         kd_1_s: Vec<f64>,
         tau_max_nm: Vec<f64>,
     },
+    /// Inverse dynamics in task space (book §10.2.4), the joint trajectory mapped through the
+    /// kinematics: gains per task axis [x, y, z, rx, ry, rz].
+    TaskSpace {
+        kp_1_s2: [f64; 6],
+        kd_1_s: [f64; 6],
+        tau_max_nm: Vec<f64>,
+    },
+    /// Admittance (hand-guiding, book §10.3.2 with f_r = 0) over the task-space loop.
+    Admittance {
+        kp_1_s2: [f64; 6],
+        kd_1_s: [f64; 6],
+        mass_kg: f64,
+        damping_n_s_m: f64,
+        deadband_n: f64,
+        tau_max_nm: Vec<f64>,
+    },
 }
 
 impl ControllerSpec {
@@ -204,6 +221,8 @@ impl ControllerSpec {
             ControllerSpec::Pd { .. } => "pd",
             ControllerSpec::PdGravity { .. } => "pd_gravity",
             ControllerSpec::InverseDynamics { .. } => "inverse_dynamics",
+            ControllerSpec::TaskSpace { .. } => "task_space",
+            ControllerSpec::Admittance { .. } => "admittance",
         }
     }
 
@@ -212,7 +231,9 @@ impl ControllerSpec {
         match self {
             ControllerSpec::Pd { tau_max_nm, .. }
             | ControllerSpec::PdGravity { tau_max_nm, .. }
-            | ControllerSpec::InverseDynamics { tau_max_nm, .. } => tau_max_nm,
+            | ControllerSpec::InverseDynamics { tau_max_nm, .. }
+            | ControllerSpec::TaskSpace { tau_max_nm, .. }
+            | ControllerSpec::Admittance { tau_max_nm, .. } => tau_max_nm,
         }
     }
 }

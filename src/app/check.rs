@@ -94,6 +94,20 @@ pub fn loop_margins(loaded: &Loaded, cfg: &Config) -> anyhow::Result<Vec<JointMa
                 kp: gain(kp_1_s2, i),
                 kd: gain(kd_1_s, i),
             },
+            // The task-space loop is the same acceleration law on each task axis (book
+            // 10.38): every joint's margin is judged with the stiffest axis.
+            ControllerSpec::TaskSpace {
+                kp_1_s2, kd_1_s, ..
+            }
+            | ControllerSpec::Admittance {
+                kp_1_s2, kd_1_s, ..
+            } => {
+                let k = (0..6).fold(0, |b, k| if kp_1_s2[k] > kp_1_s2[b] { k } else { b });
+                GatewayLaw::Acceleration {
+                    kp: kp_1_s2[k],
+                    kd: kd_1_s[k],
+                }
+            }
         };
         let l = JointLoop {
             law,

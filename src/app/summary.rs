@@ -133,6 +133,8 @@ pub struct Summary {
     /// running, N·m, and the collision threshold it is checked against (empty: none set).
     pub residual_max_nm: Vec<f64>,
     pub collision_threshold_nm: Vec<f64>,
+    /// What the task-space or admittance controller measured (`null` for joint-space laws).
+    pub controller: Option<crate::control::ControlReport>,
     /// Lateness of each control tick past its deadline.
     pub jitter_us: Quantiles,
     /// Control step compute time.
@@ -250,6 +252,7 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         tracking_max_rad: m.tracking_max[..n].to_vec(),
         residual_max_nm: m.residual_max_nm[..n].to_vec(),
         collision_threshold_nm: gw.supervisor().collision_threshold_nm().to_vec(),
+        controller: gw.control_report(),
         jitter_us: Quantiles::of(&stats.lateness),
         compute_us: Quantiles::of(&stats.compute),
         overruns: stats.overruns,
@@ -297,6 +300,38 @@ impl SummaryFile {
     }
 }
 
+/// The summary line of a task-space or admittance controller.
+fn controller_line(c: &crate::control::ControlReport) -> String {
+    use crate::control::ControlReport;
+    match *c {
+        ControlReport::TaskSpace {
+            tool_error_max_mm,
+            tool_error_rms_mm,
+            ..
+        } => format!(
+            "task space: tool position error RMS {tool_error_rms_mm:.3} mm, max {tool_error_max_mm:.3} mm"
+        ),
+        ControlReport::Admittance {
+            force_max_n,
+            moved_mm,
+            speed_max_mm_s,
+            speed_end_mm_s,
+            settle_s,
+            tool_error_max_mm,
+        } => {
+            let settle = match settle_s {
+                Some(t) => format!("at rest {t:.3} s after the release"),
+                None => "never released to rest".to_string(),
+            };
+            format!(
+                "admittance: force on the tool max {force_max_n:.1} N, moved {moved_mm:.1} mm \
+                 (speed max {speed_max_mm_s:.1} mm/s, at the end {speed_end_mm_s:.2} mm/s), \
+                 {settle}; tool error max {tool_error_max_mm:.2} mm"
+            )
+        }
+    }
+}
+
 /// Prints the summary for a person.
 pub fn print_summary(
     out: &mut impl std::io::Write,
@@ -319,6 +354,9 @@ pub fn print_summary(
             s.tracking_rms_rad.get(j).copied().unwrap_or(0.0),
             s.tracking_max_rad.get(j).copied().unwrap_or(0.0)
         )?;
+    }
+    if let Some(c) = &s.controller {
+        writeln!(out, "  {}", controller_line(c))?;
     }
     if !s.collision_threshold_nm.is_empty() {
         let pair = |j: usize| {

@@ -61,10 +61,21 @@ fn wrong_units(c: &ControllerConfig, p: &mut Problems) -> bool {
             ],
             "kp_1_s2, kd_1_s",
         ),
+        "task_space" | "admittance" => (
+            &[
+                ("kp_nm_rad", c.kp_nm_rad.is_some()),
+                ("kd_nm_s_rad", c.kd_nm_s_rad.is_some()),
+                ("kp_1_s2", c.kp_1_s2.is_some()),
+                ("kd_1_s", c.kd_1_s.is_some()),
+            ],
+            "task_kp_1_s2, task_kd_1_s (per task axis)",
+        ),
         other => {
             p.add(
                 "controller.kind",
-                format!("'{other}' is not pd, pd_gravity or inverse_dynamics"),
+                format!(
+                    "'{other}' is not pd, pd_gravity, inverse_dynamics, task_space or admittance"
+                ),
             );
             return false;
         }
@@ -87,6 +98,7 @@ pub(super) fn controller(f: &ConfigFile, p: &mut Problems) -> Option<ControllerS
     if !wrong_units(c, p) {
         return None;
     }
+    super::motion_task::refuse_task_keys(c, p);
     let gain = |p: &mut Problems, key: &str, v: &Option<Vec<f64>>| match v {
         Some(v) => {
             per_joint(p, &format!("controller.{key}"), v, n);
@@ -115,6 +127,9 @@ pub(super) fn controller(f: &ConfigFile, p: &mut Problems) -> Option<ControllerS
         }
         None => f.joints.iter().map(|j| 0.95 * j.limits.torque_nm).collect(),
     };
+    if super::motion_task::is_task_kind(&c.kind) {
+        return super::motion_task::controller(f, tau_max_nm, p);
+    }
     Some(match c.kind.as_str() {
         "inverse_dynamics" => ControllerSpec::InverseDynamics {
             kp_1_s2: gain(p, "kp_1_s2", &c.kp_1_s2)?,

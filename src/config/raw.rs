@@ -185,7 +185,7 @@ impl JointConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// `pd`, `pd_gravity` or `inverse_dynamics`.
+    /// `pd`, `pd_gravity`, `inverse_dynamics`, `task_space` or `admittance`.
     pub kind: String,
     /// Position gain, N·m/rad (`pd`, `pd_gravity`).
     #[serde(default)]
@@ -208,6 +208,21 @@ pub struct ControllerConfig {
     /// The drives' own MIT damping (kd in the command frame), N·m·s/rad.
     #[serde(default)]
     pub drive_kd_nm_s_rad: Option<Vec<f64>>,
+    /// Task-space position gain per axis [x, y, z, rx, ry, rz], 1/s² (`task_space`, `admittance`).
+    #[serde(default)]
+    pub task_kp_1_s2: Option<Vec<f64>>,
+    /// Task-space velocity gain per axis, 1/s (`task_space`, `admittance`).
+    #[serde(default)]
+    pub task_kd_1_s: Option<Vec<f64>>,
+    /// Virtual mass of the admittance on x, y, z, kg (`admittance`).
+    #[serde(default)]
+    pub admittance_mass_kg: Option<f64>,
+    /// Virtual damping of the admittance on x, y, z, N·s/m (`admittance`).
+    #[serde(default)]
+    pub admittance_damping_n_s_m: Option<f64>,
+    /// Forces on the tool up to this magnitude do not move it, N (`admittance`; default 0).
+    #[serde(default)]
+    pub admittance_deadband_n: Option<f64>,
     /// The old, unit-less key names: read only so that validation can name the new key.
     #[serde(default)]
     pub kp: Option<IgnoredAny>,

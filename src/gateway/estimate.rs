@@ -51,6 +51,10 @@ pub(super) struct Estimate {
     pub was_stale: [bool; MAX_STREAMS],
     /// When the last tick ran, ns (the momentum observer integrates over the real interval).
     pub last_tick_ns: Option<u64>,
+    /// The F/T sensor's last force, sensor frame, N (stand-in until the F/T compensation lands).
+    pub ft_force_n: Option<[f64; 3]>,
+    /// The tool's orientation at the last tick (stand-in until the F/T compensation lands).
+    pub tool_rotation: nalgebra::UnitQuaternion<f64>,
 }
 
 /// The torque the drives apply, for the momentum observer: the torque command, plus the
@@ -84,6 +88,8 @@ impl Estimate {
             streams,
             was_stale: [false; MAX_STREAMS],
             last_tick_ns: None,
+            ft_force_n: None,
+            tool_rotation: nalgebra::UnitQuaternion::identity(),
         }
     }
 
@@ -105,6 +111,18 @@ impl Estimate {
         s.q[..self.n].copy_from_slice(&self.q[..self.n]);
         s.qd[..self.n].copy_from_slice(&self.qd[..self.n]);
         s
+    }
+
+    // stand-in until the F/T compensation lands
+    /// The wrench the environment applies to the tool, at the tool point, base frame (`None`
+    /// before the sensor reported): here the raw force turned to the base frame with the tool's
+    /// orientation, no tare, no tool gravity, no moment.
+    pub fn tool_wrench_base(&self) -> Option<crate::fusion::wrench::Wrench> {
+        let f = self.ft_force_n?;
+        Some(crate::fusion::wrench::Wrench {
+            force_n: self.tool_rotation * nalgebra::Vector3::new(f[0], f[1], f[2]),
+            torque_nm: nalgebra::Vector3::zeros(),
+        })
     }
 
     /// Turns a device event received at `t_rx` into state and supervisor inputs: one, and a
@@ -167,9 +185,12 @@ impl Estimate {
                     t_rx_ns: t_rx,
                 })
             }
-            DeviceEvent::Wrench(w) => Some(SafetyInput::Wrench {
-                force_n: w.force_n,
-                t_rx_ns: t_rx,
+            DeviceEvent::Wrench(w) => Some({
+                self.ft_force_n = Some(w.force_n);
+                SafetyInput::Wrench {
+                    force_n: w.force_n,
+                    t_rx_ns: t_rx,
+                }
             }),
             DeviceEvent::EStop(e) => Some(SafetyInput::EStop {
                 pressed: e.pressed,
@@ -264,6 +285,9 @@ impl Estimate {
                 *vr = (0..n).map(|j| self.jac[(r, j)] * self.qd[j]).sum();
             }
             t.tool_speed_m_s = Some((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt());
+        }
+        if let Ok(p) = model.forward_kinematics(&self.q[..n]) {
+            self.tool_rotation = p.rotation;
         }
         t.human = self.human;
         t.late_ns = late_ns;

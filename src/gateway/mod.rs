@@ -19,6 +19,7 @@
 //! stop, or disable frames.
 
 mod commands;
+mod controllers;
 pub mod describe;
 mod estimate;
 pub mod input;
@@ -239,6 +240,29 @@ fn controllers(
             let id = || InverseDynamicsController::new(model.clone(), &g);
             Ok((Box::new(id()?), Box::new(id()?)))
         }
+        ControllerSpec::TaskSpace {
+            kp_1_s2,
+            kd_1_s,
+            tau_max_nm,
+        } => controllers::task_space(model, *kp_1_s2, *kd_1_s, tau_max_nm),
+        ControllerSpec::Admittance {
+            kp_1_s2,
+            kd_1_s,
+            mass_kg,
+            damping_n_s_m,
+            deadband_n,
+            tau_max_nm,
+        } => controllers::admittance(
+            model,
+            crate::control::AdmittanceGains {
+                kp_1_s2: *kp_1_s2,
+                kd_1_s: *kd_1_s,
+                mass_kg: *mass_kg,
+                damping_n_s_m: *damping_n_s_m,
+                deadband_n: *deadband_n,
+                tau_max_nm: tau_max_nm.clone(),
+            },
+        ),
     }
 }
 
@@ -509,6 +533,11 @@ impl Gateway {
     /// The last torque command computed (sent only when the supervisor allowed it), N·m.
     pub fn tau_cmd(&self) -> &[f64] {
         &self.cmd.tau_nm[..self.n]
+    }
+
+    /// What the task-space or admittance controller measured (`None` for joint-space laws).
+    pub fn control_report(&self) -> Option<crate::control::ControlReport> {
+        self.ctrl.report()
     }
 
     /// The robot model.

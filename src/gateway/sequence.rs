@@ -196,13 +196,19 @@ impl Gateway {
         self.send_enables(out, now_ns);
         self.track(CommandKind::Motion, out);
         if self.est.all_enabled() {
+            self.ctrl.restart();
             self.plan.approach = self.plan.approach_from(&self.est.q[..self.n]);
             self.phase = Phase::Running { since_ns: now_ns };
         }
     }
 
     fn running(&mut self, action: &Action, now_ns: u64, out: &mut Outbox) {
-        let state = self.est.joint_state();
+        let mut state = self.est.joint_state();
+        // The controllers' sign (book 10.41): the force the robot exerts on the environment.
+        state.wrench = self.est.tool_wrench_base().map(|w| {
+            let (f, m) = (-w.force_n, -w.torque_nm);
+            [f.x, f.y, f.z, m.x, m.y, m.z]
+        });
         if self
             .ctrl
             .step(&state, &self.reference, self.period_s, &mut self.cmd)
@@ -220,6 +226,15 @@ impl Gateway {
         }
         let n = self.n;
         self.metrics.track(&self.reference.q[..n], &self.est.q[..n]);
+        if matches!(
+            self.ctrl.report(),
+            Some(crate::control::ControlReport::Admittance { .. })
+        ) {
+            // Hand-guided: the joint reference is where the robot is (the end of the run holds
+            // there, not where it started).
+            self.reference.q[..n].copy_from_slice(&self.est.q[..n]);
+            self.reference.qd = [0.0; MAX_JOINTS];
+        }
     }
 
     fn finishing(&mut self, action: &Action, since_ns: u64, now_ns: u64, out: &mut Outbox) {

@@ -20,6 +20,7 @@
 //! | `estop` | the E-stop button is pressed (Pressed = 1, PressedInv = 0) |
 //! | `human:DIST_M` | a person walks (1.6 m/s) from far away to DIST_M metres, and away again at the end |
 //! | `contact:FORCE_N` | a force of FORCE_N newtons pushes on the tool along the base frame's −x |
+//! | `push:FX,FY,FZ` | a hand pushes the tool with the force (FX, FY, FZ) N, base frame (hand-guiding) |
 //!
 //! STREAM is `encoderN`, `torqueN`, `statusN`, `heartbeatN` (N from 1: the joint, or for
 //! heartbeats the `[[heartbeat]]` entry), `imu` (accelerometer and gyro frames), `ft` (both
@@ -129,6 +130,8 @@ pub enum InjectedFault {
     Human { distance_m: f64 },
     /// A contact force on the tool, N (along the base frame's −x).
     Contact { force_n: f64 },
+    /// A hand pushing the tool, N, base frame.
+    Push { force_n: [f64; 3] },
 }
 
 /// A fault and when it is active, relative to the start of the simulation.
@@ -354,12 +357,34 @@ fn parse_kind(
                 force_n: p.number(target, "a force in N (contact:50)")?,
             }
         }
+        "push" => {
+            p.no_arg(arg)?;
+            push(p, target)?
+        }
         other => return Err(p.err(other, unknown_kind(other))),
     })
 }
 
+/// `push:FX,FY,FZ`: three finite forces in N, base frame.
+fn push(p: &Parts<'_>, target: Option<&str>) -> Result<InjectedFault, FaultSpecError> {
+    let what = "a force FX,FY,FZ in N, base frame (push:0,20,0)";
+    let t = target.ok_or_else(|| p.err("push", format!("push needs {what}")))?;
+    let mut f = [0.0; 3];
+    let mut parts = t.split(',');
+    for v in &mut f {
+        *v = match parts.next().map(|x| x.trim().parse::<f64>()) {
+            Some(Ok(x)) if x.is_finite() && x.abs() <= 1e4 => x,
+            _ => return Err(p.err(t, format!("needs {what}, each finite, |F| ≤ 10000"))),
+        };
+    }
+    if parts.next().is_some() {
+        return Err(p.err(t, format!("needs three values: {what}")));
+    }
+    Ok(InjectedFault::Push { force_n: f })
+}
+
 /// The fault kinds, in the order of the table in the module docs.
-pub const KINDS: [&str; 14] = [
+pub const KINDS: [&str; 15] = [
     "drop",
     "delay",
     "freeze",
@@ -374,6 +399,7 @@ pub const KINDS: [&str; 14] = [
     "estop",
     "human",
     "contact",
+    "push",
 ];
 
 /// What is wrong with an unknown kind: the known ones, and the one meant when it differs only
@@ -471,6 +497,17 @@ mod tests {
             parse("contact:50@1").map(|f| f.kind),
             Ok(InjectedFault::Contact { force_n: 50.0 })
         );
+        let push = parse("push:0,-20.5,3@1+2").expect("push");
+        assert_eq!(
+            push.kind,
+            InjectedFault::Push {
+                force_n: [0.0, -20.5, 3.0]
+            }
+        );
+        assert!(push.active(1_500_000_000) && !push.active(3_000_000_000));
+        for bad in ["push", "push:1,2", "push:1,2,3,4", "push:1,nan,0", "push:1,2,3:4"] {
+            assert!(parse(bad).is_err(), "{bad}");
+        }
         assert_eq!(
             parse("counter:heartbeat2").map(|f| f.kind),
             Ok(InjectedFault::Counter(SimStream::Heartbeat(1)))
@@ -539,7 +576,7 @@ mod tests {
         assert!(
             e.what.starts_with(
                 "unknown kind; one of drop, delay, freeze, nan, range, counter, crc, errors, \
-                 passive, busoff, drivefault, estop, human, contact"
+                 passive, busoff, drivefault, estop, human, contact, push"
             ),
             "{e}"
         );

@@ -55,26 +55,36 @@ impl SimRobot {
                 _ => None,
             })
             .sum();
+        // The hands of `push` faults, base frame.
+        let hand: Vector3<f64> = self
+            .faults
+            .iter()
+            .filter(|f| f.active(rel))
+            .filter_map(|f| match f.kind {
+                InjectedFault::Push { force_n } => Some(Vector3::from(force_n)),
+                _ => None,
+            })
+            .sum();
         let mut tau = [0.0; MAX_JOINTS];
         for j in 0..n {
             tau[j] = self.drives[j].tau_nm;
         }
         self.f_ext = Vector3::zeros();
-        if push != 0.0 || self.wall.is_some() {
-            self.add_contact(push, &mut tau);
+        if push != 0.0 || hand != Vector3::zeros() || self.wall.is_some() {
+            self.add_contact(Vector3::new(-push, 0.0, 0.0) + hand, &mut tau);
         }
         tau
     }
 
-    /// Adds the contact push (along −x, base frame) and the wall's spring force to `tau`.
-    fn add_contact(&mut self, push: f64, tau: &mut [f64; MAX_JOINTS]) {
+    /// Adds the pushes (`push`, base frame) and the wall's spring force to `tau`.
+    fn add_contact(&mut self, push: Vector3<f64>, tau: &mut [f64; MAX_JOINTS]) {
         let n = self.n;
         let q = &self.q[..n];
         if let (Ok(tool), Ok(())) = (
             self.model.forward_kinematics(q),
             self.model.jacobian(q, &mut self.jac),
         ) {
-            let mut f = Vector3::new(-push, 0.0, 0.0);
+            let mut f = push;
             if let Some(w) = &self.wall {
                 let p = tool.translation.vector;
                 let depth = -(p - w.point_m).dot(&w.normal);
