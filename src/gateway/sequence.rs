@@ -139,6 +139,16 @@ impl Gateway {
                 r.qdd = [0.0; MAX_JOINTS];
             }
         }
+        if matches!(
+            self.ctrl.report(),
+            Some(crate::control::ControlReport::Admittance { .. })
+        ) {
+            // Hand-guided: the joint reference is where the robot is, so that the end of the
+            // run holds there, not where it started.
+            r.q[..n].copy_from_slice(&self.est.q[..n]);
+            r.qd = [0.0; MAX_JOINTS];
+            r.qdd = [0.0; MAX_JOINTS];
+        }
         // (Still approaching counts as t = -1 s: never past the end.)
         if (!approaching && t_s >= self.plan.total_s) || self.shutdown {
             self.phase = Phase::Finishing { since_ns: now_ns };
@@ -226,15 +236,6 @@ impl Gateway {
         }
         let n = self.n;
         self.metrics.track(&self.reference.q[..n], &self.est.q[..n]);
-        if matches!(
-            self.ctrl.report(),
-            Some(crate::control::ControlReport::Admittance { .. })
-        ) {
-            // Hand-guided: the joint reference is where the robot is (the end of the run holds
-            // there, not where it started).
-            self.reference.q[..n].copy_from_slice(&self.est.q[..n]);
-            self.reference.qd = [0.0; MAX_JOINTS];
-        }
     }
 
     fn finishing(&mut self, action: &Action, since_ns: u64, now_ns: u64, out: &mut Outbox) {

@@ -28,3 +28,4 @@ mod sim;
 mod sim_table;
 mod vcan;
 mod vendor_urdf;
+mod task_space;
