@@ -15,7 +15,10 @@ pub(super) fn refuse_task_keys(c: &ControllerConfig, p: &mut Problems) {
         ("task_kp_1_s2", c.task_kp_1_s2.is_some()),
         ("task_kd_1_s", c.task_kd_1_s.is_some()),
         ("admittance_mass_kg", c.admittance_mass_kg.is_some()),
-        ("admittance_damping_n_s_m", c.admittance_damping_n_s_m.is_some()),
+        (
+            "admittance_damping_n_s_m",
+            c.admittance_damping_n_s_m.is_some(),
+        ),
         ("admittance_deadband_n", c.admittance_deadband_n.is_some()),
     ] {
         let fits = is_task_kind(&c.kind) && (c.kind == "admittance" || !key.starts_with("adm"));
@@ -32,7 +35,10 @@ pub(super) fn refuse_task_keys(c: &ControllerConfig, p: &mut Problems) {
 fn axes(p: &mut Problems, key: &str, v: &Option<Vec<f64>>) -> Option<[f64; 6]> {
     let key = format!("controller.{key}");
     let Some(v) = v else {
-        p.add(key, "is needed: one gain per task axis [x, y, z, rx, ry, rz]");
+        p.add(
+            key,
+            "is needed: one gain per task axis [x, y, z, rx, ry, rz]",
+        );
         return None;
     };
     let ok = v.iter().all(|x| x.is_finite() && *x >= 0.0);
@@ -95,7 +101,12 @@ pub(super) fn controller(
         });
     }
     let mass = scalar(p, "admittance_mass_kg", c.admittance_mass_kg, true);
-    let damping = scalar(p, "admittance_damping_n_s_m", c.admittance_damping_n_s_m, true);
+    let damping = scalar(
+        p,
+        "admittance_damping_n_s_m",
+        c.admittance_damping_n_s_m,
+        true,
+    );
     let deadband = scalar(p, "admittance_deadband_n", c.admittance_deadband_n, false);
     p.require(
         f.ft.is_some(),

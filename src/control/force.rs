@@ -223,7 +223,11 @@ impl ForceController {
         let mut g = *f;
         if self.deadband_n > 0.0 {
             let on = |k: usize| self.gains.force_axes[k];
-            let m = (0..3).filter(|&k| on(k)).map(|k| f[k] * f[k]).sum::<f64>().sqrt();
+            let m = (0..3)
+                .filter(|&k| on(k))
+                .map(|k| f[k] * f[k])
+                .sum::<f64>()
+                .sqrt();
             let k_m = if m > self.deadband_n {
                 (m - self.deadband_n) / m
             } else {

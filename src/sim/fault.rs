@@ -505,7 +505,13 @@ mod tests {
             }
         );
         assert!(push.active(1_500_000_000) && !push.active(3_000_000_000));
-        for bad in ["push", "push:1,2", "push:1,2,3,4", "push:1,nan,0", "push:1,2,3:4"] {
+        for bad in [
+            "push",
+            "push:1,2",
+            "push:1,2,3,4",
+            "push:1,nan,0",
+            "push:1,2,3:4",
+        ] {
             assert!(parse(bad).is_err(), "{bad}");
         }
         assert_eq!(

@@ -26,6 +26,6 @@ mod run_sim;
 mod safety;
 mod sim;
 mod sim_table;
+mod task_space;
 mod vcan;
 mod vendor_urdf;
-mod task_space;

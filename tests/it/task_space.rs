@@ -21,7 +21,10 @@ fn load(name: &str) -> Loaded {
 
 fn tool(b: &Lockstep) -> Vector3<f64> {
     let m = b.gw().model().clone();
-    m.forward_kinematics(b.sim.q()).expect("fk").translation.vector
+    m.forward_kinematics(b.sim.q())
+        .expect("fk")
+        .translation
+        .vector
 }
 
 /// The largest tool speed and acceleration along the configured joint path, mapped through
@@ -65,12 +68,19 @@ fn task_space_tracks_the_tool_within_the_bound_of_its_gains() {
         panic!("task-space.toml is not task_space");
     };
     let (kp, kd) = (kp_1_s2[0], kd_1_s[0]);
-    assert!((kd - 2.0 * kp.sqrt()).abs() < 1e-9, "the bound needs critical damping");
+    assert!(
+        (kd - 2.0 * kp.sqrt()).abs() < 1e-9,
+        "the bound needs critical damping"
+    );
     let mut b = Lockstep::new(&cfg, 3, &[]).expect("lockstep");
     assert!(b.run_until_running(3.0), "never ran");
     b.run(7.5);
     assert_eq!(b.gw().phase(), Phase::Done);
-    assert!(b.gw().supervisor().stops().is_empty(), "{:?}", b.gw().supervisor().stops());
+    assert!(
+        b.gw().supervisor().stops().is_empty(),
+        "{:?}",
+        b.gw().supervisor().stops()
+    );
     let (vmax, amax) = path_speed_accel(&cfg, &b);
     let t_delay = 1.5 / cfg.file.gateway.control_rate_hz;
     let f_v = cfg.file.joints[0]
@@ -93,7 +103,10 @@ fn task_space_tracks_the_tool_within_the_bound_of_its_gains() {
          error max {tool_error_max_mm:.3} mm, RMS {tool_error_rms_mm:.3} mm over {steps} steps"
     );
     assert!(steps >= 5900, "{steps}");
-    assert!(tool_error_max_mm <= bound_mm, "{tool_error_max_mm} > {bound_mm}");
+    assert!(
+        tool_error_max_mm <= bound_mm,
+        "{tool_error_max_mm} > {bound_mm}"
+    );
     assert!(tool_error_max_mm > 0.0);
 }
 
@@ -145,7 +158,10 @@ fn hand_guiding_follows_the_push_and_stops_within_its_time_constant() {
         v_ss * (-(tau_s - lag_s) / tau_s).exp(),
     );
     eprintln!("one τ after the release: {v1} m/s, between {lo} and {hi}");
-    assert!(v1 >= lo && v1 <= hi, "after one τ: {v1} m/s, not in [{lo}, {hi}]");
+    assert!(
+        v1 >= lo && v1 <= hi,
+        "after one τ: {v1} m/s, not in [{lo}, {hi}]"
+    );
     // After 8 τ it is at rest, and it stays: 0.5 s later it has moved less than 0.2 mm.
     b.run(7.0 * tau_s);
     let rest = tool(&b);
@@ -167,15 +183,27 @@ fn hand_guiding_follows_the_push_and_stops_within_its_time_constant() {
     // From v_ss to 1 mm/s in τ ln(v_ss / 1 mm/s), in the controller's steps of 1 − Δt/τ.
     let dt = 1.0 / cfg.file.gateway.control_rate_hz;
     let t_settle = ((v_ss / 1e-3).ln() / -(1.0 - dt / tau_s).ln()).ceil() * dt;
-    eprintln!("settle {settle} s (formula {t_settle} s), moved {moved_mm} mm, force {force_max_n} N");
-    assert!((settle - t_settle).abs() <= 3.0 * dt, "settle {settle} s vs {t_settle} s");
+    eprintln!(
+        "settle {settle} s (formula {t_settle} s), moved {moved_mm} mm, force {force_max_n} N"
+    );
+    assert!(
+        (settle - t_settle).abs() <= 3.0 * dt,
+        "settle {settle} s vs {t_settle} s"
+    );
     assert!((moved_mm * 1e-3 - moved).abs() < 1e-3);
     assert!((force_max_n - f).abs() < 1.0, "{force_max_n}");
     // The run ends by itself, holding where the tool came to rest: no stop.
     b.run(10.0);
     assert_eq!(b.gw().phase(), Phase::Done);
-    assert!(b.gw().supervisor().stops().is_empty(), "{:?}", b.gw().supervisor().stops());
-    assert!((tool(&b) - rest).norm() < 1e-3, "the end of the run moved the tool");
+    assert!(
+        b.gw().supervisor().stops().is_empty(),
+        "{:?}",
+        b.gw().supervisor().stops()
+    );
+    assert!(
+        (tool(&b) - rest).norm() < 1e-3,
+        "the end of the run moved the tool"
+    );
 }
 
 /// No push, no motion: the sensor's noise stays inside the deadband, the tool does not drift;
@@ -199,7 +227,11 @@ fn no_push_no_motion_and_no_false_stops() {
         let mut b = Lockstep::new(&cfg, seed, &[]).expect("lockstep");
         assert!(b.run_until_running(3.0), "never ran");
         b.run(2.5);
-        assert!(b.gw().supervisor().stops().is_empty(), "seed {seed}: {:?}", b.gw().supervisor().stops());
+        assert!(
+            b.gw().supervisor().stops().is_empty(),
+            "seed {seed}: {:?}",
+            b.gw().supervisor().stops()
+        );
     }
 }
 

@@ -50,7 +50,14 @@ fn run(
         let f = push(t);
         let e = noise(k);
         let mut s = JointState::new(&q, &qd).expect("state");
-        s.wrench = Some([-(f[0] + e[0]), -(f[1] + e[1]), -(f[2] + e[2]), 0.0, 0.0, 0.0]);
+        s.wrench = Some([
+            -(f[0] + e[0]),
+            -(f[1] + e[1]),
+            -(f[2] + e[2]),
+            0.0,
+            0.0,
+            0.0,
+        ]);
         c.step(&s, &r, DT_S, &mut out).expect("step");
         let h = DT_S / SUB as f64;
         for _ in 0..SUB {
@@ -82,7 +89,13 @@ fn follows_a_push_at_f_over_d_and_stops_within_m_over_d() {
     let mut c = AdmittanceController::new(model.clone(), &gains(m, d, f0)).expect("gains");
     let f = [0.0, 20.0, 10.0];
     let (t_on, t_off) = (0.2, 0.8);
-    let push = |t: f64| if (t_on..t_off).contains(&t) { f } else { [0.0; 3] };
+    let push = |t: f64| {
+        if (t_on..t_off).contains(&t) {
+            f
+        } else {
+            [0.0; 3]
+        }
+    };
     let path = run(&mut c, &model, 2.0, &push, &|_| [0.0; 3]);
     let fm = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
     let dir = nalgebra::Vector3::new(f[0], f[1], f[2]) / fm;
@@ -96,12 +109,18 @@ fn follows_a_push_at_f_over_d_and_stops_within_m_over_d() {
         "speed along the push {} m/s, formula {v_ss}",
         v.dot(&dir)
     );
-    assert!((v - dir * v.dot(&dir)).norm() < 0.02 * v_ss, "sideways {v:?}");
+    assert!(
+        (v - dir * v.dot(&dir)).norm() < 0.02 * v_ss,
+        "sideways {v:?}"
+    );
     // Released: x_c' = v_ss e^(−t/τ); one time constant after the release it is ≤ v_ss/e
     // (with 2 % for the inner loop's lag), and after 8 τ below 1 mm/s.
     let k_tau = ((t_off + tau_s) / DT_S) as usize;
     let v_tau = speed_at(&path, k_tau).norm();
-    assert!(v_tau < v_ss * (-1.0f64).exp() * 1.02, "after one τ: {v_tau}");
+    assert!(
+        v_tau < v_ss * (-1.0f64).exp() * 1.02,
+        "after one τ: {v_tau}"
+    );
     let k_rest = ((t_off + 8.0 * tau_s) / DT_S) as usize;
     assert!(speed_at(&path, k_rest).norm() < 1e-3);
     // It stays: from 8 τ to the end (over a second) it moves less than 0.2 mm.
@@ -110,7 +129,10 @@ fn follows_a_push_at_f_over_d_and_stops_within_m_over_d() {
     // The distance: v_ss over the push, plus v_ss τ of coasting, less the τ of speeding up.
     let moved = (path[path.len() - 1] - path[0]).dot(&dir);
     let expect = v_ss * (t_off - t_on);
-    assert!((moved - expect).abs() < 0.03 * expect, "moved {moved}, {expect}");
+    assert!(
+        (moved - expect).abs() < 0.03 * expect,
+        "moved {moved}, {expect}"
+    );
     let Some(ControlReport::Admittance {
         settle_s: Some(settle),
         moved_mm,
@@ -124,7 +146,10 @@ fn follows_a_push_at_f_over_d_and_stops_within_m_over_d() {
     // steps (semi-implicit Euler: x_c' shrinks by 1 − Δt/τ per step).
     let steps = (v_ss / REST_SPEED_M_S).ln() / -(1.0 - DT_S / tau_s).ln();
     let t_settle = steps.ceil() * DT_S;
-    assert!((settle - t_settle).abs() < 2.0 * DT_S, "settle {settle} s, {t_settle}");
+    assert!(
+        (settle - t_settle).abs() < 2.0 * DT_S,
+        "settle {settle} s, {t_settle}"
+    );
     assert!((moved_mm - expect * 1e3).abs() < 0.03 * expect * 1e3);
     assert!((force_max_n - fm).abs() < 1e-9);
 }
@@ -136,7 +161,7 @@ fn no_push_no_motion_under_sensor_noise_inside_the_deadband() {
     // ±1.5 N of alternating sensor error on every axis: |e| = 2.6 N would pass a 2 N deadband,
     // so it alternates axis by axis to stay under 2 N in magnitude.
     let noise = |k: usize| {
-        let s = if k % 2 == 0 { 1.0 } else { -1.0 };
+        let s = if k.is_multiple_of(2) { 1.0 } else { -1.0 };
         [1.1 * s, -1.1 * s, 0.9 * s]
     };
     let path = run(&mut c, &model, 2.0, &|_| [0.0; 3], &noise);
@@ -144,9 +169,7 @@ fn no_push_no_motion_under_sensor_noise_inside_the_deadband() {
     assert!(drift < 1e-5, "drift {drift} m");
     match c.report() {
         Some(ControlReport::Admittance {
-            moved_mm,
-            settle_s,
-            ..
+            moved_mm, settle_s, ..
         }) => {
             assert_eq!(moved_mm, 0.0);
             assert_eq!(settle_s, None);
