@@ -273,7 +273,7 @@ impl Controller for InverseJacobianController {
 /// with y from (10.40) (the [`super::ForceController`] with no force axes). With an exact
 /// model the tool's pose error obeys x~'' + K_d x~' + K_p x~ = 0 (10.38) on every axis.
 ///
-/// It measures the tool position error |p_r − p| at every step ([`ControlReport::TaskSpace`]).
+/// It measures the tool position error |p_r − p| at every step ([`super::ControlReport::TaskSpace`]).
 pub struct TaskSpaceTracker {
     n: usize,
     inner: super::ForceController,
