@@ -146,6 +146,16 @@ impl Gateway {
         self.ovr
             .observe_path(self.model.as_ref(), &r.q[..n], &r.qd[..n], &r.qdd[..n]);
         self.ovr.scale(&mut r.qd[..n], &mut r.qdd[..n]);
+        if matches!(
+            self.ctrl.report(),
+            Some(crate::control::ControlReport::Admittance { .. })
+        ) {
+            // Hand-guided: the joint reference is where the robot is, so that the end of the
+            // run holds there, not where it started.
+            r.q[..n].copy_from_slice(&self.est.q[..n]);
+            r.qd = [0.0; MAX_JOINTS];
+            r.qdd = [0.0; MAX_JOINTS];
+        }
         // (Still approaching counts as t = -1 s: never past the end.)
         if (!approaching && t_s >= self.plan.total_s) || self.shutdown {
             self.phase = Phase::Finishing { since_ns: now_ns };
@@ -205,6 +215,7 @@ impl Gateway {
         self.send_enables(out, now_ns);
         self.track(CommandKind::Motion, out);
         if self.est.all_enabled() {
+            self.ctrl.restart();
             self.plan.approach = self.plan.approach_from(&self.est.q[..self.n]);
             let a = self.plan.approach.as_ref().map(|a| a as &dyn Trajectory);
             self.ovr.restart(a, &self.acc_limit);
@@ -213,7 +224,12 @@ impl Gateway {
     }
 
     fn running(&mut self, action: &Action, now_ns: u64, out: &mut Outbox) {
-        let state = self.est.joint_state();
+        let mut state = self.est.joint_state();
+        // The controllers' sign (book 10.41): the force the robot exerts on the environment.
+        state.wrench = self.est.tool_wrench_base().map(|w| {
+            let (f, m) = (-w.force_n, -w.torque_nm);
+            [f.x, f.y, f.z, m.x, m.y, m.z]
+        });
         if self
             .ctrl
             .step(&state, &self.reference, self.period_s, &mut self.cmd)

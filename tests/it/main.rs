@@ -30,5 +30,6 @@ mod safety;
 mod sim;
 mod sim_table;
 mod ssm;
+mod task_space;
 mod vcan;
 mod vendor_urdf;
