@@ -19,6 +19,9 @@ use std::process::ExitStatus;
 
 use super::*;
 
+#[path = "vcan_drives.rs"]
+mod drives;
+
 const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
 /// How long one gateway run may take in all.
 const RUN_LIMIT: Duration = Duration::from_secs(60);
@@ -64,13 +67,13 @@ fn damiao() -> TempConfig {
     TempConfig::new("tests/fixtures/profiles/damiao-two-link-vcan.toml", &[])
 }
 
-/// `cangate run` on `cfg`, first on the bus; once it listens, `cangate sim` on it.
-fn start_pair(cfg: &Path, iface: &str) -> (Background, Background) {
+/// `cangate run` on `cfg` for `secs` s, first on the bus; once it listens, `cangate sim` on it.
+fn start_pair(cfg: &Path, iface: &str, secs: u32) -> (Background, Background) {
     let mut gw = Command::new(CANGATE);
     gw.arg("run")
         .arg("--config")
         .arg(cfg)
-        .args(["--duration", "8", "--no-record"]);
+        .args(["--duration", &secs.to_string(), "--no-record"]);
     let gw = listening(iface, &mut gw);
     let mut sim = Command::new(CANGATE);
     sim.arg("sim").arg("--config").arg(cfg);
@@ -183,9 +186,13 @@ fn summary(seen: &[Frame]) -> String {
     )
 }
 
-async fn capture_pair(cfg: &TempConfig, iface: &str) -> (ExitStatus, String, Vec<Frame>) {
+async fn capture_pair(
+    cfg: &TempConfig,
+    iface: &str,
+    secs: u32,
+) -> (ExitStatus, String, Vec<Frame>) {
     let cap = Candump::start(&["-d", "-r", "8388608", iface]).await;
-    let (gw, sim) = start_pair(&cfg.0, iface);
+    let (gw, sim) = start_pair(&cfg.0, iface, secs);
     let (status, out, err) = gw.wait(RUN_LIMIT);
     let (st, o, e) = sim.terminate(Duration::from_secs(20));
     let sim_out = format!("the simulated robot ({st}):\n{o}\n{e}");
@@ -195,18 +202,80 @@ async fn capture_pair(cfg: &TempConfig, iface: &str) -> (ExitStatus, String, Vec
     (status, format!("{out}\n{err}\n{sim_out}"), seen)
 }
 
-#[tokio::test]
-#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
-async fn vcan_profiles_damiao_pair_runs_and_candump_shows_each_sequence() {
-    let _g = serial().await;
-    let cfg = damiao();
-    let (status, out, seen) = capture_pair(&cfg, "vcan1").await;
+/// A two-process run of `cfg` on `iface` for `secs` s that must end with no stop: candump's
+/// capture.
+async fn run_checked(cfg: &TempConfig, iface: &str, secs: u32) -> Vec<Frame> {
+    let (status, out, seen) = capture_pair(cfg, iface, secs).await;
     assert!(
         status.success(),
         "the run failed ({status}):\n{out}\n{}",
         summary(&seen)
     );
     assert!(out.contains("no stops"), "{out}\n{}", summary(&seen));
+    seen
+}
+
+/// `config/examples/openarm.toml` made gentle for qemu TCG (damiao-two-link-vcan.toml says
+/// why each differs): vcan1, real-time off, 50 Hz, 3 s motor watchdogs, streams stale after
+/// 2 s, 25 late ticks or a 2 s stall for an overrun stop, physics at 1 kHz; and at 50 Hz the
+/// example's gains (kp 400 1/s², kd 40 1/s: phase margin below 0, `cangate check` says) give
+/// way to the damiao fixture's: the position loop closed in the motors, low gateway gains.
+fn openarm() -> TempConfig {
+    let eight = |x: &str| format!("[{}]", [x; 8].join(", "));
+    let gains_from = format!("kp_1_s2 = {}\nkd_1_s = {}", eight("400.0"), eight("40.0"));
+    let gains_to = format!(
+        "kp_1_s2 = {}\nkd_1_s = {}\n\
+         drive_kp_nm_rad = [40.0, 40.0, 20.0, 20.0, 5.0, 5.0, 5.0, 2.0]\n\
+         drive_kd_nm_s_rad = [4.0, 4.0, 2.0, 2.0, 0.5, 0.5, 0.5, 0.2]",
+        eight("25.0"),
+        eight("10.0")
+    );
+    TempConfig::new(
+        "config/examples/openarm.toml",
+        &[
+            ("interface = \"can0\"", "interface = \"vcan1\""),
+            (
+                "control_rate_hz = 500.0",
+                "control_rate_hz = 50.0\n\n[gateway.realtime]\nenabled = false",
+            ),
+            ("watchdog_ms = 50.0", "watchdog_ms = 3000.0"),
+            (gains_from.as_str(), gains_to.as_str()),
+            (
+                "healthy_interval_ms = 500.0",
+                "healthy_interval_ms = 500.0\nfreshness_factor = 3.0\n\
+                 freshness_floor_ms = 2000.0\nfreshness_ceiling_ms = 4000.0",
+            ),
+            (
+                "[sim]",
+                "[safety.supervisor]\noverrun_count = 25\noverrun_tolerance_ms = 2000.0\n\n[sim]",
+            ),
+            ("physics_hz = 4000.0", "physics_hz = 1000.0"),
+        ],
+    )
+}
+
+#[tokio::test]
+#[ignore = "needs vcan1: run tests/vm/run"]
+async fn vcan_profiles_openarm_example_runs_and_candump_shows_each_motor_sequence() {
+    let _g = serial().await;
+    let cfg = openarm();
+    // The demo takes 6 s after the enable.
+    let seen = run_checked(&cfg, "vcan1", 9).await;
+    assert!(
+        seen.iter().all(|f| f.is_fd() && f.brs()),
+        "a frame without FD and bit-rate switch on the FD bus"
+    );
+    for id in 1..=8 {
+        check_motor_sequence(&seen, id);
+    }
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0/vcan1: run tests/vm/run"]
+async fn vcan_profiles_damiao_pair_runs_and_candump_shows_each_sequence() {
+    let _g = serial().await;
+    let cfg = damiao();
+    let seen = run_checked(&cfg, "vcan1", 8).await;
     assert!(
         seen.iter().all(|f| f.is_fd()),
         "a classic frame on the FD bus"
@@ -214,6 +283,8 @@ async fn vcan_profiles_damiao_pair_runs_and_candump_shows_each_sequence() {
     for id in [1, 2] {
         check_motor_sequence(&seen, id);
     }
+    drives::check_damiao_frames(&seen, 1, 40.0, 4.0);
+    drives::check_damiao_frames(&seen, 2, 20.0, 2.0);
 }
 
 #[tokio::test]
@@ -222,7 +293,7 @@ async fn vcan_profiles_damiao_watchdog_disables_the_motors_of_a_killed_gateway()
     let _g = serial().await;
     let cfg = damiao();
     let mut bus = open("vcan1", &SocketCanOptions { fd: true, ..opts() });
-    let (mut gw, sim) = start_pair(&cfg.0, "vcan1");
+    let (mut gw, sim) = start_pair(&cfg.0, "vcan1", 8);
     // Wait until motor 1 reports status 1 (enabled), then kill the gateway.
     let end = Instant::now() + Duration::from_secs(30);
     loop {
