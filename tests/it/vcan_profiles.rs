@@ -254,9 +254,13 @@ fn openarm() -> TempConfig {
     )
 }
 
+/// Not in the vcan tier (its name lacks `vcan_`): under qemu TCG, `cangate sim`'s URDF physics
+/// of the eight joints does not keep real time at 1 kHz (iterations of 4-7 s, 1000-1700
+/// physics steps in a 9 s run), so the run never starts. Where the CPU keeps up (a host with
+/// vcan, KVM): `tests/vm/run openarm_example`.
 #[tokio::test]
-#[ignore = "needs vcan1: run tests/vm/run"]
-async fn vcan_profiles_openarm_example_runs_and_candump_shows_each_motor_sequence() {
+#[ignore = "needs vcan1 and a CPU that keeps the simulated OpenArm in time: tests/vm/run openarm_example"]
+async fn openarm_example_runs_and_candump_shows_each_motor_sequence() {
     let _g = serial().await;
     let cfg = openarm();
     // The demo takes 6 s after the enable.
