@@ -388,8 +388,8 @@ impl Gateway {
         for (j, t) in torque_sensor.iter_mut().enumerate().take(n) {
             *t = dev.stream(StreamKind::JointTorque { joint: j }).is_some();
         }
-        let mut est = Estimate::new(enc, safety_streams(&dev)?, torque_sensor)
-            .with_wrench(cfg, &model)?;
+        let mut est =
+            Estimate::new(enc, safety_streams(&dev)?, torque_sensor).with_wrench(cfg, &model)?;
         est.imu = imu::GatewayImu::new(cfg, &model)?;
         let metrics = Metrics::new(
             cfg.buses

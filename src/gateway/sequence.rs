@@ -218,7 +218,7 @@ impl Gateway {
             self.ctrl.restart();
             self.plan.approach = self.plan.approach_from(&self.est.q[..self.n]);
             let a = self.plan.approach.as_ref().map(|a| a as &dyn Trajectory);
-            self.ovr.restart(a, &self.acc_limit);
+            self.ovr.restart(a, &self.acc_limit, now_ns);
             self.phase = Phase::Running { since_ns: now_ns };
         }
     }

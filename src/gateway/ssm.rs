@@ -131,7 +131,7 @@ impl SpeedOverride {
     }
 
     /// A new motion from τ = 0 (the drives enabled), its approach bounding the rate too.
-    pub fn restart(&mut self, approach: Option<&dyn Trajectory>, acc_limit: &[f64]) {
+    pub fn restart(&mut self, approach: Option<&dyn Trajectory>, acc_limit: &[f64], now_ns: u64) {
         let mut rate = self.base_rate;
         if let Some(a) = approach {
             rate = rate.min(rate_bound(a, acc_limit).unwrap_or_else(|| fallback_rate(&self.ssm)));
@@ -141,7 +141,9 @@ impl SpeedOverride {
         }
         self.scale.restart();
         self.held = false;
-        self.last_ns = None;
+        // The path's time counts from the start of the motion (`now_ns`), as it did before
+        // the override: the first sample, a tick later, is a period along the path.
+        self.last_ns = Some(now_ns);
     }
 
     /// The rate bound ṡ_max in use, 1/s.

@@ -113,7 +113,12 @@ fn a_push_on_the_hand_is_a_collision_seen_in_the_motors_torque() {
     // No joint torque sensors on OpenArm: the momentum observer integrates the torque each
     // Damiao motor reports. 15 N on the hand, about half a metre out, is over the
     // shoulder's 8 N·m threshold.
-    let t = first_stop(&load(), 5, &["contact:15@2"], 3.0);
+    // The light wrist is accelerated past its acceleration limit first (a stop too): the
+    // limits are raised here, since the collision is under test.
+    let text = std::fs::read_to_string(repo(CONFIG)).expect("openarm.toml");
+    let text = text.replace("acceleration_rad_s2 = 30.0", "acceleration_rad_s2 = 3000.0");
+    let cfg = config::parse(&text, &repo(CONFIG)).expect("config");
+    let t = first_stop(&cfg, 5, &["contact:15@2"], 3.0);
     assert!(t.starts_with("collision: "), "{t}");
 }
 

@@ -100,8 +100,13 @@ fn a_drive_fault_stops_and_names_the_vendors_fault() {
 #[test]
 fn a_push_on_the_tool_is_a_collision_seen_in_the_motors_torque() {
     // No joint torque sensors: the momentum observer integrates the torque each motor reports
-    // (book §12.2). 40 N on the tool of the 2 m arm is tens of N·m at the shoulder.
-    let t = first_stop(&edited(&[]), 3, &["contact:40@2"], 4.0);
+    // (book §12.2). 40 N on the tool of the 2 m arm is tens of N·m at the joints. On these
+    // light links a push first accelerates the elbow past its acceleration limit (a stop too,
+    // and the first): the limits are raised here, since the collision is under test.
+    let text = std::fs::read_to_string(repo(FIXTURE)).expect("fixture");
+    let text = text.replace("acceleration_rad_s2 = 30.0", "acceleration_rad_s2 = 3000.0");
+    let cfg = config::parse(&text, &repo(FIXTURE)).expect("config");
+    let t = first_stop(&cfg, 3, &["contact:40@2"], 4.0);
     assert!(t.starts_with("collision: "), "{t}");
 }
 

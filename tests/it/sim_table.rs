@@ -170,6 +170,8 @@ fn noise_scale_zero_gives_the_exact_quantised_values_and_a_half_halves_the_noise
         let cfg = with_sim(&[
             ("noise_scale = 1.0", &format!("noise_scale = {scale}")),
             ("seed = 1 ", &format!("seed = {seed} ")),
+            // No tool: the F/T sensor then reads nothing (its bias scales with the noise).
+            ("tool_mass_kg = 0.5", "tool_mass_kg = 0.0"),
         ]);
         let db = cfg.database().expect("dbc");
         let f = robot_frames(

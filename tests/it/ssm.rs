@@ -327,8 +327,16 @@ fn run_with_a_person_completes_and_records_the_override() {
         line.contains("held 1 time(s)") && line.contains("full speed again"),
         "{line}"
     );
+    // The person stops at 0.4 m; the distance sensor reads it with its noise (a live run:
+    // 0.398 m seen), so within 3 cm, not the printed digits.
+    let closest: f64 = line
+        .split("closest separation ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no closest separation in {line}"));
     assert!(
-        line.contains("closest separation 0.4") && line.contains("S_p"),
+        (closest - 0.4).abs() < 0.03 && line.contains("S_p"),
         "{line}"
     );
     let s: serde_json::Value =
