@@ -30,6 +30,12 @@ pub trait SimPort {
     fn send(&mut self, frame: &Frame) -> Result<(), BusIoError>;
     /// Puts an error frame on the bus.
     fn send_error(&mut self, err: &BusError) -> Result<(), BusIoError>;
+    /// [`SimPort::try_recv`], with the index (into the config's buses) of the bus the event
+    /// came from, for a port that spans several buses ([`MultiPort`]); `None` for a port whose
+    /// config buses share one link (the robot then tells the bus from the ID).
+    fn try_recv_on(&mut self) -> Result<Option<(Option<usize>, BusEvent)>, BusIoError> {
+        Ok(self.try_recv()?.map(|ev| (None, ev)))
+    }
 }
 
 /// The robot as a node of the in-process bus.
@@ -172,6 +178,79 @@ impl SimPort for SocketCanPort {
     }
 }
 
+/// The robot on several SocketCAN interfaces at once, one per config bus (a two-bus arm on
+/// `can0` and `can1`): a frame received on port `k` is the robot's on config bus `k`, and each
+/// frame the robot sends goes out on the port of the bus its ID belongs to (`route`, the
+/// gateway's own [`rx_bus`](crate::devices::DeviceLayer::rx_bus), as the lockstep pair routes
+/// them), or on the first when no bus claims it. Bus errors (the `errors`, `passive` and
+/// `busoff` faults) go on the first bus. Received events are handed on in receive-time order
+/// across the ports.
+pub struct MultiPort {
+    ports: Vec<SocketCanPort>,
+    route: Box<dyn Fn(crate::can::CanId) -> Option<usize> + Send>,
+    /// Received and not yet handed on, latest first.
+    pending: Vec<(usize, BusEvent)>,
+}
+
+impl std::fmt::Debug for MultiPort {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_list().entries(self.ports.iter()).finish()
+    }
+}
+
+impl MultiPort {
+    /// The ports in the config's bus order; `route` gives the bus of a frame the robot sends.
+    pub fn new(
+        ports: Vec<SocketCanPort>,
+        route: impl Fn(crate::can::CanId) -> Option<usize> + Send + 'static,
+    ) -> Self {
+        MultiPort {
+            ports,
+            route: Box::new(route),
+            pending: Vec::new(),
+        }
+    }
+
+    fn port_of(&mut self, frame: &Frame) -> Result<&mut SocketCanPort, BusIoError> {
+        let k = (self.route)(frame.id()).filter(|&k| k < self.ports.len());
+        self.ports
+            .get_mut(k.unwrap_or(0))
+            .ok_or_else(|| BusIoError::Closed("no bus".to_string()))
+    }
+}
+
+impl SimPort for MultiPort {
+    fn try_recv(&mut self) -> Result<Option<BusEvent>, BusIoError> {
+        Ok(self.try_recv_on()?.map(|(_, ev)| ev))
+    }
+
+    fn try_recv_on(&mut self) -> Result<Option<(Option<usize>, BusEvent)>, BusIoError> {
+        if self.pending.is_empty() {
+            for (k, p) in self.ports.iter_mut().enumerate() {
+                while let Some(ev) = p.try_recv()? {
+                    self.pending.push((k, ev));
+                }
+            }
+            // Latest first, so that pop() hands them on in receive order (stable among equals).
+            self.pending.reverse();
+            self.pending
+                .sort_by_key(|(_, ev)| std::cmp::Reverse(ev.t_rx_ns()));
+        }
+        Ok(self.pending.pop().map(|(k, ev)| (Some(k), ev)))
+    }
+
+    fn send(&mut self, frame: &Frame) -> Result<(), BusIoError> {
+        self.port_of(frame)?.send(frame)
+    }
+
+    fn send_error(&mut self, err: &BusError) -> Result<(), BusIoError> {
+        match self.ports.first_mut() {
+            Some(p) => p.send_error(err),
+            None => Err(BusIoError::Closed("no bus".to_string())),
+        }
+    }
+}
+
 /// What a run did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct RunStats {
@@ -201,7 +280,7 @@ pub fn pump(
     stats: &mut RunStats,
 ) -> Result<(), BusIoError> {
     let mut fatal = None;
-    while let Some(ev) = port.try_recv()? {
+    while let Some((bus, ev)) = port.try_recv_on()? {
         if let BusEvent::Frame(f) = ev {
             stats.received += 1;
             let t = f.t_rx_ns();
@@ -212,7 +291,10 @@ pub fn pump(
             } else {
                 now_ns
             };
-            sim.on_frame(&f, at);
+            match bus {
+                Some(b) => sim.on_frame_on(b, &f, at),
+                None => sim.on_frame(&f, at),
+            }
         }
     }
     step_sending(sim, port, now_ns, stats, &mut fatal);

@@ -570,6 +570,7 @@ fn the_sim_command_runs_for_its_duration_and_refuses_bad_faults() {
     let args = SimArgs {
         config: config.clone(),
         bus: None,
+        map: vec![],
         fault: vec!["estop@0.05".into()],
         duration: Some(0.15),
         seed: Some(1),
@@ -787,6 +788,36 @@ fn a_disabled_drive_brakes_its_joint_against_gravity() {
         assert!(
             c.iter().all(|v| v.1 == c[0].1),
             "joint {j} moved with its brake on"
+        );
+    }
+}
+
+#[test]
+fn the_sim_command_maps_the_buses_of_a_two_bus_config_by_name() {
+    use cangate::app::sim::{SimArgs, run};
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/arm6-myactuator.toml");
+    let args = |map: &[&str]| SimArgs {
+        config: config.clone(),
+        bus: None,
+        map: map.iter().map(ToString::to_string).collect(),
+        fault: vec![],
+        duration: Some(0.1),
+        seed: Some(1),
+    };
+    for (map, want) in [
+        (
+            &["arm_c=vcan0"][..],
+            "the config has no bus 'arm_c' (its buses: arm_a, arm_b)",
+        ),
+        (&["arm_a"][..], "--map arm_a: expected NAME=IFACE"),
+        (&["arm_a="][..], "--map arm_a=: expected NAME=IFACE"),
+    ] {
+        let e = run(&args(map)).expect_err("bad --map");
+        let msg = format!("{e:#}");
+        assert!(msg.contains(want), "{map:?}: {msg}");
+        assert!(
+            e.downcast_ref::<cangate::app::UsageError>().is_some(),
+            "{map:?}: not a usage error: {msg}"
         );
     }
 }

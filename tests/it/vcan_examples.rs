@@ -3,8 +3,8 @@
 //! checked byte for byte against docs/drives.md ("ODrive CANSimple"), and its watchdog after
 //! `kill -9` of the gateway. (A submodule of `vcan_drives.rs`: its capture helpers.)
 //!
-//! `config/examples/arm6-myactuator.toml` (two classic buses) is not run here: `cangate sim`
-//! serves one bus, the first joint's (`src/app/sim.rs`, `sim_interface`).
+//! `config/examples/arm6-myactuator.toml` (two classic buses) runs on vcan0 and vcan3: one
+//! `cangate sim` serves both buses, each motor answering on its own.
 
 use super::*;
 
@@ -174,4 +174,247 @@ async fn vcan_profiles_odrive_watchdog_idles_the_axes_of_a_killed_gateway() {
         pending.is_empty(),
         "nodes {pending:?} never reported the watchdog's expiry; last (error, state): {last:x?}"
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// MyActuator RMD-X on two classic buses: the arm6-myactuator example
+// ---------------------------------------------------------------------------------------------
+
+/// `config/examples/arm6-myactuator.toml` made gentle for qemu TCG as [`odrive_stand`] is: its
+/// buses on vcan0 (joints 1-3) and vcan3 (joints 4-6), real-time off, 50 Hz, 3 s motor
+/// watchdogs, streams stale after 2 s, 25 late ticks or a 2 s stall for an overrun stop,
+/// physics at 1 kHz. At 50 Hz the position loop of every joint is closed in its motor (motion
+/// mode kp, kd; the gateway sends the inverse dynamics' feed-forward), and the collision
+/// thresholds are raised: under TCG the replies arrive 50-100 ms late, so the momentum
+/// observer's residual is not the real arm's. The demo trajectory is the example's own.
+fn arm6_myactuator() -> TempConfig {
+    TempConfig::new(
+        "config/examples/arm6-myactuator.toml",
+        &[
+            ("interface = \"can0\"", "interface = \"vcan0\""),
+            ("interface = \"can1\"", "interface = \"vcan3\""),
+            ("control_rate_hz = 500.0", "control_rate_hz = 50.0"),
+            ("enabled = true", "enabled = false"),
+            ("watchdog_ms = 50.0", "watchdog_ms = 3000.0"),
+            (
+                "kp_1_s2 = [900.0, 900.0, 900.0, 0.0, 0.0, 0.0]",
+                "kp_1_s2 = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+            ),
+            (
+                "kd_1_s = [60.0, 60.0, 60.0, 0.0, 0.0, 0.0]",
+                "kd_1_s = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
+            ),
+            (
+                "drive_kp_nm_rad = [0.0, 0.0, 0.0, 50.0, 55.0, 57.0]",
+                "drive_kp_nm_rad = [400.0, 400.0, 300.0, 50.0, 55.0, 57.0]",
+            ),
+            (
+                "drive_kd_nm_s_rad = [0.0, 0.0, 0.0, 4.8, 4.8, 4.8]",
+                "drive_kd_nm_s_rad = [5.0, 5.0, 5.0, 4.8, 4.8, 4.8]",
+            ),
+            (
+                "healthy_interval_ms = 500.0",
+                "healthy_interval_ms = 500.0\nfreshness_factor = 3.0\n\
+                 freshness_floor_ms = 2000.0\nfreshness_ceiling_ms = 4000.0",
+            ),
+            (
+                "collision_threshold_nm = [20.0, 26.0, 15.0, 6.0, 6.0, 6.0]",
+                "collision_threshold_nm = [200.0, 200.0, 200.0, 50.0, 50.0, 50.0]\n\n\
+                 [safety.supervisor]\noverrun_count = 25\noverrun_tolerance_ms = 2000.0\n\n\
+                 [sim]\nphysics_hz = 1000.0",
+            ),
+        ],
+    )
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0 and vcan3: run tests/vm/run"]
+async fn vcan_profiles_arm6_myactuator_runs_on_two_buses_with_one_sim() {
+    let _g = serial().await;
+    let cfg = arm6_myactuator();
+    let cap = Candump::start(&["-d", "-r", "8388608", "vcan0", "vcan3"]).await;
+    // The demo takes 6 s after the enable.
+    let (gw, sim) = start_pair(&cfg.0, "vcan3", 10);
+    let (status, out, err) = gw.wait(RUN_LIMIT);
+    let (st, o, e) = sim.terminate(Duration::from_secs(20));
+    let text = cap.finish().await;
+    assert!(!text.contains("DROPCOUNT"), "candump lost frames:\n{text}");
+    let log = read_log(&text);
+    let on = |iface: &str| -> Vec<Frame> {
+        log.iter()
+            .filter(|(i, _, _)| i == iface)
+            .map(|(_, f, _)| *f)
+            .collect()
+    };
+    let (a, b) = (Capture(on("vcan0")), Capture(on("vcan3")));
+    let all: Vec<Frame> = log.iter().map(|(_, f, _)| *f).collect();
+    assert!(
+        status.success() && out.contains("no stops"),
+        "the run failed ({status}):\n{out}\n{err}\nthe simulated robot ({st}):\n{o}\n{e}\n{}",
+        summary(&all)
+    );
+    assert!(
+        e.contains("vcan0, vcan3"),
+        "the simulated robot did not open both buses:\n{e}"
+    );
+    // Each motor's whole sequence on its own bus, and nothing of it on the other.
+    let motor = |f: &Frame, id: u32| {
+        let raw = match f.id() {
+            CanId::Standard(r) => u32::from(r),
+            CanId::Extended(r) => r,
+        };
+        [0x140, 0x240, 0x400, 0x500]
+            .iter()
+            .any(|base| raw == base + id)
+    };
+    for (bus, here, there, ids, others) in [
+        ("vcan0", &a, &b, [1, 2, 3], [4, 5, 6]),
+        ("vcan3", &b, &a, [4, 5, 6], [1, 2, 3]),
+    ] {
+        for id in ids {
+            check_myactuator(here, id, false);
+        }
+        let strays = here.all(|f| others.iter().any(|&id| motor(f, id)));
+        assert!(
+            strays.is_empty(),
+            "{bus} carries frames of motors {others:?} (theirs are on the other bus): {strays:?}"
+        );
+        assert!(!there.0.is_empty(), "nothing on the other bus");
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// `cangate drive clear|zero` on the wire (docs/drives.md, each profile's "Clear fault", "Zero")
+// ---------------------------------------------------------------------------------------------
+
+/// Runs `cangate drive ACTION --joint shoulder` against `cangate sim` on `iface` (the sim
+/// started with `faults`); candump's capture of the exchange, and the command's output.
+async fn commission(
+    cfg: &TempConfig,
+    iface: &str,
+    action: &str,
+    faults: &[&str],
+) -> (Capture, String) {
+    let cap = Candump::start(&["-d", "-r", "8388608", iface]).await;
+    let before = raw_listeners(iface);
+    let mut sim = Command::new(CANGATE);
+    sim.arg("sim").arg("--config").arg(&cfg.0);
+    for f in faults {
+        sim.args(["--fault", f]);
+    }
+    let sim = Background::spawn(&mut sim);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while raw_listeners(iface) <= before {
+        assert!(
+            Instant::now() < deadline,
+            "cangate sim: no listener on {iface}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let out = Command::new(CANGATE)
+        .args([
+            "drive",
+            action,
+            "--joint",
+            "shoulder",
+            "--timeout",
+            "10",
+            "--config",
+        ])
+        .arg(&cfg.0)
+        .output()
+        .expect("run cangate drive");
+    let (st, o, e) = sim.terminate(Duration::from_secs(20));
+    let text = cap.finish().await;
+    assert!(!text.contains("DROPCOUNT"), "candump lost frames:\n{text}");
+    let c = Capture(read_log(&text).into_iter().map(|(_, f, _)| f).collect());
+    let said = format!(
+        "cangate drive {action} ({}):\n{}\n{}\nthe simulated robot ({st}):\n{o}\n{e}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{said}\n{}", summary(&c.0));
+    (c, said)
+}
+
+#[tokio::test]
+#[ignore = "needs vcan0: run tests/vm/run"]
+async fn vcan_profiles_myactuator_drive_clear_and_zero_send_the_documented_frames() {
+    let _g = serial().await;
+    let cfg = TempConfig::new("tests/fixtures/profiles/myactuator-vcan.toml", &[]);
+    let (servo, reply) = (std_id(0x141), std_id(0x241));
+    let frame = |b0: u8| {
+        let mut d = [0u8; 8];
+        d[0] = b0;
+        d
+    };
+    // Clear, of an over-current ("level 1": only a restart clears it): 0x80 shutdown, then
+    // 0x76 system reset; the status 1 answered after it carries no error bits.
+    let (c, said) = commission(
+        &cfg,
+        "vcan0",
+        "clear",
+        &["drivefault:joint1:OverCurrent@0+0.2"],
+    )
+    .await;
+    let off = c.first("0x80 shutdown", is(servo, &frame(0x80)));
+    let reset = c.first_after(
+        off,
+        "0x76 reset after the shutdown",
+        is(servo, &frame(0x76)),
+    );
+    let ok = c.first_after(reset, "a status 1 without errors after the reset", |f| {
+        let d = f.data();
+        f.id() == reply && d.len() == 8 && d[0] == 0x9A && d[6..] == [0, 0]
+    });
+    assert!(ok > reset, "{said}");
+    assert!(
+        c.all(|f| f.id() == std_id(0x142)).is_empty(),
+        "clear talked to motor 2 too:\n{said}"
+    );
+    // Zero: 0x80 shutdown, then 0x64 (the present position to ROM), answered with the
+    // encoder value written (vendor V4.2 §2.10.4); nothing restarts the motor.
+    let (c, said) = commission(&cfg, "vcan0", "zero", &[]).await;
+    let off = c.first("0x80 shutdown", is(servo, &frame(0x80)));
+    let zero = c.first_after(off, "0x64 after the shutdown", is(servo, &frame(0x64)));
+    c.first_after(zero, "the 0x64 answer", |f| {
+        f.id() == reply && f.data().len() == 8 && f.data()[..4] == [0x64, 0, 0, 0]
+    });
+    assert!(
+        c.all(is(servo, &frame(0x76))).is_empty(),
+        "zero restarted the motor:\n{said}"
+    );
+}
+
+#[tokio::test]
+#[ignore = "needs vcan1: run tests/vm/run"]
+async fn vcan_profiles_damiao_drive_clear_and_zero_send_the_documented_frames() {
+    let _g = serial().await;
+    let cfg = damiao();
+    let special = |last: u8| {
+        let mut d = [0xFFu8; 8];
+        d[7] = last;
+        d
+    };
+    let cmd = std_id(0x001);
+    // Clear: FD disable, then FB clear error; the feedback after it has status 0 or 1
+    // (disabled or enabled, no error: byte 0 = status << 4 | id).
+    let (c, said) = commission(&cfg, "vcan1", "clear", &["drivefault:joint1@0+0.2"]).await;
+    let off = c.first("FD disable", is(cmd, &special(0xFD)));
+    let clear = c.first_after(off, "FB clear after the disable", is(cmd, &special(0xFB)));
+    c.first_after(clear, "a feedback without error after the clear", |f| {
+        f.id() == std_id(0x011) && f.data().len() == 8 && f.data()[0] >> 4 <= 1
+    });
+    assert!(
+        c.all(|f| f.id() == std_id(0x002)).is_empty(),
+        "clear talked to motor 2 too:\n{said}"
+    );
+    // Zero: FD disable, then FE (the present position becomes zero); its feedback after.
+    let (c, _) = commission(&cfg, "vcan1", "zero", &[]).await;
+    let off = c.first("FD disable", is(cmd, &special(0xFD)));
+    let zero = c.first_after(off, "FE after the disable", is(cmd, &special(0xFE)));
+    c.first_after(zero, "a feedback after the zero", |f| {
+        f.id() == std_id(0x011) && f.data().len() == 8
+    });
 }
