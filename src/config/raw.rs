@@ -365,4 +365,8 @@ pub struct SimSection {
     /// (default 5; only with a `[distance]` sensor).
     #[serde(default)]
     pub far_distance_m: Option<f64>,
+    /// The base's tilt `[roll, pitch]`, rad, each within ±0.5 (default level): the simulated
+    /// arm stands on a slope (needs a URDF model).
+    #[serde(default)]
+    pub base_tilt_rad: Option<[f64; 2]>,
 }

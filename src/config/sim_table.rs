@@ -4,7 +4,7 @@
 
 use crate::config::{ConfigFile, Problems, SimSetup};
 use crate::joints::Num;
-use crate::sim::SimOptions;
+use crate::sim::{MAX_BASE_TILT_RAD, SimOptions};
 
 /// The physics rates the simulated robot accepts, Hz (as [`SimOptions::physics_hz`] says).
 const PHYSICS_HZ: std::ops::RangeInclusive<f64> = 1000.0..=100_000.0;
@@ -50,6 +50,7 @@ pub(super) fn sim(f: &ConfigFile, p: &mut Problems) -> SimSetup {
             "the config has no [distance] sensor for it to set",
         );
     }
+    let tilt = base_tilt(f, p);
     let q0_rad = match &s.start_rad {
         Some(q) => start_pose(f, q, p).then(|| q.clone()),
         // As the robot always started: at rest at the trajectory's first point.
@@ -62,9 +63,38 @@ pub(super) fn sim(f: &ConfigFile, p: &mut Problems) -> SimSetup {
             q0_rad,
             noise_scale: ok(noise_scale, noise_scale >= 0.0, d.noise_scale),
             far_distance_m: ok(far, far >= 0.0, d.far_distance_m),
+            base_tilt_rad: tilt,
         },
         seed,
     }
+}
+
+/// `sim.base_tilt_rad`: each angle finite and within ±[`MAX_BASE_TILT_RAD`], on a model whose
+/// gravity can turn (a URDF chain; the planar two-link arm's gravity lies in its plane). Level
+/// when refused.
+fn base_tilt(f: &ConfigFile, p: &mut Problems) -> [f64; 2] {
+    let Some(t) = f.sim.base_tilt_rad else {
+        return [0.0, 0.0];
+    };
+    let fine = t
+        .iter()
+        .all(|a| a.is_finite() && a.abs() <= MAX_BASE_TILT_RAD);
+    p.require(
+        fine,
+        "sim.base_tilt_rad",
+        format!(
+            "each angle must be finite and within ±{MAX_BASE_TILT_RAD} rad, not [{}, {}]",
+            Num(t[0]),
+            Num(t[1])
+        ),
+    );
+    let urdf = matches!(f.model, crate::model::ModelConfig::Urdf(_));
+    p.require(
+        urdf,
+        "sim.base_tilt_rad",
+        "a tilted base needs a URDF model (the two-link arm's gravity lies in its plane)",
+    );
+    if fine && urdf { t } else { [0.0, 0.0] }
 }
 
 /// `sim.start_rad`: one finite value per joint, each within its joint's soft position limits

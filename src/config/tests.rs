@@ -435,6 +435,7 @@ fn the_sim_table_sets_the_start_pose_seed_noise_rate_and_far_distance() {
             q0_rad: Some(vec![0.25, -1.5]),
             noise_scale: 0.0,
             far_distance_m: 3.5,
+            base_tilt_rad: [0.0, 0.0],
         }
     );
 }
@@ -471,6 +472,10 @@ fn a_bad_sim_table_is_refused_naming_the_key() {
         (
             "far_distance_m = -1.0",
             "bad.toml: sim.far_distance_m: must be finite and ≥ 0 m",
+        ),
+        (
+            "base_tilt_rad = [0.1, 0.0]",
+            "bad.toml: sim.base_tilt_rad: a tilted base needs a URDF model",
         ),
     ] {
         let list = with(table);

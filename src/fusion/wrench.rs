@@ -326,6 +326,17 @@ impl FtSensor {
         Ok((w, saturated))
     }
 
+    /// The gravity vector in the base frame, m/s² (for a base that is not level: a base IMU).
+    /// A zero taken before keeps its meaning: it is re-based so that the reading it was taken
+    /// from, at `tare_pose`, still compensates to zero with the new tool weight.
+    pub fn set_gravity_base(&mut self, g: Vector3<f64>, tare_pose: Option<&Isometry3<f64>>) {
+        let at_rest = tare_pose.map(|p| (self.bias + self.tool_gravity_wrench(p), p));
+        self.gravity_base = g;
+        if let Some((raw, p)) = at_rest {
+            self.bias = raw - self.tool_gravity_wrench(p);
+        }
+    }
+
     /// Captures the current reading (engineering units, sensor frame) as the zero, taken with
     /// the sensor at `sensor_in_base` and no external load. The expected tool weight at that
     /// pose is not part of the zero.
@@ -519,6 +530,42 @@ mod tests {
                 &Wrench::new(v(0.0, -19.62, 0.0), v(1.962, 0.0, 0.0)),
                 1e-12
             ),
+            "{g:?}"
+        );
+    }
+
+    /// A base tilted after the tare (its gravity learnt from a base IMU): the reading the tare
+    /// was taken from still compensates to zero, and at another pose the tool's weight is the
+    /// tilted gravity's, hand-computed.
+    #[test]
+    fn a_new_gravity_re_bases_the_tare() {
+        let mut s = FtSensor::new(&FtConfig {
+            tool_mass_kg: 2.0,
+            tool_com_sensor_m: [0.0, 0.0, 0.1],
+            gravity_base_m_s2: [0.0, 0.0, -9.81],
+            ..Default::default()
+        })
+        .expect("cfg");
+        let at_tare = Isometry3::identity();
+        // The sensor at rest reads the tilted gravity's weight plus a bias of 1 N along x.
+        let tilted = v(0.0, -9.81 * 0.2f64.sin(), -9.81 * 0.2f64.cos());
+        let raw = Wrench::new(
+            v(1.0, 0.0, 0.0) + 2.0 * tilted,
+            v(0.0, 0.0, 0.1).cross(&(2.0 * tilted)),
+        );
+        s.tare_wrench(&raw, &at_tare).expect("tare");
+        s.set_gravity_base(tilted, Some(&at_tare));
+        let r = s.update_wrench(&raw, &at_tare).expect("ok");
+        assert!(close(&r.sensor, &Wrench::zero(), 1e-12), "{:?}", r.sensor);
+        // Turned 90° about x, the weight is Rx(90°)ᵀ·(2 kg · g_tilted).
+        let turned = Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_euler_angles(FRAC_PI_2, 0.0, 0.0),
+        );
+        let f = 2.0 * v(0.0, tilted.z, -tilted.y);
+        let g = s.tool_gravity_wrench(&turned);
+        assert!(
+            close(&g, &Wrench::new(f, v(0.0, 0.0, 0.1).cross(&f)), 1e-12),
             "{g:?}"
         );
     }

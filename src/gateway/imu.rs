@@ -313,6 +313,9 @@ impl Gateway {
         };
         imu.model = model.clone();
         imu.base_gravity = Some(g);
+        if let Some(w) = self.est.wrench.as_mut() {
+            w.set_gravity(g);
+        }
         self.model = model;
         self.ctrl = ctrl;
         self.hold = hold;

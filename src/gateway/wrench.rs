@@ -22,7 +22,7 @@
 
 use std::sync::Arc;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use crate::config::Config;
 use crate::devices::{DriveState, WrenchSample};
@@ -79,6 +79,8 @@ pub(super) struct ToolWrench {
     tare_sum: Wrench,
     tare_n: u32,
     tared: bool,
+    /// The sensor's pose when the tare was taken.
+    tare_pose: Option<Isometry3<f64>>,
     reading: Option<WrenchReading>,
     status: Option<WrenchStatus>,
     contact_since_ns: Option<u64>,
@@ -120,6 +122,7 @@ impl ToolWrench {
             tare_sum: Wrench::zero(),
             tare_n: 0,
             tared: false,
+            tare_pose: None,
             reading: None,
             status: None,
             contact_since_ns: None,
@@ -144,6 +147,7 @@ impl ToolWrench {
             // The bias plus the weight at this pose is what the sensor would read at rest.
             let at_rest = bias + self.sensor.tool_gravity_wrench(pose);
             self.tared = self.sensor.tare_wrench(&at_rest, pose).is_ok();
+            self.tare_pose = self.tared.then_some(*pose);
         }
     }
 
@@ -173,6 +177,12 @@ impl ToolWrench {
         });
         self.reading = Some(r);
         Some(mag)
+    }
+
+    /// The base's gravity from a base IMU (`gateway/imu.rs`): the tool's weight is computed
+    /// with it from now on, and the tare taken at start-up is re-based on it.
+    pub(super) fn set_gravity(&mut self, g: Vector3<f64>) {
+        self.sensor.set_gravity_base(g, self.tare_pose.as_ref());
     }
 
     fn transient(&self, t_ns: u64) -> bool {

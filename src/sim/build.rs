@@ -33,6 +33,7 @@ impl SimRobot {
         let cfg = &spec.roles;
         let n = model.dof();
         let q = check_options(cfg, n, &opts)?;
+        let (model, gravity) = tilted(model, gravity_of(&spec.model), opts.base_tilt_rad)?;
         let dt_ns = (1e9 / opts.physics_hz).round() as u64;
         let mut rng = SplitMix64::new(seed);
         let noise = opts.noise_scale;
@@ -65,7 +66,6 @@ impl SimRobot {
         let commands =
             CommandDecoder::new(cfg, db).map_err(|e| cfg_err("joint.drive", e.to_string()))?;
         let bus = robot_bus(cfg)?;
-        let gravity = gravity_of(&spec.model);
         let far = opts.far_distance_m;
         Ok(SimRobot {
             n,
@@ -120,6 +120,20 @@ fn check_options(cfg: &Roles, n: usize, opts: &SimOptions) -> Result<[f64; MAX_J
         return Err(cfg_err(
             "noise_scale",
             format!("{} is not finite and ≥ 0", opts.noise_scale),
+        ));
+    }
+    if opts
+        .base_tilt_rad
+        .iter()
+        .any(|a| !(a.is_finite() && a.abs() <= super::MAX_BASE_TILT_RAD))
+    {
+        return Err(cfg_err(
+            "base_tilt_rad",
+            format!(
+                "{:?} rad: each must be finite and within ±{}",
+                opts.base_tilt_rad,
+                super::MAX_BASE_TILT_RAD
+            ),
         ));
     }
     if !(opts.far_distance_m.is_finite() && opts.far_distance_m >= 0.0) {
@@ -474,6 +488,25 @@ fn heartbeat_streams(
         ));
     }
     Ok(())
+}
+
+/// The model and the gravity vector (base frame) of a base tilted by `[roll, pitch]`
+/// ([`SimOptions::base_tilt_rad`]): R⁻¹ g for R = Rx(roll)·Ry(pitch).
+fn tilted(
+    model: Box<dyn RobotModel>,
+    level: Vector3<f64>,
+    [roll, pitch]: [f64; 2],
+) -> Result<(std::sync::Arc<dyn RobotModel>, Vector3<f64>), SimError> {
+    let model: std::sync::Arc<dyn RobotModel> = std::sync::Arc::from(model);
+    if roll == 0.0 && pitch == 0.0 {
+        return Ok((model, level));
+    }
+    let r = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+    let g = r.inverse() * level;
+    let tilted = model
+        .with_gravity_vector(g)
+        .map_err(|e| cfg_err("base_tilt_rad", format!("a tilted base: {e}")))?;
+    Ok((tilted, g))
 }
 
 /// Index into `cfg.buses` of the bus the robot is on (its first joint's).

@@ -120,7 +120,16 @@ pub struct SimOptions {
     /// Distance of the human-distance sensor's person when no fault brings one closer, m
     /// (finite and ≥ 0; default 5).
     pub far_distance_m: f64,
+    /// The base's tilt, rad: a rotation about its x axis (roll), then about its y axis (pitch),
+    /// each within ±[`MAX_BASE_TILT_RAD`]; default level. Gravity in the base frame becomes
+    /// R⁻¹ g for R = Rx(roll)·Ry(pitch) (the base's orientation in the world), in the physics
+    /// and in what the IMU and the F/T sensor read: an arm on a slope or a mobile base. It
+    /// needs a model whose gravity vector can be set (a URDF chain).
+    pub base_tilt_rad: [f64; 2],
 }
+
+/// The largest base tilt [`SimOptions::base_tilt_rad`] takes, rad (about 29°).
+pub const MAX_BASE_TILT_RAD: f64 = 0.5;
 
 impl Default for SimOptions {
     fn default() -> Self {
@@ -129,6 +138,7 @@ impl Default for SimOptions {
             q0_rad: None,
             noise_scale: 1.0,
             far_distance_m: 5.0,
+            base_tilt_rad: [0.0, 0.0],
         }
     }
 }
@@ -187,7 +197,7 @@ pub struct SimStats {
 
 /// The simulated robot (see the module docs).
 pub struct SimRobot {
-    model: Box<dyn RobotModel>,
+    model: std::sync::Arc<dyn RobotModel>,
     n: usize,
     dt_ns: u64,
     t0_ns: Option<u64>,

@@ -86,8 +86,9 @@ fn nominal_demos_of_every_shipped_config_with_an_imu_agree() {
                 i.rate_max_rad_s < i.rate_limit_rad_s / 3.0,
                 "{p} seed {seed}: {i:?}"
             );
+            // A base IMU's tilt is the base's, not checked (arm6-fd: gateway/imu.rs).
             assert!(
-                i.tilt_max_rad > 0.0 && i.tilt_max_rad < i.tilt_limit_rad / 2.0,
+                (i.link == 0 || i.tilt_max_rad > 0.0) && i.tilt_max_rad < i.tilt_limit_rad / 2.0,
                 "{p} {i:?}"
             );
         }
@@ -153,4 +154,48 @@ fn a_stuck_gyro_is_detected_while_the_arm_moves() {
         );
         assert!(stop.ends_with("encoder slip or a broken IMU"), "{stop}");
     }
+}
+
+/// A base on a slope: arm6-fd has its IMU on the base (`base_imu`) and its simulated base
+/// tilted (`[sim] base_tilt_rad`). Before the drives are enabled the gateway takes gravity's
+/// direction from the IMU, within the accelerometer's bias of the sim's tilt, and the demo runs
+/// without a stop; the same arm assuming a level base (its IMU on link 3) is never enabled.
+#[test]
+fn a_base_imu_gives_the_gravity_of_a_tilted_base() {
+    let c = cfg(WITH_IMU[2]);
+    let [roll, pitch] = c.file.sim.base_tilt_rad.expect("arm6-fd's base is tilted");
+    let want = nalgebra::UnitQuaternion::from_euler_angles(roll, pitch, 0.0).inverse()
+        * nalgebra::Vector3::new(0.0, 0.0, -1.0);
+    for seed in [1, 2] {
+        let r = run(&c, seed, &[], 12.0);
+        assert_eq!(r.stop, None, "seed {seed}: a false stop");
+        assert_eq!(r.phase, Phase::Done, "seed {seed}");
+        let g = r.imu.base_gravity_m_s2.expect("the base IMU's gravity");
+        let g = nalgebra::Vector3::new(g[0], g[1], g[2]);
+        let err = g.normalize().angle(&want);
+        // The simulated accelerometer's bias is at most 0.05 m/s² per axis: 0.01 rad.
+        assert!(err < 0.01, "seed {seed}: {g} is {err} rad from {want}");
+        assert!((g.norm() - 9.81).abs() < 1e-6, "{g}");
+    }
+    let level = cangate::config::parse(
+        &std::fs::read_to_string(repo(WITH_IMU[2]))
+            .expect("config")
+            .replace("base_imu = true\n", "base_imu = false\n")
+            .replace("link = 0\n", "link = 3\n"),
+        &repo(WITH_IMU[2]),
+    )
+    .expect("config");
+    // With the IMU on link 3 instead, the model's level gravity disagrees with the tilt it
+    // measures: the check faults during the healthy interval, and the drives are never enabled.
+    let r = run(&level, 1, &[], 4.0);
+    assert_ne!(r.phase, Phase::Done, "{:?}", r.imu);
+    let f = r
+        .imu
+        .tilt_fault
+        .clone()
+        .unwrap_or_else(|| panic!("{:?}", r.imu));
+    assert!(
+        f.starts_with("plausibility: the IMU on link 3 disagrees: its tilt"),
+        "{f}"
+    );
 }
