@@ -7,6 +7,7 @@
 //! - [`socketcan`]: the Linux SocketCAN backend (real `canN` or `vcanN`).
 //! - [`load`]: worst-case frame times with bit stuffing, for bus-load budgets.
 //! - [`candump`]: the candump log format, read and write.
+//! - [`traffic`]: per-message traffic statistics (periods, jitter, measured load).
 
 pub mod bus;
 pub mod candump;
@@ -14,6 +15,7 @@ pub mod error;
 pub mod frame;
 pub mod load;
 pub mod socketcan;
+pub mod traffic;
 pub mod virtual_bus;
 
 pub use bus::{BusEvent, BusIoError, CanBus, Filter};
