@@ -51,6 +51,8 @@ fn main() -> ExitCode {
         Command::Resim(a) => app::resim::run(a),
         Command::Convert(a) => app::convert::run(a),
         Command::Drive(a) => app::drive::run(a),
+        Command::Stats(a) => app::stats::run(a),
+        Command::Monitor(a) => app::monitor::run(a),
     };
     match result {
         Ok(code) => ExitCode::from(code),

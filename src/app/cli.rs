@@ -44,6 +44,10 @@ pub enum Command {
     Drive(crate::app::drive::DriveArgs),
     /// Convert a candump log to MCAP or back.
     Convert(crate::app::convert::ConvertArgs),
+    /// Per-ID count, period p50/p99, jitter, gaps and measured bus load of a log, MCAP or bus.
+    Stats(crate::app::stats::StatsArgs),
+    /// A live table of the traffic, one line per message, decoded (like `cantools monitor`).
+    Monitor(crate::app::monitor::MonitorArgs),
 }
 
 #[cfg(test)]

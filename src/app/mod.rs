@@ -14,12 +14,14 @@ pub mod decode;
 pub mod drive;
 pub mod encode;
 pub mod model;
+pub mod monitor;
 pub mod realtime;
 pub mod record;
 pub mod replay;
 pub mod resim;
 pub mod run;
 pub mod sim;
+pub mod stats;
 pub mod summary;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
