@@ -24,8 +24,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use super::usage;
-use crate::can::traffic::{IdTraffic, Traffic};
 use crate::can::BusEvent;
+use crate::can::traffic::{IdTraffic, Traffic};
 use crate::clock::{Clock, SystemClock};
 use crate::dbc::Database;
 use crate::exit;
@@ -42,7 +42,11 @@ const PERIOD_WINDOW: usize = 1024;
 #[derive(clap::Args, Debug)]
 pub struct MonitorArgs {
     /// A candump log or MCAP recording, played at its recorded pace.
-    #[arg(value_name = "LOG|MCAP", required_unless_present = "bus", conflicts_with = "bus")]
+    #[arg(
+        value_name = "LOG|MCAP",
+        required_unless_present = "bus",
+        conflicts_with = "bus"
+    )]
     pub input: Option<PathBuf>,
     /// Watch these SocketCAN interfaces instead (repeatable).
     #[arg(long, value_name = "IFACE")]
@@ -323,14 +327,27 @@ fn signals_text(m: &crate::dbc::Message, e: &IdTraffic, d: &mut crate::dbc::Deco
         } else {
             format!(" {}", s.unit)
         };
-        out.push(format!("{}={}{unit}", s.name, v.value));
+        out.push(format!("{}={}{unit}", s.name, short(v.value)));
     }
     out.join(", ")
 }
 
+/// A value as the table shows it: integers whole, floats to 6 decimals without trailing
+/// zeros.
+fn short(v: crate::dbc::Value) -> String {
+    match v {
+        crate::dbc::Value::Int(i) => i.to_string(),
+        crate::dbc::Value::Float(x) if x.is_finite() => {
+            let t = format!("{x:.6}");
+            let t = t.trim_end_matches('0').trim_end_matches('.');
+            if t == "-0" { "0".into() } else { t.into() }
+        }
+        crate::dbc::Value::Float(x) => x.to_string(),
+    }
+}
+
 /// The column titles of the table.
-pub const COLUMNS: &str =
-    "BUS      ID       NAME                  COUNT   RATE Hz  JITTER µs   AGE s FLAG  DATA / SIGNALS";
+pub const COLUMNS: &str = "BUS      ID       NAME                  COUNT   RATE Hz  JITTER µs   AGE s FLAG  DATA / SIGNALS";
 
 /// A row's columns before its data, as the table prints them.
 pub fn row_prefix(r: &Row) -> String {

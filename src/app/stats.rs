@@ -32,7 +32,11 @@ use crate::record::logfile::{ReadError, ReadReport, read_frames};
 #[derive(clap::Args, Debug)]
 pub struct StatsArgs {
     /// A candump log (`candump -l`) or a cangate MCAP recording.
-    #[arg(value_name = "LOG|MCAP", required_unless_present = "bus", conflicts_with = "bus")]
+    #[arg(
+        value_name = "LOG|MCAP",
+        required_unless_present = "bus",
+        conflicts_with = "bus"
+    )]
     pub input: Option<PathBuf>,
     /// Listen on these SocketCAN interfaces instead (repeatable).
     #[arg(long, value_name = "IFACE")]
@@ -72,11 +76,7 @@ pub fn run(args: &StatsArgs) -> anyhow::Result<u8> {
         Some(path) => {
             let report = read_into(path, &mut traffic)?;
             let damaged = report_errors(path, &report);
-            let spans = traffic
-                .buses
-                .iter()
-                .map(|b| b.span_ns(b.last_ns))
-                .collect();
+            let spans = traffic.buses.iter().map(|b| b.span_ns(b.last_ns)).collect();
             let code = if damaged { exit::RUNTIME } else { exit::OK };
             (path.display().to_string(), spans, code)
         }
@@ -86,7 +86,11 @@ pub fn run(args: &StatsArgs) -> anyhow::Result<u8> {
                 eprintln!("error: {e}");
             }
             let spans = vec![span; traffic.buses.len()];
-            let code = if err.is_some() { exit::RUNTIME } else { exit::OK };
+            let code = if err.is_some() {
+                exit::RUNTIME
+            } else {
+                exit::OK
+            };
             (args.bus.join(","), spans, code)
         }
     };
@@ -337,8 +341,17 @@ pub fn to_table(t: &Traffic, spans: &[u64], db: Option<&Database>) -> String {
         let _ = writeln!(
             s,
             "  {:>8} {:<24} {:>8} {:>9} {:>10} {:>10} {:>10} {:>5} {:>4} {:>4} {:>7}",
-            "ID", "NAME", "COUNT", "RATE Hz", "P50 µs", "P99 µs", "JITTER µs", "GAPS", "DLC",
-            "DLC±", "LOAD %"
+            "ID",
+            "NAME",
+            "COUNT",
+            "RATE Hz",
+            "P50 µs",
+            "P99 µs",
+            "JITTER µs",
+            "GAPS",
+            "DLC",
+            "DLC±",
+            "LOAD %"
         );
         for e in b.ids.values() {
             let p = e.period_stats();

@@ -348,14 +348,8 @@ pub fn wire_time(frame: &Frame, opts: &TrafficOptions) -> (u32, f64) {
     let ext = frame.id().is_extended();
     match frame.kind() {
         FrameKind::Fd { brs, .. } => {
-            let us = load::frame_time_us(
-                ext,
-                true,
-                brs,
-                frame.len(),
-                opts.bitrate,
-                opts.data_bitrate,
-            );
+            let us =
+                load::frame_time_us(ext, true, brs, frame.len(), opts.bitrate, opts.data_bitrate);
             // Bits at the nominal rate that take the same time.
             let bits = (us * f64::from(opts.bitrate.max(1)) / 1e6).round() as u32;
             (bits, us * 1e3)
@@ -496,7 +490,10 @@ mod tests {
             let bits = classic_stuffed_bits(&f).expect("classic");
             let bare = if id.is_extended() { 67 } else { 47 } + 8 * len as u32;
             assert!(bits >= bare, "{f}: {bits} < {bare}");
-            assert!(bits <= load::classic_frame_bits(id.is_extended(), len), "{f}: {bits}");
+            assert!(
+                bits <= load::classic_frame_bits(id.is_extended(), len),
+                "{f}: {bits}"
+            );
         }
     }
 

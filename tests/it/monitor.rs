@@ -159,13 +159,21 @@ fn tmux_monitor_shows_decoded_rows_filters_pauses_and_restores_the_terminal() {
     // `icanon` and `echo`, not `-icanon` and `-echo`).
     let shell = format!(
         "cd {root} && {bin} monitor {log} --dbc dbc/robot.dbc; echo EXITED:$?; \
-         stty -a | tr ' ;' '\\n\\n' | grep -E '^-?(icanon|echo)$' | sed 's/^/MODE:/'; sleep 600",
+         stty -a | tr ' ;' '\\n\\n' | grep -E '^-?(icanon|echo)$' | sed 's/^/MODE:/'; echo CHECKED; sleep 600",
         root = root().display(),
         bin = env!("CARGO_BIN_EXE_cangate"),
         log = log.display()
     );
     t.cmd(&[
-        "new-session", "-d", "-s", "monitor", "-x", "220", "-y", "50", &shell,
+        "new-session",
+        "-d",
+        "-s",
+        "monitor",
+        "-x",
+        "220",
+        "-y",
+        "50",
+        &shell,
     ]);
     let s = t.wait_for("the decoded table", |s| {
         s.contains("Encoder_J1") && s.contains("DriveCmd_J1") && s.contains("Counts_J1=")
@@ -173,7 +181,11 @@ fn tmux_monitor_shows_decoded_rows_filters_pauses_and_restores_the_terminal() {
     assert!(s.contains("robot: load "), "{s}");
     assert!(s.contains("error frames"), "{s}");
     assert!(s.contains("PosCmd_J1=") && s.contains(" rad"), "{s}");
-    assert_eq!(t.cmd(&["display", "-p", "-t", "monitor", "#{alternate_on}"]).trim(), "1");
+    assert_eq!(
+        t.cmd(&["display", "-p", "-t", "monitor", "#{alternate_on}"])
+            .trim(),
+        "1"
+    );
 
     t.keys(&["/"]);
     t.keys(&["-l", "Encoder_J"]);
@@ -189,11 +201,22 @@ fn tmux_monitor_shows_decoded_rows_filters_pauses_and_restores_the_terminal() {
     t.wait_for("the paused marker", |s| s.contains("PAUSED"));
 
     t.keys(&["q"]);
-    let s = t.wait_for("the monitor to exit", |s| s.contains("EXITED:"));
+    let s = t.wait_for("the monitor to exit", |s| s.contains("CHECKED"));
     assert!(s.contains("EXITED:0"), "{s}");
     assert!(s.contains("MODE:icanon") && s.contains("MODE:echo"), "{s}");
-    assert!(!s.contains("MODE:-icanon") && !s.contains("MODE:-echo"), "{s}");
+    assert!(
+        !s.contains("MODE:-icanon") && !s.contains("MODE:-echo"),
+        "{s}"
+    );
     assert!(!s.contains("Encoder_J1"), "the table is gone: {s}");
-    assert_eq!(t.cmd(&["display", "-p", "-t", "monitor", "#{alternate_on}"]).trim(), "0");
-    assert_eq!(t.cmd(&["display", "-p", "-t", "monitor", "#{cursor_flag}"]).trim(), "1");
+    assert_eq!(
+        t.cmd(&["display", "-p", "-t", "monitor", "#{alternate_on}"])
+            .trim(),
+        "0"
+    );
+    assert_eq!(
+        t.cmd(&["display", "-p", "-t", "monitor", "#{cursor_flag}"])
+            .trim(),
+        "1"
+    );
 }

@@ -142,7 +142,10 @@ fn a_garbled_or_truncated_log_is_an_error_with_the_line_number() {
     let path = log.to_str().expect("utf-8");
     let (code, out, err) = cangate(&["stats", path, "--json"]);
     assert_eq!(code, Some(1), "{err}");
-    assert!(err.contains(&format!("error: {path}: line 3: bad CAN ID")), "{err}");
+    assert!(
+        err.contains(&format!("error: {path}: line 3: bad CAN ID")),
+        "{err}"
+    );
     assert!(err.contains(&format!("error: {path}: line 5:")), "{err}");
     assert!(!err.contains("panicked"), "{err}");
     // What could be read is still counted.
@@ -209,7 +212,7 @@ fn stats_of_a_cangate_run_recording_match_its_frames() {
 }
 
 /// python-can's candump reader (`can.io.CanutilsLogReader`, written by others) reads the same
-/// log; its per-(channel, ID) counts and median periods (nearest rank, in µs) agree with
+/// log; its per-(channel, ID) counts and period p50 and p99 (nearest rank, in µs) agree with
 /// `cangate stats --json`. The log is the recording of the demo run, converted.
 #[test]
 #[ignore = "needs python3 with python-can (pip install python-can): run by .ci/run"]
@@ -236,11 +239,13 @@ for m in can.io.CanutilsLogReader(sys.argv[1]):
     if key in last:
         periods.setdefault(key, []).append(round((m.timestamp - last[key]) * 1e6))
     last[key] = m.timestamp
-med = {}
+def rank(p, q):
+    return p[min(len(p), max(1, math.ceil(q * len(p)))) - 1]
+med, p99 = {}, {}
 for k, p in periods.items():
     p.sort()
-    med[k] = p[max(1, math.ceil(0.5 * len(p))) - 1]
-print(json.dumps({"counts": counts, "p50": med}))
+    med[k], p99[k] = rank(p, 0.5), rank(p, 0.99)
+print(json.dumps({"counts": counts, "p50": med, "p99": p99}))
 "#;
     let out = Command::new("python3")
         .arg("-c")
@@ -268,6 +273,11 @@ print(json.dumps({"counts": counts, "p50": med}))
                 e["period_us"]["p50"].as_f64(),
                 py["p50"][&key].as_f64(),
                 "median period of {key}"
+            );
+            assert_eq!(
+                e["period_us"]["p99"].as_f64(),
+                py["p99"][&key].as_f64(),
+                "p99 of the period of {key}"
             );
             n += 1;
         }
