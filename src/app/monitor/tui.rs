@@ -75,11 +75,9 @@ pub fn run(mut feed: Feed, view: &mut View) -> anyhow::Result<u8> {
     let mut frozen: Option<(u64, Vec<Row>)> = None;
     let mut ended = false;
     loop {
-        let (now, state) = if keys.paused {
-            (frozen.as_ref().map_or(0, |f| f.0), Pumped::More)
-        } else {
-            feed.pump(&mut view.traffic)
-        };
+        // Paused, live buses are still counted (a file's clock stands still): only the
+        // table is frozen.
+        let (now, state) = feed.pump(&mut view.traffic);
         match state {
             Pumped::End => ended = true,
             Pumped::Failed(e) => {
@@ -111,7 +109,7 @@ pub fn run(mut feed: Feed, view: &mut View) -> anyhow::Result<u8> {
             }
             if keys.paused && view.filter != filter_before {
                 // A filter applied while paused shows on the frozen table too.
-                let at = frozen.as_ref().map_or(0, |f| f.0);
+                let at = frozen.as_ref().map_or(now, |f| f.0);
                 frozen = Some((at, view.rows(at)));
             }
         }
