@@ -39,5 +39,6 @@ pub mod harness;
 pub mod joints;
 pub mod model;
 pub mod record;
+pub mod report;
 pub mod safety;
 pub mod sim;

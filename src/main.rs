@@ -50,6 +50,7 @@ fn main() -> ExitCode {
         Command::Replay(a) => app::replay::run(a),
         Command::Resim(a) => app::resim::run(a),
         Command::Convert(a) => app::convert::run(a),
+        Command::Report(a) => app::report::run(a),
         Command::Drive(a) => app::drive::run(a),
     };
     match result {

@@ -42,6 +42,8 @@ pub enum Command {
     Resim(crate::app::resim::ResimArgs),
     /// Commission one joint's drive: its status, clear a fault, or set its zero (the gateway not running).
     Drive(crate::app::drive::DriveArgs),
+    /// Write an HTML report (inline SVG) and its JSON twin from a recording (--iso9283: ISO 9283 figures).
+    Report(crate::app::report::ReportArgs),
     /// Convert a candump log to MCAP or back.
     Convert(crate::app::convert::ConvertArgs),
 }

@@ -17,6 +17,7 @@ pub mod model;
 pub mod realtime;
 pub mod record;
 pub mod replay;
+pub mod report;
 pub mod resim;
 pub mod run;
 pub mod sim;

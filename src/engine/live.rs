@@ -172,6 +172,8 @@ impl Loop<'_> {
             "t_ns": now,
             "lateness_us": Quantiles::of(&self.lateness),
             "compute_us": Quantiles::of(self.engine.compute()),
+            "lateness_hist_us": self.lateness.buckets_us(),
+            "compute_hist_us": self.engine.compute().buckets_us(),
             "overruns": self.overruns,
             "rx_dropped": dropped.iter().map(|d| d.load(Ordering::Relaxed)).sum::<u64>(),
         });

@@ -16,7 +16,7 @@ const GROUPS: &[&[&str]] = &[
     &["control", "fusion", "safety", "devices", "sim", "record"],
     &["config"],
     &["gateway"],
-    &["engine"],
+    &["engine", "report"],
     &["harness", "app"],
 ];
 

@@ -109,7 +109,7 @@ pub static WRENCH_SCHEMA: Schema = Schema {
 
 pub static TIMING_SCHEMA: Schema = Schema {
     name: "cangate.LoopTiming",
-    text: r#"{"title":"cangate.LoopTiming","description":"Wall-clock figures of the control loop since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"lateness_us":{"type":"object","properties":{"p50":{"type":"number"},"p99":{"type":"number"},"max":{"type":"number"}}},"compute_us":{"type":"object","properties":{"p50":{"type":"number"},"p99":{"type":"number"},"max":{"type":"number"}}},"overruns":{"type":"integer"},"rx_dropped":{"type":"integer"}},"required":["t_ns"]}"#,
+    text: r#"{"title":"cangate.LoopTiming","description":"Wall-clock figures of the control loop since the start, once a second","type":"object","properties":{"t_ns":{"type":"integer"},"lateness_us":{"type":"object","properties":{"p50":{"type":"number"},"p99":{"type":"number"},"max":{"type":"number"}}},"compute_us":{"type":"object","properties":{"p50":{"type":"number"},"p99":{"type":"number"},"max":{"type":"number"}}},"lateness_hist_us":{"type":"array","description":"the lateness histogram: [lower edge of a 1 us bucket, count] of the non-empty buckets","items":{"type":"array","items":{"type":"integer"}}},"compute_hist_us":{"type":"array","description":"the compute-time histogram, as lateness_hist_us","items":{"type":"array","items":{"type":"integer"}}},"overruns":{"type":"integer"},"rx_dropped":{"type":"integer"}},"required":["t_ns"]}"#,
 };
 
 /// foxglove.FrameTransforms, as Foxglove publishes its JSON schema.
