@@ -19,6 +19,7 @@
 //!   DBC;
 //! - [`gateway`]: the pure core: one [`gateway::Input`] in, an [`gateway::Outbox`] out;
 //! - [`engine`]: the one loop that drives it (live, resim), ports, the journal;
+//! - [`report`]: `cangate report`'s figures, HTML page and JSON twin, and ISO 9283 (ch. 15);
 //! - [`app`]: the command layer and composition root (one file per subcommand, the clap
 //!   definitions, the run summary); `harness` (hidden): test support (lockstep).
 

@@ -50,7 +50,11 @@ fn bitrates(cfg: &AttachedConfig) -> BTreeMap<String, Bitrates> {
         .buses
         .iter()
         .map(|b| {
-            let data = if b.fd { b.data_bitrate.unwrap_or(b.bitrate) } else { b.bitrate };
+            let data = if b.fd {
+                b.data_bitrate.unwrap_or(b.bitrate)
+            } else {
+                b.bitrate
+            };
             (
                 b.name.clone(),
                 Bitrates {

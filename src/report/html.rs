@@ -31,7 +31,12 @@ text-align:right}th{background:#f3f3f3}td:first-child,th:first-child{text-align:
 .note{color:#8a4b00}figure{margin:8px 0}";
 
 /// The series of joint `j` over time: (t, value) of `f(row)[j]`.
-fn series(d: &RunData, t0: u64, j: usize, f: fn(&super::data::StateRow) -> &[f64]) -> Vec<(f64, f64)> {
+fn series(
+    d: &RunData,
+    t0: u64,
+    j: usize,
+    f: fn(&super::data::StateRow) -> &[f64],
+) -> Vec<(f64, f64)> {
     let pts: Vec<(f64, f64)> = d
         .states
         .iter()
@@ -75,11 +80,21 @@ fn summary(out: &mut String, r: &Report) {
             if r.stops.is_empty() {
                 "none".into()
             } else {
-                r.stops.iter().map(|s| s.cause.clone()).collect::<Vec<_>>().join("; ")
+                r.stops
+                    .iter()
+                    .map(|s| s.cause.clone())
+                    .collect::<Vec<_>>()
+                    .join("; ")
             },
         ],
-        vec!["lateness p50 / p99 / max".into(), format!("{} µs", q(&r.lateness))],
-        vec!["compute p50 / p99 / max".into(), format!("{} µs", q(&r.compute))],
+        vec![
+            "lateness p50 / p99 / max".into(),
+            format!("{} µs", q(&r.lateness)),
+        ],
+        vec![
+            "compute p50 / p99 / max".into(),
+            format!("{} µs", q(&r.compute)),
+        ],
         vec!["drops (queue + recorder)".into(), r.drops.to_string()],
     ];
     for (j, name) in r.joints.iter().enumerate() {
@@ -111,7 +126,15 @@ fn summary(out: &mut String, r: &Report) {
         .collect();
     table(
         out,
-        &["bus", "frames rx", "frames tx", "dropped", "error frames", "load mean", "load max"],
+        &[
+            "bus",
+            "frames rx",
+            "frames tx",
+            "dropped",
+            "error frames",
+            "load mean",
+            "load max",
+        ],
         &rows,
     );
     if !r.stops.is_empty() {
@@ -128,7 +151,11 @@ fn summary(out: &mut String, r: &Report) {
                 ]
             })
             .collect();
-        table(out, &["t (s)", "category", "class", "cause", "latency (µs)"], &rows);
+        table(
+            out,
+            &["t (s)", "category", "class", "cause", "latency (µs)"],
+            &rows,
+        );
     }
 }
 
@@ -154,21 +181,38 @@ fn figures(out: &mut String, r: &Report, d: &RunData) -> Result<(), PlotError> {
                     title.as_str(),
                     "rad",
                     vec![
-                        Line { name: "reference", points: &reference },
-                        Line { name: "actual", points: &actual },
+                        Line {
+                            name: "reference",
+                            points: &reference,
+                        },
+                        Line {
+                            name: "actual",
+                            points: &actual,
+                        },
                     ],
                 ),
                 (
                     "tracking error (reference − actual)",
                     "rad",
-                    vec![Line { name: "error", points: &error }],
+                    vec![Line {
+                        name: "error",
+                        points: &error,
+                    }],
                 ),
             ],
             &marks,
         )?;
-        let _ = writeln!(out, "<h3>Joint {}</h3>\n<figure>{svg}</figure>", escape(name));
+        let _ = writeln!(
+            out,
+            "<h3>Joint {}</h3>\n<figure>{svg}</figure>",
+            escape(name)
+        );
     }
-    let t_ns: Vec<f64> = d.commands.iter().map(|c| c.t_ns.saturating_sub(t0) as f64 / 1e9).collect();
+    let t_ns: Vec<f64> = d
+        .commands
+        .iter()
+        .map(|c| c.t_ns.saturating_sub(t0) as f64 / 1e9)
+        .collect();
     let torques: Vec<Vec<(f64, f64)>> = (0..r.joints.len())
         .map(|j| {
             let pts: Vec<(f64, f64)> = d
@@ -186,7 +230,12 @@ fn figures(out: &mut String, r: &Report, d: &RunData) -> Result<(), PlotError> {
         .zip(&torques)
         .map(|(n, p)| Line { name: n, points: p })
         .collect();
-    let svg = plots::time_figure("torque", x, &[("torque command per joint", "N·m", lines)], &marks)?;
+    let svg = plots::time_figure(
+        "torque",
+        x,
+        &[("torque command per joint", "N·m", lines)],
+        &marks,
+    )?;
     let _ = writeln!(out, "<h2>Torque commands</h2>\n<figure>{svg}</figure>");
     Ok(())
 }
@@ -206,7 +255,10 @@ fn timing_and_load(out: &mut String, r: &Report) -> Result<(), PlotError> {
                 let _ = writeln!(out, "<figure>{svg}</figure>");
             }
             _ => {
-                let _ = writeln!(out, "<p class=\"note\">No {name} histogram in the recording.</p>");
+                let _ = writeln!(
+                    out,
+                    "<p class=\"note\">No {name} histogram in the recording.</p>"
+                );
             }
         }
     }
@@ -218,7 +270,10 @@ fn timing_and_load(out: &mut String, r: &Report) -> Result<(), PlotError> {
         .iter()
         .map(|(b, s)| (b.clone(), s.load.iter().map(|p| (p[0], p[1])).collect()))
         .collect();
-    let lines: Vec<Line<'_>> = pts.iter().map(|(n, p)| Line { name: n, points: p }).collect();
+    let lines: Vec<Line<'_>> = pts
+        .iter()
+        .map(|(n, p)| Line { name: n, points: p })
+        .collect();
     let pct = r.buses.values().all(|b| b.load_is_pct);
     let unit = if pct { "%" } else { "frames/s" };
     let window = r.buses.values().next().map_or(0.1, |b| b.load_window_s);
@@ -250,7 +305,10 @@ fn iso(out: &mut String, iso: &IsoReport) {
             let s = &p.stats;
             vec![
                 p.pose.clone(),
-                format!("{:.4}, {:.4}, {:.4}", p.command_m[0], p.command_m[1], p.command_m[2]),
+                format!(
+                    "{:.4}, {:.4}, {:.4}",
+                    p.command_m[0], p.command_m[1], p.command_m[2]
+                ),
                 s.position.n.to_string(),
                 mm(s.position.ap_xyz_m[0]),
                 mm(s.position.ap_xyz_m[1]),
@@ -269,16 +327,34 @@ fn iso(out: &mut String, iso: &IsoReport) {
     table(
         out,
         &[
-            "pose", "command (m)", "cycles", "AP_x (mm)", "AP_y (mm)", "AP_z (mm)", "AP_P (mm)",
-            "RP (mm)", "AP_a (mrad)", "AP_b (mrad)", "AP_c (mrad)", "max RP_abc (mrad)",
-            "settle (s)", "unsettled",
+            "pose",
+            "command (m)",
+            "cycles",
+            "AP_x (mm)",
+            "AP_y (mm)",
+            "AP_z (mm)",
+            "AP_P (mm)",
+            "RP (mm)",
+            "AP_a (mrad)",
+            "AP_b (mrad)",
+            "AP_c (mrad)",
+            "max RP_abc (mrad)",
+            "settle (s)",
+            "unsettled",
         ],
         &rows,
     );
     match (&iso.path, &iso.path_missing) {
         (Some(p), _) => table(
             out,
-            &["linear path", "length (mm)", "cycles", "planes", "AT_P (mm)", "RT_P (mm)"],
+            &[
+                "linear path",
+                "length (mm)",
+                "cycles",
+                "planes",
+                "AT_P (mm)",
+                "RT_P (mm)",
+            ],
             &[vec![
                 format!(
                     "({:.4}, {:.4}, {:.4}) → ({:.4}, {:.4}, {:.4})",
@@ -292,7 +368,11 @@ fn iso(out: &mut String, iso: &IsoReport) {
             ]],
         ),
         (None, Some(why)) => {
-            let _ = writeln!(out, "<p class=\"note\">No path figures: {}</p>", escape(why));
+            let _ = writeln!(
+                out,
+                "<p class=\"note\">No path figures: {}</p>",
+                escape(why)
+            );
         }
         (None, None) => {}
     }

@@ -71,10 +71,7 @@ pub struct PositionStats {
 }
 
 /// AP and RP of `attained` positions for the command position `command` (15.1, 15.3, 15.4).
-pub fn position_stats(
-    command: [f64; 3],
-    attained: &[[f64; 3]],
-) -> Result<PositionStats, IsoError> {
+pub fn position_stats(command: [f64; 3], attained: &[[f64; 3]]) -> Result<PositionStats, IsoError> {
     let what = "attained positions";
     if attained.len() < 2 {
         return Err(IsoError::TooFew {
@@ -83,7 +80,8 @@ pub fn position_stats(
         });
     }
     let pts: Vec<Vector3<f64>> = attained.iter().map(|p| Vector3::from(*p)).collect();
-    if pts.iter().any(|p| !p.iter().all(|x| x.is_finite())) || !command.iter().all(|x| x.is_finite())
+    if pts.iter().any(|p| !p.iter().all(|x| x.is_finite()))
+        || !command.iter().all(|x| x.is_finite())
     {
         return Err(IsoError::NotFinite { what });
     }
@@ -125,9 +123,15 @@ pub struct PoseStats {
 }
 
 /// AP and RP of attained tool poses for one command pose.
-pub fn pose_stats(command: &Isometry3<f64>, attained: &[Isometry3<f64>]) -> Result<PoseStats, IsoError> {
+pub fn pose_stats(
+    command: &Isometry3<f64>,
+    attained: &[Isometry3<f64>],
+) -> Result<PoseStats, IsoError> {
     let c = command.translation.vector;
-    let pos: Vec<[f64; 3]> = attained.iter().map(|p| p.translation.vector.into()).collect();
+    let pos: Vec<[f64; 3]> = attained
+        .iter()
+        .map(|p| p.translation.vector.into())
+        .collect();
     let position = position_stats(c.into(), &pos)?;
     let rc_inv = command.rotation.inverse();
     let dev: Vec<Vector3<f64>> = attained

@@ -42,7 +42,9 @@ pub const PATH_PLANES: usize = 9;
 /// Why the ISO figures cannot be computed.
 #[derive(Debug, thiserror::Error)]
 pub enum IsoRunError {
-    #[error("the trajectory has {0} dwells (two equal consecutive via points); the ISO 9283 cycle needs 5, P1–P5")]
+    #[error(
+        "the trajectory has {0} dwells (two equal consecutive via points); the ISO 9283 cycle needs 5, P1–P5"
+    )]
     TooFewDwells(usize),
     #[error("the model: {0}")]
     Model(#[from] ModelError),

@@ -230,7 +230,8 @@ impl Report {
     pub fn to_json(&self) -> String {
         // Plain data (strings, numbers, maps with string keys): serialization does not fail;
         // a non-finite float is written as null.
-        let mut s = serde_json::to_string_pretty(self).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
+        let mut s =
+            serde_json::to_string_pretty(self).unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"));
         s.push('\n');
         s
     }

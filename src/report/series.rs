@@ -159,7 +159,9 @@ mod tests {
         // 100 classic 8-byte standard frames (worst case 135 bits = 135 µs at 1 Mbit/s) in
         // the first 100 ms window: 13.5 %.
         let f = BusFrames {
-            frames: (0..100).map(|i| (i * 1_000_000, false, false, false, 8)).collect(),
+            frames: (0..100)
+                .map(|i| (i * 1_000_000, false, false, false, 8))
+                .collect(),
             rx: 100,
             ..BusFrames::default()
         };

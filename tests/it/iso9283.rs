@@ -4,13 +4,12 @@
 //! simulated robot, and a worse AP when the controller's gains are cut.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use cangate::model::RobotModel;
+use cangate::report::data::StateRow;
+use cangate::report::iso_run::{IsoReport, analyse};
 use cangate::report::iso9283::cube_points;
 use nalgebra::{Isometry3, Matrix6xX, Vector3, Vector6};
-
-const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
 
 fn shipped() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/iso9283.toml")
@@ -92,12 +91,23 @@ fn cycle(m: &dyn RobotModel) -> (Vec<Vec<f64>>, Vec<f64>) {
 fn toml_rows(pts: &[Vec<f64>], t: &[f64]) -> String {
     let rows: Vec<String> = pts
         .iter()
-        .map(|r| format!("  [{}],", r.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(", ")))
+        .map(|r| {
+            format!(
+                "  [{}],",
+                r.iter()
+                    .map(|v| format!("{v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })
         .collect();
     format!(
         "points_rad = [\n{}\n]\ntimes_s = [{}]",
         rows.join("\n"),
-        t.iter().map(|v| format!("{v}")).collect::<Vec<_>>().join(", ")
+        t.iter()
+            .map(|v| format!("{v}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     )
 }
 
@@ -113,4 +123,117 @@ fn the_shipped_cycle_is_the_test_cube_of_the_digest() {
         toml_rows(&pts, &t)
     );
     assert_eq!(tr.repeat, Some(30), "ISO 9283: 30 cycles");
+}
+
+/// The shipped config with `repeat` cycles and `edit` applied to its text.
+fn shortened(repeat: u32, edit: &dyn Fn(String) -> String) -> cangate::config::Loaded {
+    let text = std::fs::read_to_string(shipped()).expect("read the config");
+    assert!(text.contains("repeat = 30\n"));
+    let text = edit(text.replace("repeat = 30\n", &format!("repeat = {repeat}\n")));
+    cangate::config::parse(&text, &shipped()).expect("the edited config parses")
+}
+
+/// Runs `cycles` cycles of `cfg` on the lockstep pair (simulated clock, in process) and takes
+/// each tick's joint state as the journal writes it to `/gateway/joint_state`.
+fn run_cycles(cfg: &cangate::config::Loaded, cycles: u32) -> Vec<StateRow> {
+    use cangate::harness::lockstep::Lockstep;
+    let mut ls = Lockstep::new(cfg, 7, &[]).expect("lockstep");
+    let steps = ((9.5 * f64::from(cycles) + 2.0) * 4000.0) as u64;
+    let mut rows = Vec::new();
+    for _ in 0..steps {
+        if ls.step() {
+            let gw = ls.gw();
+            rows.push(StateRow {
+                t_ns: ls.t_ns,
+                name: Vec::new(),
+                position: gw.q().to_vec(),
+                velocity: gw.qd().to_vec(),
+                reference: gw.q_ref().to_vec(),
+                reference_velocity: gw.qd_ref().to_vec(),
+                error: Vec::new(),
+            });
+        }
+    }
+    assert!(
+        ls.gw().supervisor().stops().is_empty(),
+        "the cycle ran without a stop"
+    );
+    rows
+}
+
+fn iso_of(cfg: &cangate::config::Loaded, cycles: u32) -> IsoReport {
+    let model = cfg.file.model.build(cfg.base_dir()).expect("model");
+    let rows = run_cycles(cfg, cycles);
+    analyse(&cfg.file.trajectory.points_rad, model.as_ref(), &rows).expect("ISO figures")
+}
+
+fn worst_ap(r: &IsoReport) -> f64 {
+    r.poses
+        .iter()
+        .map(|p| p.stats.position.ap_m)
+        .fold(0.0, f64::max)
+}
+
+/// Two cycles of the 6-joint arm's dynamics on the lockstep pair, twice: minutes in a debug
+/// build (the URDF model's dynamics at 4 kHz), beyond the test suite's budget.
+#[test]
+#[ignore = "slow in debug (two 21 s lockstep runs of the 6-joint arm): cargo test --release -- --ignored iso_figures"]
+fn iso_figures_of_a_short_cycle_are_small_and_cut_gains_make_them_worse() {
+    let cycles = 2;
+    let nominal = iso_of(&shortened(cycles, &|t| t), cycles);
+    assert_eq!(nominal.cycles, cycles as usize, "{nominal:?}");
+    assert_eq!(nominal.poses.len(), 5);
+    for p in &nominal.poses {
+        let s = &p.stats.position;
+        assert_eq!((s.n, p.unsettled), (cycles as usize, 0), "{p:?}");
+        assert!(
+            s.ap_m.is_finite() && s.ap_m < 1e-3,
+            "{}: AP {} m",
+            p.pose,
+            s.ap_m
+        );
+        assert!(
+            s.rp_m.is_finite() && s.rp_m < 1e-4,
+            "{}: RP {} m",
+            p.pose,
+            s.rp_m
+        );
+    }
+    let path = nominal.path.as_ref().expect("the linear path's figures");
+    assert_eq!((path.stats.cycles, path.via_points), (cycles as usize, 12));
+    assert!(
+        path.stats.at_m.is_finite() && path.stats.at_m < 5e-3,
+        "{path:?}"
+    );
+    assert!(
+        path.stats.rt_m.is_finite() && path.stats.rt_m < 1e-3,
+        "{path:?}"
+    );
+    // The same cycle with the shoulder and elbow gains cut from ω = 30 to 10 rad/s (critically
+    // damped) and the wrists' drive stiffness to a fifth: the arm lands farther off.
+    let soft = |t: String| {
+        t.replace(
+            "kp_1_s2 = [900.0, 900.0, 900.0,",
+            "kp_1_s2 = [100.0, 100.0, 100.0,",
+        )
+        .replace("kd_1_s = [60.0, 60.0, 60.0,", "kd_1_s = [20.0, 20.0, 20.0,")
+        .replace(
+            "drive_kp_nm_rad = [0.0, 0.0, 0.0, 50.0, 55.0, 57.0]",
+            "drive_kp_nm_rad = [0.0, 0.0, 0.0, 10.0, 11.0, 11.4]",
+        )
+    };
+    let cfg = shortened(cycles, &soft);
+    assert!(cfg.text.contains("kp_1_s2 = [100.0") && cfg.text.contains("[0.0, 0.0, 0.0, 10.0"));
+    let worse = iso_of(&cfg, cycles);
+    eprintln!(
+        "worst AP: nominal {} m, soft gains {} m",
+        worst_ap(&nominal),
+        worst_ap(&worse)
+    );
+    assert!(
+        worst_ap(&worse) > 2.0 * worst_ap(&nominal),
+        "soft gains {} m vs nominal {} m",
+        worst_ap(&worse),
+        worst_ap(&nominal)
+    );
 }

@@ -2,7 +2,7 @@
 //! in `src/` is checked against the layer order
 //!
 //! `joints, clock, exit, files, can, dbc, model ← control, fusion, safety, devices, sim, record ←
-//! config ← gateway ← engine ← harness, app`
+//! config ← gateway ← engine, report ← harness, app`
 //!
 //! A module may use modules of its own group or of groups to its left, never to its right;
 //! nothing in the library uses `app` or `harness` except themselves (tests and benches do, and

@@ -83,7 +83,10 @@ fn a_constructed_cluster_has_its_offset_and_spread() {
     let s_c = d * (6.0f64 / 5.0).sqrt();
     assert!(close(s.ap_abc_rad[2], c0, 1e-12), "{s:?}");
     assert!(close(s.rp_abc_rad[2], 3.0 * s_c, 1e-12), "{s:?}");
-    assert!(s.ap_abc_rad[0].abs() < 1e-12 && s.rp_abc_rad[1].abs() < 1e-12, "{s:?}");
+    assert!(
+        s.ap_abc_rad[0].abs() < 1e-12 && s.rp_abc_rad[1].abs() < 1e-12,
+        "{s:?}"
+    );
 }
 
 /// Four cycles along A→B, each shifted by the offset o plus ±r across the path and sampled
@@ -126,7 +129,10 @@ fn too_few_or_bad_samples_are_errors_not_panics() {
         position_stats([0.0; 3], &[[f64::NAN, 0.0, 0.0], [0.0; 3]]),
         Err(IsoError::NotFinite { .. })
     ));
-    assert_eq!(path_stats([0.0; 3], [0.0; 3], &[], 9), Err(IsoError::EmptyPath));
+    assert_eq!(
+        path_stats([0.0; 3], [0.0; 3], &[], 9),
+        Err(IsoError::EmptyPath)
+    );
     assert!(path_stats([0.0; 3], [1.0, 0.0, 0.0], &[vec![]], 3).is_err());
 }
 
