@@ -167,7 +167,11 @@ fn attained(
     let Some(last) = rows.last() else {
         return Ok(None);
     };
-    let moving = |r: &StateRow| r.velocity.iter().any(|v| !(v.abs() < SETTLE_SPEED_RAD_S));
+    let moving = |r: &StateRow| {
+        r.velocity
+            .iter()
+            .any(|v| v.is_nan() || v.abs() >= SETTLE_SPEED_RAD_S)
+    };
     let from = rows.iter().rposition(moving).map_or(0, |i| i + 1);
     if from >= rows.len() || t(last) - t(&rows[from]) < SETTLED_MIN_S {
         return Ok(None);
@@ -191,13 +195,16 @@ fn position(p: &Isometry3<f64>) -> [f64; 3] {
     p.translation.vector.into()
 }
 
+/// The linear path: (the dwell slot it starts from, start, end, pass-through points).
+type Line = (usize, [f64; 3], [f64; 3], usize);
+
 /// The linear path's command line, or why there is none.
 fn path_line(
     points: &[Vec<f64>],
     dwells: &[usize],
     path: Option<(usize, usize)>,
     model: &dyn RobotModel,
-) -> Result<Result<(usize, [f64; 3], [f64; 3], usize), String>, IsoRunError> {
+) -> Result<Result<Line, String>, IsoRunError> {
     let Some((slot, via)) = path else {
         return Ok(Err(
             "the cycle has no linear path (a run of pass-through via points between two dwells after P5)".into(),
@@ -211,7 +218,7 @@ fn path_line(
     for (k, p) in points.iter().enumerate().take(kb).skip(ka + 1) {
         let x = nalgebra::Vector3::from(position(&model.forward_kinematics(p)?)) - va;
         let off = (x - u * x.dot(&u)).norm();
-        if !(off <= PATH_TOLERANCE_M) {
+        if off.is_nan() || off > PATH_TOLERANCE_M {
             return Ok(Err(format!(
                 "via point {k} is {:.2} mm off the straight line between the path's ends: not a linear path",
                 off * 1e3

@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 
 pub use data::RunData;
-pub use series::{bus_load, decimate, histogram_bins, latched_intervals};
+pub use series::{LOAD_WINDOW_NS, bus_load, decimate, histogram_bins, latched_intervals};
 
 /// The bit rates of a bus (from the recording's config), for its load.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
