@@ -18,6 +18,7 @@ pub mod monitor;
 pub mod realtime;
 pub mod record;
 pub mod replay;
+pub mod report;
 pub mod resim;
 pub mod run;
 pub mod sim;
