@@ -307,12 +307,13 @@ impl Loaded {
         )
     }
 
-    /// A DBC path, resolved.
+    /// A DBC path, resolved (below a built-in config's directory, with `..` taken out:
+    /// `<built-in>/dbc/robot.dbc`, see [`crate::files::embedded`]).
     pub fn resolve(&self, p: &Path) -> PathBuf {
         if p.is_absolute() {
             p.to_path_buf()
         } else {
-            self.base_dir().join(p)
+            crate::files::embedded::normalize(&self.base_dir().join(p))
         }
     }
 }

@@ -7,12 +7,16 @@
 //! - [`refuse_same_file`] refuses an output that resolves to one of the inputs (same device
 //!   and inode, after symlinks), before anything is opened for writing;
 //! - [`Output`] writes to a fresh temporary file in the target's directory and renames it into
-//!   place on [`Output::commit`]: an existing file survives a failed command.
+//!   place on [`Output::commit`]: an existing file survives a failed command;
+//! - a path under `<built-in>/` names a file built into the binary ([`embedded`]): the
+//!   readers here serve it from there, with the same bound.
 
 use std::fs::File;
 use std::io::Read;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
+
+pub mod embedded;
 
 /// The largest DBC file read (real ones are at most a few MB; the largest seen, 50 MB).
 pub const DBC_MAX: u64 = 64 << 20;
@@ -52,6 +56,9 @@ pub enum ReadError {
         /// The kind of file ("DBC file", "config file", ...).
         what: &'static str,
     },
+    /// A `<built-in>/` path that names no file built into the binary.
+    #[error(transparent)]
+    NotBuiltIn(#[from] embedded::NotBuiltIn),
 }
 
 /// What a file that is not a regular file is, for a message ("a directory", "a FIFO", ...).
@@ -91,14 +98,22 @@ pub fn open_regular(path: &Path) -> Result<(File, u64), ReadError> {
 
 /// Reads a regular file of at most `limit` bytes. The bound also holds for a file that grows
 /// while it is read.
+/// A `<built-in>/` path is served from the binary ([`embedded`]), with the same bound.
 pub fn read_capped(path: &Path, limit: u64, what: &'static str) -> Result<Vec<u8>, ReadError> {
-    let (file, size) = open_regular(path)?;
     let too_large = |size| ReadError::TooLarge {
         path: path.to_path_buf(),
         size,
         limit,
         what,
     };
+    if let Some(found) = embedded::lookup(path) {
+        let data = found?.data;
+        if data.len() as u64 > limit {
+            return Err(too_large(data.len() as u64));
+        }
+        return Ok(data.to_vec());
+    }
+    let (file, size) = open_regular(path)?;
     if size > limit {
         return Err(too_large(size));
     }
@@ -125,6 +140,15 @@ pub fn read_text_capped(path: &Path, limit: u64, what: &'static str) -> Result<S
             format!("not valid UTF-8 at byte {}", e.utf8_error().valid_up_to()),
         ),
     })
+}
+
+/// The whole of `path` (`std::fs::read`), or of the built-in file it names ([`embedded`]).
+pub fn read_all(path: &Path) -> std::io::Result<Vec<u8>> {
+    match embedded::lookup(path) {
+        Some(Ok(f)) => Ok(f.data.to_vec()),
+        Some(Err(e)) => Err(std::io::Error::new(std::io::ErrorKind::NotFound, e.why)),
+        None => std::fs::read(path),
+    }
 }
 
 /// True when `a` and `b` name the same file (device and inode, after symlinks). A path that

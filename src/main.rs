@@ -51,6 +51,7 @@ fn main() -> ExitCode {
         Command::Resim(a) => app::resim::run(a),
         Command::Convert(a) => app::convert::run(a),
         Command::Drive(a) => app::drive::run(a),
+        Command::Config(a) => app::config_cmd::run(a),
     };
     match result {
         Ok(code) => ExitCode::from(code),

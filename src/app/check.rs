@@ -191,8 +191,8 @@ fn print_margins(loaded: &Loaded, cfg: &Config, out: &mut String) {
 
 #[derive(clap::Args, Debug)]
 pub struct CheckArgs {
-    /// The config file.
-    #[arg(long, default_value = "config/gateway.toml")]
+    /// The config file (default: the built-in `config/gateway.toml`; `cangate config print`).
+    #[arg(long, default_value = crate::files::embedded::DEFAULT_CONFIG)]
     pub config: PathBuf,
 }
 

@@ -44,6 +44,8 @@ pub enum Command {
     Drive(crate::app::drive::DriveArgs),
     /// Convert a candump log to MCAP or back.
     Convert(crate::app::convert::ConvertArgs),
+    /// Write out the built-in default config (print), or it with its DBC and URDFs into a directory (init).
+    Config(crate::app::config_cmd::ConfigArgs),
 }
 
 #[cfg(test)]

@@ -36,8 +36,9 @@ pub struct DriveArgs {
     /// the drive's zero).
     #[arg(value_enum)]
     pub action: DriveAction,
-    /// The config file (the joint's drive, its bus and its ranges).
-    #[arg(long, value_name = "F", default_value = "config/gateway.toml")]
+    /// The config file (the joint's drive, its bus and its ranges; default: the built-in
+    /// `config/gateway.toml`).
+    #[arg(long, value_name = "F", default_value = crate::files::embedded::DEFAULT_CONFIG)]
     pub config: PathBuf,
     /// The joint whose drive to talk to, by its name in the config.
     #[arg(long, value_name = "NAME")]

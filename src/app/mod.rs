@@ -9,6 +9,7 @@
 
 pub mod check;
 pub mod cli;
+pub mod config_cmd;
 pub mod convert;
 pub mod decode;
 pub mod drive;

@@ -15,13 +15,9 @@ use crate::model::{LockedJoint, ModelConfig, RobotModel, UrdfModelConfig, locked
 /// Arguments of `cangate model`.
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct ModelArgs {
-    /// TOML config file with a `[model]` table (kind = "two_link" | "urdf").
-    #[arg(
-        long,
-        value_name = "F",
-        conflicts_with = "urdf",
-        required_unless_present = "urdf"
-    )]
+    /// TOML config file with a `[model]` table (kind = "two_link" | "urdf"); default, without
+    /// `--urdf`: the built-in `config/gateway.toml`.
+    #[arg(long, value_name = "F", conflicts_with = "urdf")]
     pub config: Option<PathBuf>,
     /// URDF file (a tree: the model is the chain from its root to the tool link).
     #[arg(long, value_name = "F")]
@@ -76,7 +72,11 @@ pub fn load_model_config(path: &Path) -> anyhow::Result<ModelConfig> {
 }
 
 fn build_model(args: &ModelArgs) -> anyhow::Result<Box<dyn RobotModel>> {
-    match (&args.config, &args.urdf) {
+    let default = args
+        .urdf
+        .is_none()
+        .then(|| PathBuf::from(crate::files::embedded::DEFAULT_CONFIG));
+    match (args.config.as_ref().or(default.as_ref()), &args.urdf) {
         (Some(cfg), None) => {
             for (flag, given) in [
                 ("--tool", args.tool.is_some()),

@@ -35,8 +35,8 @@ use terminal::{Terminal, watch_reset_key, watch_signals};
 
 #[derive(clap::Args, Debug)]
 pub struct RunArgs {
-    /// The config file.
-    #[arg(long, default_value = "config/gateway.toml")]
+    /// The config file (default: the built-in `config/gateway.toml`; `cangate config print`).
+    #[arg(long, default_value = crate::files::embedded::DEFAULT_CONFIG)]
     pub config: PathBuf,
     /// Stop (controlled) after this many seconds; default: when the trajectory is done.
     #[arg(long)]

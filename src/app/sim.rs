@@ -27,8 +27,9 @@ use crate::sim::runner::{RunStats, SocketCanPort, VirtualPort, run_realtime};
 /// Arguments of `cangate sim`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct SimArgs {
-    /// The config file (the robot's joints, sensors, DBC files and bus).
-    #[arg(long, value_name = "F", default_value = "config/gateway.toml")]
+    /// The config file (the robot's joints, sensors, DBC files and bus; default: the built-in
+    /// `config/gateway.toml`).
+    #[arg(long, value_name = "F", default_value = crate::files::embedded::DEFAULT_CONFIG)]
     pub config: PathBuf,
     /// Run on this SocketCAN interface (vcanN, canN) instead of the config's bus.
     #[arg(long, value_name = "IFACE")]

@@ -175,7 +175,7 @@ pub fn recording_options(
         data: loaded.text.clone().into_bytes(),
     }];
     let file = |p: std::path::PathBuf, media_type: &str| -> Result<AttachmentFile, OptionsError> {
-        let data = std::fs::read(&p).map_err(|source| OptionsError {
+        let data = crate::files::read_all(&p).map_err(|source| OptionsError {
             path: p.clone(),
             source,
         })?;
