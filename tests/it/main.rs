@@ -16,6 +16,7 @@ mod ft_compensation;
 mod fuzz;
 mod gateway;
 mod imu_fusion;
+mod install;
 mod layers;
 mod margins;
 mod memory;
