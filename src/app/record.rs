@@ -1,12 +1,16 @@
 //! `cangate record --bus IFACE... [-o F.mcap] [--dbc F...] [--duration S]`: every frame of the
 //! given SocketCAN buses into an MCAP file, without running the gateway. Stops at
 //! `--duration`, Ctrl-C, SIGTERM, SIGHUP or SIGQUIT, and always closes the file properly
-//! (summary and index).
+//! (summary and index). On a terminal, stderr shows the progress (to `--duration`, else a
+//! spinner) and the frames recorded so far.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use super::usage;
 use crate::can::CanBus;
@@ -81,8 +85,14 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         let handle = recorder
             .handle()
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
-        let mut tasks = spawn_readers(buses, &handle);
+        let frames = Arc::new(AtomicU64::new(0));
+        let mut tasks = spawn_readers(buses, &handle, &frames);
         drop(handle);
+        let bar = progress(
+            args.duration,
+            std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        );
+        let shown = tokio::spawn(show_progress(bar.clone(), frames));
         let stop = async {
             let dur = async {
                 match args.duration {
@@ -103,10 +113,43 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
             }
         };
         let bus_error = stop.await;
+        shown.abort();
+        bar.finish_and_clear();
         tasks.abort_all();
         while tasks.join_next().await.is_some() {}
         Ok(report(recorder, &output, bus_error))
     })
+}
+
+/// The progress shown on stderr while recording, drawn only when stderr is a `terminal`: a
+/// bar to `--duration` (in ms), else a spinner; the message counts the frames.
+fn progress(duration: Option<f64>, terminal: bool) -> ProgressBar {
+    let pb = match duration {
+        Some(d) => super::progress_bar((d * 1000.0) as u64, "recording"),
+        None => {
+            let pb = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr());
+            if let Ok(style) =
+                ProgressStyle::with_template("recording {spinner} {elapsed} {msg} (Ctrl-C stops)")
+            {
+                pb.set_style(style);
+            }
+            pb
+        }
+    };
+    if !terminal {
+        pb.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    pb
+}
+
+/// Updates `bar` five times a second: the time recorded and the frames so far.
+async fn show_progress(bar: ProgressBar, frames: Arc<AtomicU64>) {
+    let start = std::time::Instant::now();
+    loop {
+        bar.set_position(u64::try_from(start.elapsed().as_millis()).unwrap_or(u64::MAX));
+        bar.set_message(format!("{} frames", frames.load(Ordering::Relaxed)));
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
 }
 
 /// Closes the recording and says what it holds; the exit code.
@@ -197,19 +240,37 @@ fn open_buses(names: &[String]) -> anyhow::Result<Vec<SocketCanBus>> {
 fn spawn_readers(
     buses: Vec<SocketCanBus>,
     handle: &RecorderHandle,
+    frames: &Arc<AtomicU64>,
 ) -> tokio::task::JoinSet<Result<(), String>> {
     let mut tasks: tokio::task::JoinSet<Result<(), String>> = tokio::task::JoinSet::new();
     for mut bus in buses {
         let h = handle.clone();
         let name: Arc<str> = Arc::from(bus.name());
+        let frames = Arc::clone(frames);
         tasks.spawn(async move {
             loop {
                 match bus.recv().await {
-                    Ok(ev) => h.frame(&name, &ev, SystemClock.now_ns()),
+                    Ok(ev) => {
+                        frames.fetch_add(1, Ordering::Relaxed);
+                        h.frame(&name, &ev, SystemClock.now_ns());
+                    }
                     Err(e) => return Err(e.to_string()),
                 }
             }
         });
     }
     tasks
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_progress_is_hidden_when_stderr_is_not_a_terminal() {
+        assert!(progress(Some(2.0), false).is_hidden());
+        assert!(progress(None, false).is_hidden());
+        assert_eq!(progress(Some(2.5), false).length(), Some(2500));
+        assert_eq!(progress(None, false).length(), None);
+    }
 }

@@ -40,7 +40,12 @@ fn text(o: &Output) -> String {
 fn expect(bin: &Path, cwd: &Path, args: &[&str], code: i32) -> (Output, String) {
     let o = run(bin, cwd, args);
     let t = text(&o);
-    assert_eq!(o.status.code(), Some(code), "cangate {args:?} in {}: {t}", cwd.display());
+    assert_eq!(
+        o.status.code(),
+        Some(code),
+        "cangate {args:?} in {}: {t}",
+        cwd.display()
+    );
     (o, t)
 }
 
@@ -54,9 +59,17 @@ fn works_on_its_own(bin: &Path) {
     let here = cwd.path();
 
     let (_, t) = expect(bin, here, &["check"], 0);
-    assert!(t.contains("<built-in>/config/gateway.toml: ok: 2 joints"), "{t}");
+    assert!(
+        t.contains("<built-in>/config/gateway.toml: ok: 2 joints"),
+        "{t}"
+    );
 
-    let (_, t) = expect(bin, here, &["run", "--duration", "2", "--record", "r.mcap"], 0);
+    let (_, t) = expect(
+        bin,
+        here,
+        &["run", "--duration", "2", "--record", "r.mcap"],
+        0,
+    );
     assert!(t.contains("run completed after"), "{t}");
     assert!(t.contains("no stops"), "{t}");
 
@@ -64,19 +77,32 @@ fn works_on_its_own(bin: &Path) {
     let elsewhere = empty_dir();
     let rec = here.join("r.mcap");
     let rec = rec.to_str().expect("utf-8 path");
-    let (_, t) = expect(bin, elsewhere.path(), &["resim", rec, "--check", "-o", "again.mcap"], 0);
+    let (_, t) = expect(
+        bin,
+        elsewhere.path(),
+        &["resim", rec, "--check", "-o", "again.mcap"],
+        0,
+    );
     assert!(t.contains("with the recording's own config"), "{t}");
     assert!(t.contains("— identical"), "{t}");
 
     // The book's two-link arm at θ = (30°, 60°): the tool at (cos 30° + cos 90°, sin 30° + 1).
-    let (o, t) = expect(bin, here, &["model", "--q", "0.5235988,1.0471976", "--json"], 0);
+    let (o, t) = expect(
+        bin,
+        here,
+        &["model", "--q", "0.5235988,1.0471976", "--json"],
+        0,
+    );
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect(&t);
     let pose = matf(&v["tool_pose"]);
     assert!((pose[0][3] - 3f64.sqrt() / 2.0).abs() < 1e-6, "{t}");
     assert!((pose[1][3] - 1.5).abs() < 1e-6, "{t}");
 
     let (o, _) = expect(bin, here, &["config", "print"], 0);
-    assert!(o.stdout == checkout_config(), "config print differs from config/gateway.toml");
+    assert!(
+        o.stdout == checkout_config(),
+        "config print differs from config/gateway.toml"
+    );
     let printed = String::from_utf8(o.stdout).expect("utf-8");
     let loaded = cangate::config::parse(&printed, Path::new("printed.toml")).expect("parses");
     assert_eq!(loaded.file.joints.len(), 2);
@@ -84,7 +110,12 @@ fn works_on_its_own(bin: &Path) {
     let (_, t) = expect(bin, here, &["config", "init", "D"], 0);
     assert!(t.contains("wrote D/config/gateway.toml"), "{t}");
     assert!(t.contains("wrote D/dbc/robot.dbc"), "{t}");
-    let (_, t) = expect(bin, here, &["check", "--config", "D/config/gateway.toml"], 0);
+    let (_, t) = expect(
+        bin,
+        here,
+        &["check", "--config", "D/config/gateway.toml"],
+        0,
+    );
     assert!(t.contains("D/config/gateway.toml: ok: 2 joints"), "{t}");
 
     // A second init leaves an edited file alone and names it.
