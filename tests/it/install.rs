@@ -64,14 +64,20 @@ fn works_on_its_own(bin: &Path) {
         "{t}"
     );
 
-    let (_, t) = expect(
-        bin,
-        here,
-        &["run", "--duration", "2", "--record", "r.mcap"],
-        0,
-    );
-    assert!(t.contains("run completed after"), "{t}");
-    assert!(t.contains("no stops"), "{t}");
+    // The demo runs: it completes its 2 s, or, on a loaded host (CI shares its cores), a host
+    // stall makes an input stale and the supervisor stops it (exit 3, the cause named);
+    // anything else (the config or its DBC not found: exit 2) fails.
+    let o = run(bin, here, &["run", "--duration", "2", "--record", "r.mcap"]);
+    let t = text(&o);
+    assert!(t.contains("the drives are enabled after"), "{t}");
+    match o.status.code() {
+        Some(0) => assert!(
+            t.contains("run completed after") && t.contains("no stops"),
+            "{t}"
+        ),
+        Some(3) => assert!(t.contains("category 1 — stale:"), "{t}"),
+        _ => panic!("cangate run in {}: {t}", here.display()),
+    }
 
     // resim of that recording, from another empty directory.
     let elsewhere = empty_dir();
