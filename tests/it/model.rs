@@ -243,11 +243,17 @@ fn model_command_usage_errors_name_flag_or_file() {
         ..Default::default()
     });
     assert!(e.contains("--urdf") && e.contains("missing.urdf"), "{e}");
-    let e = err_text(&ModelArgs {
-        q: vec![0.0],
+    // Neither flag: the built-in default config, the checkout's config/gateway.toml.
+    let default = run_json(&ModelArgs {
+        q: vec![0.5, 1.0],
+        json: true,
         ..Default::default()
     });
-    assert!(e.contains("exactly one"), "{e}");
+    let checkout = ModelArgs {
+        config: Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml")),
+        ..args_config(&[0.5, 1.0])
+    };
+    assert_eq!(default, run_json(&checkout));
     let mut both = args_config(&[0.0, 0.0]);
     both.urdf = Some(fixture("urdf/arm6.urdf"));
     assert!(err_text(&both).contains("exactly one"));
@@ -294,7 +300,9 @@ fn model_args_parse_with_clap() {
     let c =
         Cli::try_parse_from(["x", "--urdf", "a.urdf", "--q", "-0.5,1,2", "--json"]).expect("parse");
     assert_eq!(c.m.q, vec![-0.5, 1.0, 2.0]);
-    assert!(Cli::try_parse_from(["x", "--q", "1"]).is_err());
+    // Neither --urdf nor --config: the built-in default config.
+    let c = Cli::try_parse_from(["x", "--q", "1"]).expect("parse");
+    assert!(c.m.config.is_none() && c.m.urdf.is_none());
     assert!(Cli::try_parse_from(["x", "--urdf", "a", "--config", "b", "--q", "1"]).is_err());
 }
 
