@@ -54,6 +54,7 @@ fn main() -> ExitCode {
         Command::Drive(a) => app::drive::run(a),
         Command::Stats(a) => app::stats::run(a),
         Command::Monitor(a) => app::monitor::run(a),
+        Command::Config(a) => app::config_cmd::run(a),
     };
     match result {
         Ok(code) => ExitCode::from(code),

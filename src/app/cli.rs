@@ -50,6 +50,8 @@ pub enum Command {
     Stats(crate::app::stats::StatsArgs),
     /// A live table of the traffic, one line per message, decoded (like `cantools monitor`).
     Monitor(crate::app::monitor::MonitorArgs),
+    /// Write out the built-in default config (print), or it with its DBC and URDFs into a directory (init).
+    Config(crate::app::config_cmd::ConfigArgs),
 }
 
 #[cfg(test)]

@@ -17,6 +17,7 @@ mod fuzz;
 mod gateway;
 mod imu_fusion;
 mod iso9283;
+mod install;
 mod layers;
 mod margins;
 mod memory;
