@@ -13,6 +13,7 @@ pub mod convert;
 pub mod decode;
 pub mod drive;
 pub mod encode;
+pub mod live;
 pub mod model;
 pub mod realtime;
 pub mod record;

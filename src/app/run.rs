@@ -74,6 +74,8 @@ pub struct RunArgs {
     /// runs on unrecorded; `stop` ends the run with a controlled stop (exit 1).
     #[arg(long, value_enum, default_value_t = OnRecordFailure::Continue)]
     pub on_record_failure: OnRecordFailure,
+    #[command(flatten)]
+    pub live: super::live::LiveArgs,
 }
 
 /// What a recording that fails during the run does to the run.
@@ -107,6 +109,8 @@ pub struct RunOptions {
     pub wait_for_reset: bool,
     /// What a failed recording does to the run.
     pub on_record_failure: OnRecordFailure,
+    /// The live view's tee (`--live`): the journal's messages go to it too.
+    pub live: Option<super::live::LiveTee>,
 }
 
 impl Default for RunOptions {
@@ -121,6 +125,7 @@ impl Default for RunOptions {
             startup_timeout_s: 5.0,
             wait_for_reset: false,
             on_record_failure: OnRecordFailure::Continue,
+            live: None,
         }
     }
 }
@@ -133,6 +138,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         Some(p) => Some(SummaryFile::create(p)?),
         None => None,
     };
+    // The live view listens before the run starts (a port already taken is exit 2).
+    let live = super::live::Live::start(
+        &args.live,
+        Some(Arc::new(loaded.database()?)),
+        Some(crate::engine::journal::JOINT_STATE_TOPIC),
+    )?;
     let stop = StopRequest::default();
     watch_signals(stop.clone())?;
     let record = if args.no_record {
@@ -154,9 +165,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         wait_for_reset: args.wait_reset,
         on_record_failure: args.on_record_failure,
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        live: live.as_ref().map(super::live::Live::tee),
         ..RunOptions::default()
     };
     let summary = run_gateway(&loaded, &config, &opts, stop)?;
+    let live_line = live.map(super::live::Live::finish);
     // From here on, nothing changes how the run ended: a summary file or a stdout that cannot
     // be written is reported, and the exit code stays the outcome's (an E-stop is still 4).
     // The JSON first: a closed stdout must not lose it.
@@ -165,7 +178,9 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     }
     let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
     let mut out = std::io::stdout().lock();
-    let printed = print_summary(&mut out, &summary, &names).and_then(|()| out.flush());
+    let printed = print_summary(&mut out, &summary, &names)
+        .and_then(|()| live_line.map_or(Ok(()), |l| writeln!(out, "{l}")))
+        .and_then(|()| out.flush());
     // A reader that went away (`cangate run | head -1`) is not an error at all.
     if let Err(e) = printed
         && e.kind() != std::io::ErrorKind::BrokenPipe
@@ -196,6 +211,7 @@ fn checked(args: &RunArgs) -> anyhow::Result<(Loaded, Config)> {
             ))
         })?;
     }
+    super::live::checked_addr(&args.live)?;
     let loaded = crate::config::load(&args.config).map_err(|e| usage(e.to_string()))?;
     let report = crate::config::check::check(&loaded);
     let mut config = match report.config {
@@ -288,9 +304,8 @@ pub fn run_gateway(
     let recorder = start_recorder(loaded, opts, t0, &db, record_failed.clone())?;
     let bus_names: Vec<String> = cfg.buses.iter().map(|b| b.name.clone()).collect();
     let joint_names: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
-    let journal = recorder
-        .as_ref()
-        .and_then(Recorder::handle)
+    let handle = recorder.as_ref().and_then(Recorder::handle);
+    let journal = super::live::handle(handle, opts.live.as_ref())
         .map(|h| Journal::new(h, &bus_names, &joint_names));
     let mut engine = Engine::new(gw, journal);
     let live_opts = live_options(cfg, opts, bus_names);

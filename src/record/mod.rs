@@ -7,7 +7,11 @@
 //! - [`mcap_read`]: walking an MCAP file record by record past damage.
 //! - [`recorder`]: the MCAP writer thread behind a bounded, never-blocking queue.
 //! - [`replay`]: the replay scheduler.
+//! - `live_sink` (feature `live`): the recorder's messages served over the Foxglove
+//!   WebSocket protocol.
 
+#[cfg(feature = "live")]
+pub mod live_sink;
 pub mod logfile;
 pub mod mcap_read;
 pub mod mcap_sink;

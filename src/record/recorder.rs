@@ -33,6 +33,7 @@ use crate::dbc::Database;
 use crate::files::Output;
 
 /// Messages for the writer thread.
+#[derive(Clone)]
 pub enum RecMsg {
     Frame {
         bus: Arc<str>,
@@ -164,22 +165,51 @@ pub struct Recorder {
 /// A cheap handle for the tasks that feed the recorder.
 #[derive(Clone)]
 pub struct RecorderHandle {
-    tx: SyncSender<RecMsg>,
+    /// `None`: no file, only the tee (a run with `--no-record --live`).
+    tx: Option<SyncSender<RecMsg>>,
     dropped: Arc<AtomicU64>,
     lossless: bool,
+    tee: Option<Arc<dyn Tee>>,
+}
+
+/// A second consumer of every message the recorder is handed (the live view,
+/// `record/live_sink.rs`). `offer` is called on the sender's thread and must never block: it
+/// queues a copy or counts it as dropped.
+pub trait Tee: Send + Sync {
+    fn offer(&self, msg: &RecMsg);
 }
 
 impl RecorderHandle {
+    /// A handle that writes no file and hands every message to `tee` only.
+    pub fn tee_only(tee: Arc<dyn Tee>) -> RecorderHandle {
+        RecorderHandle {
+            tx: None,
+            dropped: Arc::new(AtomicU64::new(0)),
+            lossless: false,
+            tee: Some(tee),
+        }
+    }
+
+    /// This handle, also handing every message to `tee`.
+    pub fn with_tee(mut self, tee: Arc<dyn Tee>) -> RecorderHandle {
+        self.tee = Some(tee);
+        self
+    }
+
     /// Queues a message. A live recorder never blocks: a full queue counts the message as
     /// dropped. A lossless one waits for room.
     pub fn send(&self, msg: RecMsg) {
+        if let Some(t) = &self.tee {
+            t.offer(&msg);
+        }
+        let Some(tx) = &self.tx else { return };
         if self.lossless {
-            if self.tx.send(msg).is_err() {
+            if tx.send(msg).is_err() {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
             }
             return;
         }
-        match self.tx.try_send(msg) {
+        match tx.try_send(msg) {
             Ok(()) => {}
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
@@ -344,9 +374,10 @@ impl Recorder {
     /// A handle to feed the recorder from other tasks.
     pub fn handle(&self) -> Option<RecorderHandle> {
         self.tx.as_ref().map(|tx| RecorderHandle {
-            tx: tx.clone(),
+            tx: Some(tx.clone()),
             dropped: self.dropped.clone(),
             lossless: self.lossless,
+            tee: None,
         })
     }
 
