@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use super::usage;
 use crate::dbc::Database;
-use crate::record::recorder::{RecorderHandle, Tee};
+use crate::record::recorder::{RecorderHandle, Schema, Tee};
 
 /// The address `--live` serves on without one.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
@@ -90,16 +90,22 @@ pub struct Live {
 impl Live {
     /// Starts the live view when `--live` was given (`args` checked by [`checked_addr`]), with
     /// decoded signals of `database`'s frames and a `foxglove.JointStates` copy of
-    /// `joint_state_topic`. A port already taken is bad usage (exit 2).
+    /// `joint_state_topic`, and `channels` advertised from the start. A port already taken is
+    /// bad usage (exit 2).
     pub fn start(
         args: &LiveArgs,
         database: Option<Arc<Database>>,
         joint_state_topic: Option<&str>,
+        channels: &[(&str, &Schema)],
     ) -> anyhow::Result<Option<Live>> {
         let Some(addr) = checked_addr(args)? else {
             return Ok(None);
         };
-        Self::start_on(addr, args, database, joint_state_topic).map(Some)
+        let channels = channels
+            .iter()
+            .map(|(t, s)| (t.to_string(), s.name.to_string(), s.text.to_string()))
+            .collect();
+        Self::start_on(addr, args, database, joint_state_topic, channels).map(Some)
     }
 
     #[cfg(feature = "live")]
@@ -108,6 +114,7 @@ impl Live {
         args: &LiveArgs,
         database: Option<Arc<Database>>,
         joint_state_topic: Option<&str>,
+        channels: Vec<(String, String, String)>,
     ) -> anyhow::Result<Live> {
         use crate::record::live_sink::{LiveError, LiveSink, LiveSinkOptions};
         let sink = LiveSink::start(LiveSinkOptions {
@@ -117,6 +124,7 @@ impl Live {
             database,
             joint_state_topic: joint_state_topic.map(str::to_string),
             backlog: 1024,
+            channels,
         })
         .map_err(|e| match e {
             e @ LiveError::Start { .. } => usage(e.to_string()),
@@ -132,6 +140,7 @@ impl Live {
         _args: &LiveArgs,
         _database: Option<Arc<Database>>,
         _joint_state_topic: Option<&str>,
+        _channels: Vec<(String, String, String)>,
     ) -> anyhow::Result<Live> {
         Err(usage("--live: this binary was built without the live view"))
     }

@@ -30,6 +30,8 @@ pub struct RecordArgs {
     /// Stop after this many seconds.
     #[arg(long)]
     pub duration: Option<f64>,
+    #[command(flatten)]
+    pub live: super::live::LiveArgs,
 }
 
 pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
@@ -43,17 +45,20 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
     for b in &args.bus {
         super::check_bus_name(b)?;
     }
+    super::live::checked_addr(&args.live)?;
     let (attachments, database) = load_dbc(&args.dbc)?;
     let t0 = SystemClock.now_ns();
     let output = args
         .output
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("cangate-{}.mcap", t0 / 1_000_000_000)));
+    // The live view's runtime is its own: started, and stopped, outside this one.
+    let live = super::live::Live::start(&args.live, database.clone(), None, &[])?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
-    rt.block_on(async {
+    let code = rt.block_on(async {
         let buses = open_buses(&args.bus)?;
         let mut meta = BTreeMap::new();
         meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
@@ -65,7 +70,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
             queue: 1 << 16,
             t0_ns: t0,
             lossless: false,
-            database,
+            database: database.clone(),
         };
         let on_failure = Box::new(|e: &crate::record::recorder::RecordError| {
             eprintln!("error: recording failed: {e}; recording stops");
@@ -80,6 +85,8 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         };
         let handle = recorder
             .handle()
+            .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
+        let handle = super::live::handle(Some(handle), live.as_ref().map(super::live::Live::tee).as_ref())
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
         let mut tasks = spawn_readers(buses, &handle);
         drop(handle);
@@ -105,8 +112,12 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         let bus_error = stop.await;
         tasks.abort_all();
         while tasks.join_next().await.is_some() {}
-        Ok(report(recorder, &output, bus_error))
-    })
+        Ok::<u8, anyhow::Error>(report(recorder, &output, bus_error))
+    })?;
+    if let Some(l) = live {
+        println!("{}", l.finish());
+    }
+    Ok(code)
 }
 
 /// Closes the recording and says what it holds; the exit code.
@@ -142,7 +153,7 @@ fn report(recorder: Recorder, output: &std::path::Path, bus_error: Option<String
 }
 
 /// The DBC files `paths`, as recording attachments and loaded (none: no database).
-fn load_dbc(
+pub(super) fn load_dbc(
     paths: &[PathBuf],
 ) -> anyhow::Result<(Vec<AttachmentFile>, Option<Arc<crate::dbc::Database>>)> {
     let mut attachments = Vec::new();

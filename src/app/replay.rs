@@ -3,6 +3,7 @@
 //! their recorded times scaled by `--rate`, scheduled on absolute deadlines.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use super::convert::{input_err, report_damage};
 use super::{parse_filter, progress_bar, usage};
@@ -38,18 +39,36 @@ pub struct ReplayArgs {
     /// Stop this many seconds after the first frame.
     #[arg(long)]
     pub end: Option<f64>,
+    /// DBC files: the live view (--live) also serves the frames they describe decoded.
+    #[arg(long, requires = "live")]
+    pub dbc: Vec<PathBuf>,
+    #[command(flatten)]
+    pub live: super::live::LiveArgs,
 }
 
 /// Recorded bus index → open interface.
 struct Buses {
     route: Vec<Option<usize>>,
     out: Vec<SocketCanBus>,
+    /// The live view's feed and the recorded buses' names (`--live`).
+    live: Option<(crate::record::recorder::RecorderHandle, Vec<Arc<str>>)>,
 }
 
 impl ReplaySink for Buses {
     fn send(&mut self, bus: u16, frame: &Frame) -> Result<bool, BusIoError> {
         match self.route.get(usize::from(bus)).copied().flatten() {
-            Some(i) => self.out[i].try_send(frame).map(|()| true),
+            Some(i) => {
+                self.out[i].try_send(frame)?;
+                if let Some((h, names)) = &self.live
+                    && let Some(name) = names.get(usize::from(bus))
+                {
+                    use crate::clock::Clock as _;
+                    let now = crate::clock::SystemClock.now_ns();
+                    let ev = crate::can::BusEvent::Frame(frame.with_timestamp(now));
+                    h.frame_dir(name, &ev, crate::record::raw_json::Direction::Tx, now);
+                }
+                Ok(true)
+            }
             None => Ok(false),
         }
     }
@@ -89,6 +108,8 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
         .collect::<Result<Vec<_>, _>>()
         .map_err(usage)?;
     let maps = parse_maps(&args.map)?;
+    super::live::checked_addr(&args.live)?;
+    let (_, database) = super::record::load_dbc(&args.dbc)?;
     let mut rec = Recording::default();
     let report = read_frames(&args.input, |bus, ev, t| {
         rec.push(bus, ev, t);
@@ -100,12 +121,18 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
     })?;
     let damaged = report_damage(&args.input, &report);
 
+    // The live view's runtime is its own: started, and stopped, outside this one.
+    let live = super::live::Live::start(&args.live, database, None, &[])?;
     // Route each recorded bus to an interface, opening each interface once.
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
-    let _guard = rt.enter();
+    let guard = rt.enter();
     let mut sink = open_routes(args, &maps, &rec)?;
+    sink.live = live.as_ref().and_then(|l| {
+        let h = super::live::handle(None, Some(&l.tee()))?;
+        Some((h, rec.buses.iter().map(|b| Arc::from(b.as_str())).collect()))
+    });
     let opts = ReplayOptions {
         rate: args.rate,
         loops: args.loops,
@@ -120,6 +147,11 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
     })?;
     pb.finish_and_clear();
     print_summary(&summary);
+    drop(sink);
+    drop(guard);
+    if let Some(l) = live {
+        println!("{}", l.finish());
+    }
     Ok(if damaged { exit::RUNTIME } else { exit::OK })
 }
 
@@ -175,5 +207,9 @@ fn open_routes(
         };
         out.push(SocketCanBus::open(name, &opts)?);
     }
-    Ok(Buses { route, out })
+    Ok(Buses {
+        route,
+        out,
+        live: None,
+    })
 }

@@ -143,6 +143,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         &args.live,
         Some(Arc::new(loaded.database()?)),
         Some(crate::engine::journal::JOINT_STATE_TOPIC),
+        &live_channels(),
     )?;
     let stop = StopRequest::default();
     watch_signals(stop.clone())?;
@@ -188,6 +189,19 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         eprintln!("error: writing the summary: {e}");
     }
     Ok(summary.exit_code())
+}
+
+/// The journal's channels the live view advertises before their first message.
+fn live_channels() -> Vec<(&'static str, &'static crate::record::recorder::Schema)> {
+    use crate::engine::journal as j;
+    vec![
+        (j::JOINT_STATE_TOPIC, &j::JOINT_STATE_SCHEMA),
+        (j::COMMAND_TOPIC, &j::COMMAND_SCHEMA),
+        (j::SAFETY_TOPIC, &j::SAFETY_SCHEMA),
+        (j::METRICS_TOPIC, &j::METRICS_SCHEMA),
+        (j::TIMING_TOPIC, &j::TIMING_SCHEMA),
+        (j::TF_TOPIC, &j::TF_SCHEMA),
+    ]
 }
 
 /// The arguments and the config, checked: bad usage (exit 2) is found here, before anything

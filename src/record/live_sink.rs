@@ -58,6 +58,9 @@ pub struct LiveSinkOptions {
     pub joint_state_topic: Option<String>,
     /// The server's queue per client, messages (its oldest dropped when full).
     pub backlog: usize,
+    /// Channels advertised from the start (topic, schema name, JSON schema), before their
+    /// first message (a topic that may stay silent, such as the safety events).
+    pub channels: Vec<(String, String, String)>,
 }
 
 /// What the sink did.
@@ -156,6 +159,9 @@ impl LiveSink {
         });
         let closed = Arc::new(AtomicBool::new(false));
         let mut serving = Serving::new(ctx, &o);
+        for (topic, name, schema) in &o.channels {
+            let _ = serving.channel(&Arc::from(topic.as_str()), name, schema);
+        }
         let thread = std::thread::Builder::new()
             .name("live".into())
             .spawn({
@@ -211,6 +217,13 @@ impl LiveSink {
             dropped: self.dropped(),
             subscriptions: self.subscriptions.0.load(Ordering::Relaxed),
         }
+    }
+}
+
+impl Drop for LiveSink {
+    /// A sink never finished (the command failed) still ends its thread.
+    fn drop(&mut self) {
+        self.closed.store(true, Ordering::Relaxed);
     }
 }
 
