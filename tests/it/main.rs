@@ -17,6 +17,7 @@ mod fuzz;
 mod gateway;
 mod imu_fusion;
 mod layers;
+mod live;
 mod margins;
 mod memory;
 mod model;

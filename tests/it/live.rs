@@ -1,0 +1,243 @@
+//! `--live`: the Foxglove WebSocket live view of `cangate run` (src/app/live.rs,
+//! src/record/live_sink.rs). The protocol is checked by a Python client written from the
+//! protocol's description with the `websockets` package (tests/python/live_client.py); the
+//! tests here check the address rule and that a client that never reads does not stop a run.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::Path;
+use std::process::{Child, ChildStderr, Command, Stdio};
+use std::time::Duration;
+
+const CANGATE: &str = env!("CARGO_BIN_EXE_cangate");
+
+#[test]
+fn live_on_an_address_other_than_loopback_is_refused_without_allow_remote() {
+    let d = tempfile::tempdir().expect("tempdir");
+    let rec = d.path().join("run.mcap");
+    let out = Command::new(CANGATE)
+        .args(["run", "--live", "0.0.0.0:8765", "--duration", "1", "--record"])
+        .arg(&rec)
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--live 0.0.0.0:8765: not a loopback address")
+            && err.contains("--live-allow-remote"),
+        "{err}"
+    );
+    assert!(!rec.exists(), "nothing is recorded after bad usage");
+    let out = Command::new(CANGATE)
+        .args(["run", "--live", "robot:8765", "--duration", "1", "--no-record"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected IP:PORT"));
+}
+
+/// `cangate run --live 127.0.0.1:0 --duration S --no-record` on the built-in robot; the child
+/// and the URL it printed. Its stderr is drained on a thread afterwards.
+fn start_live_run(duration_s: &str) -> (Child, String) {
+    let mut child = Command::new(CANGATE)
+        .args(["run", "--config", "config/gateway.toml"])
+        .args(["--live", "127.0.0.1:0", "--duration", duration_s, "--no-record"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cangate starts");
+    let stderr: ChildStderr = child.stderr.take().expect("stderr");
+    let mut lines = BufReader::new(stderr).lines();
+    let mut seen = Vec::new();
+    let url = loop {
+        match lines.next() {
+            Some(Ok(l)) => {
+                if let Some(u) = l.strip_prefix("live: ") {
+                    break u.to_string();
+                }
+                seen.push(l);
+            }
+            _ => panic!("no `live: ws://…` line on stderr: {seen:?}"),
+        }
+    };
+    std::thread::spawn(move || for _ in lines {});
+    (child, url)
+}
+
+/// Waits for the run (a run of a few seconds that has not ended after a minute is killed: a
+/// loop blocked by a client); its exit code and stdout (the summary).
+fn finish(mut child: Child) -> (Option<i32>, String) {
+    let mut stdout = child.stdout.take().expect("stdout");
+    let reader = std::thread::spawn(move || {
+        let mut out = String::new();
+        let _ = stdout.read_to_string(&mut out);
+        out
+    });
+    let mut status = None;
+    for _ in 0..600 {
+        if let Some(s) = child.try_wait().expect("wait") {
+            status = Some(s);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let Some(status) = status else {
+        let _ = child.kill();
+        let _ = child.wait();
+        panic!("the run did not end within a minute: something blocked its loop");
+    };
+    (status.code(), reader.join().expect("stdout reader"))
+}
+
+/// A masked client text frame (RFC 6455 §5.2; a zero key leaves the payload as it is).
+fn ws_text(payload: &[u8]) -> Vec<u8> {
+    let mut f = vec![0x81];
+    match payload.len() {
+        n if n < 126 => f.push(0x80 | n as u8),
+        n => {
+            f.push(0x80 | 126);
+            f.extend_from_slice(&(n as u16).to_be_bytes());
+        }
+    }
+    f.extend_from_slice(&[0, 0, 0, 0]);
+    f.extend_from_slice(payload);
+    f
+}
+
+#[test]
+fn a_client_that_subscribes_and_never_reads_does_not_stop_the_run() {
+    let (child, url) = start_live_run("3");
+    let hostport = url.strip_prefix("ws://").expect("ws url");
+    let mut s = TcpStream::connect(hostport).expect("connect");
+    let req = format!(
+        "GET / HTTP/1.1\r\nHost: {hostport}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+         Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+         Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+    );
+    s.write_all(req.as_bytes()).expect("upgrade request");
+    // Every channel id the server may have made (ids it does not have are refused in a status
+    // message, which this client does not read either).
+    let subs: Vec<String> = (1..=64)
+        .map(|i| format!("{{\"id\":{i},\"channelId\":{i}}}"))
+        .collect();
+    let sub = format!(
+        "{{\"op\":\"subscribe\",\"subscriptions\":[{}]}}",
+        subs.join(",")
+    );
+    // Give the server a moment to finish the handshake before the frame.
+    std::thread::sleep(Duration::from_millis(300));
+    s.write_all(&ws_text(sub.as_bytes())).expect("subscribe");
+    // Never read: the server's queue for this client fills and drops its oldest messages.
+    let (code, out) = finish(child);
+    drop(s);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("  no stops"), "{out}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("live view "))
+        .unwrap_or_else(|| panic!("no live view line in {out}"));
+    assert!(line.contains(" subscriptions"), "{line}");
+    assert!(!line.contains(" 0 subscriptions"), "the subscribe was not seen: {line}");
+}
+
+/// The median of the differences of `t`, ns.
+fn median_period(t: &[u64]) -> f64 {
+    let mut d: Vec<u64> = t.windows(2).map(|w| w[1].saturating_sub(w[0])).collect();
+    d.sort_unstable();
+    d.get(d.len() / 2).copied().unwrap_or(0) as f64
+}
+
+#[test]
+#[ignore = "needs python3 with websockets (pip install websockets): .ci/run runs it with --ignored python_"]
+fn python_foxglove_client_gets_joint_states_at_the_control_rate_and_tf_per_link() {
+    let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/gateway.toml");
+    let loaded = cangate::config::load(&cfg).expect("config");
+    let config = cangate::config::check::check(&loaded)
+        .config
+        .expect("valid config");
+    let joints: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
+    let (child, url) = start_live_run("3");
+    let client = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/live_client.py");
+    let py = Command::new("python3")
+        .arg(&client)
+        .args([url.as_str(), "20", "/gateway/joint_state", "/tf"])
+        .output()
+        .expect("python3 runs");
+    let (code, out) = finish(child);
+    assert!(
+        py.status.success(),
+        "the Python client failed (pip install websockets): {}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("  no stops"), "a client attached caused a stop: {out}");
+    let v: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the client");
+    assert_eq!(v["subprotocol"], "foxglove.sdk.v1");
+    assert_eq!(v["server"]["name"], "cangate");
+    assert_eq!(v["server"]["capabilities"], serde_json::json!([]), "read-only");
+    for (topic, schema) in [
+        ("/gateway/joint_state", "cangate.JointState"),
+        ("/gateway/command", "cangate.JointCommand"),
+        ("/safety/events", "cangate.SafetyEvent"),
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/joint_states", "foxglove.JointStates"),
+        ("/can/robot/raw", "cangate.CanFrame"),
+    ] {
+        let ch = &v["channels"][topic];
+        assert_eq!(ch["schemaName"], schema, "{topic}: {ch}");
+        assert_eq!(ch["schemaEncoding"], "jsonschema", "{topic}");
+        assert_eq!(ch["encoding"], "json", "{topic}");
+    }
+    // Joint states: the config's joints, at the control rate (log times).
+    let js = &v["topics"]["/gateway/joint_state"];
+    let t: Vec<u64> = js["log_times"]
+        .as_array()
+        .expect("log times")
+        .iter()
+        .filter_map(serde_json::Value::as_u64)
+        .collect();
+    assert!(t.len() >= 500, "only {} joint states", t.len());
+    let want = 1e9 / config.control_rate_hz;
+    let got = median_period(&t);
+    assert!(
+        (got - want).abs() <= 0.05 * want,
+        "joint state period {got} ns, the control period is {want} ns"
+    );
+    for p in js["payloads"].as_array().expect("payloads") {
+        let names: Vec<&str> = p["name"]
+            .as_array()
+            .expect("names")
+            .iter()
+            .filter_map(serde_json::Value::as_str)
+            .collect();
+        assert_eq!(names, joints, "{p}");
+        assert_eq!(p["position"].as_array().map(Vec::len), Some(joints.len()));
+    }
+    // /tf: one transform per link and the tool, about 50 times a second.
+    let tf = &v["topics"]["/tf"];
+    let payloads = tf["payloads"].as_array().expect("tf payloads");
+    assert!(payloads.len() >= 20, "only {} /tf messages", payloads.len());
+    let mut frames: Vec<String> = (1..=joints.len()).map(|k| format!("link{k}")).collect();
+    frames.push("tool".into());
+    for p in payloads {
+        let children: Vec<&str> = p["transforms"]
+            .as_array()
+            .expect("transforms")
+            .iter()
+            .map(|x| x["child_frame_id"].as_str().unwrap_or(""))
+            .collect();
+        assert_eq!(children, frames, "{p}");
+    }
+    let t: Vec<u64> = tf["log_times"]
+        .as_array()
+        .expect("log times")
+        .iter()
+        .filter_map(serde_json::Value::as_u64)
+        .collect();
+    let got = median_period(&t);
+    assert!(
+        (18e6..=25e6).contains(&got),
+        "/tf period {got} ns, not about 20 ms"
+    );
+}
