@@ -228,6 +228,9 @@ fn python_foxglove_client_gets_joint_states_at_the_control_rate_and_tf_per_link(
             .map(|x| x["child_frame_id"].as_str().unwrap_or(""))
             .collect();
         assert_eq!(children, frames, "{p}");
+        for x in p["transforms"].as_array().expect("transforms") {
+            assert_eq!(x["parent_frame_id"], "base", "{p}");
+        }
     }
     let t: Vec<u64> = tf["log_times"]
         .as_array()
@@ -240,4 +243,62 @@ fn python_foxglove_client_gets_joint_states_at_the_control_rate_and_tf_per_link(
         (18e6..=25e6).contains(&got),
         "/tf period {got} ns, not about 20 ms"
     );
+}
+
+/// The shipped Foxglove layout (config/foxglove/cangate.json) names only what the live view
+/// serves: every plotted path is a field of its channel's schema, the safety panel shows
+/// `/safety/events`, the 3D view follows the frame `/tf` is given in, and every panel the
+/// layout tree places has a config.
+#[test]
+fn the_foxglove_layout_names_only_served_topics_and_fields() {
+    use cangate::engine::journal as j;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/foxglove/cangate.json");
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).expect("the layout")).expect("JSON");
+    let schemas = [
+        (j::JOINT_STATE_TOPIC, j::JOINT_STATE_SCHEMA.text),
+        (j::COMMAND_TOPIC, j::COMMAND_SCHEMA.text),
+    ];
+    let panels = v["configById"].as_object().expect("configById");
+    let mut plotted = 0;
+    for (id, cfg) in panels {
+        if id.starts_with("Plot!") {
+            for p in cfg["paths"].as_array().expect("paths") {
+                let value = p["value"].as_str().expect("a path");
+                let (topic, field) = value.split_once('.').expect("TOPIC.FIELD");
+                let field = field.split('[').next().unwrap_or(field);
+                let (_, schema) = schemas
+                    .iter()
+                    .find(|(t, _)| *t == topic)
+                    .unwrap_or_else(|| panic!("{id}: {topic} is not served"));
+                let s: serde_json::Value = serde_json::from_str(schema).expect("schema");
+                assert!(
+                    s["properties"].get(field).is_some(),
+                    "{id}: {value}: no field {field} in {topic}"
+                );
+                plotted += 1;
+            }
+        }
+    }
+    assert!(plotted >= 6, "{plotted} plotted paths");
+    assert_eq!(
+        panels["RawMessages!safety"]["topicPath"],
+        j::SAFETY_TOPIC
+    );
+    assert_eq!(panels["3D!arm"]["followTf"], "base");
+    fn leaves<'a>(n: &'a serde_json::Value, out: &mut Vec<&'a str>) {
+        match n {
+            serde_json::Value::String(s) => out.push(s),
+            _ => {
+                leaves(&n["first"], out);
+                leaves(&n["second"], out);
+            }
+        }
+    }
+    let mut placed = Vec::new();
+    leaves(&v["layout"], &mut placed);
+    assert_eq!(placed.len(), panels.len(), "{placed:?}");
+    for p in placed {
+        assert!(panels.contains_key(p), "{p} has no config");
+    }
 }
