@@ -86,8 +86,11 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         let handle = recorder
             .handle()
             .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
-        let handle = super::live::handle(Some(handle), live.as_ref().map(super::live::Live::tee).as_ref())
-            .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
+        let handle = super::live::handle(
+            Some(handle),
+            live.as_ref().map(super::live::Live::tee).as_ref(),
+        )
+        .ok_or_else(|| anyhow::anyhow!("recorder closed"))?;
         let mut tasks = spawn_readers(buses, &handle);
         drop(handle);
         let stop = async {

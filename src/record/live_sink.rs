@@ -6,7 +6,7 @@
 //! It is fed as a [`Tee`] of a [`RecorderHandle`](super::recorder::RecorderHandle): every
 //! message the recorder is handed is offered to the sink too, which copies it into its own
 //! bounded queue with `try_send` (a full queue counts the message in [`LiveStats::dropped`]) and
-//! returns. A thread of its own, `live`, takes the queue, encodes what some client subscribed
+//! returns; while no client is connected it copies nothing. A thread of its own, `live`, takes the queue, encodes what some client subscribed
 //! to and hands it to the server, whose tasks run on a one-worker runtime (`live-ws`). So
 //! neither the control thread nor a bus task ever encodes, waits on a socket or takes the
 //! server's locks. The server keeps a queue per client and drops a slow client's oldest
@@ -92,10 +92,15 @@ pub enum LiveError {
 struct Feed {
     tx: SyncSender<RecMsg>,
     dropped: AtomicU64,
+    watch: Arc<Watch>,
 }
 
 impl Tee for Feed {
+    /// With no client connected nothing is copied (the sender does no more than a load).
     fn offer(&self, msg: &RecMsg) {
+        if self.watch.clients.load(Ordering::Relaxed) == 0 {
+            return;
+        }
         match self.tx.try_send(msg.clone()) {
             Ok(()) => {}
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
@@ -105,13 +110,27 @@ impl Tee for Feed {
     }
 }
 
-/// Counts subscriptions (the server calls it on its own tasks; it must not block).
+/// Counts clients and subscriptions (the server calls it on its own tasks; it must not
+/// block).
 #[derive(Default)]
-struct Subscriptions(AtomicU64);
+struct Watch {
+    clients: AtomicU64,
+    subscriptions: AtomicU64,
+}
 
-impl ServerListener for Subscriptions {
+impl ServerListener for Watch {
     fn on_subscribe(&self, _client: Client, _channel: ChannelView) {
-        self.0.fetch_add(1, Ordering::Relaxed);
+        self.subscriptions.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn on_client_connect(&self) {
+        self.clients.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn on_client_disconnect(&self) {
+        let _ = self
+            .clients
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1));
     }
 }
 
@@ -121,7 +140,7 @@ pub struct LiveSink {
     closed: Arc<AtomicBool>,
     thread: Option<JoinHandle<u64>>,
     server: Option<WebSocketServerHandle>,
-    subscriptions: Arc<Subscriptions>,
+    watch: Arc<Watch>,
     rt: Option<tokio::runtime::Runtime>,
     addr: SocketAddr,
 }
@@ -137,12 +156,12 @@ impl LiveSink {
             .build()
             .map_err(LiveError::Spawn)?;
         let ctx = Context::new();
-        let subscriptions = Arc::new(Subscriptions::default());
+        let watch = Arc::new(Watch::default());
         let server = foxglove::WebSocketServer::new()
             .name("cangate")
             .bind(o.addr.ip().to_string(), o.addr.port())
             .context(&ctx)
-            .listener(subscriptions.clone())
+            .listener(watch.clone())
             .message_backlog_size(o.backlog.max(1))
             .tokio_runtime(rt.handle());
         let server = rt
@@ -156,6 +175,7 @@ impl LiveSink {
         let feed = Arc::new(Feed {
             tx,
             dropped: AtomicU64::new(0),
+            watch: watch.clone(),
         });
         let closed = Arc::new(AtomicBool::new(false));
         let mut serving = Serving::new(ctx, &o);
@@ -174,7 +194,7 @@ impl LiveSink {
             closed,
             thread: Some(thread),
             server: Some(server),
-            subscriptions,
+            watch,
             rt: Some(rt),
             addr,
         })
@@ -215,7 +235,7 @@ impl LiveSink {
         LiveStats {
             served,
             dropped: self.dropped(),
-            subscriptions: self.subscriptions.0.load(Ordering::Relaxed),
+            subscriptions: self.watch.subscriptions.load(Ordering::Relaxed),
         }
     }
 }
@@ -227,6 +247,9 @@ impl Drop for LiveSink {
     }
 }
 
+/// A channel served at most once a period: the channel and the log time of the last message.
+type Decimated = (Arc<RawChannel>, u64);
+
 /// The sink thread's state: the channels made so far, the decoder and the decimation.
 struct Serving {
     ctx: Arc<Context>,
@@ -235,12 +258,12 @@ struct Serving {
     raw_topics: HashMap<Arc<str>, Arc<str>>,
     /// Per (raw topic, CAN ID with bit 31 for extended): the message's channel and the log
     /// time of the last one served.
-    signals: HashMap<(Arc<str>, u32), Option<(Arc<RawChannel>, u64)>>,
+    signals: HashMap<(Arc<str>, u32), Option<Decimated>>,
     database: Option<Arc<Database>>,
     decoded: Option<Decoded>,
     period_ns: u64,
     joint_state_topic: Option<String>,
-    joint_states: Option<(Arc<RawChannel>, u64)>,
+    joint_states: Option<Decimated>,
     buf: Vec<u8>,
     served: u64,
 }
@@ -498,7 +521,8 @@ mod tests {
 
     #[test]
     fn a_joint_state_becomes_foxglove_joint_states() {
-        let j = br#"{"t_ns":2500000000,"name":["a","b"],"position":[0.5,null],"velocity":[1.0,2.0]}"#;
+        let j =
+            br#"{"t_ns":2500000000,"name":["a","b"],"position":[0.5,null],"velocity":[1.0,2.0]}"#;
         let out = joint_states_json(j).expect("converted");
         let v: serde_json::Value = serde_json::from_slice(&out).expect("json");
         assert_eq!(v["timestamp"]["sec"], 2);
@@ -514,9 +538,11 @@ mod tests {
     #[test]
     fn a_full_queue_counts_and_never_blocks() {
         let (tx, _rx) = sync_channel(2);
+        let watch = Arc::new(Watch::default());
         let feed = Feed {
             tx,
             dropped: AtomicU64::new(0),
+            watch: watch.clone(),
         };
         let msg = RecMsg::Json {
             topic: Arc::from("/t"),
@@ -526,9 +552,16 @@ mod tests {
             publish_time_ns: 1,
             json: b"{}".to_vec(),
         };
+        // No client: nothing is copied.
+        feed.offer(&msg);
+        assert_eq!(feed.dropped.load(Ordering::Relaxed), 0);
+        watch.on_client_connect();
         for _ in 0..5 {
             feed.offer(&msg);
         }
         assert_eq!(feed.dropped.load(Ordering::Relaxed), 3);
+        watch.on_client_disconnect();
+        watch.on_client_disconnect();
+        assert_eq!(watch.clients.load(Ordering::Relaxed), 0);
     }
 }

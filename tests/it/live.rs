@@ -16,7 +16,14 @@ fn live_on_an_address_other_than_loopback_is_refused_without_allow_remote() {
     let d = tempfile::tempdir().expect("tempdir");
     let rec = d.path().join("run.mcap");
     let out = Command::new(CANGATE)
-        .args(["run", "--live", "0.0.0.0:8765", "--duration", "1", "--record"])
+        .args([
+            "run",
+            "--live",
+            "0.0.0.0:8765",
+            "--duration",
+            "1",
+            "--record",
+        ])
         .arg(&rec)
         .output()
         .expect("runs");
@@ -29,7 +36,14 @@ fn live_on_an_address_other_than_loopback_is_refused_without_allow_remote() {
     );
     assert!(!rec.exists(), "nothing is recorded after bad usage");
     let out = Command::new(CANGATE)
-        .args(["run", "--live", "robot:8765", "--duration", "1", "--no-record"])
+        .args([
+            "run",
+            "--live",
+            "robot:8765",
+            "--duration",
+            "1",
+            "--no-record",
+        ])
         .output()
         .expect("runs");
     assert_eq!(out.status.code(), Some(2));
@@ -41,7 +55,13 @@ fn live_on_an_address_other_than_loopback_is_refused_without_allow_remote() {
 fn start_live_run(duration_s: &str) -> (Child, String) {
     let mut child = Command::new(CANGATE)
         .args(["run", "--config", "config/gateway.toml"])
-        .args(["--live", "127.0.0.1:0", "--duration", duration_s, "--no-record"])
+        .args([
+            "--live",
+            "127.0.0.1:0",
+            "--duration",
+            duration_s,
+            "--no-record",
+        ])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -138,7 +158,10 @@ fn a_client_that_subscribes_and_never_reads_does_not_stop_the_run() {
         .find(|l| l.starts_with("live view "))
         .unwrap_or_else(|| panic!("no live view line in {out}"));
     assert!(line.contains(" subscriptions"), "{line}");
-    assert!(!line.contains(" 0 subscriptions"), "the subscribe was not seen: {line}");
+    assert!(
+        !line.contains(" 0 subscriptions"),
+        "the subscribe was not seen: {line}"
+    );
 }
 
 /// The median of the differences of `t`, ns.
@@ -171,11 +194,18 @@ fn python_foxglove_client_gets_joint_states_at_the_control_rate_and_tf_per_link(
         String::from_utf8_lossy(&py.stderr)
     );
     assert_eq!(code, Some(0), "{out}");
-    assert!(out.contains("  no stops"), "a client attached caused a stop: {out}");
+    assert!(
+        out.contains("  no stops"),
+        "a client attached caused a stop: {out}"
+    );
     let v: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the client");
     assert_eq!(v["subprotocol"], "foxglove.sdk.v1");
     assert_eq!(v["server"]["name"], "cangate");
-    assert_eq!(v["server"]["capabilities"], serde_json::json!([]), "read-only");
+    assert_eq!(
+        v["server"]["capabilities"],
+        serde_json::json!([]),
+        "read-only"
+    );
     for (topic, schema) in [
         ("/gateway/joint_state", "cangate.JointState"),
         ("/gateway/command", "cangate.JointCommand"),
@@ -281,10 +311,7 @@ fn the_foxglove_layout_names_only_served_topics_and_fields() {
         }
     }
     assert!(plotted >= 6, "{plotted} plotted paths");
-    assert_eq!(
-        panels["RawMessages!safety"]["topicPath"],
-        j::SAFETY_TOPIC
-    );
+    assert_eq!(panels["RawMessages!safety"]["topicPath"], j::SAFETY_TOPIC);
     assert_eq!(panels["3D!arm"]["followTf"], "base");
     fn leaves<'a>(n: &'a serde_json::Value, out: &mut Vec<&'a str>) {
         match n {
