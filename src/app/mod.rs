@@ -14,6 +14,7 @@ pub mod convert;
 pub mod decode;
 pub mod drive;
 pub mod encode;
+pub mod live;
 pub mod model;
 pub mod monitor;
 pub mod realtime;

@@ -19,6 +19,7 @@ mod imu_fusion;
 mod iso9283;
 mod install;
 mod layers;
+mod live;
 mod margins;
 mod memory;
 mod model;
