@@ -212,10 +212,11 @@ fn arm6_myactuator() -> TempConfig {
                 "drive_kd_nm_s_rad = [0.0, 0.0, 0.0, 4.8, 4.8, 4.8]",
                 "drive_kd_nm_s_rad = [5.0, 5.0, 5.0, 4.8, 4.8, 4.8]",
             ),
+            ("freshness_factor = 20.0", "freshness_factor = 3.0"),
+            ("freshness_floor_ms = 20.0", "freshness_floor_ms = 2000.0"),
             (
-                "healthy_interval_ms = 500.0",
-                "healthy_interval_ms = 500.0\nfreshness_factor = 3.0\n\
-                 freshness_floor_ms = 2000.0\nfreshness_ceiling_ms = 4000.0",
+                "freshness_ceiling_ms = 50.0",
+                "freshness_ceiling_ms = 4000.0",
             ),
             (
                 "collision_threshold_nm = [20.0, 26.0, 15.0, 6.0, 6.0, 6.0]",
@@ -349,8 +350,13 @@ async fn vcan_profiles_myactuator_drive_clear_and_zero_send_the_documented_frame
         d[0] = b0;
         d
     };
-    // Clear, of an over-current ("level 1": only a restart clears it): 0x80 shutdown, then
-    // 0x76 system reset; the status 1 answered after it carries no error bits.
+    // Clear, of an over-current ("level 1": only a restart clears it) on a motor that is not
+    // running (nothing enabled it, so nothing disables it): the status 1 poll (0x9A) answered
+    // with error bits, then 0x76 system reset, then a status 1 without error bits.
+    let status = |f: &Frame| {
+        let d = f.data();
+        f.id() == reply && d.len() == 8 && d[0] == 0x9A
+    };
     let (c, said) = commission(
         &cfg,
         "vcan0",
@@ -358,26 +364,21 @@ async fn vcan_profiles_myactuator_drive_clear_and_zero_send_the_documented_frame
         &["drivefault:joint1:OverCurrent@0+0.2"],
     )
     .await;
-    let off = c.first("0x80 shutdown", is(servo, &frame(0x80)));
-    let reset = c.first_after(
-        off,
-        "0x76 reset after the shutdown",
-        is(servo, &frame(0x76)),
-    );
-    let ok = c.first_after(reset, "a status 1 without errors after the reset", |f| {
-        let d = f.data();
-        f.id() == reply && d.len() == 8 && d[0] == 0x9A && d[6..] == [0, 0]
+    let faulted = c.first("a status 1 with error bits", |f| {
+        status(f) && f.data()[6..] != [0, 0]
     });
-    assert!(ok > reset, "{said}");
+    let reset = c.first_after(faulted, "0x76 reset after it", is(servo, &frame(0x76)));
+    c.first_after(reset, "a status 1 without errors after the reset", |f| {
+        status(f) && f.data()[6..] == [0, 0]
+    });
     assert!(
         c.all(|f| f.id() == std_id(0x142)).is_empty(),
         "clear talked to motor 2 too:\n{said}"
     );
-    // Zero: 0x80 shutdown, then 0x64 (the present position to ROM), answered with the
-    // encoder value written (vendor V4.2 §2.10.4); nothing restarts the motor.
+    // Zero: 0x64 (the present position to ROM), answered with the encoder value written
+    // (vendor V4.2 §2.10.4); nothing restarts the motor.
     let (c, said) = commission(&cfg, "vcan0", "zero", &[]).await;
-    let off = c.first("0x80 shutdown", is(servo, &frame(0x80)));
-    let zero = c.first_after(off, "0x64 after the shutdown", is(servo, &frame(0x64)));
+    let zero = c.first("0x64", is(servo, &frame(0x64)));
     c.first_after(zero, "the 0x64 answer", |f| {
         f.id() == reply && f.data().len() == 8 && f.data()[..4] == [0x64, 0, 0, 0]
     });
@@ -398,11 +399,14 @@ async fn vcan_profiles_damiao_drive_clear_and_zero_send_the_documented_frames() 
         d
     };
     let cmd = std_id(0x001);
-    // Clear: FD disable, then FB clear error; the feedback after it has status 0 or 1
-    // (disabled or enabled, no error: byte 0 = status << 4 | id).
+    // Clear, on a motor nothing enabled: its feedback (asked with the 0x7FF refresh) says
+    // over-current (status 0xA; byte 0 = status << 4 | id), then FB clear error, then a
+    // feedback with status 0 or 1 (no error).
     let (c, said) = commission(&cfg, "vcan1", "clear", &["drivefault:joint1@0+0.2"]).await;
-    let off = c.first("FD disable", is(cmd, &special(0xFD)));
-    let clear = c.first_after(off, "FB clear after the disable", is(cmd, &special(0xFB)));
+    let faulted = c.first("a feedback with status 0xA", |f| {
+        f.id() == std_id(0x011) && f.data().len() == 8 && f.data()[0] == 0xA1
+    });
+    let clear = c.first_after(faulted, "FB clear after it", is(cmd, &special(0xFB)));
     c.first_after(clear, "a feedback without error after the clear", |f| {
         f.id() == std_id(0x011) && f.data().len() == 8 && f.data()[0] >> 4 <= 1
     });
@@ -410,10 +414,14 @@ async fn vcan_profiles_damiao_drive_clear_and_zero_send_the_documented_frames() 
         c.all(|f| f.id() == std_id(0x002)).is_empty(),
         "clear talked to motor 2 too:\n{said}"
     );
-    // Zero: FD disable, then FE (the present position becomes zero); its feedback after.
-    let (c, _) = commission(&cfg, "vcan1", "zero", &[]).await;
-    let off = c.first("FD disable", is(cmd, &special(0xFD)));
-    let zero = c.first_after(off, "FE after the disable", is(cmd, &special(0xFE)));
+    // Zero: FE (the present position becomes zero), and the motor's feedback after it; never
+    // an enable.
+    let (c, said) = commission(&cfg, "vcan1", "zero", &[]).await;
+    let zero = c.first("FE", is(cmd, &special(0xFE)));
+    assert!(
+        c.all(is(cmd, &special(0xFC))).is_empty(),
+        "zero enabled the motor:\n{said}"
+    );
     c.first_after(zero, "a feedback after the zero", |f| {
         f.id() == std_id(0x011) && f.data().len() == 8
     });
