@@ -220,3 +220,65 @@ fn tmux_monitor_shows_decoded_rows_filters_pauses_and_restores_the_terminal() {
         "1"
     );
 }
+
+/// The terminal goes away under the monitor (its tmux server killed: SIGHUP, the tty at
+/// end-of-file): the monitor ends instead of spinning on the dead terminal.
+#[test]
+#[ignore = "needs tmux (apt-get install -y tmux): run by .ci/run"]
+fn tmux_monitor_ends_when_its_terminal_goes_away() {
+    let t = Tmux {
+        socket: format!("cangate-it-hup-{}", std::process::id()),
+        session: "monitor".into(),
+    };
+    let cmd = format!(
+        "{bin} monitor {rec} --dbc {dbc} --rate 4",
+        bin = env!("CARGO_BIN_EXE_cangate"),
+        rec = root()
+            .join("tests/fixtures/recordings/default-nominal.mcap")
+            .display(),
+        dbc = root().join("dbc/robot.dbc").display()
+    );
+    t.cmd(&[
+        "new-session",
+        "-d",
+        "-s",
+        "monitor",
+        "-x",
+        "200",
+        "-y",
+        "50",
+        &cmd,
+    ]);
+    t.wait_for("the table", |s| s.contains("Encoder_J1"));
+    let pid: u32 = t
+        .cmd(&["display", "-p", "-t", "monitor", "#{pane_pid}"])
+        .trim()
+        .parse()
+        .expect("the pane's pid");
+    t.cmd(&["kill-server"]);
+    // Generous: not a timing test. Gone, or a zombie nobody reaps, is ended.
+    let start = Instant::now();
+    let ended = loop {
+        let state = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok();
+        let alive = state.as_deref().is_some_and(|s| {
+            s.rsplit(')')
+                .next()
+                .and_then(|r| r.split_whitespace().next())
+                != Some("Z")
+        });
+        if !alive {
+            break true;
+        }
+        if start.elapsed() > Duration::from_secs(30) {
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    if !ended {
+        let _ = Command::new("kill").args(["-9", &pid.to_string()]).status();
+    }
+    assert!(
+        ended,
+        "cangate monitor (pid {pid}) still runs 30 s after its terminal went away"
+    );
+}

@@ -121,7 +121,10 @@ pub fn run(mut feed: Feed, view: &mut View) -> anyhow::Result<u8> {
 }
 
 /// A thread that sets `stop` on SIGINT, SIGTERM, SIGHUP or SIGQUIT (Ctrl-C in raw mode
-/// arrives as a key instead).
+/// arrives as a key instead). When the terminal itself is gone (SIGHUP: a closed tmux, a
+/// dropped SSH session), crossterm's key poll reads end-of-file and never returns, so the
+/// loop would spin on: if the process has not ended a second after the signal, this thread
+/// ends it (there is no terminal left to restore, but raw mode is left as a courtesy).
 fn watch_signals(stop: &Arc<AtomicBool>) -> Option<std::thread::JoinHandle<()>> {
     let stop = Arc::clone(stop);
     let rt = tokio::runtime::Builder::new_current_thread()
@@ -133,6 +136,9 @@ fn watch_signals(stop: &Arc<AtomicBool>) -> Option<std::thread::JoinHandle<()>> 
         .spawn(move || {
             rt.block_on(crate::app::shutdown_signal());
             stop.store(true, Ordering::Relaxed);
+            std::thread::sleep(Duration::from_secs(1));
+            let _ = terminal::disable_raw_mode();
+            std::process::exit(i32::from(exit::OK));
         })
         .ok()
 }
