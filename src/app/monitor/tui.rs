@@ -79,7 +79,13 @@ pub fn run(mut feed: Feed, view: &mut View) -> anyhow::Result<u8> {
         // table is frozen.
         let (now, state) = feed.pump(&mut view.traffic);
         match state {
-            Pumped::End => ended = true,
+            Pumped::End => {
+                // A file's clock stops at its end: the ages and the load stay the recording's.
+                if !ended {
+                    feed.set_paused(true);
+                }
+                ended = true;
+            }
             Pumped::Failed(e) => {
                 drop(term);
                 drop(screen);
@@ -104,7 +110,7 @@ pub fn run(mut feed: Feed, view: &mut View) -> anyhow::Result<u8> {
             let was_paused = keys.paused;
             let filter_before = view.filter.clone();
             handle(event::read()?, &mut keys, view);
-            if keys.paused != was_paused {
+            if keys.paused != was_paused && !ended {
                 feed.set_paused(keys.paused);
             }
             if keys.paused && view.filter != filter_before {
