@@ -183,7 +183,7 @@ async fn vcan_profiles_odrive_watchdog_idles_the_axes_of_a_killed_gateway() {
 /// `config/examples/arm6-myactuator.toml` made gentle for qemu TCG as [`odrive_stand`] is: its
 /// buses on vcan0 (joints 1-3) and vcan3 (joints 4-6), real-time off, 50 Hz, 3 s motor
 /// watchdogs, streams stale after 2 s, 25 late ticks or a 2 s stall for an overrun stop,
-/// physics at 1 kHz. At 50 Hz the position loop of every joint is closed in its motor (motion
+/// physics at 1 kHz, the acceleration limits 10× (see below). At 50 Hz the position loop of every joint is closed in its motor (motion
 /// mode kp, kd; the gateway sends the inverse dynamics' feed-forward), and the collision
 /// thresholds are raised: under TCG the replies arrive 50-100 ms late, so the momentum
 /// observer's residual is not the real arm's. The demo trajectory is the example's own.
@@ -194,6 +194,9 @@ fn arm6_myactuator() -> TempConfig {
             ("interface = \"can0\"", "interface = \"vcan0\""),
             ("interface = \"can1\"", "interface = \"vcan3\""),
             ("control_rate_hz = 500.0", "control_rate_hz = 50.0"),
+            // Under TCG the motors' replies arrive with 50-200 ms of jitter, and the joint
+            // acceleration the gateway derives from them overshoots 20 rad/s² (25.2 seen).
+            ("acceleration_rad_s2 = 20.0", "acceleration_rad_s2 = 200.0"),
             ("enabled = true", "enabled = false"),
             ("watchdog_ms = 50.0", "watchdog_ms = 3000.0"),
             (
