@@ -183,8 +183,9 @@ async fn vcan_profiles_odrive_watchdog_idles_the_axes_of_a_killed_gateway() {
 /// `config/examples/arm6-myactuator.toml` made gentle for qemu TCG as [`odrive_stand`] is: its
 /// buses on vcan0 (joints 1-3) and vcan3 (joints 4-6), real-time off, 50 Hz, 3 s motor
 /// watchdogs, streams stale after 2 s, 25 late ticks or a 2 s stall for an overrun stop,
-/// physics at 1 kHz, the acceleration limits 10× (see below). At 50 Hz the position loop of every joint is closed in its motor (motion
-/// mode kp, kd; the gateway sends the inverse dynamics' feed-forward), and the collision
+/// physics at 1 kHz, the acceleration limits 10× (see below). At 50 Hz the position loop of
+/// every joint is closed in its motor (motion mode kp, kd; the gateway sends the inverse
+/// dynamics' feed-forward), and the collision
 /// thresholds are raised: under TCG the replies arrive 50-100 ms late, so the momentum
 /// observer's residual is not the real arm's. The demo trajectory is the example's own.
 fn arm6_myactuator() -> TempConfig {
