@@ -267,8 +267,11 @@ fn chromium_the_report_renders_with_its_figures() {
     }
     let total = (info.width * info.height) as usize;
     assert!(non_white > total / 50, "non-white {non_white} of {total}");
+    // Each joint's panel draws its first curve (blue) across the plot's width, about 1000 px
+    // at 1200 px: at least one such curve, whatever the antialiasing leaves of its pure colour
+    // (1746 and over 2000 blue pixels seen on two machines).
     assert!(
-        blue > 2000 && orange > 500 && red_shade > 10_000,
+        blue > 1000 && orange > 500 && red_shade > 10_000,
         "blue {blue}, orange {orange}, shade {red_shade}"
     );
 }
