@@ -72,14 +72,13 @@ impl Histogram {
 
     /// The non-empty 1 µs buckets as `[lower edge µs, count]`, in order (the last one holds
     /// everything at or above 20 ms): the histogram the report draws (`/gateway/timing`).
-    pub fn buckets_us(&self) -> Vec<[u64; 2]> {
+    pub fn nonempty_buckets_us(&self) -> impl Iterator<Item = [u64; 2]> + Clone + '_ {
         let edge = BUCKET_NS / 1_000;
         self.counts
             .iter()
             .enumerate()
             .filter(|(_, c)| **c > 0)
-            .map(|(i, c)| [i as u64 * edge, u64::from(*c)])
-            .collect()
+            .map(move |(i, c)| [i as u64 * edge, u64::from(*c)])
     }
 
     /// The q-quantile (nearest rank), to the bucket's upper edge (1 µs), capped at the max.

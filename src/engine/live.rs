@@ -18,6 +18,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::time::{Duration, Instant};
 
+use super::journal::Seq;
 use super::periodic::Periodic;
 use super::port::{LiveBus, LivePorts, Route};
 use super::{Engine, Histogram};
@@ -160,24 +161,30 @@ impl Loop<'_> {
 
     /// Wall-clock figures for the recording, once a second (never compared by resim).
     fn timing(&mut self, dropped: &[AtomicU64]) {
-        let Some(j) = &self.engine.journal else {
-            return;
-        };
-        if self.last_timing.elapsed() < Duration::from_secs(1) {
+        if self.engine.journal.is_none() || self.last_timing.elapsed() < Duration::from_secs(1) {
             return;
         }
         self.last_timing = Instant::now();
+        // Out of the engine while the record borrows the engine's histograms.
+        let Some(mut j) = self.engine.journal.take() else {
+            return;
+        };
         let now = self.clock.now_ns();
-        let json = serde_json::json!({
-            "t_ns": now,
-            "lateness_us": Quantiles::of(&self.lateness),
-            "compute_us": Quantiles::of(self.engine.compute()),
-            "lateness_hist_us": self.lateness.buckets_us(),
-            "compute_hist_us": self.engine.compute().buckets_us(),
-            "overruns": self.overruns,
-            "rx_dropped": dropped.iter().map(|d| d.load(Ordering::Relaxed)).sum::<u64>(),
-        });
-        j.timing(now, json.to_string().into_bytes());
+        let msg = TimingMsg {
+            compute_hist_us: Seq(self.engine.compute().nonempty_buckets_us()),
+            compute_us: Quantiles::of(self.engine.compute()),
+            lateness_hist_us: Seq(self.lateness.nonempty_buckets_us()),
+            lateness_us: Quantiles::of(&self.lateness),
+            overruns: self.overruns,
+            rx_dropped: dropped
+                .iter()
+                .map(|d| d.load(Ordering::Relaxed))
+                .sum::<u64>(),
+            t_ns: now,
+        };
+        j.timing(now, &msg);
+        drop(msg);
+        self.engine.journal = Some(j);
     }
 
     /// Tells the operator when the trajectory starts, and hands the gateway a shutdown when
@@ -363,6 +370,19 @@ fn receive_until<B: LiveBus>(
             Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return,
         }
     }
+}
+
+/// `/gateway/timing`'s record (its fields in the order they have always been written).
+#[derive(serde::Serialize)]
+#[serde(bound(serialize = "Seq<I>: serde::Serialize"))]
+struct TimingMsg<I> {
+    compute_hist_us: Seq<I>,
+    compute_us: Quantiles,
+    lateness_hist_us: Seq<I>,
+    lateness_us: Quantiles,
+    overruns: u64,
+    rx_dropped: u64,
+    t_ns: u64,
 }
 
 /// p50, p99 and max of a histogram, µs.

@@ -551,6 +551,7 @@ mod tests {
             log_time_ns: 1,
             publish_time_ns: 1,
             json: b"{}".to_vec(),
+            recycle: None,
         };
         // No client: nothing is copied.
         feed.offer(&msg);

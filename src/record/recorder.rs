@@ -48,7 +48,58 @@ pub enum RecMsg {
         log_time_ns: u64,
         publish_time_ns: u64,
         json: Vec<u8>,
+        /// Where the writer hands `json` back once it is written, for the sender to fill
+        /// again ([`BufferPool`]); `None`: it is dropped.
+        recycle: Option<SyncSender<Vec<u8>>>,
     },
+}
+
+/// Buffers lent to the recorder with the messages they hold and handed back by the writer
+/// once written, so that a steady sender (the journal, once per tick) allocates nothing: a
+/// buffer is taken, filled and sent; the writer clears it and returns it through a bounded
+/// queue. Only when every buffer is still queued (the writer has fallen behind) is a new one
+/// allocated, sized for what this pool's messages have needed so far.
+pub struct BufferPool {
+    back: SyncSender<Vec<u8>>,
+    free: Receiver<Vec<u8>>,
+    /// The capacity a new buffer gets: twice the longest message so far.
+    hint: usize,
+}
+
+/// The writer keeps no buffer larger than this for reuse (a rare large message is dropped).
+const MAX_POOLED: usize = 1 << 16;
+
+impl BufferPool {
+    /// A pool that holds at most `slots` free buffers.
+    pub fn new(slots: usize) -> BufferPool {
+        let (back, free) = sync_channel(slots.max(1));
+        BufferPool {
+            back,
+            free,
+            hint: 256,
+        }
+    }
+
+    /// An empty buffer with room for this pool's messages.
+    pub fn take(&mut self) -> Vec<u8> {
+        match self.free.try_recv() {
+            Ok(mut b) => {
+                b.clear();
+                b
+            }
+            Err(_) => Vec::with_capacity(self.hint),
+        }
+    }
+
+    /// Notes the length of a message written into a taken buffer (sizes new buffers).
+    pub fn note_len(&mut self, len: usize) {
+        self.hint = self.hint.max(len.saturating_mul(2)).min(MAX_POOLED);
+    }
+
+    /// The sender the writer returns this pool's buffers through.
+    pub fn returner(&self) -> SyncSender<Vec<u8>> {
+        self.back.clone()
+    }
 }
 
 /// What the writer did.
@@ -155,6 +206,7 @@ pub struct Recorder {
     tx: Option<SyncSender<RecMsg>>,
     lossless: bool,
     dropped: Arc<AtomicU64>,
+    backlog: Arc<Backlog>,
     thread: Option<JoinHandle<Result<RecordStats, RecordError>>>,
     path: PathBuf,
     /// The temporary file until the commit (`None`: the target is written in place).
@@ -168,8 +220,17 @@ pub struct RecorderHandle {
     /// `None`: no file, only the tee (a run with `--no-record --live`).
     tx: Option<SyncSender<RecMsg>>,
     dropped: Arc<AtomicU64>,
+    backlog: Arc<Backlog>,
     lossless: bool,
     tee: Option<Arc<dyn Tee>>,
+}
+
+/// Messages queued and messages the writer is done with (written, or refused by a failed
+/// writer), so that a sender can tell whether the writer keeps up.
+#[derive(Default)]
+struct Backlog {
+    queued: AtomicU64,
+    done: AtomicU64,
 }
 
 /// A second consumer of every message the recorder is handed (the live view,
@@ -185,6 +246,7 @@ impl RecorderHandle {
         RecorderHandle {
             tx: None,
             dropped: Arc::new(AtomicU64::new(0)),
+            backlog: Arc::default(),
             lossless: false,
             tee: Some(tee),
         }
@@ -204,17 +266,34 @@ impl RecorderHandle {
         }
         let Some(tx) = &self.tx else { return };
         if self.lossless {
-            if tx.send(msg).is_err() {
-                self.dropped.fetch_add(1, Ordering::Relaxed);
+            match tx.send(msg) {
+                Ok(()) => {
+                    self.backlog.queued.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(_) => {
+                    self.dropped.fetch_add(1, Ordering::Relaxed);
+                }
             }
             return;
         }
         match tx.try_send(msg) {
-            Ok(()) => {}
+            Ok(()) => {
+                self.backlog.queued.fetch_add(1, Ordering::Relaxed);
+            }
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
                 self.dropped.fetch_add(1, Ordering::Relaxed);
             }
         }
+    }
+
+    /// Messages this recorder was handed (through any handle) that its writer has not yet
+    /// written: 0 when it keeps up.
+    pub fn backlog(&self) -> u64 {
+        let done = self.backlog.done.load(Ordering::Acquire);
+        self.backlog
+            .queued
+            .load(Ordering::Acquire)
+            .saturating_sub(done)
     }
 
     /// Queues a received frame of `bus`.
@@ -241,6 +320,28 @@ impl RecorderHandle {
             log_time_ns,
             publish_time_ns: log_time_ns,
             json,
+            recycle: None,
+        });
+    }
+
+    /// Queues a JSON message on `topic` written into a buffer taken from `pool`, which the
+    /// writer hands back to it once written.
+    pub fn json_pooled(
+        &self,
+        topic: &Arc<str>,
+        schema: &'static Schema,
+        log_time_ns: u64,
+        json: Vec<u8>,
+        pool: &BufferPool,
+    ) {
+        self.send(RecMsg::Json {
+            topic: topic.clone(),
+            schema_name: schema.name,
+            schema: schema.text,
+            log_time_ns,
+            publish_time_ns: log_time_ns,
+            json,
+            recycle: Some(pool.returner()),
         });
     }
 }
@@ -336,18 +437,21 @@ impl Recorder {
         let lossless = o.lossless;
         let (tx, rx) = sync_channel(o.queue.max(1));
         let dropped = Arc::new(AtomicU64::new(0));
+        let backlog = Arc::new(Backlog::default());
         let failed = Arc::new(AtomicBool::new(false));
         let p = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("recorder".into())
             .spawn({
                 let dropped = dropped.clone();
+                let backlog = backlog.clone();
                 let failed = failed.clone();
                 move || {
                     let mut w = Writing {
                         sink,
                         path: p,
                         stats: RecordStats::default(),
+                        backlog,
                     };
                     if let Err(e) = w.receive(&rx) {
                         failed.store(true, Ordering::Relaxed);
@@ -364,6 +468,7 @@ impl Recorder {
             tx: Some(tx),
             lossless,
             dropped,
+            backlog,
             thread: Some(thread),
             path: path.to_path_buf(),
             output: None,
@@ -376,6 +481,7 @@ impl Recorder {
         self.tx.as_ref().map(|tx| RecorderHandle {
             tx: Some(tx.clone()),
             dropped: self.dropped.clone(),
+            backlog: self.backlog.clone(),
             lossless: self.lossless,
             tee: None,
         })
@@ -467,6 +573,7 @@ struct Writing<W: Write + Seek> {
     sink: McapSink<W>,
     path: PathBuf,
     stats: RecordStats,
+    backlog: Arc<Backlog>,
 }
 
 impl<W: Write + Seek> Writing<W> {
@@ -475,10 +582,14 @@ impl<W: Write + Seek> Writing<W> {
         let mut last_flush = Instant::now();
         loop {
             match rx.recv_timeout(Duration::from_millis(200)) {
-                Ok(msg) => self.write(msg).map_err(|source| RecordError::Write {
-                    path: self.path.clone(),
-                    source,
-                })?,
+                Ok(msg) => {
+                    let written = self.write(msg);
+                    self.backlog.done.fetch_add(1, Ordering::Release);
+                    written.map_err(|source| RecordError::Write {
+                        path: self.path.clone(),
+                        source,
+                    })?
+                }
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return Ok(()),
             }
@@ -510,6 +621,7 @@ impl<W: Write + Seek> Writing<W> {
                 log_time_ns,
                 publish_time_ns,
                 json,
+                recycle,
             } => {
                 self.sink.write_json(
                     &topic,
@@ -519,6 +631,12 @@ impl<W: Write + Seek> Writing<W> {
                     publish_time_ns,
                     &json,
                 )?;
+                if let Some(back) = recycle
+                    && json.capacity() <= MAX_POOLED
+                {
+                    // A full or closed pool: the buffer is dropped here, on this thread.
+                    let _ = back.try_send(json);
+                }
             }
         }
         Ok(())

@@ -8,9 +8,12 @@ use std::path::Path;
 
 use cangate::can::{BusEvent, BusIoError, Frame};
 use cangate::config::load;
+use cangate::engine::Journal;
 use cangate::engine::Port;
+use cangate::engine::journal::recording_options;
 use cangate::gateway::{Input, Phase};
 use cangate::harness::lockstep::Lockstep;
+use cangate::record::recorder::Recorder;
 
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
@@ -146,6 +149,111 @@ fn the_gateway_allocates_nothing_per_frame_or_tick() {
             "{config}: {allocs} allocations in {inputs} inputs"
         );
     }
+}
+
+/// 10,000 control ticks of the six-joint example (1 kHz, so 10 s: its trajectory is slowed to
+/// 12 s so that every tick is one of the running arm), with the journal recording everything
+/// into an MCAP file: after the first second, neither the gateway nor the journal allocates,
+/// per frame or per tick (issue 18; docs/ARCHITECTURE.md, "Conventions").
+#[test]
+fn ten_thousand_ticks_of_the_six_joint_arm_with_its_journal_allocate_nothing_after_the_first_second()
+ {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples/arm6-fd.toml");
+    let mut cfg = load(&path).expect("config");
+    for t in &mut cfg.file.trajectory.times_s {
+        *t *= 2.0;
+    }
+    let opts = cangate::sim::SimOptions {
+        q0_rad: Some(cfg.file.trajectory.points_rad[0].clone()),
+        ..Default::default()
+    };
+    let mut ls = Lockstep::with_options(&cfg, 5, &[], opts).expect("lockstep");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("alloc.mcap");
+    let db = std::sync::Arc::new(cfg.database().expect("dbc"));
+    let ropts = recording_options(&cfg, "alloc test", ls.t_ns, db, true).expect("options");
+    let rec = Recorder::start_with(&out, ropts).expect("recorder");
+    let buses: Vec<String> = cfg.file.buses.iter().map(|b| b.name.clone()).collect();
+    let joints: Vec<String> = cfg.file.joints.iter().map(|j| j.name.clone()).collect();
+    ls.set_journal(Some(Journal::new(
+        rec.handle().expect("handle"),
+        &buses,
+        &joints,
+    )));
+    assert!(ls.run_until_running(5.0), "the demo did not start");
+    let dt = ls.sim.dt_ns();
+    let per_tick = ((1e9 / cfg.file.gateway.control_rate_hz) as u64 / dt).max(1);
+    let rate = cfg.file.gateway.control_rate_hz as u64;
+    let mut events: Vec<BusEvent> = Vec::with_capacity(256);
+    let mut port = Keep(Vec::with_capacity(256));
+    let (mut ticks, mut allocs, mut inputs) = (0u64, 0u64, 0u64);
+    let mut step = 0u64;
+    while ticks < 10_000 {
+        step += 1;
+        ls.t_ns += dt;
+        let now = ls.t_ns;
+        events.clear();
+        ls.sim.step_events(now, &mut |ev| events.push(ev));
+        let counted = ticks >= rate;
+        for ev in &events {
+            let (bus, event) = match ev {
+                BusEvent::Frame(f) => (
+                    ls.gw().devices().rx_bus(f.id()).unwrap_or(0),
+                    BusEvent::Frame(f.with_timestamp(now)),
+                ),
+                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
+            };
+            let input = Input::Frame { bus, event };
+            let n = allocations(|| {
+                let _ = ls.engine.feed(&input, now, &mut port);
+            });
+            if counted {
+                allocs += n;
+                inputs += 1;
+            }
+        }
+        if step.is_multiple_of(per_tick) {
+            let n = allocations(|| {
+                let _ = ls.engine.feed(&Input::Tick, now, &mut port);
+            });
+            ticks += 1;
+            if counted {
+                allocs += n;
+                inputs += 1;
+            }
+            assert!(
+                matches!(ls.gw().phase(), Phase::Running { .. }),
+                "tick {ticks}: {:?}",
+                ls.gw().phase()
+            );
+        }
+        for (bus, f) in port.0.drain(..) {
+            ls.sim.on_frame_on(bus, &f.with_timestamp(now), now);
+        }
+        // A live run's writer keeps up with 1 kHz with room to spare; this one is fed as fast
+        // as the CPU goes, so wait for it (uncounted) as a live run never has to.
+        let rec = ls.engine.journal.as_ref().expect("journal").recorder();
+        let t0 = std::time::Instant::now();
+        while rec.backlog() > 0 {
+            assert!(t0.elapsed().as_secs() < 30, "the recorder stopped writing");
+            std::thread::yield_now();
+        }
+    }
+    ls.set_journal(None);
+    let stats = rec.finish().expect("finish");
+    assert!(
+        ls.gw().supervisor().stops().is_empty(),
+        "{:?}",
+        ls.gw().supervisor().stops()
+    );
+    assert_eq!(stats.dropped, 0);
+    // The journal wrote every tick: its two records per tick and the frames.
+    assert!(stats.messages > 2 * 10_000, "{} messages", stats.messages);
+    assert!(inputs > 9_000, "only {inputs} inputs counted");
+    assert_eq!(
+        allocs, 0,
+        "{allocs} allocations in the {inputs} inputs after the first second"
+    );
 }
 
 #[test]

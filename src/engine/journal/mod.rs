@@ -31,6 +31,7 @@ pub mod reader;
 mod writer;
 
 pub use writer::Journal;
+pub(crate) use writer::Seq;
 
 use std::sync::Arc;
 

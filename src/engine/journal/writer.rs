@@ -10,7 +10,7 @@ use crate::engine::Flushed;
 use crate::gateway::describe::{CauseFields, Names, describe};
 use crate::gateway::{Gateway, Input, Op, TxErrorKind};
 use crate::record::raw_json::Direction;
-use crate::record::recorder::RecorderHandle;
+use crate::record::recorder::{BufferPool, RecorderHandle, Schema};
 
 /// The frame of the robot's base in `/tf`.
 pub const BASE_FRAME: &str = "base";
@@ -20,6 +20,10 @@ const TF_PERIOD_NS: u64 = 20_000_000;
 const METRICS_PERIOD_NS: u64 = 1_000_000_000;
 
 /// The gateway's journal into a recorder.
+///
+/// It allocates nothing per input once it runs (issue 18; tests/it/alloc.rs): each topic's
+/// records are written into buffers of its own [`BufferPool`], which the recorder hands back
+/// once written, and the per-tick scratch (the tracking error, the link poses) is kept.
 pub struct Journal {
     rec: RecorderHandle,
     buses: Vec<Arc<str>>,
@@ -33,21 +37,56 @@ pub struct Journal {
     imu_seen: u64,
     /// The last compensated F/T sample written to `/gateway/wrench`.
     wrench_sample: u64,
+    /// `link1` … `linkN`, `tool`: the `/tf` child frames.
+    frame_names: Vec<String>,
+    /// Scratch: reference − position, per joint.
+    error: Vec<f64>,
+    /// Scratch: (frame index, pose) of each link whose pose the model gave.
+    poses: Vec<(usize, nalgebra::Isometry3<f64>)>,
     /// When set, a copy of every safety event written (resim compares them).
     pub kept_events: Option<Vec<Vec<u8>>>,
 }
 
+/// A topic and the buffers its records are written into.
+struct Channel {
+    topic: Arc<str>,
+    schema: &'static Schema,
+    pool: BufferPool,
+}
+
+/// Free buffers each topic keeps: far more than the records of one topic that the writer has
+/// in hand at a time while it keeps up.
+const POOL_SLOTS: usize = 1024;
+
+impl Channel {
+    fn new(topic: &str, schema: &'static Schema) -> Channel {
+        Channel {
+            topic: Arc::from(topic),
+            schema,
+            pool: BufferPool::new(POOL_SLOTS),
+        }
+    }
+
+    /// Writes `v` into one of this topic's buffers and queues it.
+    fn write(&mut self, rec: &RecorderHandle, now_ns: u64, v: &impl Serialize) {
+        let mut buf = self.pool.take();
+        write_json(&mut buf, v);
+        self.pool.note_len(buf.len());
+        rec.json_pooled(&self.topic, self.schema, now_ns, buf, &self.pool);
+    }
+}
+
 struct Topics {
-    input: Arc<str>,
-    tx_error: Arc<str>,
+    input: Channel,
+    tx_error: Channel,
     safety: Arc<str>,
-    joint_state: Arc<str>,
-    command: Arc<str>,
-    metrics: Arc<str>,
-    tf: Arc<str>,
-    timing: Arc<str>,
-    imu: Arc<str>,
-    wrench: Arc<str>,
+    joint_state: Channel,
+    command: Channel,
+    metrics: Channel,
+    tf: Channel,
+    timing: Channel,
+    imu: Channel,
+    wrench: Channel,
 }
 
 #[derive(Serialize)]
@@ -58,7 +97,7 @@ struct JointStateMsg<'a> {
     velocity: &'a [f64],
     reference: &'a [f64],
     reference_velocity: &'a [f64],
-    error: Vec<f64>,
+    error: &'a [f64],
 }
 
 #[derive(Serialize)]
@@ -102,13 +141,27 @@ struct BusCounts<'a> {
 }
 
 #[derive(Serialize)]
-struct MetricsMsg<'a> {
+#[serde(bound(serialize = "Seq<I>: Serialize"))]
+struct MetricsMsg<I> {
     t_ns: u64,
     ticks: u64,
     device_faults: u64,
     stale_events: u64,
     stops: usize,
-    buses: Vec<BusCounts<'a>>,
+    buses: Seq<I>,
+}
+
+/// A JSON array of what an iterator yields, written without collecting it first.
+pub(crate) struct Seq<I>(pub(crate) I);
+
+impl<I> Serialize for Seq<I>
+where
+    I: Iterator + Clone,
+    I::Item: Serialize,
+{
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.clone())
+    }
 }
 
 #[derive(Serialize)]
@@ -142,8 +195,9 @@ struct TransformMsg<'a> {
 }
 
 #[derive(Serialize)]
-struct TransformsMsg<'a> {
-    transforms: Vec<TransformMsg<'a>>,
+#[serde(bound(serialize = "Seq<I>: Serialize"))]
+struct TransformsMsg<I> {
+    transforms: Seq<I>,
 }
 
 #[derive(Serialize)]
@@ -164,37 +218,54 @@ struct TxErrorMsg<'a> {
 }
 
 fn to_json(v: &impl Serialize) -> Vec<u8> {
+    let mut buf = Vec::with_capacity(256);
+    write_json(&mut buf, v);
+    buf
+}
+
+/// Appends `v` as JSON to `buf`, which must be empty.
+pub(crate) fn write_json(buf: &mut Vec<u8>, v: &impl Serialize) {
     // These plain structs (numbers, strings, arrays of finite or non-finite floats, which
     // serde_json writes as null) always serialize; an empty object would be the fallback.
-    serde_json::to_vec(v).unwrap_or_else(|_| b"{}".to_vec())
+    if serde_json::to_writer(&mut *buf, v).is_err() {
+        buf.clear();
+        buf.extend_from_slice(b"{}");
+    }
 }
 
 impl Journal {
     /// A journal into `rec` for a gateway on buses `buses` (the config's order).
     pub fn new(rec: RecorderHandle, buses: &[String], joints: &[String]) -> Journal {
         let t = |s: &str| Arc::<str>::from(s);
+        let frame_names: Vec<String> = (1..=joints.len())
+            .map(|k| format!("link{k}"))
+            .chain(std::iter::once("tool".to_string()))
+            .collect();
         Journal {
             rec,
             buses: buses.iter().map(|b| t(b)).collect(),
             bus_names: buses.to_vec(),
             joints: joints.to_vec(),
             topics: Topics {
-                input: t(INPUT_TOPIC),
-                tx_error: t(TX_ERROR_TOPIC),
+                input: Channel::new(INPUT_TOPIC, &INPUT_SCHEMA),
+                tx_error: Channel::new(TX_ERROR_TOPIC, &TX_ERROR_SCHEMA),
                 safety: t(SAFETY_TOPIC),
-                joint_state: t(JOINT_STATE_TOPIC),
-                command: t(COMMAND_TOPIC),
-                metrics: t(METRICS_TOPIC),
-                tf: t(TF_TOPIC),
-                timing: t(TIMING_TOPIC),
-                imu: t(IMU_TOPIC),
-                wrench: t(WRENCH_TOPIC),
+                joint_state: Channel::new(JOINT_STATE_TOPIC, &JOINT_STATE_SCHEMA),
+                command: Channel::new(COMMAND_TOPIC, &COMMAND_SCHEMA),
+                metrics: Channel::new(METRICS_TOPIC, &METRICS_SCHEMA),
+                tf: Channel::new(TF_TOPIC, &TF_SCHEMA),
+                timing: Channel::new(TIMING_TOPIC, &TIMING_SCHEMA),
+                imu: Channel::new(IMU_TOPIC, &IMU_SCHEMA),
+                wrench: Channel::new(WRENCH_TOPIC, &WRENCH_SCHEMA),
             },
             stops_seen: 0,
             next_tf_ns: 0,
             next_metrics_ns: 0,
             imu_seen: 0,
             wrench_sample: 0,
+            error: Vec::with_capacity(joints.len()),
+            poses: Vec::with_capacity(frame_names.len()),
+            frame_names,
             kept_events: None,
         }
     }
@@ -217,8 +288,7 @@ impl Journal {
                         op,
                         late_ns: input.late_ns(),
                     };
-                    self.rec
-                        .json(&self.topics.input, &INPUT_SCHEMA, now_ns, to_json(&msg));
+                    self.topics.input.write(&self.rec, now_ns, &msg);
                 }
             }
         }
@@ -231,15 +301,14 @@ impl Journal {
             && let Some(e) = imu.estimate()
         {
             self.imu_seen = imu.samples();
-            self.rec
-                .json(&self.topics.imu, &IMU_SCHEMA, now_ns, to_json(e));
+            self.topics.imu.write(&self.rec, now_ns, e);
         }
         if matches!(input, Input::Tick) {
             self.state(gw, now_ns);
         }
     }
 
-    fn flushed(&self, f: &Flushed, now_ns: u64) {
+    fn flushed(&mut self, f: &Flushed, now_ns: u64) {
         match f.refused {
             None => {
                 if let Some(b) = self.buses.get(f.bus) {
@@ -255,12 +324,7 @@ impl Journal {
                     extended: f.frame.id().is_extended(),
                     error: kind,
                 };
-                self.rec.json(
-                    &self.topics.tx_error,
-                    &TX_ERROR_SCHEMA,
-                    now_ns,
-                    to_json(&msg),
-                );
+                self.topics.tx_error.write(&self.rec, now_ns, &msg);
             }
         }
     }
@@ -278,9 +342,8 @@ impl Journal {
     }
 
     /// Wall-clock figures of a live run (never compared by resim).
-    pub fn timing(&self, now_ns: u64, json: Vec<u8>) {
-        self.rec
-            .json(&self.topics.timing, &TIMING_SCHEMA, now_ns, json);
+    pub fn timing(&mut self, now_ns: u64, v: &impl Serialize) {
+        self.topics.timing.write(&self.rec, now_ns, v);
     }
 
     fn safety_events(&mut self, gw: &Gateway, now_ns: u64) {
@@ -328,6 +391,8 @@ impl Journal {
     fn state(&mut self, gw: &Gateway, now_ns: u64) {
         let q = gw.q();
         let r = gw.q_ref();
+        self.error.clear();
+        self.error.extend(r.iter().zip(q).map(|(r, q)| r - q));
         let js = JointStateMsg {
             t_ns: now_ns,
             name: &self.joints,
@@ -335,14 +400,9 @@ impl Journal {
             velocity: gw.qd(),
             reference: r,
             reference_velocity: gw.qd_ref(),
-            error: r.iter().zip(q).map(|(r, q)| r - q).collect(),
+            error: &self.error,
         };
-        self.rec.json(
-            &self.topics.joint_state,
-            &JOINT_STATE_SCHEMA,
-            now_ns,
-            to_json(&js),
-        );
+        self.topics.joint_state.write(&self.rec, now_ns, &js);
         let cmd = CommandMsg {
             t_ns: now_ns,
             phase: gw.phase().name(),
@@ -352,33 +412,26 @@ impl Journal {
             separation_m: gw.speed_override().sample().separation_m,
             s_p_m: gw.speed_override().sample().s_p_m,
         };
-        self.rec
-            .json(&self.topics.command, &COMMAND_SCHEMA, now_ns, to_json(&cmd));
+        self.topics.command.write(&self.rec, now_ns, &cmd);
         if now_ns >= self.next_tf_ns {
             self.next_tf_ns = now_ns + TF_PERIOD_NS;
             self.transforms(gw, now_ns);
         }
         if let Some(w) = gw.wrench().filter(|w| w.sample != self.wrench_sample) {
             self.wrench_sample = w.sample;
-            self.rec
-                .json(&self.topics.wrench, &WRENCH_SCHEMA, now_ns, to_json(&w));
+            self.topics.wrench.write(&self.rec, now_ns, &w);
         }
         if now_ns >= self.next_metrics_ns {
             self.next_metrics_ns = now_ns + METRICS_PERIOD_NS;
             let m = gw.metrics();
-            let buses = self
-                .buses
-                .iter()
-                .zip(&m.buses)
-                .map(|(b, c)| BusCounts {
-                    bus: b,
-                    rx: c.rx,
-                    tx: c.tx,
-                    errors: c.errors,
-                    tx_full: c.tx_full,
-                    wire_us: c.wire_us,
-                })
-                .collect();
+            let buses = Seq(self.buses.iter().zip(&m.buses).map(|(b, c)| BusCounts {
+                bus: b,
+                rx: c.rx,
+                tx: c.tx,
+                errors: c.errors,
+                tx_full: c.tx_full,
+                wire_us: c.wire_us,
+            }));
             let msg = MetricsMsg {
                 t_ns: now_ns,
                 ticks: m.ticks,
@@ -387,36 +440,38 @@ impl Journal {
                 stops: gw.supervisor().stops().len(),
                 buses,
             };
-            self.rec
-                .json(&self.topics.metrics, &METRICS_SCHEMA, now_ns, to_json(&msg));
+            self.topics.metrics.write(&self.rec, now_ns, &msg);
         }
     }
 
-    fn transforms(&self, gw: &Gateway, now_ns: u64) {
+    fn transforms(&mut self, gw: &Gateway, now_ns: u64) {
         let model = gw.model();
         let q = gw.q();
-        let stamp = || Stamp {
-            sec: now_ns / 1_000_000_000,
-            nsec: now_ns % 1_000_000_000,
-        };
-        let names: Vec<String> = (1..=q.len())
-            .map(|k| format!("link{k}"))
-            .chain(std::iter::once("tool".to_string()))
-            .collect();
-        let mut transforms = Vec::with_capacity(q.len() + 1);
-        for (k, name) in names.iter().enumerate() {
+        self.poses.clear();
+        for k in 0..self.frame_names.len() {
             let pose = if k < q.len() {
                 model.link_pose(q, k + 1)
             } else {
                 model.forward_kinematics(q)
             };
-            let Ok(p) = pose else { continue };
+            if let Ok(p) = pose {
+                self.poses.push((k, p));
+            }
+        }
+        if self.poses.is_empty() {
+            return;
+        }
+        let names = &self.frame_names;
+        let transforms = Seq(self.poses.iter().map(|(k, p)| {
             let t = p.translation.vector;
             let r = p.rotation.quaternion();
-            transforms.push(TransformMsg {
-                timestamp: stamp(),
+            TransformMsg {
+                timestamp: Stamp {
+                    sec: now_ns / 1_000_000_000,
+                    nsec: now_ns % 1_000_000_000,
+                },
                 parent_frame_id: BASE_FRAME,
-                child_frame_id: name,
+                child_frame_id: &names[*k],
                 translation: Xyz {
                     x: t.x,
                     y: t.y,
@@ -428,15 +483,10 @@ impl Journal {
                     z: r.k,
                     w: r.w,
                 },
-            });
-        }
-        if !transforms.is_empty() {
-            self.rec.json(
-                &self.topics.tf,
-                &TF_SCHEMA,
-                now_ns,
-                to_json(&TransformsMsg { transforms }),
-            );
-        }
+            }
+        }));
+        self.topics
+            .tf
+            .write(&self.rec, now_ns, &TransformsMsg { transforms });
     }
 }
