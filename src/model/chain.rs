@@ -16,8 +16,7 @@
 //! [`MAX_JOINTS`] entries.
 
 use nalgebra::{
-    DMatrix, Isometry3, Matrix3, Matrix6, Matrix6xX, Rotation3, Translation3, Unit, UnitQuaternion,
-    Vector3, Vector6,
+    DMatrix, Isometry3, Matrix3, Matrix6xX, Rotation3, Translation3, UnitQuaternion, Vector3,
 };
 
 use super::{
@@ -49,8 +48,13 @@ pub(super) struct Body {
     pub(super) com_m: Vector3<f64>,
     /// Rotational inertia about the centre of mass, body axes, kg·m².
     pub(super) i_com: Matrix3<f64>,
-    /// Spatial inertia at the body origin (Featherstone ordering).
-    pub(super) spatial_inertia: Matrix6<f64>,
+    /// `r_tree` K and `r_tree` K², K = [axis]×: with them the joint rotation is Rodrigues'
+    /// formula without a matrix product, `r_tree` Rot(axis, q) = `r_tree` + sin q `r_k` +
+    /// (1 − cos q) `r_k2` (computed once by [`Body::joint_constants`]).
+    pub(super) r_k: Matrix3<f64>,
+    pub(super) r_k2: Matrix3<f64>,
+    /// The joint axis in the parent body frame, `r_tree` axis.
+    pub(super) axis_parent: Vector3<f64>,
     pub(super) friction: Friction,
     /// Armature (reflected rotor inertia) of the joint, kg·m² (kg for prismatic joints).
     pub(super) armature_kg_m2: f64,
@@ -62,24 +66,22 @@ impl Body {
     fn pose(&self, q: f64) -> (Matrix3<f64>, Vector3<f64>) {
         match self.kind {
             JointKind::Revolute => {
-                let rot = Rotation3::from_axis_angle(&Unit::new_unchecked(self.axis), q);
-                (self.r_tree * rot.matrix(), self.p_tree)
+                let (s, c) = q.sin_cos();
+                (
+                    self.r_tree + self.r_k * s + self.r_k2 * (1.0 - c),
+                    self.p_tree,
+                )
             }
-            JointKind::Prismatic => (self.r_tree, self.p_tree + self.r_tree * self.axis * q),
+            JointKind::Prismatic => (self.r_tree, self.p_tree + self.axis_parent * q),
         }
     }
 
-    /// Motion subspace S (spatial).
-    #[inline]
-    fn motion_subspace(&self) -> Vector6<f64> {
-        match self.kind {
-            JointKind::Revolute => {
-                Vector6::new(self.axis.x, self.axis.y, self.axis.z, 0.0, 0.0, 0.0)
-            }
-            JointKind::Prismatic => {
-                Vector6::new(0.0, 0.0, 0.0, self.axis.x, self.axis.y, self.axis.z)
-            }
-        }
+    /// Set the constants [`Body::pose`] uses from `r_tree` and the unit `axis`.
+    pub(super) fn joint_constants(&mut self) {
+        let k = skew(&self.axis);
+        self.r_k = self.r_tree * k;
+        self.r_k2 = self.r_k * k;
+        self.axis_parent = self.r_tree * self.axis;
     }
 }
 
@@ -231,38 +233,56 @@ impl ChainModel {
         }
     }
 
-    /// CRBA into a row-major n x n stack buffer.
-    fn crba(&self, q: &[f64], h: &mut [f64; MAX_JOINTS * MAX_JOINTS]) {
+    /// B(q) of the book's (5.56) by Featherstone's composite-rigid-body algorithm, into
+    /// `h[..n * n]`, row-major (B is symmetric, so column-major too).
+    ///
+    /// Every spatial quantity is in the base frame, about its origin ([angular; linear]): the
+    /// joint motion vectors s_i (revolute: (z_i, p_i × z_i); prismatic: (0, z_i)), and each
+    /// composite inertia I^c_j, the sum of the inertias of bodies j..n, kept as mass m, first
+    /// moment h = m c and rotational inertia Ī about the origin, so that adding inertias is
+    /// adding numbers and I^c_j s = (Ī ω + h × v, m v − h × ω). Then B_ij = s_iᵀ I^c_j s_j for
+    /// i ≤ j: one 6-vector I^c_j s_j per joint and a dot product per entry, no 6x6 products.
+    fn crba(&self, q: &[f64], h: &mut [f64]) {
         let n = self.bodies.len();
-        let mut xf = [Matrix6::<f64>::zeros(); MAX_JOINTS];
-        let mut ic = [Matrix6::<f64>::zeros(); MAX_JOINTS];
+        let mut ang = [Vector3::<f64>::zeros(); MAX_JOINTS];
+        let mut lin = [Vector3::<f64>::zeros(); MAX_JOINTS];
+        let mut first = [Vector3::<f64>::zeros(); MAX_JOINTS];
+        let mut rot_in = [Matrix3::<f64>::zeros(); MAX_JOINTS];
+        let mut r_w = Matrix3::identity();
+        let mut p_w = Vector3::zeros();
         for (i, b) in self.bodies.iter().enumerate() {
+            let z = r_w * b.axis_parent;
             let (r, p) = b.pose(q[i]);
-            // Motion transform parent -> i: [[E, 0], [-E p×, E]], E = Rᵀ.
-            let e = r.transpose();
-            let mut x = Matrix6::zeros();
-            x.fixed_view_mut::<3, 3>(0, 0).copy_from(&e);
-            x.fixed_view_mut::<3, 3>(3, 3).copy_from(&e);
-            x.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-e * skew(&p)));
-            xf[i] = x;
-            ic[i] = b.spatial_inertia;
+            p_w += r_w * p;
+            r_w *= r;
+            (ang[i], lin[i]) = match b.kind {
+                JointKind::Revolute => (z, p_w.cross(&z)),
+                JointKind::Prismatic => (Vector3::zeros(), z),
+            };
+            // The body's inertia about the base origin: parallel axes from its centre of mass.
+            let c = r_w * b.com_m + p_w;
+            let m = b.mass_kg;
+            let about_com = r_w * b.i_com * r_w.transpose();
+            rot_in[i] = about_com
+                + (Matrix3::from_diagonal_element(c.norm_squared()) - c * c.transpose()) * m;
+            first[i] = c * m;
         }
-        for i in (0..n).rev() {
-            if i > 0 {
-                let add = xf[i].transpose() * ic[i] * xf[i];
-                ic[i - 1] += add;
+        let mut m_c = 0.0;
+        let mut h_c = Vector3::zeros();
+        let mut i_c = Matrix3::zeros();
+        for j in (0..n).rev() {
+            m_c += self.bodies[j].mass_kg;
+            h_c += first[j];
+            i_c += rot_in[j];
+            let (w, v) = (ang[j], lin[j]);
+            let f_ang = i_c * w + h_c.cross(&v);
+            let f_lin = v * m_c - h_c.cross(&w);
+            for i in 0..j {
+                let b_ij = ang[i].dot(&f_ang) + lin[i].dot(&f_lin);
+                h[i * n + j] = b_ij;
+                h[j * n + i] = b_ij;
             }
-            let si = self.bodies[i].motion_subspace();
-            let mut f = ic[i] * si;
-            h[i * n + i] = si.dot(&f) + self.bodies[i].armature_kg_m2;
-            let mut j = i;
-            while j > 0 {
-                f = xf[j].transpose() * f;
-                j -= 1;
-                let v = f.dot(&self.bodies[j].motion_subspace());
-                h[i * n + j] = v;
-                h[j * n + i] = v;
-            }
+            h[j * n + j] = w.dot(&f_ang) + v.dot(&f_lin) + self.bodies[j].armature_kg_m2;
         }
     }
 
@@ -365,13 +385,8 @@ impl RobotModel for ChainModel {
         let n = self.bodies.len();
         check_len("mass matrix rows", n, b.nrows())?;
         check_len("mass matrix columns", n, b.ncols())?;
-        let mut h = [0.0; MAX_JOINTS * MAX_JOINTS];
-        self.crba(q, &mut h);
-        for r in 0..n {
-            for c in 0..n {
-                b[(r, c)] = h[r * n + c];
-            }
-        }
+        // B is symmetric: the row-major result is the column-major storage as well.
+        self.crba(q, b.as_mut_slice());
         Ok(())
     }
 

@@ -1,9 +1,9 @@
 //! Link inertias merged onto a body, and URDF origins as isometries.
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
 use super::super::ModelError;
-use super::super::chain::{Body, finite3, skew};
+use super::super::chain::{Body, finite3};
 
 /// A URDF origin (rpy/xyz, R = Rz(y) Ry(p) Rx(r)) as an isometry; non-finite values are refused.
 pub(super) fn pose_to_iso(what: &str, p: &urdf_rs::Pose) -> Result<Isometry3<f64>, ModelError> {
@@ -106,7 +106,7 @@ fn principal_moments_ok(what: &str, i: &urdf_rs::Inertia) -> Result<(), ModelErr
     }
 }
 
-/// Fill in each body's mass, centre of mass, inertia about it and spatial inertia.
+/// Fill in each body's mass, centre of mass and inertia about it.
 pub(super) fn set_inertias(bodies: &mut [Body], accums: &[Accum]) {
     for (b, a) in bodies.iter_mut().zip(accums) {
         b.mass_kg = a.mass;
@@ -118,13 +118,5 @@ pub(super) fn set_inertias(bodies: &mut [Body], accums: &[Accum]) {
         let c = b.com_m;
         b.i_com =
             a.i_origin - (Matrix3::identity() * c.norm_squared() - c * c.transpose()) * a.mass;
-        let h = skew(&a.first_moment);
-        let mut si = Matrix6::zeros();
-        si.fixed_view_mut::<3, 3>(0, 0).copy_from(&a.i_origin);
-        si.fixed_view_mut::<3, 3>(0, 3).copy_from(&h);
-        si.fixed_view_mut::<3, 3>(3, 0).copy_from(&h.transpose());
-        si.fixed_view_mut::<3, 3>(3, 3)
-            .copy_from(&(Matrix3::identity() * a.mass));
-        b.spatial_inertia = si;
     }
 }

@@ -3,7 +3,7 @@
 
 use std::collections::{BTreeMap, HashSet};
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Translation3, Unit, UnitQuaternion, Vector3};
 
 use super::super::chain::{Body, JointKind, finite3};
 use super::super::{Friction, LockedJoint, ModelError};
@@ -71,7 +71,7 @@ fn moving_body(
         friction.coulomb_nm = d.friction;
         friction.validate(&format!("{what}: dynamics"))?;
     }
-    Ok(Body {
+    let mut body = Body {
         kind,
         axis,
         r_tree: *t_tree.rotation.to_rotation_matrix().matrix(),
@@ -79,10 +79,14 @@ fn moving_body(
         mass_kg: 0.0,
         com_m: Vector3::zeros(),
         i_com: Matrix3::zeros(),
-        spatial_inertia: Matrix6::zeros(),
+        r_k: Matrix3::zeros(),
+        r_k2: Matrix3::zeros(),
+        axis_parent: Vector3::zeros(),
         friction,
         armature_kg_m2: 0.0,
-    })
+    };
+    body.joint_constants();
+    Ok(body)
 }
 
 /// Walks the chain and the side branches hanging off it.
