@@ -1,6 +1,7 @@
 //! Model and controller benchmarks (budgets: docs/ARCHITECTURE.md, "Performance budgets"):
 //! two-link dynamics ≤ 100 ns; 6-joint URDF inverse dynamics ≤ 2 µs; its mass matrix ≤ 5 µs;
-//! one 6-joint inverse-dynamics controller step ≤ 10 µs.
+//! one 6-joint inverse-dynamics controller step ≤ 10 µs. The `vs_pin_*` benches are cangate's
+//! side of the comparison with Pinocchio's C++, `bash benches/model_vs_pinocchio.sh`.
 
 use std::path::Path;
 use std::sync::Arc;
