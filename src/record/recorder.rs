@@ -22,7 +22,7 @@ use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -65,6 +65,10 @@ pub struct BufferPool {
     /// The capacity a new buffer gets: twice the longest message so far.
     hint: usize,
 }
+
+/// How long the writer sleeps when its queue is empty: at the journal's rate of some 30 000
+/// messages a second, about 60 messages of the 65 536 the queue holds.
+const POLL: Duration = Duration::from_millis(2);
 
 /// The writer keeps no buffer larger than this for reuse (a rare large message is dropped).
 const MAX_POOLED: usize = 1 << 16;
@@ -578,10 +582,17 @@ struct Writing<W: Write + Seek> {
 
 impl<W: Write + Seek> Writing<W> {
     /// Writes every message until the last sender is gone, closing a chunk every second.
+    ///
+    /// The writer polls its queue (a short sleep when it is empty) instead of waiting on it:
+    /// a waiting receiver makes every send wake it through a lock inside the channel, and this
+    /// thread, which runs at normal priority, can be preempted holding that lock, so that the
+    /// real-time control thread sending a record would wait for it behind every other process
+    /// on the machine (a priority inversion; 10-25 ms stalls of the loop were seen under CPU
+    /// load). A polled queue's senders take no lock.
     fn receive(&mut self, rx: &Receiver<RecMsg>) -> Result<(), RecordError> {
         let mut last_flush = Instant::now();
         loop {
-            match rx.recv_timeout(Duration::from_millis(200)) {
+            match rx.try_recv() {
                 Ok(msg) => {
                     let written = self.write(msg);
                     self.backlog.done.fetch_add(1, Ordering::Release);
@@ -590,8 +601,8 @@ impl<W: Write + Seek> Writing<W> {
                         source,
                     })?
                 }
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => return Ok(()),
+                Err(TryRecvError::Empty) => std::thread::sleep(POLL),
+                Err(TryRecvError::Disconnected) => return Ok(()),
             }
             if last_flush.elapsed() >= Duration::from_secs(1) {
                 self.sink.flush().map_err(|source| RecordError::Flush {
