@@ -30,15 +30,20 @@
 //! A closed stdout (`| head`) ends quietly with `Ok(exit::OK)`.
 
 use std::fs::File;
-use std::io::{self, BufRead, BufReader, BufWriter, Write};
+use std::io::{self, BufRead, BufReader, Write};
 use std::path::PathBuf;
 
 use crate::can::BusEvent;
-use crate::can::candump::{self, CandumpError, Reader, Record};
+use crate::can::candump::{self, CandumpDirection, CandumpError, Reader, Record};
 use crate::can::error::CAN_ERR_FLAG;
-use crate::dbc::json::{json_signals, json_string, push_i64, push_u64};
-use crate::dbc::{Database, Decoded, LoadOptions, Value};
+use crate::dbc::json::{
+    JsonNames, json_string, json_value, push_f64_debug, push_i64, push_u64, push_u64_padded,
+};
+use crate::dbc::{Database, Decoded, LoadOptions, Message, Value};
+
+mod cache;
 use crate::exit;
+use cache::Cache;
 
 /// Arguments of `cangate decode`.
 #[derive(clap::Args, Debug, Clone)]
@@ -138,15 +143,23 @@ pub fn decode_log(
     err: &mut impl Write,
 ) -> anyhow::Result<u8> {
     let mut reader = Reader::new(input);
-    let mut w = BufWriter::with_capacity(1 << 16, out);
-    let mut line = Vec::with_capacity(512);
+    let mut w = Output {
+        out,
+        buf: Vec::with_capacity(OUTPUT_CHUNK + 4096),
+    };
+    let mut cache = Cache::new(db);
+    let names = if fmt.json {
+        JsonNames::new(db)
+    } else {
+        JsonNames::default()
+    };
     let mut decoded = db.new_decoded();
     loop {
         let rec = match reader.next_record() {
             Ok(Some(r)) => r,
             Ok(None) => break,
             Err(e) => {
-                if flush_quietly(&mut w)? {
+                if w.flush_quietly()? {
                     return Ok(exit::OK);
                 }
                 let _ = match &e {
@@ -159,28 +172,54 @@ pub fn decode_log(
                 return Ok(exit::RUNTIME);
             }
         };
-        line.clear();
         if fmt.json {
-            format_json(db, &rec, fmt.choices, &mut decoded, &mut line);
+            format_json(
+                db,
+                &names,
+                &mut cache,
+                &rec,
+                fmt.choices,
+                &mut decoded,
+                &mut w.buf,
+            );
         } else {
-            format_text(db, &rec, fmt.choices, &mut decoded, &mut line);
+            format_text(db, &mut cache, &rec, fmt.choices, &mut decoded, &mut w.buf);
         }
-        if let Err(e) = w.write_all(&line) {
+        if w.buf.len() >= OUTPUT_CHUNK
+            && let Err(e) = w.write_buf()
+        {
             return broken_pipe_or(e);
         }
     }
-    if flush_quietly(&mut w)? {
-        return Ok(exit::OK);
-    }
+    w.flush_quietly()?;
     Ok(exit::OK)
 }
 
-/// Flushes; `Ok(true)` when the reader went away (broken pipe).
-fn flush_quietly(w: &mut impl Write) -> anyhow::Result<bool> {
-    match w.flush() {
-        Ok(()) => Ok(false),
-        Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Ok(true),
-        Err(e) => Err(super::OutputError(e).into()),
+/// How many bytes of output lines are collected before they are written.
+const OUTPUT_CHUNK: usize = 1 << 16;
+
+/// The output: whole lines are formatted straight into `buf`, which goes to `out` in one
+/// write once it holds [`OUTPUT_CHUNK`] bytes (a `BufWriter` would copy every line once more).
+struct Output<'a, W: Write> {
+    out: &'a mut W,
+    buf: Vec<u8>,
+}
+
+impl<W: Write> Output<'_, W> {
+    fn write_buf(&mut self) -> io::Result<()> {
+        let r = self.out.write_all(&self.buf);
+        self.buf.clear();
+        r
+    }
+
+    /// Writes what is collected and flushes; `Ok(true)` when the reader went away (broken
+    /// pipe).
+    fn flush_quietly(&mut self) -> anyhow::Result<bool> {
+        match self.write_buf().and_then(|()| self.out.flush()) {
+            Ok(()) => Ok(false),
+            Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Ok(true),
+            Err(e) => Err(super::OutputError(e).into()),
+        }
     }
 }
 
@@ -203,7 +242,7 @@ pub fn python_float(x: f64, out: &mut Vec<u8>) {
         return;
     }
     let at = out.len();
-    let _ = write!(out, "{x:?}");
+    push_f64_debug(x, out);
     // Rust writes `1e-7` and `1e16` where Python writes `1e-07` and `1e+16`.
     if let Some(e) = out[at..].iter().position(|&c| c == b'e') {
         let e = at + e + 1;
@@ -220,20 +259,25 @@ pub fn python_float(x: f64, out: &mut Vec<u8>) {
     }
 }
 
-fn timestamp_json(rec: &Record<'_>, out: &mut Vec<u8>) {
+/// `SECS.FRAC`, the fraction with its digits as read, the seconds without leading zeros.
+fn timestamp_json(rec: &Record<'_>, cache: &mut Cache, out: &mut Vec<u8>) {
     let t = &rec.timestamp;
-    let _ = write!(
-        out,
-        "{}.{:0w$}",
-        t.secs,
-        t.frac,
-        w = usize::from(t.frac_digits)
-    );
+    cache.push_secs(t.secs, 0, out);
+    out.push(b'.');
+    push_u64_padded(t.frac, usize::from(t.frac_digits), out);
 }
 
-fn format_json(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, out: &mut Vec<u8>) {
+fn format_json(
+    db: &Database,
+    names: &JsonNames,
+    cache: &mut Cache,
+    rec: &Record<'_>,
+    choices: bool,
+    d: &mut Decoded,
+    out: &mut Vec<u8>,
+) {
     out.extend_from_slice(b"{\"t\":");
-    timestamp_json(rec, out);
+    timestamp_json(rec, cache, out);
     out.extend_from_slice(b",\"bus\":");
     json_string(rec.iface, out);
     match &rec.event {
@@ -254,17 +298,20 @@ fn format_json(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, 
             } else {
                 b",\"ext\":false,\"name\":"
             });
-            match db.message_by_id(id) {
+            let found = db
+                .message_index(id)
+                .and_then(|i| Some((i, db.messages().get(i)?)));
+            match found {
                 None => out.extend_from_slice(b"null,\"signals\":{}"),
-                Some(m) => {
-                    json_string(&m.name, out);
+                Some((i, m)) => {
+                    out.extend_from_slice(names.message(i));
                     out.extend_from_slice(b",\"signals\":{");
                     if f.is_remote() {
                         out.extend_from_slice(b"},\"remote\":true");
                     } else {
                         match m.decode(f.data(), d) {
                             Ok(()) => {
-                                json_signals(m, d, choices, out);
+                                json_signals_cached(i, m, names, d, choices, cache, out);
                                 out.push(b'}');
                             }
                             Err(e) => {
@@ -280,60 +327,129 @@ fn format_json(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, 
     out.extend_from_slice(b"}\n");
 }
 
-fn format_text(db: &Database, rec: &Record<'_>, choices: bool, d: &mut Decoded, out: &mut Vec<u8>) {
-    candump::format_line(&rec.timestamp, rec.iface, &rec.event, rec.direction, out);
-    out.pop(); // the newline
+/// The present signals as `"Name":value` pairs, as [`crate::dbc::json::json_signals`]
+/// writes them, through the cache.
+fn json_signals_cached(
+    i: usize,
+    m: &Message,
+    names: &JsonNames,
+    d: &Decoded,
+    choices: bool,
+    cache: &mut Cache,
+    out: &mut Vec<u8>,
+) {
+    let mut first = true;
+    for (j, (s, v)) in m.signals().iter().zip(d.values()).enumerate() {
+        if !v.present {
+            continue;
+        }
+        if !first {
+            out.push(b',');
+        }
+        first = false;
+        cache.push_signal(i, j, s, v, out, |out| {
+            if let Some(k) = names.signal_keys(i).get(j) {
+                out.extend_from_slice(k);
+            }
+            match v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
+                Some(name) => json_string(name, out),
+                None => json_value(v.value, out),
+            }
+        });
+    }
+}
+
+fn format_text(
+    db: &Database,
+    cache: &mut Cache,
+    rec: &Record<'_>,
+    choices: bool,
+    d: &mut Decoded,
+    out: &mut Vec<u8>,
+) {
+    // The frame as `candump::format_line` writes it, the timestamp without `core::fmt`.
+    let t = &rec.timestamp;
+    out.push(b'(');
+    cache.push_secs(t.secs, t.secs_digits, out);
+    out.push(b'.');
+    push_u64_padded(t.frac, usize::from(t.frac_digits), out);
+    out.extend_from_slice(b") ");
+    out.extend_from_slice(rec.iface.as_bytes());
+    out.push(b' ');
+    candump::format_event(&rec.event, out);
+    match rec.direction {
+        Some(CandumpDirection::Rx) => out.extend_from_slice(b" R"),
+        Some(CandumpDirection::Tx) => out.extend_from_slice(b" T"),
+        None => {}
+    }
     out.extend_from_slice(b" ::");
-    match &rec.event {
-        BusEvent::Error(e) => {
+    let BusEvent::Frame(f) = &rec.event else {
+        if let BusEvent::Error(e) = &rec.event {
             let _ = write!(out, " error frame: {e}");
         }
-        BusEvent::Frame(f) => match db.message_by_id(f.id()) {
-            None => {
-                let raw = f.id().raw();
-                let _ = write!(out, " Unknown frame id {raw} (0x{raw:x})");
+        out.push(b'\n');
+        return;
+    };
+    let found = db
+        .message_index(f.id())
+        .and_then(|i| Some((i, db.messages().get(i)?)));
+    match found {
+        None => {
+            let raw = f.id().raw();
+            let _ = write!(out, " Unknown frame id {raw} (0x{raw:x})");
+        }
+        Some((_, m)) if f.is_remote() => {
+            let _ = write!(out, " {}: remote frame", m.name);
+        }
+        Some((i, m)) => match m.decode(f.data(), d) {
+            Err(e) => {
+                let _ = write!(out, " {}: {e}", m.name);
             }
-            Some(m) if f.is_remote() => {
-                let _ = write!(out, " {}: remote frame", m.name);
-            }
-            Some(m) => match m.decode(f.data(), d) {
-                Err(e) => {
-                    let _ = write!(out, " {}: {e}", m.name);
-                }
-                Ok(()) => {
-                    let _ = write!(out, " {}(", m.name);
-                    let mut first = true;
-                    for (s, v) in m.signals().iter().zip(d.values()) {
-                        if !v.present {
-                            continue;
-                        }
-                        if !first {
-                            out.extend_from_slice(b", ");
-                        }
-                        first = false;
-                        out.extend_from_slice(s.name.as_bytes());
-                        out.extend_from_slice(b": ");
-                        if let Some(name) =
-                            v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices)
-                        {
-                            out.extend_from_slice(name.as_bytes());
-                            continue;
-                        }
-                        match v.value {
-                            Value::Int(i) => push_i64(i, out),
-                            Value::Float(x) => python_float(x, out),
-                        }
-                        if !s.unit.is_empty() {
-                            out.push(b' ');
-                            out.extend_from_slice(s.unit.as_bytes());
-                        }
-                    }
-                    out.push(b')');
-                }
-            },
+            Ok(()) => text_signals(i, m, d, choices, cache, out),
         },
     }
     out.push(b'\n');
+}
+
+/// ` Message(Signal: value unit, ...)`, as `cantools decode --single-line` writes it.
+fn text_signals(
+    i: usize,
+    m: &Message,
+    d: &Decoded,
+    choices: bool,
+    cache: &mut Cache,
+    out: &mut Vec<u8>,
+) {
+    out.push(b' ');
+    out.extend_from_slice(m.name.as_bytes());
+    out.push(b'(');
+    let mut first = true;
+    for (j, (s, v)) in m.signals().iter().zip(d.values()).enumerate() {
+        if !v.present {
+            continue;
+        }
+        if !first {
+            out.extend_from_slice(b", ");
+        }
+        first = false;
+        cache.push_signal(i, j, s, v, out, |out| {
+            out.extend_from_slice(s.name.as_bytes());
+            out.extend_from_slice(b": ");
+            if let Some(name) = v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
+                out.extend_from_slice(name.as_bytes());
+                return;
+            }
+            match v.value {
+                Value::Int(i) => push_i64(i, out),
+                Value::Float(x) => python_float(x, out),
+            }
+            if !s.unit.is_empty() {
+                out.push(b' ');
+                out.extend_from_slice(s.unit.as_bytes());
+            }
+        });
+    }
+    out.push(b')');
 }
 
 #[cfg(test)]

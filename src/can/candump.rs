@@ -139,8 +139,20 @@ impl Timestamp {
     /// `u64`.
     pub fn checked_ns(&self) -> Option<u64> {
         let d = u32::from(self.frac_digits);
+        const POW10: [u64; 10] = [
+            1,
+            10,
+            100,
+            1_000,
+            10_000,
+            100_000,
+            1_000_000,
+            10_000_000,
+            100_000_000,
+            1_000_000_000,
+        ];
         let frac_ns = if d <= 9 {
-            self.frac.checked_mul(10u64.pow(9 - d))?
+            self.frac.checked_mul(POW10[(9 - d) as usize])?
         } else {
             self.frac / 10u64.checked_pow(d - 9)?
         };
@@ -201,18 +213,33 @@ pub struct Record<'a> {
     pub direction: Option<CandumpDirection>,
 }
 
-fn hex_val(b: u8) -> Option<u8> {
-    match b {
-        b'0'..=b'9' => Some(b - b'0'),
-        b'a'..=b'f' => Some(b - b'a' + 10),
-        b'A'..=b'F' => Some(b - b'A' + 10),
-        _ => None,
+/// The value of each byte as a hex digit, 0xFF for bytes that are not one.
+const HEX_VAL: [u8; 256] = {
+    let mut t = [0xFFu8; 256];
+    let mut i = 0u8;
+    while i < 10 {
+        t[(b'0' + i) as usize] = i;
+        i += 1;
     }
+    let mut i = 0u8;
+    while i < 6 {
+        t[(b'a' + i) as usize] = 10 + i;
+        t[(b'A' + i) as usize] = 10 + i;
+        i += 1;
+    }
+    t
+};
+
+#[inline]
+fn hex_val(b: u8) -> Option<u8> {
+    let v = HEX_VAL[usize::from(b)];
+    (v != 0xFF).then_some(v)
 }
 
 fn parse_timestamp(s: &str) -> Result<Timestamp, LineError> {
     let bad = || LineError::BadTimestamp(token(s));
-    let (secs, frac) = s.split_once('.').ok_or_else(bad)?;
+    let dot = memchr::memchr(b'.', s.as_bytes()).ok_or_else(bad)?;
+    let (secs, frac) = (&s[..dot], &s[dot + 1..]);
     if secs.is_empty() || secs.len() > 20 || frac.is_empty() || frac.len() > 18 {
         return Err(bad());
     }
@@ -245,6 +272,19 @@ fn parse_timestamp(s: &str) -> Result<Timestamp, LineError> {
 /// be more than the 64 bytes stored (the caller says which length rule is broken).
 fn parse_hex_data(s: &str, out: &mut [u8; 64]) -> Result<usize, LineError> {
     let b = s.as_bytes();
+    // The usual form, pairs of hex digits and no dots, a table lookup per digit; anything
+    // else (dots, an odd digit, a bad character) goes the general way below.
+    if b.len() <= 2 * out.len() && b.len().is_multiple_of(2) {
+        let mut bad = 0u8;
+        for (pair, slot) in b.chunks_exact(2).zip(out.iter_mut()) {
+            let (h, l) = (HEX_VAL[usize::from(pair[0])], HEX_VAL[usize::from(pair[1])]);
+            bad |= h | l;
+            *slot = (h << 4) | (l & 0xF);
+        }
+        if bad & 0xF0 == 0 {
+            return Ok(b.len() / 2);
+        }
+    }
     let mut n = 0;
     let mut i = 0;
     while i < b.len() {
@@ -268,9 +308,14 @@ fn parse_hex_data(s: &str, out: &mut [u8; 64]) -> Result<usize, LineError> {
     Ok(n)
 }
 
+/// Whether `s` holds a `_` (the `len8_dlc` notation this reader refuses).
+fn has_underscore(s: &str) -> bool {
+    memchr::memchr(b'_', s.as_bytes()).is_some()
+}
+
 /// Parses the frame part of a line (`123#DEADBEEF`), stamping it with `t_ns`.
 pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
-    let hash = s.find('#').ok_or(LineError::MissingHash)?;
+    let hash = memchr::memchr(b'#', s.as_bytes()).ok_or(LineError::MissingHash)?;
     let (id_s, rest) = (&s[..hash], &s[hash + 1..]);
     let mut id_v: u32 = 0;
     for c in id_s.bytes() {
@@ -283,7 +328,7 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
             if rest.starts_with('#') {
                 return Err(LineError::BadData(token(rest)));
             }
-            if rest.contains('_') {
+            if has_underscore(rest) {
                 return Err(LineError::Len8Dlc);
             }
             let n = parse_hex_data(rest, &mut data)?;
@@ -313,7 +358,7 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
         }
         Frame::new_fd(id, &data[..n], flags & 1 != 0, flags & 2 != 0)?
     } else if let Some(r) = rest.strip_prefix(['R', 'r']) {
-        if r.contains('_') {
+        if has_underscore(r) {
             return Err(LineError::Len8Dlc);
         }
         let len = match r.as_bytes() {
@@ -323,7 +368,7 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
         };
         Frame::new_remote(id, len)?
     } else {
-        if rest.contains('_') {
+        if has_underscore(rest) {
             return Err(LineError::Len8Dlc);
         }
         let n = parse_hex_data(rest, &mut data)?;
@@ -345,7 +390,7 @@ pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
     let rest = trimmed
         .strip_prefix('(')
         .ok_or(LineError::MissingTimestamp)?;
-    let close = rest.find(')').ok_or(LineError::MissingTimestamp)?;
+    let close = memchr::memchr(b')', rest.as_bytes()).ok_or(LineError::MissingTimestamp)?;
     let timestamp = parse_timestamp(&rest[..close])?;
     let mut parts = rest[close + 1..].split_ascii_whitespace();
     let iface = parts.next().ok_or(LineError::MissingInterface)?;
@@ -368,10 +413,15 @@ pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
     }))
 }
 
+/// The ASCII characters `char::is_whitespace` accepts (`u8::is_ascii_whitespace` leaves out
+/// the vertical tab).
+fn is_ascii_space(b: u8) -> bool {
+    matches!(b, b'\t' | b'\n' | 0x0B | 0x0C | b'\r' | b' ')
+}
+
 /// Reads a candump log line by line, reusing one buffer.
 pub struct Reader<R> {
     inner: R,
-    buf: String,
     bytes: Vec<u8>,
     line: usize,
     consumed: u64,
@@ -381,7 +431,6 @@ impl<R: BufRead> Reader<R> {
     pub fn new(inner: R) -> Self {
         Reader {
             inner,
-            buf: String::with_capacity(256),
             bytes: Vec::with_capacity(256),
             line: 0,
             consumed: 0,
@@ -415,16 +464,27 @@ impl<R: BufRead> Reader<R> {
                     kind: LineError::TooLong(MAX_LINE),
                 });
             }
-            let s = std::str::from_utf8(&self.bytes).map_err(|_| CandumpError::NotUtf8 { line })?;
-            if s.trim().is_empty() {
-                continue;
+            // Blank (only whitespace, as `str::trim` sees it)? The first byte that is not
+            // ASCII whitespace answers when it is ASCII; else the line is decoded to tell.
+            let first = self.bytes.iter().find(|&&b| !is_ascii_space(b));
+            match first {
+                None => continue,
+                Some(b) if b.is_ascii() => break,
+                Some(_) => {
+                    let s = std::str::from_utf8(&self.bytes)
+                        .map_err(|_| CandumpError::NotUtf8 { line })?;
+                    if s.trim().is_empty() {
+                        continue;
+                    }
+                    break;
+                }
             }
-            self.buf.clear();
-            self.buf.push_str(s);
-            break;
         }
         let line = self.line;
-        match parse_line(&self.buf) {
+        // Decoded here, after the loop: a line lent out of the loop would hold `bytes`
+        // borrowed across the next `read_line` (and copying it costs more than this check).
+        let s = std::str::from_utf8(&self.bytes).map_err(|_| CandumpError::NotUtf8 { line })?;
+        match parse_line(s) {
             Ok(Some(r)) => Ok(Some(r)),
             Ok(None) => Ok(None),
             Err(kind) => Err(CandumpError::Line { line, kind }),
@@ -447,7 +507,7 @@ impl<R: BufRead> Reader<R> {
             if avail.is_empty() {
                 break;
             }
-            let newline = avail.iter().position(|&b| b == b'\n');
+            let newline = memchr::memchr(b'\n', avail);
             let part = &avail[..newline.unwrap_or(avail.len())];
             len = len.saturating_add(part.len());
             if len <= MAX_LINE {

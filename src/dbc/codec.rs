@@ -55,6 +55,41 @@ pub struct BitLayout {
     order: ByteOrder,
     /// `len` low bits set.
     mask: u64,
+    /// Whether the signal lies in the payload's first 8 bytes, so that it can be read from
+    /// and written to one [`Word`].
+    in_word: bool,
+    /// For `in_word` signals: the right shift that brings the signal's LSB to bit 0 of the
+    /// first 8 bytes read little-endian (Intel) or big-endian (Motorola).
+    word_shift: u8,
+}
+
+/// A payload's first 8 bytes (zero-padded), read little-endian and big-endian once, for
+/// [`BitLayout::extract_word`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Word([u64; 2]);
+
+impl Word {
+    /// The first 8 bytes of `data`, zero-padded when it is shorter.
+    #[inline]
+    pub fn new(data: &[u8]) -> Self {
+        let mut b = [0u8; 8];
+        let n = data.len().min(8);
+        b[..n].copy_from_slice(&data[..n]);
+        let le = u64::from_le_bytes(b);
+        Word([le, le.swap_bytes()])
+    }
+
+    /// From the 8 bytes as a little-endian integer.
+    #[inline]
+    pub fn from_le(le: u64) -> Self {
+        Word([le, le.swap_bytes()])
+    }
+
+    /// The 8 bytes as a little-endian integer.
+    #[inline]
+    pub fn le(&self) -> u64 {
+        self.0[0]
+    }
 }
 
 impl BitLayout {
@@ -98,6 +133,15 @@ impl BitLayout {
         } else {
             (1u64 << len) - 1
         };
+        // In the first 8 bytes: as a window starting at byte 0. The window of `byte` is the
+        // word shifted by 8 * byte toward the window's start: left in the LE reading's
+        // numbering of the bytes after it, i.e. the shift grows (Intel) or shrinks (Motorola).
+        let in_word = end <= 64;
+        let word_shift = match order {
+            _ if !in_word => 0,
+            ByteOrder::LittleEndian => byte * 8 + shift,
+            ByteOrder::BigEndian => shift - byte * 8,
+        };
         Ok(BitLayout {
             byte,
             shift,
@@ -105,6 +149,8 @@ impl BitLayout {
             len: len8,
             order,
             mask,
+            in_word,
+            word_shift,
         })
     }
 
@@ -169,6 +215,37 @@ impl BitLayout {
         } else {
             (self.window64(buf) >> self.shift) & self.mask
         }
+    }
+
+    /// Whether the signal lies in the payload's first 8 bytes ([`BitLayout::extract_word`]).
+    #[inline]
+    pub fn in_word(&self) -> bool {
+        self.in_word
+    }
+
+    /// The signal's raw bits (zero-extended) from the payload's first 8 bytes; only for a
+    /// signal that lies in them ([`BitLayout::in_word`]), else meaningless.
+    #[inline]
+    pub fn extract_word(&self, w: &Word) -> u64 {
+        let v = match self.order {
+            ByteOrder::LittleEndian => w.0[0],
+            ByteOrder::BigEndian => w.0[1],
+        };
+        (v >> (self.word_shift & 63)) & self.mask
+    }
+
+    /// Writes the low `len` bits of `raw` into the first 8 bytes, leaving every other bit as
+    /// it was (as [`BitLayout::insert`]); only for a signal that lies in them.
+    #[inline]
+    pub fn insert_word(&self, w: &mut Word, raw: u64) {
+        let sh = self.word_shift & 63;
+        let m = self.mask << sh;
+        let v = (raw & self.mask) << sh;
+        let le = match self.order {
+            ByteOrder::LittleEndian => (w.0[0] & !m) | v,
+            ByteOrder::BigEndian => (w.0[0] & !m.swap_bytes()) | v.swap_bytes(),
+        };
+        *w = Word::from_le(le);
     }
 
     /// Writes the low `len` bits of `raw` into a padded payload, leaving every other bit as it was.
@@ -280,6 +357,60 @@ mod tests {
         assert!(BitLayout::new(0, 0, ByteOrder::LittleEndian, 8).is_err());
         assert!(BitLayout::new(0, 65, ByteOrder::LittleEndian, 16).is_err());
         assert!(BitLayout::new(u64::MAX, 8, ByteOrder::LittleEndian, 8).is_err());
+    }
+
+    /// Every placement in an 8-byte payload: a signal in the first 8 bytes reads and writes
+    /// the same through a [`Word`] as through the padded payload, on a few thousand payloads.
+    #[test]
+    fn word_path_agrees_with_the_window() {
+        let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut checked = 0;
+        for order in [ByteOrder::LittleEndian, ByteOrder::BigEndian] {
+            for len in 1..=64u64 {
+                for start in 0..64u64 {
+                    for payload_len in [1usize, 4, 8, 12] {
+                        let Ok(l) = BitLayout::new(start, len, order, payload_len) else {
+                            continue;
+                        };
+                        // In the word exactly when the signal ends in the first 64 bits.
+                        let first = match order {
+                            ByteOrder::LittleEndian => start,
+                            ByteOrder::BigEndian => (start / 8) * 8 + (7 - start % 8),
+                        };
+                        assert_eq!(l.in_word(), first + len <= 64, "{start} {len} {order:?}");
+                        if !l.in_word() {
+                            continue;
+                        }
+                        for _ in 0..8 {
+                            let data = next().to_le_bytes();
+                            let mut p = [0u8; 12];
+                            p[..8].copy_from_slice(&data);
+                            let p = &p[..payload_len];
+                            let w = Word::new(p);
+                            let buf = padded(p);
+                            assert_eq!(l.extract_word(&w), l.extract(&buf));
+                            let raw = next();
+                            let mut w2 = w;
+                            l.insert_word(&mut w2, raw);
+                            let mut buf2 = buf;
+                            l.insert(&mut buf2, raw);
+                            assert_eq!(w2, Word::new(&buf2[..8]), "{start} {len} {order:?}");
+                            checked += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(checked > 10_000, "{checked}");
+        // Past the first 8 bytes a signal is not in the word.
+        let l = BitLayout::new(60, 8, ByteOrder::LittleEndian, 16).expect("fits");
+        assert!(!l.in_word());
     }
 
     #[test]

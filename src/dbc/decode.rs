@@ -1,7 +1,7 @@
 //! Decoding: raw bits to physical values ([`Signal`]'s conversion), the reusable [`Decoded`]
 //! results, and [`Message::decode`].
 
-use super::codec::{PADDED_LEN, sign_extend};
+use super::codec::{BitLayout, PADDED_LEN, Word, sign_extend};
 use super::error::DecodeError;
 use super::message::{Conversion, Message, Signal, Value, ValueType};
 
@@ -155,9 +155,21 @@ impl Message {
                 got: data.len(),
             });
         }
-        let mut buf = [0u8; PADDED_LEN];
-        let n = data.len().min(64);
-        buf[..n].copy_from_slice(&data[..n]);
+        if self.in_word {
+            let w = Word::new(data);
+            self.decode_with(out, |l| l.extract_word(&w));
+        } else {
+            let mut buf = [0u8; PADDED_LEN];
+            let n = data.len().min(64);
+            buf[..n].copy_from_slice(&data[..n]);
+            self.decode_with(out, |l| l.extract(&buf));
+        }
+        Ok(())
+    }
+
+    /// Decodes the signals, reading their raw bits with `extract`.
+    #[inline(always)]
+    fn decode_with(&self, out: &mut Decoded, extract: impl Fn(&BitLayout) -> u64) {
         out.prepare(self.signals.len());
         let slots = &mut out.slots[..self.signals.len()];
         for &i in &self.order {
@@ -174,7 +186,7 @@ impl Message {
                 *slot = SignalValue::default();
                 continue;
             }
-            let raw = s.layout.extract(&buf);
+            let raw = extract(&s.layout);
             let (value, key) = s.convert(raw);
             let choice = if s.choices.is_empty() {
                 None
@@ -189,6 +201,5 @@ impl Message {
                 choice,
             };
         }
-        Ok(())
     }
 }

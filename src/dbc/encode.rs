@@ -3,7 +3,7 @@
 
 use crate::can::{CanId, Frame, FrameError};
 
-use super::codec::PADDED_LEN;
+use super::codec::{PADDED_LEN, Word};
 use super::error::EncodeError;
 use super::message::{Conversion, Message, Signal, Value, ValueType};
 
@@ -201,7 +201,7 @@ impl Signal {
         let r = if self.conv == Conversion::Identity {
             v
         } else {
-            (v - o) / f
+            divide(v - o, f)
         };
         match self.value_type {
             ValueType::Float32 => {
@@ -219,7 +219,7 @@ impl Signal {
             }
             _ => {
                 // Python's round(): half to even, as cantools does.
-                let r = r.round_ties_even();
+                let r = round_ties_even(r);
                 // The bounds are powers of two, exact as f64.
                 let signed = self.value_type == ValueType::Signed;
                 let top = pow2(if signed { self.len - 1 } else { self.len });
@@ -259,6 +259,37 @@ impl Signal {
             (1u64 << self.len) - 1
         };
         Ok((raw as u64) & mask)
+    }
+}
+
+/// `x / f`. When `f` is a power of two its reciprocal is exact, and `x * (1 / f)` is then the
+/// same correctly rounded value as `x / f` (the same real number, rounded once), for a
+/// fraction of the division's latency.
+#[inline]
+fn divide(x: f64, f: f64) -> f64 {
+    let bits = f.to_bits();
+    let exp = (bits >> 52) & 0x7FF;
+    if bits & ((1u64 << 52) - 1) == 0 && (1..=2045).contains(&exp) {
+        // 2^(e - 1023) → 2^(1023 - e): biased exponent 2046 - e, same sign.
+        let inv = f64::from_bits((bits & (1u64 << 63)) | ((2046 - exp) << 52));
+        x * inv
+    } else {
+        x / f
+    }
+}
+
+/// `x.round_ties_even()`, without the call into libm that the baseline x86-64 target makes
+/// for it: below 2^52 in magnitude, adding and taking away 2^52 rounds to an integer in the
+/// default rounding mode, which is to nearest, ties to even; beyond, every float is an
+/// integer already.
+#[inline]
+fn round_ties_even(x: f64) -> f64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    if x.abs() < TWO_52 {
+        let m = TWO_52.copysign(x);
+        ((x + m) - m).copysign(x)
+    } else {
+        x
     }
 }
 
@@ -302,7 +333,10 @@ impl Message {
             &mut active_heap[..]
         };
         let missing = self.select(raw, given, active);
-        self.check_branches(raw, given, active)?;
+        if self.has_mux {
+            // Without multiplexing every signal is selected: no branch can be wrong.
+            self.check_branches(raw, given, active)?;
+        }
         if !missing.is_empty() {
             return Err(EncodeError::Missing(missing));
         }
@@ -408,19 +442,93 @@ impl Message {
 
     /// The payload holding the raw bits of the active signals.
     fn pack(&self, raw: &[u64], active: &[bool]) -> Encoded {
-        let mut buf = [0u8; PADDED_LEN];
-        for (i, s) in self.signals.iter().enumerate() {
-            if active[i] {
-                s.layout.insert(&mut buf, raw[i]);
-            }
-        }
         let mut bytes = [0u8; 64];
-        bytes.copy_from_slice(&buf[..64]);
+        if self.in_word {
+            let mut w = Word::from_le(0);
+            for ((s, &r), &a) in self.signals.iter().zip(raw).zip(active) {
+                if a {
+                    s.layout.insert_word(&mut w, r);
+                }
+            }
+            bytes[..8].copy_from_slice(&w.le().to_le_bytes());
+        } else {
+            let mut buf = [0u8; PADDED_LEN];
+            for ((s, &r), &a) in self.signals.iter().zip(raw).zip(active) {
+                if a {
+                    s.layout.insert(&mut buf, r);
+                }
+            }
+            bytes.copy_from_slice(&buf[..64]);
+        }
         Encoded {
             id: self.id,
             len: self.frame_len,
             fd: self.is_fd,
             bytes,
+        }
+    }
+}
+
+#[cfg(test)]
+#[test]
+fn rounding_is_std_round_ties_even() {
+    let mut vals = vec![
+        0.0,
+        -0.0,
+        0.5,
+        1.5,
+        2.5,
+        -0.5,
+        -2.5,
+        0.49999999999999994,
+        f64::NAN,
+    ];
+    vals.extend([
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        4503599627370495.5,
+        4503599627370497.0,
+    ]);
+    vals.extend([9007199254740993.0, -1e300, 1e-300, f64::MIN_POSITIVE]);
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    for i in 0..200_000 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        // Random bit patterns, and halves and near-halves of moderate size.
+        vals.push(f64::from_bits(x));
+        let h = (x % 2_000_001) as f64 / 2.0 - 500_000.0;
+        vals.push(if i % 2 == 0 { h } else { h + f64::EPSILON * h });
+    }
+    for v in vals {
+        let (a, b) = (round_ties_even(v), v.round_ties_even());
+        assert!(
+            a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+            "{v:e}: {a} {b}"
+        );
+    }
+}
+
+#[cfg(test)]
+#[test]
+fn division_by_powers_of_two_is_exact() {
+    let mut factors = vec![0.1, 3.0, 1e-300, f64::MAX, f64::MIN_POSITIVE, 5e-324, -0.75];
+    for k in -1074..=1023 {
+        factors.push(2f64.powi(k));
+        factors.push(-(2f64.powi(k)));
+    }
+    let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+    for &f in &factors {
+        for _ in 0..64 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let v = f64::from_bits(x);
+            let (a, b) = (divide(v, f), v / f);
+            assert!(
+                a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                "{v:e} / {f:e}"
+            );
         }
     }
 }

@@ -174,6 +174,11 @@ pub struct Message {
     pub(super) signals: Vec<Signal>,
     /// Signal indices, multiplexors before the signals they select.
     pub(super) order: Vec<usize>,
+    /// Every signal lies in the payload's first 8 bytes (decoded and encoded through one
+    /// [`Word`](super::codec::Word)).
+    pub(super) in_word: bool,
+    /// Some signal is multiplexed.
+    pub(super) has_mux: bool,
     /// The file the message came from.
     pub(super) source: String,
 }
@@ -193,6 +198,8 @@ impl Message {
             transmitter: None,
             signals: Vec::new(),
             order: Vec::new(),
+            in_word: true,
+            has_mux: false,
             source: String::new(),
         }
     }

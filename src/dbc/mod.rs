@@ -102,11 +102,17 @@ impl Database {
     /// The message with this ID (a table lookup for standard IDs, a hash lookup for extended).
     #[inline]
     pub fn message_by_id(&self, id: CanId) -> Option<&Message> {
+        self.messages.get(self.message_index(id)?)
+    }
+
+    /// The index in [`Database::messages`] of the message with this ID.
+    #[inline]
+    pub fn message_index(&self, id: CanId) -> Option<usize> {
         let i = match id {
             CanId::Standard(s) => self.std_index.get(usize::from(s)).copied()?,
             CanId::Extended(e) => self.ext_index.get(&e).copied()?,
         };
-        self.messages.get(i.checked_sub(1)? as usize)
+        Some(i.checked_sub(1)? as usize)
     }
 
     /// The message called `name`: its name or, when the DBC gives it a Vector long name, the

@@ -282,6 +282,33 @@ fn text_output_equals_cantools_decode_single_line() {
     }
 }
 
+/// The bytes of `cangate decode` and `cangate decode --json` on the golden log, pinned: the
+/// fixtures are the output of the binary before issue 18's speed-up (a value cache, ryu for
+/// floats, the reader's fast paths), which must not change a byte.
+#[test]
+fn text_and_json_output_bytes_are_pinned() {
+    for (json, want) in [
+        (false, "golden/text.cangate.txt"),
+        (true, "golden/text.cangate.jsonl"),
+    ] {
+        let a = DecodeArgs {
+            dbc: vec![fixture("dbc/bench.dbc")],
+            log: fixture("golden/text.log").display().to_string(),
+            json,
+            choices: false,
+            lenient: false,
+        };
+        let (r, out, err) = run(&a);
+        assert_eq!(r.expect("runs"), exit::OK, "{err}");
+        let want = std::fs::read_to_string(fixture(want)).expect("pinned output");
+        assert_eq!(out.lines().count(), 400);
+        for (i, (ours, pinned)) in out.lines().zip(want.lines()).enumerate() {
+            assert_eq!(ours, pinned, "json {json}, line {}", i + 1);
+        }
+        assert_eq!(out, want, "json {json}: the whole output");
+    }
+}
+
 /// A closed stdout (`cangate check | head -1`) is a normal end, not a panic.
 #[test]
 fn check_into_a_closed_pipe_ends_quietly() {

@@ -102,6 +102,8 @@ pub(super) fn compile_message(
     resolve_mux(dbc, m, &kept, &mut signals, problems, &sig_loc, ix);
     let order = mux_order(&signals, &m.name, problems, &sig_loc);
     check_overlaps(&signals, &m.name, problems, &sig_loc);
+    let in_word = signals.iter().all(|s| s.layout.in_word());
+    let has_mux = signals.iter().any(|s| s.mux.is_some());
     Some(Message {
         name: m.name.clone(),
         short_name: m.name.clone(),
@@ -113,6 +115,8 @@ pub(super) fn compile_message(
         transmitter: m.transmitter.clone(),
         signals,
         order,
+        in_word,
+        has_mux,
         source: problems.file.to_string(),
     })
 }
