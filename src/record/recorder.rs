@@ -317,15 +317,7 @@ impl RecorderHandle {
 
     /// Queues a JSON message on `topic` (publish time = log time).
     pub fn json(&self, topic: &Arc<str>, schema: &'static Schema, log_time_ns: u64, json: Vec<u8>) {
-        self.send(RecMsg::Json {
-            topic: topic.clone(),
-            schema_name: schema.name,
-            schema: schema.text,
-            log_time_ns,
-            publish_time_ns: log_time_ns,
-            json,
-            recycle: None,
-        });
+        self.json_recycled(topic, schema, log_time_ns, json, None);
     }
 
     /// Queues a JSON message on `topic` written into a buffer taken from `pool`, which the
@@ -338,6 +330,17 @@ impl RecorderHandle {
         json: Vec<u8>,
         pool: &BufferPool,
     ) {
+        self.json_recycled(topic, schema, log_time_ns, json, Some(pool.returner()));
+    }
+
+    fn json_recycled(
+        &self,
+        topic: &Arc<str>,
+        schema: &'static Schema,
+        log_time_ns: u64,
+        json: Vec<u8>,
+        recycle: Option<SyncSender<Vec<u8>>>,
+    ) {
         self.send(RecMsg::Json {
             topic: topic.clone(),
             schema_name: schema.name,
@@ -345,7 +348,7 @@ impl RecorderHandle {
             log_time_ns,
             publish_time_ns: log_time_ns,
             json,
-            recycle: Some(pool.returner()),
+            recycle,
         });
     }
 }

@@ -74,6 +74,77 @@ impl Port for Keep {
     }
 }
 
+/// One simulated step of the lockstep pair at a time: the robot's frames fed to the gateway,
+/// a control tick when one is due, and what the gateway sent handed to the robot; the
+/// gateway's own inputs (with their flush) counted by [`allocations`].
+struct Stepper {
+    dt: u64,
+    per_tick: u64,
+    step: u64,
+    events: Vec<BusEvent>,
+    port: Keep,
+}
+
+/// What one step fed the gateway and what those inputs allocated.
+struct Step {
+    frames: u64,
+    frame_allocs: u64,
+    /// The tick's allocations, when one was due.
+    tick_allocs: Option<u64>,
+}
+
+impl Stepper {
+    fn new(ls: &Lockstep, control_rate_hz: f64) -> Stepper {
+        let dt = ls.sim.dt_ns();
+        Stepper {
+            dt,
+            per_tick: ((1e9 / control_rate_hz) as u64 / dt).max(1),
+            step: 0,
+            events: Vec::with_capacity(256),
+            port: Keep(Vec::with_capacity(256)),
+        }
+    }
+
+    fn step(&mut self, ls: &mut Lockstep) -> Step {
+        self.step += 1;
+        ls.t_ns += self.dt;
+        let now = ls.t_ns;
+        self.events.clear();
+        let events = &mut self.events;
+        ls.sim.step_events(now, &mut |ev| events.push(ev));
+        let mut out = Step {
+            frames: 0,
+            frame_allocs: 0,
+            tick_allocs: None,
+        };
+        for ev in &self.events {
+            let (bus, event) = match ev {
+                BusEvent::Frame(f) => (
+                    ls.gw().devices().rx_bus(f.id()).unwrap_or(0),
+                    BusEvent::Frame(f.with_timestamp(now)),
+                ),
+                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
+            };
+            let input = Input::Frame { bus, event };
+            let port = &mut self.port;
+            out.frame_allocs += allocations(|| {
+                let _ = ls.engine.feed(&input, now, port);
+            });
+            out.frames += 1;
+        }
+        if self.step.is_multiple_of(self.per_tick) {
+            let port = &mut self.port;
+            out.tick_allocs = Some(allocations(|| {
+                let _ = ls.engine.feed(&Input::Tick, now, port);
+            }));
+        }
+        for (bus, f) in self.port.0.drain(..) {
+            ls.sim.on_frame_on(bus, &f.with_timestamp(now), now);
+        }
+        out
+    }
+}
+
 /// Runs `config` through its demo in lockstep; returns the allocations of the gateway's own
 /// inputs (frames and ticks, with their flush) while it follows the trajectory, and how many
 /// inputs that was.
@@ -89,42 +160,15 @@ fn run(config: &str, seed: u64, q0_first_point: bool) -> (u64, u64) {
         ls.run_until_running(5.0),
         "{config}: the demo did not start"
     );
-    let dt = ls.sim.dt_ns();
-    let per_tick = ((1e9 / cfg.file.gateway.control_rate_hz) as u64 / dt).max(1);
-    let mut events: Vec<BusEvent> = Vec::with_capacity(256);
-    let mut port = Keep(Vec::with_capacity(256));
+    let mut stepper = Stepper::new(&ls, cfg.file.gateway.control_rate_hz);
     let (mut allocs, mut inputs) = (0, 0);
-    for step in 1..=3000u64 {
+    for _ in 0..3000 {
         if !matches!(ls.gw().phase(), Phase::Running { .. }) {
             break;
         }
-        ls.t_ns += dt;
-        let now = ls.t_ns;
-        events.clear();
-        ls.sim.step_events(now, &mut |ev| events.push(ev));
-        for ev in &events {
-            let (bus, event) = match ev {
-                BusEvent::Frame(f) => (
-                    ls.gw().devices().rx_bus(f.id()).unwrap_or(0),
-                    BusEvent::Frame(f.with_timestamp(now)),
-                ),
-                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
-            };
-            let input = Input::Frame { bus, event };
-            allocs += allocations(|| {
-                let _ = ls.engine.feed(&input, now, &mut port);
-            });
-            inputs += 1;
-        }
-        if step % per_tick == 0 {
-            allocs += allocations(|| {
-                let _ = ls.engine.feed(&Input::Tick, now, &mut port);
-            });
-            inputs += 1;
-        }
-        for (bus, f) in port.0.drain(..) {
-            ls.sim.on_frame_on(bus, &f.with_timestamp(now), now);
-        }
+        let st = stepper.step(&mut ls);
+        allocs += st.frame_allocs + st.tick_allocs.unwrap_or(0);
+        inputs += st.frames + u64::from(st.tick_allocs.is_some());
     }
     assert!(
         ls.gw().supervisor().stops().is_empty(),
@@ -181,41 +225,17 @@ fn ten_thousand_ticks_of_the_six_joint_arm_with_its_journal_allocate_nothing_aft
         &joints,
     )));
     assert!(ls.run_until_running(5.0), "the demo did not start");
-    let dt = ls.sim.dt_ns();
-    let per_tick = ((1e9 / cfg.file.gateway.control_rate_hz) as u64 / dt).max(1);
     let rate = cfg.file.gateway.control_rate_hz as u64;
-    let mut events: Vec<BusEvent> = Vec::with_capacity(256);
-    let mut port = Keep(Vec::with_capacity(256));
+    let mut stepper = Stepper::new(&ls, cfg.file.gateway.control_rate_hz);
     let (mut ticks, mut allocs, mut inputs) = (0u64, 0u64, 0u64);
-    let mut step = 0u64;
     while ticks < 10_000 {
-        step += 1;
-        ls.t_ns += dt;
-        let now = ls.t_ns;
-        events.clear();
-        ls.sim.step_events(now, &mut |ev| events.push(ev));
         let counted = ticks >= rate;
-        for ev in &events {
-            let (bus, event) = match ev {
-                BusEvent::Frame(f) => (
-                    ls.gw().devices().rx_bus(f.id()).unwrap_or(0),
-                    BusEvent::Frame(f.with_timestamp(now)),
-                ),
-                BusEvent::Error(e) => (0, BusEvent::Error(e.with_timestamp(now))),
-            };
-            let input = Input::Frame { bus, event };
-            let n = allocations(|| {
-                let _ = ls.engine.feed(&input, now, &mut port);
-            });
-            if counted {
-                allocs += n;
-                inputs += 1;
-            }
+        let st = stepper.step(&mut ls);
+        if counted {
+            allocs += st.frame_allocs;
+            inputs += st.frames;
         }
-        if step.is_multiple_of(per_tick) {
-            let n = allocations(|| {
-                let _ = ls.engine.feed(&Input::Tick, now, &mut port);
-            });
+        if let Some(n) = st.tick_allocs {
             ticks += 1;
             if counted {
                 allocs += n;
@@ -227,16 +247,15 @@ fn ten_thousand_ticks_of_the_six_joint_arm_with_its_journal_allocate_nothing_aft
                 ls.gw().phase()
             );
         }
-        for (bus, f) in port.0.drain(..) {
-            ls.sim.on_frame_on(bus, &f.with_timestamp(now), now);
-        }
         // A live run's writer keeps up with 1 kHz with room to spare; this one is fed as fast
-        // as the CPU goes, so wait for it (uncounted) as a live run never has to.
-        let rec = ls.engine.journal.as_ref().expect("journal").recorder();
-        let t0 = std::time::Instant::now();
-        while rec.backlog() > 0 {
-            assert!(t0.elapsed().as_secs() < 30, "the recorder stopped writing");
-            std::thread::yield_now();
+        // as the CPU goes, so at each tick wait for it (uncounted) as a live run never has to.
+        if st.tick_allocs.is_some() {
+            let rec = ls.engine.journal.as_ref().expect("journal").recorder();
+            let t0 = std::time::Instant::now();
+            while rec.backlog() > 0 {
+                assert!(t0.elapsed().as_secs() < 30, "the recorder stopped writing");
+                std::thread::sleep(std::time::Duration::from_micros(100));
+            }
         }
     }
     ls.set_journal(None);
