@@ -199,6 +199,9 @@ fn the_gateway_allocates_nothing_per_frame_or_tick() {
 /// 12 s so that every tick is one of the running arm), with the journal recording everything
 /// into an MCAP file: after the first second, neither the gateway nor the journal allocates,
 /// per frame or per tick (issue 18; docs/ARCHITECTURE.md, "Conventions").
+/// How many ticks the 10,000-tick test lets pass between waits for the recorder's writer.
+const WAIT_EVERY: u64 = 16;
+
 #[test]
 fn ten_thousand_ticks_of_the_six_joint_arm_with_its_journal_allocate_nothing_after_the_first_second()
  {
@@ -248,8 +251,11 @@ fn ten_thousand_ticks_of_the_six_joint_arm_with_its_journal_allocate_nothing_aft
             );
         }
         // A live run's writer keeps up with 1 kHz with room to spare; this one is fed as fast
-        // as the CPU goes, so at each tick wait for it (uncounted) as a live run never has to.
-        if st.tick_allocs.is_some() {
+        // as the CPU goes, so every WAIT_EVERY ticks wait for it (uncounted) as a live run
+        // never has to. A pooled topic gets a record or two a tick, so between waits the
+        // writer holds a few dozen of a topic's buffers, far fewer than the journal keeps free
+        // per topic (were it more, the pool would run dry and the count would show it).
+        if st.tick_allocs.is_some() && ticks % WAIT_EVERY == 0 {
             let rec = ls.engine.journal.as_ref().expect("journal").recorder();
             let t0 = std::time::Instant::now();
             while rec.backlog() > 0 {

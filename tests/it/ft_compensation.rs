@@ -13,6 +13,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use cangate::config::{self, Loaded};
 use cangate::gateway::Phase;
 use cangate::harness::lockstep::Lockstep;
+use cangate::model::RobotModel;
 use cangate::safety::{BodyRegion, FaultClass, FaultDetail};
 
 fn repo(p: &str) -> PathBuf {
@@ -30,10 +31,14 @@ fn edited(path: &str, edits: &[(&str, &str)]) -> Loaded {
 }
 
 /// The tool's weight as the sensor sees it at `q`, sensor frame, computed here from the config
-/// (statics, not the product's code): R_s = R_tool · R_mount, f = R_sᵀ m g, μ = c × f.
-fn weight_in_sensor(cfg: &Loaded, q: &[f64]) -> (Vector3<f64>, Vector3<f64>) {
+/// and its `model` (statics, not the product's code): R_s = R_tool · R_mount, f = R_sᵀ m g,
+/// μ = c × f.
+fn weight_in_sensor(
+    cfg: &Loaded,
+    model: &dyn RobotModel,
+    q: &[f64],
+) -> (Vector3<f64>, Vector3<f64>) {
     let ft = cfg.file.ft.as_ref().expect("[ft]");
-    let model = cfg.file.model.build(cfg.base_dir()).expect("model");
     let tool = model.forward_kinematics(q).expect("fk");
     let [r, p, y] = ft.sensor_rpy_rad;
     let [x, yy, z] = ft.sensor_xyz_m;
@@ -110,10 +115,11 @@ fn the_compensated_wrench_is_near_zero_at_every_pose_and_the_weight_is_not() {
         assert!(worst_m < 0.05, "{path}: residual moment {worst_m:.4} N·m");
         // Without the weight removal the residual would be the weight's change since the
         // tare, in the sensor frame.
-        let (w0, m0) = weight_in_sensor(&cfg, &seen.tare_q);
+        let model = cfg.file.model.build(cfg.base_dir()).expect("model");
+        let (w0, m0) = weight_in_sensor(&cfg, model.as_ref(), &seen.tare_q);
         let (mut uf, mut um) = (0.0f64, 0.0f64);
         for q in &seen.q {
-            let (w, m) = weight_in_sensor(&cfg, q);
+            let (w, m) = weight_in_sensor(&cfg, model.as_ref(), q);
             uf = uf.max((w - w0).norm());
             um = um.max((m - m0).norm());
         }
