@@ -181,39 +181,32 @@ impl Signal {
 
     /// Raw bits for a physical value given as a float.
     fn float_to_raw(&self, v: f64) -> Result<u64, EncodeError> {
-        let out_of_range = |value: f64| {
-            let (min, max) = self.physical_bounds();
-            EncodeError::OutOfRange {
-                signal: self.name.clone(),
-                value,
-                bits: self.len,
-                min,
-                max,
-            }
-        };
-        let (f, o) = self.factor_offset();
+        self.float_raw(v).map_err(|e| self.float_error(v, e))
+    }
+
+    /// [`Signal::float_to_raw`] with an error of one byte, so that the hot path returns in
+    /// registers; the message is made by [`Signal::float_error`] when it is needed.
+    #[inline]
+    fn float_raw(&self, v: f64) -> Result<u64, FloatError> {
         if !v.is_finite() {
-            return Err(EncodeError::NotFinite {
-                signal: self.name.clone(),
-                value: v,
-            });
+            return Err(FloatError::NotFinite);
         }
-        let r = if self.conv == Conversion::Identity {
-            v
-        } else {
-            divide(v - o, f)
+        let r = match self.conv {
+            Conversion::Identity => v,
+            Conversion::Int { factor, offset } => divide(v - offset as f64, factor as f64),
+            Conversion::Linear { factor, offset } => divide(v - offset, factor),
         };
         match self.value_type {
             ValueType::Float32 => {
                 let x = r as f32;
                 if !x.is_finite() {
-                    return Err(out_of_range(v));
+                    return Err(FloatError::OutOfRange);
                 }
                 Ok(u64::from(x.to_bits()))
             }
             ValueType::Float64 => {
                 if !r.is_finite() {
-                    return Err(out_of_range(v));
+                    return Err(FloatError::OutOfRange);
                 }
                 Ok(r.to_bits())
             }
@@ -225,10 +218,31 @@ impl Signal {
                 let top = pow2(if signed { self.len - 1 } else { self.len });
                 let lo = if signed { -top } else { 0.0 };
                 if !(r >= lo && r < top) {
-                    return Err(out_of_range(v));
+                    return Err(FloatError::OutOfRange);
                 }
                 let bits = if signed { (r as i64) as u64 } else { r as u64 };
                 Ok(bits & self.layout_mask())
+            }
+        }
+    }
+
+    /// The error of [`Signal::float_raw`] for the physical value `v`.
+    #[cold]
+    fn float_error(&self, v: f64, e: FloatError) -> EncodeError {
+        match e {
+            FloatError::NotFinite => EncodeError::NotFinite {
+                signal: self.name.clone(),
+                value: v,
+            },
+            FloatError::OutOfRange => {
+                let (min, max) = self.physical_bounds();
+                EncodeError::OutOfRange {
+                    signal: self.name.clone(),
+                    value: v,
+                    bits: self.len,
+                    min,
+                    max,
+                }
             }
         }
     }
@@ -260,6 +274,13 @@ impl Signal {
         };
         Ok((raw as u64) & mask)
     }
+}
+
+/// Why a float has no raw bits (the message is made on the cold path).
+#[derive(Clone, Copy, Debug)]
+enum FloatError {
+    NotFinite,
+    OutOfRange,
 }
 
 /// `x / f`. When `f` is a power of two its reciprocal is exact, and `x * (1 / f)` is then the
@@ -298,6 +319,9 @@ fn pow2(k: u32) -> f64 {
     f64::from_bits(u64::from(1023 + k) << 52)
 }
 
+/// The most signals [`Message::encode_flat`] takes (a bit each in a `u32`).
+const FLAT_MAX: usize = 16;
+
 impl Message {
     /// Encodes signal values into a payload.
     ///
@@ -312,6 +336,9 @@ impl Message {
         I: IntoIterator<Item = (K, V)>,
     {
         let n = self.signals.len();
+        if n <= FLAT_MAX && self.in_word && !self.has_mux && self.order.len() == n {
+            return self.encode_flat(values);
+        }
         let mut stack_raw = [0u64; 64];
         let mut stack_given = [false; 64];
         let mut heap_raw = Vec::new();
@@ -341,6 +368,59 @@ impl Message {
             return Err(EncodeError::Missing(missing));
         }
         Ok(self.pack(raw, active))
+    }
+
+    /// [`Message::encode`] for a message of at most [`FLAT_MAX`] signals in the first 8 bytes,
+    /// none multiplexed (every signal is selected, `order` is every index): the given signals
+    /// are a bit set, the raw values a small array, and the payload one [`Word`]. The checks,
+    /// their order and the payload are those of the general path.
+    fn encode_flat<'a, K, V, I>(&self, values: I) -> Result<Encoded, EncodeError>
+    where
+        K: Into<SignalRef<'a>>,
+        V: Into<EncodeValue<'a>>,
+        I: IntoIterator<Item = (K, V)>,
+    {
+        let mut raw = [0u64; FLAT_MAX];
+        let mut given = 0u32;
+        for (k, v) in values {
+            let i = self.ref_index(k.into())?;
+            let (Some(s), Some(slot)) = (self.signals.get(i), raw.get_mut(i)) else {
+                continue; // ref_index only returns indices of signals
+            };
+            let bit = 1u32 << i;
+            if given & bit != 0 {
+                return Err(EncodeError::Duplicate {
+                    signal: s.name.clone(),
+                });
+            }
+            *slot = match v.into() {
+                EncodeValue::Physical(x) => s.float_raw(x).map_err(|e| s.float_error(x, e))?,
+                other => s.physical_to_raw(&other)?,
+            };
+            given |= bit;
+        }
+        let all = (1u32 << self.signals.len()) - 1;
+        if given != all {
+            let missing = self
+                .order
+                .iter()
+                .filter(|&&i| given & (1u32 << i) == 0)
+                .filter_map(|&i| Some(self.signals.get(i)?.name.clone()))
+                .collect();
+            return Err(EncodeError::Missing(missing));
+        }
+        let mut w = Word::from_le(0);
+        for (s, &r) in self.signals.iter().zip(&raw) {
+            s.layout.insert_word(&mut w, r);
+        }
+        let mut bytes = [0u8; 64];
+        bytes[..8].copy_from_slice(&w.le().to_le_bytes());
+        Ok(Encoded {
+            id: self.id,
+            len: self.frame_len,
+            fd: self.is_fd,
+            bytes,
+        })
     }
 
     /// Converts the values to raw bits, by signal index into `raw`, and marks them `given`.
