@@ -6,8 +6,9 @@
 //! - `log_1m_frames`: a 1,000,000-frame candump log (generated in memory) through the candump
 //!   reader and the codec.
 //! - `decode_text_200k`: the same in plain text (what `cantools decode --single-line` prints).
-//! - `decode_json_200k`: the library path of `cangate decode --json` (reader, codec, JSON lines
-//!   through a BufWriter) over a 200,000-line log like `benches/gen_log.py` writes, into a sink.
+//! - `decode_json_200k`: the library path of `cangate decode --json` (reader, codec, JSON lines,
+//!   on two threads as for any log of more than 32 KiB) over a 200,000-line log like
+//!   `benches/gen_log.py` writes, into a sink.
 //!
 //! Run: `cargo bench --bench codec`.
 

@@ -28,16 +28,23 @@
 //! reported on stderr as `LOG:LINE: what` and gives `Ok(exit::RUNTIME)`; the lines before it
 //! are printed. Writing the output fails with an [`OutputError`](super::OutputError) (exit 1).
 //! A closed stdout (`| head`) ends quietly with `Ok(exit::OK)`.
+//!
+//! Threads: a log read in blocks of at least 32 KiB (a file, or a pipe that keeps up) is
+//! decoded on two threads, each taking half of every block; the output and the messages are
+//! those of one pass (see [`decode_log`]). A short log, or one that arrives a few lines at a
+//! time, is decoded on the calling thread alone.
 
 use std::fs::File;
-use std::io::{self, BufRead, BufReader, Write};
+use std::io::{self, BufRead, BufReader, Read as _, Write};
 use std::path::PathBuf;
+use std::sync::mpsc;
 
 use crate::can::BusEvent;
 use crate::can::candump::{self, CandumpDirection, CandumpError, Reader, Record};
 use crate::can::error::CAN_ERR_FLAG;
 use crate::dbc::json::{
-    JsonNames, json_string, json_value, push_f64_debug, push_i64, push_u64, push_u64_padded,
+    JsonNames, json_signal_value, json_string, push_f64_debug, push_i64, push_present_signals,
+    push_u64, push_u64_padded,
 };
 use crate::dbc::{Database, Decoded, LoadOptions, Message, Value};
 
@@ -134,65 +141,284 @@ fn open_log(path: &str) -> io::Result<File> {
 
 /// Decodes a whole log from `input` to `out`. `log_name` names the log in error messages.
 /// Returns the exit code (see the module docs).
+///
+/// The input is read in blocks of up to [`BLOCK`] bytes, cut after their last newline (the
+/// rest starts the next block). A block of at least [`SPLIT_MIN`] bytes is cut in two at a
+/// line boundary and its halves are decoded at once, the second on a helper thread (started
+/// with the first such block, so a short log never starts one); their output is written in
+/// input order. Each thread keeps its own caches, which change no byte written. Decoding
+/// stops at the first bad line as a single pass would: the lines before it are written, its
+/// number counts the lines of the blocks before. A line too long for a block goes the way of
+/// a single pass ([`Reader`] over the rest of the input), which reports it.
 pub fn decode_log(
     db: &Database,
     fmt: DecodeFormat,
-    input: impl BufRead,
+    mut input: impl BufRead,
     log_name: &str,
     out: &mut impl Write,
     err: &mut impl Write,
 ) -> anyhow::Result<u8> {
-    let mut reader = Reader::new(input);
-    let mut w = Output {
-        out,
-        buf: Vec::with_capacity(OUTPUT_CHUNK + 4096),
-    };
-    let mut cache = Cache::new(db);
     let names = if fmt.json {
         JsonNames::new(db)
     } else {
         JsonNames::default()
     };
-    let mut decoded = db.new_decoded();
-    loop {
-        let rec = match reader.next_record() {
-            Ok(Some(r)) => r,
-            Ok(None) => break,
-            Err(e) => {
-                if w.flush_quietly()? {
-                    return Ok(exit::OK);
+    let mut w = Output {
+        out,
+        buf: Vec::with_capacity(OUTPUT_CHUNK + 4096),
+    };
+    let mut main = Worker::new(db, &names, fmt);
+    std::thread::scope(|scope| {
+        let mut helper: Option<Helper> = None;
+        // Set when the helper thread could not be started: every block is decoded here.
+        let mut no_helper = false;
+        let mut block = vec![0u8; BLOCK];
+        let mut filled = 0usize;
+        // Lines of the blocks decoded so far.
+        let mut base = 0usize;
+        loop {
+            let (eof, io_error) = fill(&mut input, &mut block, &mut filled);
+            let cut = if eof {
+                filled
+            } else {
+                memchr::memrchr(b'\n', &block[..filled]).map_or(0, |i| i + 1)
+            };
+            if cut == 0 && !eof {
+                if let Some(e) = io_error {
+                    return w.report(CandumpError::Io(e), base, log_name, err);
                 }
-                let _ = match &e {
-                    CandumpError::Line { line, kind } => writeln!(err, "{log_name}:{line}: {kind}"),
-                    CandumpError::NotUtf8 { line } => {
-                        writeln!(err, "{log_name}:{line}: the line is not valid UTF-8")
-                    }
-                    CandumpError::Io(io) => writeln!(err, "{log_name}: {io}"),
-                };
-                return Ok(exit::RUNTIME);
+                if filled == block.len() {
+                    // One line fills the block: read on as a single pass does.
+                    let mut reader = Reader::new((&block[..filled]).chain(&mut input));
+                    let r = main.decode(&mut reader, &mut w.buf);
+                    return match r {
+                        Ok(()) => w.finish(),
+                        Err(e) => w.report(e, base, log_name, err),
+                    };
+                }
+                continue;
             }
-        };
-        if fmt.json {
-            format_json(
-                db,
-                &names,
-                &mut cache,
-                &rec,
-                fmt.choices,
-                &mut decoded,
-                &mut w.buf,
-            );
-        } else {
-            format_text(db, &mut cache, &rec, fmt.choices, &mut decoded, &mut w.buf);
+            let lines = &block[..cut];
+            let split = if lines.len() >= SPLIT_MIN {
+                memchr::memchr(b'\n', &lines[lines.len() / 2..])
+                    .map(|i| lines.len() / 2 + i + 1)
+                    .filter(|&at| at < lines.len())
+            } else {
+                None
+            };
+            if split.is_some() && helper.is_none() && !no_helper {
+                helper = Helper::start(scope, db, &names, fmt);
+                no_helper = helper.is_none();
+            }
+            match split.zip(helper.as_mut()) {
+                None => {
+                    let mut reader = Reader::new(lines);
+                    if let Err(e) = main.decode(&mut reader, &mut w.buf) {
+                        return w.report(e, base, log_name, err);
+                    }
+                    base += reader.line_number();
+                    if w.buf.len() >= OUTPUT_CHUNK
+                        && let Err(e) = w.write_buf()
+                    {
+                        return broken_pipe_or(e);
+                    }
+                }
+                Some((at, h)) => {
+                    let (first, second) = lines.split_at(at);
+                    h.send(second);
+                    let mut reader = Reader::new(first);
+                    let mine = main.decode(&mut reader, &mut w.buf);
+                    let first_lines = reader.line_number();
+                    let theirs = h.receive();
+                    if let Err(e) = mine {
+                        return w.report(e, base, log_name, err);
+                    }
+                    let Some(theirs) = theirs else {
+                        anyhow::bail!("the decoding thread stopped");
+                    };
+                    if let Err(e) = w.append(&h.out) {
+                        return broken_pipe_or(e);
+                    }
+                    if let Err(e) = theirs {
+                        return w.report(e, base + first_lines, log_name, err);
+                    }
+                    base += first_lines + h.lines;
+                }
+            }
+            if let Some(e) = io_error {
+                return w.report(CandumpError::Io(e), base, log_name, err);
+            }
+            if eof {
+                return w.finish();
+            }
+            block.copy_within(cut..filled, 0);
+            filled -= cut;
         }
-        if w.buf.len() >= OUTPUT_CHUNK
-            && let Err(e) = w.write_buf()
-        {
-            return broken_pipe_or(e);
+    })
+}
+
+/// The most bytes of input read at once (a block ends at its last newline).
+pub const BLOCK: usize = 1 << 20;
+
+/// The fewest bytes of lines that are decoded on two threads.
+pub const SPLIT_MIN: usize = 32 << 10;
+
+/// Reads into `block[*filled..]` until it is full, the input ends (`.0`), fails (`.1`) or
+/// returns less than asked for (a pipe with nothing more yet: what came is decoded now, as
+/// a single pass would).
+fn fill(
+    input: &mut impl BufRead,
+    block: &mut [u8],
+    filled: &mut usize,
+) -> (bool, Option<io::Error>) {
+    while *filled < block.len() {
+        let asked = block.len() - *filled;
+        match input.read(&mut block[*filled..]) {
+            Ok(0) => return (true, None),
+            Ok(n) => {
+                *filled += n.min(asked);
+                if n < asked {
+                    break;
+                }
+            }
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) => return (false, Some(e)),
         }
     }
-    w.flush_quietly()?;
-    Ok(exit::OK)
+    (false, None)
+}
+
+/// What one thread needs to decode lines: the database, the format, and its own caches.
+struct Worker<'d> {
+    db: &'d Database,
+    names: &'d JsonNames,
+    fmt: DecodeFormat,
+    cache: Cache,
+    decoded: Decoded,
+}
+
+impl<'d> Worker<'d> {
+    fn new(db: &'d Database, names: &'d JsonNames, fmt: DecodeFormat) -> Self {
+        Worker {
+            db,
+            names,
+            fmt,
+            cache: Cache::new(db),
+            decoded: db.new_decoded(),
+        }
+    }
+
+    /// Decodes every line of `reader` into `out`, up to the first bad one (its line number
+    /// counts from the reader's first line).
+    fn decode(
+        &mut self,
+        reader: &mut Reader<impl BufRead>,
+        out: &mut Vec<u8>,
+    ) -> Result<(), CandumpError> {
+        while let Some(rec) = reader.next_record()? {
+            if self.fmt.json {
+                format_json(
+                    self.db,
+                    self.names,
+                    &mut self.cache,
+                    &rec,
+                    self.fmt.choices,
+                    &mut self.decoded,
+                    out,
+                );
+            } else {
+                format_text(
+                    self.db,
+                    &mut self.cache,
+                    &rec,
+                    self.fmt.choices,
+                    &mut self.decoded,
+                    out,
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Lines for the helper thread, in a buffer that goes back and forth.
+struct Job {
+    input: Vec<u8>,
+    out: Vec<u8>,
+}
+
+/// What the helper thread gives back: the buffers, the lines it read, how it ended.
+struct Done {
+    job: Job,
+    lines: usize,
+    result: Result<(), CandumpError>,
+}
+
+/// The helper thread of [`decode_log`], and the buffers of its last job.
+struct Helper {
+    jobs: mpsc::SyncSender<Job>,
+    done: mpsc::Receiver<Done>,
+    /// The input buffer while the helper does not hold it.
+    input: Vec<u8>,
+    /// The output of the last job.
+    out: Vec<u8>,
+    /// The lines of the last job.
+    lines: usize,
+}
+
+impl Helper {
+    /// Starts the helper thread in `scope`; `None` when the system refuses a thread.
+    fn start<'scope>(
+        scope: &'scope std::thread::Scope<'scope, '_>,
+        db: &'scope Database,
+        names: &'scope JsonNames,
+        fmt: DecodeFormat,
+    ) -> Option<Self> {
+        let (jobs, job_rx) = mpsc::sync_channel::<Job>(1);
+        let (done_tx, done) = mpsc::sync_channel::<Done>(1);
+        let spawned = std::thread::Builder::new()
+            .name("decode".into())
+            .spawn_scoped(scope, move || {
+                let mut worker = Worker::new(db, names, fmt);
+                for mut job in job_rx {
+                    job.out.clear();
+                    let mut reader = Reader::new(&job.input[..]);
+                    let result = worker.decode(&mut reader, &mut job.out);
+                    let lines = reader.line_number();
+                    if done_tx.send(Done { job, lines, result }).is_err() {
+                        break;
+                    }
+                }
+            });
+        spawned.ok()?;
+        Some(Helper {
+            jobs,
+            done,
+            input: Vec::new(),
+            out: Vec::new(),
+            lines: 0,
+        })
+    }
+
+    /// Hands `lines` to the helper thread.
+    fn send(&mut self, lines: &[u8]) {
+        let mut input = std::mem::take(&mut self.input);
+        input.clear();
+        input.extend_from_slice(lines);
+        let out = std::mem::take(&mut self.out);
+        // A helper that is gone shows in `receive`.
+        let _ = self.jobs.send(Job { input, out });
+    }
+
+    /// Waits for the job sent last: how it ended (its output in `out`, its line count in
+    /// `lines`), `None` when the thread is gone.
+    fn receive(&mut self) -> Option<Result<(), CandumpError>> {
+        let done = self.done.recv().ok()?;
+        self.input = done.job.input;
+        self.out = done.job.out;
+        self.lines = done.lines;
+        Some(done.result)
+    }
 }
 
 /// How many bytes of output lines are collected before they are written.
@@ -212,6 +438,17 @@ impl<W: Write> Output<'_, W> {
         r
     }
 
+    /// Writes `more` after what is collected: copied into `buf` when short, else written
+    /// after it.
+    fn append(&mut self, more: &[u8]) -> io::Result<()> {
+        if self.buf.len() + more.len() < OUTPUT_CHUNK {
+            self.buf.extend_from_slice(more);
+            return Ok(());
+        }
+        self.write_buf()?;
+        self.out.write_all(more)
+    }
+
     /// Writes what is collected and flushes; `Ok(true)` when the reader went away (broken
     /// pipe).
     fn flush_quietly(&mut self) -> anyhow::Result<bool> {
@@ -220,6 +457,40 @@ impl<W: Write> Output<'_, W> {
             Err(e) if e.kind() == io::ErrorKind::BrokenPipe => Ok(true),
             Err(e) => Err(super::OutputError(e).into()),
         }
+    }
+
+    /// The end of a log read through: what is collected is written.
+    fn finish(&mut self) -> anyhow::Result<u8> {
+        self.flush_quietly()?;
+        Ok(exit::OK)
+    }
+
+    /// The end at a bad line or a read error: what is collected is written, then `e` goes to
+    /// `err` as `LOG:LINE: what`, its line number counted after the `base` lines before.
+    fn report(
+        &mut self,
+        e: CandumpError,
+        base: usize,
+        log_name: &str,
+        err: &mut impl Write,
+    ) -> anyhow::Result<u8> {
+        if self.flush_quietly()? {
+            return Ok(exit::OK);
+        }
+        let _ = match &e {
+            CandumpError::Line { line, kind } => {
+                writeln!(err, "{log_name}:{}: {kind}", base + line)
+            }
+            CandumpError::NotUtf8 { line } => {
+                writeln!(
+                    err,
+                    "{log_name}:{}: the line is not valid UTF-8",
+                    base + line
+                )
+            }
+            CandumpError::Io(io) => writeln!(err, "{log_name}: {io}"),
+        };
+        Ok(exit::RUNTIME)
     }
 }
 
@@ -338,25 +609,14 @@ fn json_signals_cached(
     cache: &mut Cache,
     out: &mut Vec<u8>,
 ) {
-    let mut first = true;
-    for (j, (s, v)) in m.signals().iter().zip(d.values()).enumerate() {
-        if !v.present {
-            continue;
-        }
-        if !first {
-            out.push(b',');
-        }
-        first = false;
+    push_present_signals(m, d, b",", out, |j, s, v, out| {
         cache.push_signal(i, j, s, v, out, |out| {
             if let Some(k) = names.signal_keys(i).get(j) {
                 out.extend_from_slice(k);
             }
-            match v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
-                Some(name) => json_string(name, out),
-                None => json_value(v.value, out),
-            }
+            json_signal_value(s, v, choices, out);
         });
-    }
+    });
 }
 
 fn format_text(
@@ -423,15 +683,7 @@ fn text_signals(
     out.push(b' ');
     out.extend_from_slice(m.name.as_bytes());
     out.push(b'(');
-    let mut first = true;
-    for (j, (s, v)) in m.signals().iter().zip(d.values()).enumerate() {
-        if !v.present {
-            continue;
-        }
-        if !first {
-            out.extend_from_slice(b", ");
-        }
-        first = false;
+    push_present_signals(m, d, b", ", out, |j, s, v, out| {
         cache.push_signal(i, j, s, v, out, |out| {
             out.extend_from_slice(s.name.as_bytes());
             out.extend_from_slice(b": ");
@@ -448,7 +700,7 @@ fn text_signals(
                 out.extend_from_slice(s.unit.as_bytes());
             }
         });
-    }
+    });
     out.push(b')');
 }
 

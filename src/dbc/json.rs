@@ -3,7 +3,7 @@
 
 use std::io::Write as _;
 
-use super::{Database, Decoded, Message, Value};
+use super::{Database, Decoded, Message, Signal, SignalValue, Value};
 
 /// Appends `s` as a JSON string (with quotes).
 pub fn json_string(s: &str, out: &mut Vec<u8>) {
@@ -139,21 +139,42 @@ pub fn json_value(v: Value, out: &mut Vec<u8>) {
 /// Appends the present signals of `m` as `"Name":value` pairs (no braces); with `choices`, a
 /// value with a `VAL_` name is written as that name.
 pub fn json_signals(m: &Message, d: &Decoded, choices: bool, out: &mut Vec<u8>) {
+    push_present_signals(m, d, b",", out, |_, s, v, out| {
+        json_string(&s.name, out);
+        out.push(b':');
+        json_signal_value(s, v, choices, out);
+    });
+}
+
+/// Appends, for each present signal of `m` in order, what `write` writes for it (given the
+/// signal's index, the signal and its value), with `sep` between two signals: the loop of
+/// [`json_signals`] and of `cangate decode`'s JSON and text lines.
+pub fn push_present_signals(
+    m: &Message,
+    d: &Decoded,
+    sep: &[u8],
+    out: &mut Vec<u8>,
+    mut write: impl FnMut(usize, &Signal, &SignalValue, &mut Vec<u8>),
+) {
     let mut first = true;
-    for (s, v) in m.signals().iter().zip(d.values()) {
+    for (j, (s, v)) in m.signals().iter().zip(d.values()).enumerate() {
         if !v.present {
             continue;
         }
         if !first {
-            out.push(b',');
+            out.extend_from_slice(sep);
         }
         first = false;
-        json_string(&s.name, out);
-        out.push(b':');
-        match v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
-            Some(name) => json_string(name, out),
-            None => json_value(v.value, out),
-        }
+        write(j, s, v, out);
+    }
+}
+
+/// Appends a signal's value as [`json_signals`] writes it: its choice name as a JSON string
+/// when `choices` is set and the raw value has one, else the number.
+pub fn json_signal_value(s: &Signal, v: &SignalValue, choices: bool, out: &mut Vec<u8>) {
+    match v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
+        Some(name) => json_string(name, out),
+        None => json_value(v.value, out),
     }
 }
 

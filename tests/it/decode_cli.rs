@@ -327,3 +327,170 @@ fn check_into_a_closed_pipe_ends_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(out.status.code(), Some(0), "{stderr}");
 }
+
+/// A reader that hands out at most 100 bytes a call: `decode_log` then meets short reads
+/// and decodes each piece on its own thread as it comes (no block reaches the size that is
+/// split between two threads), which is the reference for the two-thread path.
+struct Trickle<'a>(&'a [u8]);
+
+impl std::io::Read for Trickle<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = buf.len().min(100).min(self.0.len());
+        buf[..n].copy_from_slice(&self.0[..n]);
+        self.0 = &self.0[n..];
+        Ok(n)
+    }
+}
+
+/// `decode_log` over bench.dbc: (exit code, stdout, stderr).
+fn decode_bytes(input: impl std::io::BufRead, json: bool, choices: bool) -> (u8, Vec<u8>, String) {
+    let db = cangate::dbc::Database::load(
+        &[fixture("dbc/bench.dbc")],
+        &cangate::dbc::LoadOptions::default(),
+    )
+    .expect("bench.dbc loads");
+    let fmt = decode::DecodeFormat { json, choices };
+    let mut out = Vec::new();
+    let mut err = Vec::new();
+    let code =
+        decode::decode_log(&db, fmt, input, "bench.log", &mut out, &mut err).expect("decodes");
+    (code, out, String::from_utf8(err).expect("utf8"))
+}
+
+/// The same, read 100 bytes at a time (the one-thread reference).
+fn decode_trickled(log: &[u8], json: bool, choices: bool) -> (u8, Vec<u8>, String) {
+    decode_bytes(
+        std::io::BufReader::with_capacity(64, Trickle(log)),
+        json,
+        choices,
+    )
+}
+
+/// `lines` lines of the golden log over and over, with blank lines, CRLF endings, direction
+/// markers, remote, FD, error and unknown frames mixed in.
+fn long_log(lines: usize) -> Vec<u8> {
+    let golden = std::fs::read_to_string(fixture("golden/text.log")).expect("golden log");
+    let golden: Vec<&str> = golden.lines().collect();
+    let mut log = String::new();
+    for i in 0..lines {
+        let line = match i % 101 {
+            13 => "(1700000000.000013) can0 100#R".to_string(),
+            14 => "(1700000000.000014) can0 20000040#0000000000000000".to_string(),
+            15 => "(1700000000.000015) can1 100##5063F2A1B0C0D0E0F".to_string(),
+            16 => "   ".to_string(),
+            17 => "(1700000000.000017) can0 123#00 R".to_string(),
+            18 => format!("{}\r", golden[i % golden.len()]),
+            19 => "(1700000000.000019) can0 101#0102".to_string(),
+            _ => golden[i % golden.len()].to_string(),
+        };
+        log.push_str(&line);
+        log.push('\n');
+    }
+    log.into_bytes()
+}
+
+#[test]
+fn a_long_log_decodes_on_two_threads_as_in_one_pass() {
+    let log = long_log(120_000);
+    assert!(log.len() > 4 * decode::BLOCK, "several blocks");
+    for (json, choices) in [(false, false), (true, false), (false, true), (true, true)] {
+        let (code, out, err) = decode_bytes(&log[..], json, choices);
+        assert_eq!(code, exit::OK, "{err}");
+        assert_eq!(err, "");
+        let blank = log
+            .split(|&b| b == b'\n')
+            .filter(|l| l.iter().all(u8::is_ascii_whitespace))
+            .count()
+            - 1; // after the last newline
+        assert_eq!(out.iter().filter(|&&b| b == b'\n').count(), 120_000 - blank);
+        let (rcode, reference, rerr) = decode_trickled(&log, json, choices);
+        assert_eq!((rcode, rerr.as_str()), (exit::OK, ""));
+        assert!(
+            out == reference,
+            "json {json} choices {choices}: output differs"
+        );
+    }
+    // The end without a newline is a line too.
+    let cut = &log[..log.len() - 1];
+    let (code, out, _) = decode_bytes(cut, true, false);
+    let (_, reference, _) = decode_trickled(cut, true, false);
+    assert_eq!(code, exit::OK);
+    assert!(out == reference);
+}
+
+#[test]
+fn a_bad_line_deep_in_a_long_log_is_reported_at_its_number_after_the_lines_before_it() {
+    let lines = 60_000;
+    let good = long_log(lines);
+    let starts: Vec<usize> = std::iter::once(0)
+        .chain(
+            good.iter()
+                .enumerate()
+                .filter(|(_, b)| **b == b'\n')
+                .map(|(i, _)| i + 1),
+        )
+        .collect();
+    let too_long = "A".repeat(5000);
+    let bad_lines: [(&[u8], &str); 3] = [
+        (
+            b"garbage",
+            "expected '(' and a timestamp at the start of the line",
+        ),
+        (b"(1.0) can0 1\xFF0#00", "the line is not valid UTF-8"),
+        (too_long.as_bytes(), "line too long (more than 4096 bytes)"),
+    ];
+    // The first lines, lines in the first and second half of a block (blocks are 1 MiB,
+    // about 23,000 lines), the last line.
+    for at in [1, 2, 11_000, 17_500, 40_000, 60_000] {
+        for json in [false, true] {
+            // One pass over the lines before it, read 100 bytes at a time.
+            let (_, before, _) = decode_trickled(&good[..starts[at - 1]], json, false);
+            for (bad, why) in &bad_lines {
+                let mut log = good[..starts[at - 1]].to_vec();
+                log.extend_from_slice(bad);
+                log.push(b'\n');
+                log.extend_from_slice(&good[starts[at]..]);
+                let (code, out, err) = decode_bytes(&log[..], json, false);
+                assert_eq!(code, exit::RUNTIME);
+                assert_eq!(err, format!("bench.log:{at}: {why}\n"));
+                assert!(
+                    out == before,
+                    "line {at}, json {json}: the lines before it, and no more"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_line_longer_than_a_block_is_too_long_at_its_number() {
+    let mut log = long_log(50_000);
+    log.extend(std::iter::repeat_n(b'7', 3 * decode::BLOCK));
+    log.extend_from_slice(b"\n(1700000000.000001) can0 100#0011223344556677\n");
+    let (code, out, err) = decode_bytes(&log[..], false, false);
+    assert_eq!(code, exit::RUNTIME);
+    assert_eq!(
+        err,
+        "bench.log:50001: line too long (more than 4096 bytes)\n"
+    );
+    let (_, reference, rerr) = decode_trickled(&log, false, false);
+    assert_eq!(rerr, err);
+    assert!(out == reference);
+}
+
+#[test]
+fn stdin_like_input_in_pieces_and_a_file_decode_alike() {
+    let log = long_log(30_000);
+    let p = tmp("long.log", std::str::from_utf8(&log).expect("ascii log"));
+    let a = DecodeArgs {
+        dbc: vec![fixture("dbc/bench.dbc")],
+        log: p.display().to_string(),
+        json: true,
+        choices: false,
+        lenient: false,
+    };
+    let (r, out, err) = run(&a);
+    assert_eq!(r.expect("runs"), exit::OK, "{err}");
+    let (_, reference, _) = decode_trickled(&log, true, false);
+    assert!(out.as_bytes() == reference.as_slice());
+}
