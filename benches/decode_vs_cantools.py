@@ -14,10 +14,13 @@ lines), and every line of `cangate decode --json` must be one JSON object whose 
 those of the text line. Then it runs, ROUNDS times in turn, `cangate decode --json`,
 `cangate decode` (text) and `cantools decode --single-line` on the log with stdout to
 /dev/null, and prints the median wall-clock time and the median CPU time (user + system) of
-each, with the ratio of cantools' to cangate's. Exit 1 when the outputs disagree.
+each, with the ratios of cantools' wall-clock and CPU times to cangate's. Exit 1 when the
+outputs disagree.
 
-CPU time is the figure to compare on a shared machine: wall-clock time also counts the time
-a process waits for a core.
+cangate decodes a log of more than 32 KiB on two threads (`src/app/decode.rs`), so its
+wall-clock time is what a user waits for on a machine with two free cores, and its CPU time
+(the sum over both threads) is what that costs; cantools runs on one. On a shared machine,
+wall-clock time also counts the time a process waits for a core.
 """
 
 import argparse
@@ -164,17 +167,18 @@ def main():
         for _ in range(args.rounds):
             for k, (cmd, stdin) in runs.items():
                 times[k].append(timed(cmd, stdin))
-    print(f"{args.frames} frames, {args.rounds} rounds, medians:")
-    med = {}
-    for k, ts in times.items():
-        wall = statistics.median(t[0] for t in ts)
-        cpu = statistics.median(t[1] for t in ts)
-        med[k] = (wall, cpu)
-        print(f"  {k:32} wall {wall:8.3f} s   cpu {cpu:8.3f} s")
-    peer = med["cantools decode --single-line"]
-    for k in ("cangate decode --json", "cangate decode (text)"):
-        w, c = med[k]
-        print(f"  cantools / {k}: wall {peer[0] / w:6.1f}x   cpu {peer[1] / c:6.1f}x")
+    peer = "cantools decode --single-line"
+    med = {
+        k: (statistics.median(t[0] for t in ts), statistics.median(t[1] for t in ts))
+        for k, ts in times.items()
+    }
+    print(f"{args.frames} frames, {args.rounds} rounds, medians (CPU = user + system; "
+          "cangate decodes a log this long on two threads):")
+    for k, (wall, cpu) in med.items():
+        vs = "" if k == peer else (
+            f"   cantools / this: wall {med[peer][0] / wall:6.1f}x  cpu {med[peer][1] / cpu:6.1f}x"
+        )
+        print(f"  {k:32} wall {wall:8.3f} s   cpu {cpu:8.3f} s{vs}")
 
 
 if __name__ == "__main__":
