@@ -7,6 +7,7 @@
 use std::net::SocketAddr;
 use std::sync::Arc;
 
+use super::summary::LiveSummary;
 use super::usage;
 use crate::dbc::Database;
 use crate::record::recorder::{RecorderHandle, Schema, Tee};
@@ -155,17 +156,20 @@ impl Live {
         match self.never {}
     }
 
-    /// Stops the server and says in one line what it served and what its queue dropped.
-    pub fn finish(self) -> String {
+    /// Stops the server and says what it served and what its queue dropped
+    /// ([`LiveSummary::line`] for a person).
+    pub fn finish(self) -> LiveSummary {
         #[cfg(feature = "live")]
         {
-            let url = self.sink.url();
+            let addr = self.sink.addr().to_string();
             let s = self.sink.finish();
-            format!(
-                "live view {url}: {} messages served, {} subscriptions, {} dropped by the live \
-                 queue (a slow client loses its oldest messages in the server's own queue)",
-                s.served, s.subscriptions, s.dropped
-            )
+            LiveSummary {
+                addr,
+                clients: s.clients,
+                subscriptions: s.subscriptions,
+                sent: s.served,
+                dropped: s.dropped,
+            }
         }
         #[cfg(not(feature = "live"))]
         match self.never {}

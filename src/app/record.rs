@@ -130,7 +130,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<u8> {
         Ok::<u8, anyhow::Error>(report(recorder, &output, bus_error))
     })?;
     if let Some(l) = live {
-        println!("{}", l.finish());
+        println!("{}", l.finish().line());
     }
     Ok(code)
 }

@@ -150,7 +150,7 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<u8> {
     drop(sink);
     drop(guard);
     if let Some(l) = live {
-        println!("{}", l.finish());
+        println!("{}", l.finish().line());
     }
     Ok(if damaged { exit::RUNTIME } else { exit::OK })
 }

@@ -169,8 +169,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         live: live.as_ref().map(super::live::Live::tee),
         ..RunOptions::default()
     };
-    let summary = run_gateway(&loaded, &config, &opts, stop)?;
-    let live_line = live.map(super::live::Live::finish);
+    let mut summary = run_gateway(&loaded, &config, &opts, stop)?;
+    summary.live = live.map(super::live::Live::finish);
     // From here on, nothing changes how the run ended: a summary file or a stdout that cannot
     // be written is reported, and the exit code stays the outcome's (an E-stop is still 4).
     // The JSON first: a closed stdout must not lose it.
@@ -180,7 +180,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     let names: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
     let mut out = std::io::stdout().lock();
     let printed = print_summary(&mut out, &summary, &names)
-        .and_then(|()| live_line.map_or(Ok(()), |l| writeln!(out, "{l}")))
+        .and_then(|()| {
+            summary
+                .live
+                .as_ref()
+                .map_or(Ok(()), |l| writeln!(out, "{}", l.line()))
+        })
         .and_then(|()| out.flush());
     // A reader that went away (`cangate run | head -1`) is not an error at all.
     if let Err(e) = printed

@@ -172,6 +172,38 @@ pub struct Summary {
     pub ssm: Option<crate::gateway::ssm::SsmSummary>,
     /// The reduced speed, m/s (for the override's line).
     pub reduced_speed_m_s: f64,
+    /// The live view (`--live`), `null` without it (set by `run`).
+    pub live: Option<LiveSummary>,
+}
+
+/// What the live view (`--live`) did over the run.
+#[derive(Debug, Clone, Serialize, PartialEq, Eq)]
+pub struct LiveSummary {
+    /// The address served (`127.0.0.1:8765`; the port chosen when 0 was asked for).
+    pub addr: String,
+    /// Clients that connected (each connection once).
+    pub clients: u64,
+    /// Subscriptions those clients made.
+    pub subscriptions: u64,
+    /// Messages handed to the server for some subscribed client.
+    pub sent: u64,
+    /// Messages the live view's own queue had no room for (its feed is lossy by design, so
+    /// that the control thread never waits). The server's queue per client drops a slow
+    /// client's oldest messages as well; the `foxglove` crate does not report those, so they
+    /// are not in this count.
+    pub dropped: u64,
+}
+
+impl LiveSummary {
+    /// The summary's line for it.
+    pub fn line(&self) -> String {
+        format!(
+            "live view ws://{}: {} clients, {} subscriptions, {} messages sent, {} dropped by \
+             the live queue (a slow client loses its oldest messages in the server's own queue, \
+             not counted)",
+            self.addr, self.clients, self.subscriptions, self.sent, self.dropped
+        )
+    }
 }
 
 impl Summary {
@@ -290,6 +322,7 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         imu: gw.imu().map(|i| i.summary(&joints)),
         ssm: crate::gateway::ssm::SsmSummary::of(gw.speed_override(), t0_ns),
         reduced_speed_m_s: gw.supervisor().reduced_speed_m_s(),
+        live: None,
     }
 }
 

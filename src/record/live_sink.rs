@@ -72,6 +72,8 @@ pub struct LiveStats {
     pub dropped: u64,
     /// Subscriptions clients made.
     pub subscriptions: u64,
+    /// Clients that connected (each connection counted once).
+    pub clients: u64,
 }
 
 /// Why the live view could not start.
@@ -114,7 +116,10 @@ impl Tee for Feed {
 /// block).
 #[derive(Default)]
 struct Watch {
+    /// Clients connected now.
     clients: AtomicU64,
+    /// Clients that ever connected.
+    seen: AtomicU64,
     subscriptions: AtomicU64,
 }
 
@@ -125,6 +130,7 @@ impl ServerListener for Watch {
 
     fn on_client_connect(&self) {
         self.clients.fetch_add(1, Ordering::Relaxed);
+        self.seen.fetch_add(1, Ordering::Relaxed);
     }
 
     fn on_client_disconnect(&self) {
@@ -236,6 +242,7 @@ impl LiveSink {
             served,
             dropped: self.dropped(),
             subscriptions: self.watch.subscriptions.load(Ordering::Relaxed),
+            clients: self.watch.seen.load(Ordering::Relaxed),
         }
     }
 }
@@ -564,5 +571,10 @@ mod tests {
         watch.on_client_disconnect();
         watch.on_client_disconnect();
         assert_eq!(watch.clients.load(Ordering::Relaxed), 0);
+        assert_eq!(
+            watch.seen.load(Ordering::Relaxed),
+            1,
+            "clients seen stay counted"
+        );
     }
 }

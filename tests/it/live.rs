@@ -50,9 +50,10 @@ fn live_on_an_address_other_than_loopback_is_refused_without_allow_remote() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected IP:PORT"));
 }
 
-/// `cangate run --live 127.0.0.1:0 --duration S --no-record` on the built-in robot; the child
-/// and the URL it printed. Its stderr is drained on a thread afterwards.
-fn start_live_run(duration_s: &str) -> (Child, String) {
+/// `cangate run --live 127.0.0.1:0 --duration S --no-record --summary-json SUMMARY` on the
+/// built-in robot; the child and the URL it printed. Its stderr is drained on a thread
+/// afterwards.
+fn start_live_run(duration_s: &str, summary: &Path) -> (Child, String) {
     let mut child = Command::new(CANGATE)
         .args(["run", "--config", "config/gateway.toml"])
         .args([
@@ -62,6 +63,8 @@ fn start_live_run(duration_s: &str) -> (Child, String) {
             duration_s,
             "--no-record",
         ])
+        .arg("--summary-json")
+        .arg(summary)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -125,9 +128,57 @@ fn ws_text(payload: &[u8]) -> Vec<u8> {
     f
 }
 
+/// The `live` part of a `--summary-json` file, checked against the URL the run printed and
+/// the summary's line.
+fn live_summary(path: &Path, url: &str, out: &str) -> serde_json::Value {
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(path).expect("the summary")).expect("JSON");
+    let live = v["live"].clone();
+    assert_eq!(
+        live["addr"]
+            .as_str()
+            .map(|a| format!("ws://{a}"))
+            .as_deref(),
+        Some(url),
+        "{live}"
+    );
+    for k in ["clients", "subscriptions", "sent", "dropped"] {
+        assert!(live[k].is_u64(), "{k}: {live}");
+    }
+    let line = format!(
+        "live view {url}: {} clients, {} subscriptions, {} messages sent, {} dropped by the live \
+         queue",
+        live["clients"], live["subscriptions"], live["sent"], live["dropped"]
+    );
+    assert!(out.contains(&line), "no `{line}` in {out}");
+    live
+}
+
+#[test]
+fn without_live_the_summary_has_live_null() {
+    let _g = crate::resim::live_runs();
+    let d = tempfile::tempdir().expect("tempdir");
+    let s = d.path().join("s.json");
+    let out = Command::new(CANGATE)
+        .args(["run", "--config", "config/gateway.toml"])
+        .args(["--duration", "0.2", "--no-record", "--summary-json"])
+        .arg(&s)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(1), "not started after 0.2 s");
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&s).expect("the summary")).expect("JSON");
+    assert!(v.get("live").is_some_and(serde_json::Value::is_null), "{v}");
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("live view"));
+}
+
 #[test]
 fn a_client_that_subscribes_and_never_reads_does_not_stop_the_run() {
-    let (child, url) = start_live_run("3");
+    let _g = crate::resim::live_runs();
+    let d = tempfile::tempdir().expect("tempdir");
+    let summary = d.path().join("s.json");
+    let (child, url) = start_live_run("3", &summary);
     let hostport = url.strip_prefix("ws://").expect("ws url");
     let mut s = TcpStream::connect(hostport).expect("connect");
     let req = format!(
@@ -162,6 +213,11 @@ fn a_client_that_subscribes_and_never_reads_does_not_stop_the_run() {
         !line.contains(" 0 subscriptions"),
         "the subscribe was not seen: {line}"
     );
+    let live = live_summary(&summary, &url, &out);
+    assert_eq!(live["clients"], 1, "{live}");
+    // Messages were handed to the server for it (whose own queue for this client then drops
+    // them, uncounted: the `foxglove` crate does not report those drops).
+    assert!(live["sent"].as_u64() > Some(1000), "{live}");
 }
 
 /// The median of the differences of `t`, ns.
@@ -180,7 +236,11 @@ fn python_foxglove_client_gets_joint_states_at_the_control_rate_and_tf_per_link(
         .config
         .expect("valid config");
     let joints: Vec<String> = loaded.file.joints.iter().map(|j| j.name.clone()).collect();
-    let (child, url) = start_live_run("3");
+    // Two live runs at once starve a Python client (and each other) on a small machine.
+    let _g = crate::resim::live_runs();
+    let d = tempfile::tempdir().expect("tempdir");
+    let summary = d.path().join("s.json");
+    let (child, url) = start_live_run("3", &summary);
     let client = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/live_client.py");
     let py = Command::new("python3")
         .arg(&client)
@@ -190,7 +250,7 @@ fn python_foxglove_client_gets_joint_states_at_the_control_rate_and_tf_per_link(
     let (code, out) = finish(child);
     assert!(
         py.status.success(),
-        "the Python client failed (pip install websockets): {}",
+        "the Python client failed (pip install websockets): {}\nthe run ({code:?}): {out}",
         String::from_utf8_lossy(&py.stderr)
     );
     assert_eq!(code, Some(0), "{out}");
@@ -199,6 +259,18 @@ fn python_foxglove_client_gets_joint_states_at_the_control_rate_and_tf_per_link(
         "a client attached caused a stop: {out}"
     );
     let v: serde_json::Value = serde_json::from_slice(&py.stdout).expect("JSON from the client");
+    // The summary's count of what was sent covers at least what this client received.
+    let live = live_summary(&summary, &url, &out);
+    let received: u64 = ["/gateway/joint_state", "/tf"]
+        .iter()
+        .map(|t| v["topics"][t]["log_times"].as_array().map_or(0, Vec::len) as u64)
+        .sum();
+    assert_eq!(live["clients"], 1, "{live}");
+    assert!(live["subscriptions"].as_u64() >= Some(2), "{live}");
+    assert!(
+        received > 0 && live["sent"].as_u64() >= Some(received),
+        "received {received}: {live}"
+    );
     assert_eq!(v["subprotocol"], "foxglove.sdk.v1");
     assert_eq!(v["server"]["name"], "cangate");
     assert_eq!(
