@@ -2,8 +2,11 @@
 //! (`cangate run --duration 3 --no-record`) N times without `--live` and N times with
 //! `--live 127.0.0.1:0` and a client subscribed to every channel that reads and discards all
 //! it is sent (default N = 5; `CANGATE_BENCH_LIVE_RUNS`), the two kinds alternating, and prints
-//! the medians over the runs of the loop's lateness p50 and p99 (the run summary's
-//! `jitter_us`), with the stops seen. The client is a raw WebSocket over TCP: the upgrade with
+//! the medians over the runs of what the run summary says the loop measured: lateness past the
+//! deadline p50, p99 and max (`jitter_us`; the loop spins to its deadline, so p50 and p99 sit
+//! in the histogram's lowest 1 µs bucket either way and only the max shows a tail), the tick's
+//! own compute time p50, p99 and max (`compute_us`), overruns and the longest stall, with the
+//! runs that had a stop, and for the live runs what the live view sent and dropped. The client is a raw WebSocket over TCP: the upgrade with
 //! subprotocol `foxglove.sdk.v1`, one `subscribe` for channel ids 1 to 128 (ids the server
 //! has not made are refused in a status message), then reads until the server closes.
 
@@ -12,13 +15,31 @@ use std::net::TcpStream;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
-/// One run's lateness p50 and p99, µs, and whether it ended with no stop.
+/// What one run's summary says: the figures (µs, ms, counts) named in [`FIGURES`], whether it
+/// ended with no stop, and what the client read.
 struct Ran {
-    p50: f64,
-    p99: f64,
+    figures: Vec<f64>,
     clean: bool,
     received_bytes: u64,
 }
+
+/// The summary's figures compared, as (name printed, JSON pointer).
+const FIGURES: [(&str, &str); 8] = [
+    ("lateness p50 µs", "/jitter_us/p50"),
+    ("lateness p99 µs", "/jitter_us/p99"),
+    ("lateness max µs", "/jitter_us/max"),
+    ("compute p50 µs", "/compute_us/p50"),
+    ("compute p99 µs", "/compute_us/p99"),
+    ("compute max µs", "/compute_us/max"),
+    ("overruns", "/overruns"),
+    ("longest stall ms", "/stall_max_ms"),
+];
+
+/// The live view's figures of a live run, as (name printed, JSON pointer).
+const LIVE_FIGURES: [(&str, &str); 2] = [
+    ("live sent", "/live/sent"),
+    ("live dropped", "/live/dropped"),
+];
 
 fn subscriber(hostport: &str) -> Option<std::thread::JoinHandle<u64>> {
     let mut s = TcpStream::connect(hostport).ok()?;
@@ -82,9 +103,15 @@ fn run(bin: &PathBuf, live: bool, dir: &std::path::Path, i: u32) -> Option<Ran> 
     child.wait().ok()?;
     let received_bytes = reader.and_then(|r| r.join().ok()).unwrap_or(0);
     let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&summary).ok()?).ok()?;
+    let mut figures = Vec::new();
+    for (_, p) in FIGURES
+        .iter()
+        .chain(if live { &LIVE_FIGURES[..] } else { &[] })
+    {
+        figures.push(j.pointer(p)?.as_f64()?);
+    }
     Some(Ran {
-        p50: j["jitter_us"]["p50"].as_f64()?,
-        p99: j["jitter_us"]["p99"].as_f64()?,
+        figures,
         clean: j["stops"].as_array().is_some_and(Vec::is_empty),
         received_bytes,
     })
@@ -122,14 +149,27 @@ fn main() {
             "without --live"
         };
         let stops = rs.iter().filter(|r| !r.clean).count();
+        let names = FIGURES
+            .iter()
+            .chain(if live == 1 { &LIVE_FIGURES[..] } else { &[] });
+        let figures: Vec<String> = names
+            .enumerate()
+            .map(|(k, (name, _))| {
+                let m = median(
+                    rs.iter()
+                        .filter_map(|r| r.figures.get(k).copied())
+                        .collect(),
+                );
+                format!("{name} {m:.1}")
+            })
+            .collect();
         let mb = median(rs.iter().map(|r| r.received_bytes as f64 / 1e6).collect());
         println!(
-            "{what}: {} runs; lateness p50 median {:.1} µs, p99 median {:.1} µs; runs with a stop {stops}{}",
+            "{what}: {} runs, medians: {}; runs with a stop {stops}{}",
             rs.len(),
-            median(rs.iter().map(|r| r.p50).collect()),
-            median(rs.iter().map(|r| r.p99).collect()),
+            figures.join(", "),
             if live == 1 {
-                format!("; the client read {mb:.1} MB per run (median)")
+                format!("; the client read {mb:.1} MB per run")
             } else {
                 String::new()
             }
