@@ -159,9 +159,12 @@ impl Loop<'_> {
         self.engine.feed(input, now, ports)
     }
 
-    /// Wall-clock figures for the recording, once a second (never compared by resim).
-    fn timing(&mut self, dropped: &[AtomicU64]) {
-        if self.engine.journal.is_none() || self.last_timing.elapsed() < Duration::from_secs(1) {
+    /// Wall-clock figures for the recording, once a second and once more at the end (`last`),
+    /// so that the last record counts every tick (never compared by resim).
+    fn timing(&mut self, dropped: &[AtomicU64], last: bool) {
+        if self.engine.journal.is_none()
+            || (!last && self.last_timing.elapsed() < Duration::from_secs(1))
+        {
             return;
         }
         self.last_timing = Instant::now();
@@ -327,7 +330,7 @@ pub fn run<B: LiveBus>(
             let r = lp.feed(&Input::Reset, &mut ports);
             op.reset_outcome(r);
         }
-        lp.timing(&dropped);
+        lp.timing(&dropped, false);
         let elapsed = lp.started.elapsed().as_secs_f64();
         lp.start_and_stop(op, opts, elapsed, &mut ports);
         if let Some(r) = lp.end(opts, op, waits) {
@@ -338,6 +341,8 @@ pub fn run<B: LiveBus>(
             op.status(elapsed, &lp.engine.gw, &lp.lateness);
         }
     };
+    // The ticks since the last record (the run's last partial second) are in the histograms too.
+    lp.timing(&dropped, true);
     let stats = LiveStats {
         duration_s: lp.started.elapsed().as_secs_f64(),
         lateness: lp.lateness,

@@ -5,10 +5,8 @@ use std::fmt::Write as _;
 
 use super::data::RunData;
 use super::plots::{self, Line, Marks, PlotError};
+use super::series::{MAX_POINTS, joint_series as series};
 use super::{Report, decimate, iso_run::IsoReport};
-
-/// Points drawn per line at most (min/max per bucket kept).
-const MAX_POINTS: usize = 1600;
 
 /// `s` with `&`, `<`, `>` and `"` escaped.
 pub fn escape(s: &str) -> String {
@@ -29,24 +27,6 @@ const STYLE: &str = "body{font-family:sans-serif;margin:24px;max-width:1140px;co
 table{border-collapse:collapse;margin:8px 0 16px}td,th{border:1px solid #ccc;padding:3px 8px;\
 text-align:right}th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}\
 .note{color:#8a4b00}figure{margin:8px 0}";
-
-/// The series of joint `j` over time: (t, value) of `f(row)[j]`.
-fn series(
-    d: &RunData,
-    t0: u64,
-    j: usize,
-    f: fn(&super::data::StateRow) -> &[f64],
-) -> Vec<(f64, f64)> {
-    let pts: Vec<(f64, f64)> = d
-        .states
-        .iter()
-        .map(|s| {
-            let t = s.t_ns.saturating_sub(t0) as f64 / 1e9;
-            (t, f(s).get(j).copied().unwrap_or(f64::NAN))
-        })
-        .collect();
-    decimate(&pts, MAX_POINTS)
-}
 
 fn table(out: &mut String, head: &[&str], rows: &[Vec<String>]) {
     out.push_str("<table><tr>");

@@ -98,6 +98,18 @@ pub struct Report {
     /// Damage found in the file (the first 100) and the count.
     pub damage: Vec<String>,
     pub damage_count: u64,
+    /// Per joint, the reference and the measured position over time as the HTML plots them:
+    /// `[t s, rad]` pairs, decimated to about 1600 points each (each bucket's lowest
+    /// and highest value kept).
+    pub curves: Vec<JointCurves>,
+}
+
+/// One joint's position curves (the report's JSON twin).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointCurves {
+    pub joint: String,
+    pub reference: Vec<(f64, f64)>,
+    pub position: Vec<(f64, f64)>,
 }
 
 /// Per-joint max and RMS of the tracking error over the ticks the gateway followed the
@@ -160,7 +172,7 @@ fn metadata(d: &RunData) -> (BTreeMap<String, String>, u64) {
 /// The report of `d` (`name` as the recording is named), with each bus's bit rates when the
 /// recording's config gave them.
 pub fn build(name: &str, d: &RunData, bitrates: &BTreeMap<String, Bitrates>) -> Report {
-    let joints = d.states.first().map(|s| s.name.clone()).unwrap_or_default();
+    let joints: Vec<String> = d.states.first().map(|s| s.name.clone()).unwrap_or_default();
     let n = joints.len();
     let (t0, t1) = d.span_ns().unwrap_or((0, 0));
     let rel = |t: u64| t.saturating_sub(t0) as f64 / 1e9;
@@ -196,7 +208,7 @@ pub fn build(name: &str, d: &RunData, bitrates: &BTreeMap<String, Bitrates>) -> 
     Report {
         recording: name.to_string(),
         metadata: meta,
-        joints,
+        joints: joints.clone(),
         duration_s: rel(t1),
         ticks: d.states.len() as u64,
         tracking_max_rad,
@@ -222,6 +234,15 @@ pub fn build(name: &str, d: &RunData, bitrates: &BTreeMap<String, Bitrates>) -> 
         missing,
         damage: d.damage.iter().map(|(l, w)| format!("{l}: {w}")).collect(),
         damage_count: d.damage_count,
+        curves: joints
+            .iter()
+            .enumerate()
+            .map(|(j, name)| JointCurves {
+                joint: name.clone(),
+                reference: series::joint_series(d, t0, j, |s| &s.reference),
+                position: series::joint_series(d, t0, j, |s| &s.position),
+            })
+            .collect(),
     }
 }
 

@@ -1,9 +1,25 @@
 //! The report's derived series: decimation for drawing, histogram bins, bus load per window,
 //! the supervisor's latched intervals.
 
-use super::data::{BusFrames, CommandRow};
+use super::data::{BusFrames, CommandRow, RunData, StateRow};
 use super::{Bitrates, BusSummary};
 use crate::can::load::frame_time_us;
+
+/// Points per drawn series at most (about: [`decimate`]).
+pub const MAX_POINTS: usize = 1600;
+
+/// The series of joint `j` over time, decimated as drawn: (t s from `t0`, `f(row)[j]`).
+pub fn joint_series(d: &RunData, t0: u64, j: usize, f: fn(&StateRow) -> &[f64]) -> Vec<(f64, f64)> {
+    let pts: Vec<(f64, f64)> = d
+        .states
+        .iter()
+        .map(|s| {
+            let t = s.t_ns.saturating_sub(t0) as f64 / 1e9;
+            (t, f(s).get(j).copied().unwrap_or(f64::NAN))
+        })
+        .collect();
+    decimate(&pts, MAX_POINTS)
+}
 
 /// At most about `max` points of `(x, y)` that keep each bucket's lowest and highest value in
 /// their order (so a spike survives); non-finite values are left out.

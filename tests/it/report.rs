@@ -97,6 +97,56 @@ fn a_report_agrees_with_the_runs_summary_and_is_byte_identical() {
         "{r}"
     );
     assert!(r["missing"].as_array().is_some_and(Vec::is_empty), "{r}");
+    // Every tick is in the timing histograms, the run's last partial second too (the loop
+    // records its figures once a second and once more at the end).
+    let ticks = r["ticks"].as_u64().expect("ticks");
+    assert!(ticks > 1000, "{r}");
+    assert_eq!(
+        r["lateness"]["samples"].as_u64(),
+        Some(ticks),
+        "{}",
+        r["lateness"]
+    );
+    // The compute time counts the ticks that followed the trajectory; both histograms are the
+    // run's whole, as the summary's figures are.
+    for (h, s) in [("lateness", "jitter_us"), ("compute", "compute_us")] {
+        for q in ["p50", "p99", "max"] {
+            assert_eq!(
+                r[h][format!("{q}_us")],
+                summary[s][q],
+                "{h} {q}: {} vs the summary's {}",
+                r[h],
+                summary[s]
+            );
+        }
+    }
+    // The position curves, reference and actual per joint, decimated as plotted.
+    let joints = r["joints"].as_array().expect("joints");
+    let curves = r["curves"].as_array().expect("curves");
+    assert_eq!(curves.len(), joints.len(), "{r}");
+    let duration = r["duration_s"].as_f64().expect("duration");
+    for (c, j) in curves.iter().zip(joints) {
+        assert_eq!(&c["joint"], j);
+        for k in ["reference", "position"] {
+            let pts = c[k].as_array().expect("points");
+            assert!(
+                (1000..=1601).contains(&pts.len()),
+                "{j} {k}: {} points",
+                pts.len()
+            );
+            let t: Vec<f64> = pts.iter().filter_map(|p| p[0].as_f64()).collect();
+            assert_eq!(t.len(), pts.len());
+            assert!(
+                t.windows(2).all(|w| w[0] <= w[1]),
+                "{j} {k}: times out of order"
+            );
+            assert!(t[0] >= 0.0 && t[t.len() - 1] <= duration + 1e-9, "{j} {k}");
+            assert!(
+                pts.iter()
+                    .all(|p| p[1].as_f64().is_some_and(f64::is_finite))
+            );
+        }
+    }
     // Same recording, same bytes (the two outputs differ only in their names).
     let read = |p: &Path| std::fs::read(p).expect("read");
     assert_eq!(read(&h1), read(&h2), "the HTML differs between two reports");
