@@ -174,10 +174,16 @@ fn worst_ap(r: &IsoReport) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Two cycles of the 6-joint arm's dynamics on the lockstep pair, twice: minutes in a debug
-/// build (the URDF model's dynamics at 4 kHz), beyond the test suite's budget.
+/// Two cycles of the 6-joint arm's dynamics on the lockstep pair, twice (42 s of simulated
+/// time): about 3 s in a release build, but minutes in a debug one (the URDF model's dynamics
+/// at 4 kHz, unoptimized: even the poses alone at 1 kHz physics took 80 s of CPU), beyond the
+/// debug suite's budget. So it runs in release builds only: CI runs it with the release test
+/// binary the vcan tier builds (.ci/run).
 #[test]
-#[ignore = "slow in debug (two 21 s lockstep runs of the 6-joint arm): cargo test --release -- --ignored iso_figures"]
+#[cfg_attr(
+    debug_assertions,
+    ignore = "minutes in debug: cargo test --release --test integration iso_figures"
+)]
 fn iso_figures_of_a_short_cycle_are_small_and_cut_gains_make_them_worse() {
     let cycles = 2;
     let nominal = iso_of(&shortened(cycles, &|t| t), cycles);
@@ -230,6 +236,16 @@ fn iso_figures_of_a_short_cycle_are_small_and_cut_gains_make_them_worse() {
         worst_ap(&nominal),
         worst_ap(&worse)
     );
+    for (a, b) in nominal.poses.iter().zip(&worse.poses) {
+        eprintln!(
+            "{}: AP {:.3e} -> {:.3e} m, RP {:.3e} -> {:.3e} m",
+            a.pose,
+            a.stats.position.ap_m,
+            b.stats.position.ap_m,
+            a.stats.position.rp_m,
+            b.stats.position.rp_m
+        );
+    }
     assert!(
         worst_ap(&worse) > 2.0 * worst_ap(&nominal),
         "soft gains {} m vs nominal {} m",
