@@ -39,6 +39,8 @@ mod profiles;
 mod replay_timing;
 #[path = "vcan_sim.rs"]
 mod sim;
+#[path = "vcan_stats.rs"]
+mod stats;
 
 /// How long any single expected event may take (TCG is slow, but not this slow).
 const WAIT: Duration = Duration::from_secs(5);
