@@ -175,15 +175,8 @@ fn worst_ap(r: &IsoReport) -> f64 {
 }
 
 /// Two cycles of the 6-joint arm's dynamics on the lockstep pair, twice (42 s of simulated
-/// time): about 3 s in a release build, but minutes in a debug one (the URDF model's dynamics
-/// at 4 kHz, unoptimized: even the poses alone at 1 kHz physics took 80 s of CPU), beyond the
-/// debug suite's budget. So it runs in release builds only: CI runs it with the release test
-/// binary the vcan tier builds (.ci/run).
+/// time): about 3 s in the test profile (opt-level 1, Cargo.toml), minutes unoptimised.
 #[test]
-#[cfg_attr(
-    debug_assertions,
-    ignore = "minutes in debug: cargo test --release --test integration iso_figures"
-)]
 fn iso_figures_of_a_short_cycle_are_small_and_cut_gains_make_them_worse() {
     let cycles = 2;
     let nominal = iso_of(&shortened(cycles, &|t| t), cycles);
