@@ -33,6 +33,8 @@ use cangate::can::{BusError, BusEvent, BusIoError, CanBus, CanId, ErrorState, Fi
 mod cli;
 #[path = "vcan_faults.rs"]
 mod faults;
+#[path = "vcan_live.rs"]
+mod live;
 #[path = "vcan_profiles.rs"]
 mod profiles;
 #[path = "vcan_replay_timing.rs"]

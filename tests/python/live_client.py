@@ -5,12 +5,12 @@ server), with the `websockets` package. Nothing in cangate is used.
 
     live_client.py URL SECONDS TOPIC...
 
-Connects, reads `serverInfo` and the `advertise` messages, subscribes to every TOPIC as soon
-as it is advertised, and collects binary message-data frames (opcode 1, subscription id u32 LE,
-log time u64 LE, payload) until the server closes the connection or SECONDS pass. Prints one
-JSON object: the server's name and capabilities, the topics advertised with their schema
-names and encodings, and per subscribed topic the log times and the decoded JSON payloads
-(at most 400 kept, evenly spread).
+Connects (then prints `connected` on stderr), reads `serverInfo` and the `advertise` messages,
+subscribes to every TOPIC as soon as it is advertised, and collects binary message-data frames
+(opcode 1, subscription id u32 LE, log time u64 LE, payload) until the server closes the
+connection or SECONDS pass. Prints one JSON object: the server's name and capabilities, the
+topics advertised with their schema names and encodings, and per subscribed topic the log times
+and the decoded JSON payloads (at most 400 kept, evenly spread).
 """
 
 import asyncio
@@ -27,6 +27,8 @@ async def collect(url, seconds, wanted):
     next_sub = 1
     async with websockets.connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None) as ws:
         out["subprotocol"] = ws.subprotocol
+        # For a test that waits for the client before it makes traffic.
+        print("connected", file=sys.stderr, flush=True)
         loop = asyncio.get_running_loop()
         end = loop.time() + seconds
         while True:
