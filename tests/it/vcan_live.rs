@@ -38,28 +38,48 @@ fn estop_log(dir: &Path, lead_s: usize) -> std::path::PathBuf {
 
 const DBC: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/dbc/robot.dbc");
 
-/// Starts `cmd` (a cangate command with `--live 127.0.0.1:0`): the child, the server's URL
-/// (the first `live: ` line on stderr), and the rest of stderr, collected by a thread.
-fn start_live(cmd: &mut Command) -> (Child, String, std::thread::JoinHandle<Vec<String>>) {
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("cangate starts");
-    let stderr = child.stderr.take().expect("stderr");
-    let mut lines = BufReader::new(stderr).lines();
-    let mut before = Vec::new();
-    let url = loop {
-        match lines.next() {
-            Some(Ok(l)) => match l.strip_prefix("live: ") {
-                Some(u) => break u.to_string(),
-                None => before.push(l),
-            },
-            _ => panic!("no `live: ws://…` line on stderr: {before:?}"),
-        }
-    };
-    let rest = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>());
-    (child, url, rest)
+/// A cangate command serving a live view, its server's URL, and the rest of its stderr
+/// (collected by a thread).
+struct Serving {
+    child: Child,
+    url: String,
+    rest: std::thread::JoinHandle<Vec<String>>,
+}
+
+impl Serving {
+    /// Starts `cmd` (a cangate command) with `--live 127.0.0.1:0 --dbc DBC`; the URL is the
+    /// first `live: ` line on stderr.
+    fn start(cmd: &mut Command) -> Serving {
+        let mut child = cmd
+            .args(["--live", "127.0.0.1:0", "--dbc", DBC])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("cangate starts");
+        let stderr = child.stderr.take().expect("stderr");
+        let mut lines = BufReader::new(stderr).lines();
+        let mut before = Vec::new();
+        let url = loop {
+            match lines.next() {
+                Some(Ok(l)) => match l.strip_prefix("live: ") {
+                    Some(u) => break u.to_string(),
+                    None => before.push(l),
+                },
+                _ => panic!("no `live: ws://…` line on stderr: {before:?}"),
+            }
+        };
+        let rest = std::thread::spawn(move || lines.map_while(Result::ok).collect::<Vec<_>>());
+        Serving { child, url, rest }
+    }
+
+    /// Waits for the command to end, which it must do with success: its stdout.
+    fn finish(self) -> String {
+        let out = self.child.wait_with_output().expect("the command ends");
+        let err = self.rest.join().unwrap_or_default().join("\n");
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(out.status.success(), "{}\n{stdout}\n{err}", out.status);
+        stdout
+    }
 }
 
 /// The Python client on `url` for at most `secs` s, subscribed to `topics`.
@@ -184,23 +204,14 @@ async fn vcan_live_replay_serves_what_it_sends_raw_and_decoded() {
     // emulated CPU) time to connect before the rest is sent.
     let log = estop_log(dir.path(), 15);
     let cap = Candump::start(&["vcan0"]).await;
-    let (replay, url, rest) = start_live(Command::new(CANGATE).arg("replay").arg(&log).args([
-        "--bus",
-        "vcan0",
-        "--live",
-        "127.0.0.1:0",
-        "--dbc",
-        DBC,
-    ]));
-    let py = connected_client(&url, 60, &["/can/can0/raw", "/can/can0/EStop"]);
-    let out = replay.wait_with_output().expect("replay ends");
-    let err = rest.join().unwrap_or_default().join("\n");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "replay: {}\n{stdout}\n{err}",
-        out.status
+    let replay = Serving::start(
+        Command::new(CANGATE)
+            .arg("replay")
+            .arg(&log)
+            .args(["--bus", "vcan0"]),
     );
+    let py = connected_client(&replay.url, 60, &["/can/can0/raw", "/can/can0/EStop"]);
+    let stdout = replay.finish();
     // Every frame went onto the bus.
     let seen = read_log(&cap.finish().await);
     assert_eq!(seen.len(), FRAMES + 1, "candump saw {} frames", seen.len());
@@ -227,22 +238,13 @@ async fn vcan_live_record_serves_what_it_receives_raw_and_decoded() {
     let log = estop_log(dir.path(), 0);
     let mcap = dir.path().join("rec.mcap");
     let before = raw_listeners("vcan0");
-    let (record, url, rest) = start_live(
+    let record = Serving::start(
         Command::new(CANGATE)
-            .args([
-                "record",
-                "--bus",
-                "vcan0",
-                "--live",
-                "127.0.0.1:0",
-                "--dbc",
-                DBC,
-            ])
-            .args(["--duration", "90", "-o"])
+            .args(["record", "--bus", "vcan0", "--duration", "90", "-o"])
             .arg(&mcap),
     );
     wait_for_listener("vcan0", before, WAIT);
-    let py = connected_client(&url, 60, &["/can/vcan0/raw", "/can/vcan0/EStop"]);
+    let py = connected_client(&record.url, 60, &["/can/vcan0/raw", "/can/vcan0/EStop"]);
     // The log onto vcan0 by another process (3 s), the client connected.
     let (st, o, e) = Background::spawn(
         Command::new(CANGATE)
@@ -255,18 +257,11 @@ async fn vcan_live_record_serves_what_it_receives_raw_and_decoded() {
     // SIGTERM ends a recording as `--duration` does (closed properly, the live line printed).
     std::thread::sleep(Duration::from_millis(500));
     let st = Command::new("kill")
-        .args(["-TERM", &record.id().to_string()])
+        .args(["-TERM", &record.child.id().to_string()])
         .status()
         .expect("run kill");
     assert!(st.success(), "kill -TERM record");
-    let out = record.wait_with_output().expect("record ends");
-    let err = rest.join().unwrap_or_default().join("\n");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "record: {}\n{stdout}\n{err}",
-        out.status
-    );
+    let stdout = record.finish();
     let py = py.wait_with_output().expect("the client ends");
     let received = check_received(&client_json(&py), "vcan0", false);
     check_live_line(&stdout, received);
