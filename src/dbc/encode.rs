@@ -180,6 +180,7 @@ impl Signal {
     }
 
     /// Raw bits for a physical value given as a float.
+    #[inline]
     fn float_to_raw(&self, v: f64) -> Result<u64, EncodeError> {
         self.float_raw(v).map_err(|e| self.float_error(v, e))
     }
@@ -394,7 +395,7 @@ impl Message {
                 });
             }
             *slot = match v.into() {
-                EncodeValue::Physical(x) => s.float_raw(x).map_err(|e| s.float_error(x, e))?,
+                EncodeValue::Physical(x) => s.float_to_raw(x)?,
                 other => s.physical_to_raw(&other)?,
             };
             given |= bit;
