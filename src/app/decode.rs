@@ -40,7 +40,7 @@ use std::path::PathBuf;
 use std::sync::mpsc;
 
 use crate::can::BusEvent;
-use crate::can::candump::{self, CandumpDirection, CandumpError, Reader, Record};
+use crate::can::candump::{self, CandumpDirection, CandumpError, Reader, Record, SliceReader};
 use crate::can::error::CAN_ERR_FLAG;
 use crate::dbc::json::{
     JsonNames, json_signal_value, json_string, push_f64_debug, push_i64, push_present_signals,
@@ -212,7 +212,7 @@ pub fn decode_log(
             }
             match split.zip(helper.as_mut()) {
                 None => {
-                    let mut reader = Reader::new(lines);
+                    let mut reader = SliceReader::new(lines);
                     if let Err(e) = main.decode(&mut reader, &mut w.buf) {
                         return w.report(e, base, log_name, err);
                     }
@@ -226,7 +226,7 @@ pub fn decode_log(
                 Some((at, h)) => {
                     let (first, second) = lines.split_at(at);
                     h.send(second);
-                    let mut reader = Reader::new(first);
+                    let mut reader = SliceReader::new(first);
                     let mine = main.decode(&mut reader, &mut w.buf);
                     let first_lines = reader.line_number();
                     let theirs = h.receive();
@@ -288,6 +288,23 @@ fn fill(
     (false, None)
 }
 
+/// The records of a log: [`Reader`] over the input, or [`SliceReader`] over a block of it.
+trait Lines {
+    fn next_record(&mut self) -> Result<Option<Record<'_>>, CandumpError>;
+}
+
+impl<R: BufRead> Lines for Reader<R> {
+    fn next_record(&mut self) -> Result<Option<Record<'_>>, CandumpError> {
+        Reader::next_record(self)
+    }
+}
+
+impl Lines for SliceReader<'_> {
+    fn next_record(&mut self) -> Result<Option<Record<'_>>, CandumpError> {
+        SliceReader::next_record(self)
+    }
+}
+
 /// What one thread needs to decode lines: the database, the format, and its own caches.
 struct Worker<'d> {
     db: &'d Database,
@@ -310,11 +327,7 @@ impl<'d> Worker<'d> {
 
     /// Decodes every line of `reader` into `out`, up to the first bad one (its line number
     /// counts from the reader's first line).
-    fn decode(
-        &mut self,
-        reader: &mut Reader<impl BufRead>,
-        out: &mut Vec<u8>,
-    ) -> Result<(), CandumpError> {
+    fn decode(&mut self, reader: &mut impl Lines, out: &mut Vec<u8>) -> Result<(), CandumpError> {
         while let Some(rec) = reader.next_record()? {
             if self.fmt.json {
                 format_json(
@@ -382,7 +395,7 @@ impl Helper {
                 let mut worker = Worker::new(db, names, fmt);
                 for mut job in job_rx {
                     job.out.clear();
-                    let mut reader = Reader::new(&job.input[..]);
+                    let mut reader = SliceReader::new(&job.input[..]);
                     let result = worker.decode(&mut reader, &mut job.out);
                     let lines = reader.line_number();
                     if done_tx.send(Done { job, lines, result }).is_err() {

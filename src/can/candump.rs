@@ -25,7 +25,7 @@ use std::io::{self, BufRead, Write};
 
 use super::BusEvent;
 use super::error::{BusError, CAN_ERR_FLAG};
-use super::frame::{CanId, Frame, FrameError, is_valid_fd_len};
+use super::frame::{CAN_MAX_LEN, CanId, Frame, FrameError, is_valid_fd_len};
 
 /// The longest line read, in bytes without its newline. The longest line candump writes is
 /// about 170 bytes (an FD frame with 64 bytes, a 29-bit ID and a 16-character interface
@@ -382,6 +382,14 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
 
 /// Parses one line (without its newline). Returns `Ok(None)` for a blank line.
 pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
+    match parse_plain(line) {
+        Some(r) => Ok(Some(r)),
+        None => parse_general(line),
+    }
+}
+
+/// [`parse_line`] of any line, token by token.
+fn parse_general(line: &str) -> Result<Option<Record<'_>>, LineError> {
     let line = line.trim_end_matches(['\r', '\n']);
     let trimmed = line.trim_start();
     if trimmed.trim_end().is_empty() {
@@ -411,6 +419,107 @@ pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
         event,
         direction,
     }))
+}
+
+/// [`parse_line`] of a line in the form candump writes, `(SECS.FRAC) IFACE ID#DATA` with
+/// single spaces, an optional ` R` or ` T`, at most 19 digits of seconds and 18 of fraction, a
+/// classic data frame with a 3- or 8-digit ID and data as pairs of hex digits, read in one pass;
+/// `None` for any other line (other whitespace, remote, FD and error frames, dots, a timestamp
+/// out of range, any error), which the general path reads. A line taken here gives the
+/// record the general path gives (a test checks it on random lines).
+#[inline]
+fn parse_plain(line: &str) -> Option<Record<'_>> {
+    let b = line.as_bytes();
+    if b.first() != Some(&b'(') {
+        return None;
+    }
+    let close = memchr::memchr(b')', b)?;
+    let ts = b.get(1..close)?;
+    let dot = ts.iter().position(|&c| c == b'.')?;
+    let (secs_s, frac_s) = (&ts[..dot], &ts[dot + 1..]);
+    if !(1..=19).contains(&secs_s.len()) || !(1..=18).contains(&frac_s.len()) {
+        return None;
+    }
+    let timestamp = Timestamp {
+        secs: decimal(secs_s)?,
+        frac: decimal(frac_s)?,
+        frac_digits: frac_s.len() as u8,
+        secs_digits: secs_s.len() as u8,
+    };
+    let t_ns = timestamp.checked_ns()?;
+    // ` IFACE ID#DATA`, then nothing or ` R` / ` T`.
+    let rest = b.get(close + 1..)?;
+    let (rest, direction) = match rest {
+        [r @ .., b' ', b'R'] => (r, Some(CandumpDirection::Rx)),
+        [r @ .., b' ', b'T'] => (r, Some(CandumpDirection::Tx)),
+        r => (r, None),
+    };
+    let [b' ', after @ ..] = rest else {
+        return None;
+    };
+    let iface_len = after.iter().position(|&c| c <= b' ')?;
+    if iface_len == 0 || after[iface_len] != b' ' {
+        return None;
+    }
+    let body = &after[iface_len + 1..];
+    // 3 or 8 hex digits of ID, `#`, pairs of hex digits; whitespace anywhere is not hex.
+    let hash = body.iter().take(9).position(|&c| c == b'#')?;
+    let (id_s, data_s) = (&body[..hash], &body[hash + 1..]);
+    let id = hex_u32(id_s)?;
+    let id = match hash {
+        3 => CanId::standard(id).ok()?,
+        8 if id & CAN_ERR_FLAG == 0 => CanId::extended(id).ok()?,
+        _ => return None,
+    };
+    if data_s.len() > 2 * CAN_MAX_LEN || !data_s.len().is_multiple_of(2) {
+        return None;
+    }
+    let mut data = [0u8; CAN_MAX_LEN];
+    let mut bad = 0u8;
+    for (pair, slot) in data_s.chunks_exact(2).zip(data.iter_mut()) {
+        let (h, l) = (HEX_VAL[usize::from(pair[0])], HEX_VAL[usize::from(pair[1])]);
+        bad |= h | l;
+        *slot = (h << 4) | (l & 0xF);
+    }
+    if bad > 0xF {
+        return None;
+    }
+    let frame = Frame::new(id, &data[..data_s.len() / 2]).ok()?;
+    // `1 + close + 1 + 1` is where the interface starts; its ends are next to ASCII bytes,
+    // so they are char boundaries.
+    let iface_at = close + 2;
+    Some(Record {
+        timestamp,
+        iface: line.get(iface_at..iface_at + iface_len)?,
+        event: BusEvent::Frame(frame.with_timestamp(t_ns)),
+        direction,
+    })
+}
+
+/// The value of 1 to 19 decimal digits (no overflow), `None` if one is not a digit.
+#[inline]
+fn decimal(s: &[u8]) -> Option<u64> {
+    let mut v = 0u64;
+    let mut bad = false;
+    for &c in s {
+        let d = c.wrapping_sub(b'0');
+        bad |= d > 9;
+        v = v.wrapping_mul(10).wrapping_add(u64::from(d));
+    }
+    (!bad).then_some(v)
+}
+
+/// The value of up to 8 hex digits, `None` if one is not a hex digit.
+#[inline]
+fn hex_u32(s: &[u8]) -> Option<u32> {
+    let mut v = 0u32;
+    let mut bad = 0u8;
+    for &c in s {
+        let h = HEX_VAL[usize::from(c)];
+        bad |= h;
+        v = (v << 4) | u32::from(h & 0xF);
+    }
+    (bad <= 0xF).then_some(v)
 }
 
 /// The ASCII characters `char::is_whitespace` accepts (`u8::is_ascii_whitespace` leaves out
@@ -522,6 +631,60 @@ impl<R: BufRead> Reader<R> {
             }
         }
         Ok((consumed > 0).then_some(len > MAX_LINE))
+    }
+}
+
+/// [`Reader`] over lines already in memory: the same records, errors and line numbers, each
+/// line read where it lies instead of being copied into a buffer first.
+pub struct SliceReader<'a> {
+    rest: &'a [u8],
+    line: usize,
+}
+
+impl<'a> SliceReader<'a> {
+    pub fn new(bytes: &'a [u8]) -> Self {
+        SliceReader {
+            rest: bytes,
+            line: 0,
+        }
+    }
+
+    /// The number of the line read last (1-based).
+    pub fn line_number(&self) -> usize {
+        self.line
+    }
+
+    /// As [`Reader::next_record`].
+    #[allow(clippy::should_implement_trait)]
+    pub fn next_record(&mut self) -> Result<Option<Record<'a>>, CandumpError> {
+        loop {
+            if self.rest.is_empty() {
+                return Ok(None);
+            }
+            let (bytes, rest) = match memchr::memchr(b'\n', self.rest) {
+                Some(i) => (&self.rest[..i], &self.rest[i + 1..]),
+                None => (self.rest, &[][..]),
+            };
+            self.rest = rest;
+            self.line += 1;
+            let line = self.line;
+            if bytes.len() > MAX_LINE {
+                return Err(CandumpError::Line {
+                    line,
+                    kind: LineError::TooLong(MAX_LINE),
+                });
+            }
+            let s = std::str::from_utf8(bytes).map_err(|_| CandumpError::NotUtf8 { line })?;
+            // Blank (only whitespace, as `str::trim` sees it, as `Reader` decides)?
+            if !bytes.starts_with(b"(") && s.trim().is_empty() {
+                continue;
+            }
+            return match parse_line(s) {
+                Ok(Some(r)) => Ok(Some(r)),
+                Ok(None) => Ok(None),
+                Err(kind) => Err(CandumpError::Line { line, kind }),
+            };
+        }
     }
 }
 
@@ -652,6 +815,88 @@ impl<W: Write> Writer<W> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Lines near the form [`parse_plain`] takes: canonical lines with bytes changed,
+    /// inserted or removed.
+    fn near_plain_lines() -> Vec<String> {
+        let base = [
+            "(1700000000.000136) can0 101#8B16976C",
+            "(0001.5) vcan1 12345678#0011223344556677 R",
+            "(1.0) can0 123# T",
+            "(18446744073.709551615) x 7FF#00",
+        ];
+        let alphabet = b" \t\r.#()RT_0129aAfFgG\x0b\xc3\xa9";
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = |m: usize| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % m as u64) as usize
+        };
+        let mut out = Vec::new();
+        for _ in 0..60_000 {
+            let mut b = base[next(base.len())].as_bytes().to_vec();
+            for _ in 0..1 + next(3) {
+                let at = next(b.len() + 1);
+                let c = alphabet[next(alphabet.len())];
+                match next(3) {
+                    0 if at < b.len() => b[at] = c,
+                    1 => b.insert(at, c),
+                    _ if at < b.len() => {
+                        b.remove(at);
+                    }
+                    _ => {}
+                }
+            }
+            if let Ok(s) = String::from_utf8(b) {
+                out.push(s);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_plain_path_gives_what_the_general_path_gives() {
+        let mut taken = 0;
+        for line in near_plain_lines() {
+            if let Some(r) = parse_plain(&line) {
+                taken += 1;
+                assert_eq!(parse_general(&line), Ok(Some(r)), "{line:?}");
+            }
+        }
+        // Most mutations leave a line the plain path takes (a changed digit, say).
+        assert!(taken > 5_000, "only {taken} lines took the plain path");
+    }
+
+    #[test]
+    fn a_slice_reader_reads_as_the_reader_does() {
+        let mut log = near_plain_lines().join("\n");
+        log.push_str("\n\n   \n\u{2003}\n");
+        log.push_str(&"9".repeat(MAX_LINE + 1));
+        log.push_str("\n(1.0) can0 123#00\n\u{ff}");
+        let mut bytes = log.into_bytes();
+        bytes.extend_from_slice(b"\n(2.0) can0 123#\xff\n(3.0) can0 123#01");
+        let mut a = Reader::new(&bytes[..]);
+        let mut b = SliceReader::new(&bytes);
+        let mut records = 0;
+        loop {
+            // As text: `Reader` lends its records out of its buffer.
+            let text = |r: Result<Option<Record<'_>>, CandumpError>| match r {
+                Ok(r) => Ok(r.map(|r| format!("{r:?}"))),
+                Err(e) => Err(e.to_string()),
+            };
+            let (ra, rb) = (text(a.next_record()), text(b.next_record()));
+            let line = a.line_number();
+            assert_eq!(line, b.line_number());
+            assert_eq!(ra, rb, "line {line}");
+            match ra {
+                Ok(None) => break,
+                Ok(Some(_)) => records += 1,
+                Err(_) => {}
+            }
+        }
+        assert!(records > 5_000 && a.line_number() > 50_000);
+    }
 
     fn frame_of(line: &str) -> Frame {
         match parse_line(line).expect("parses").expect("not blank").event {
