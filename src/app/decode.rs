@@ -43,8 +43,7 @@ use crate::can::BusEvent;
 use crate::can::candump::{self, CandumpDirection, CandumpError, Reader, Record, SliceReader};
 use crate::can::error::CAN_ERR_FLAG;
 use crate::dbc::json::{
-    JsonNames, json_signal_value, json_string, push_f64_debug, push_i64, push_present_signals,
-    push_u64, push_u64_padded,
+    JsonNames, json_signal_value, json_string, push_f64_debug, push_i64, push_u64, push_u64_padded,
 };
 use crate::dbc::{Database, Decoded, LoadOptions, Message, Value};
 
@@ -562,10 +561,10 @@ fn format_json(
 ) {
     out.extend_from_slice(b"{\"t\":");
     timestamp_json(rec, cache, out);
-    out.extend_from_slice(b",\"bus\":");
-    json_string(rec.iface, out);
     match &rec.event {
         BusEvent::Error(e) => {
+            out.extend_from_slice(b",\"bus\":");
+            json_string(rec.iface, out);
             let _ = write!(
                 out,
                 ",\"id\":{},\"ext\":true,\"name\":null,\"signals\":{{}},\"error\":",
@@ -575,21 +574,34 @@ fn format_json(
         }
         BusEvent::Frame(f) => {
             let id = f.id();
-            out.extend_from_slice(b",\"id\":");
-            push_u64(u64::from(id.raw()), out);
-            out.extend_from_slice(if id.is_extended() {
-                b",\"ext\":true,\"name\":"
-            } else {
-                b",\"ext\":false,\"name\":"
-            });
+            // `,"bus":…,"id":…,"ext":…,"name":`
+            let head = |out: &mut Vec<u8>| {
+                out.extend_from_slice(b",\"bus\":");
+                json_string(rec.iface, out);
+                out.extend_from_slice(b",\"id\":");
+                push_u64(u64::from(id.raw()), out);
+                out.extend_from_slice(if id.is_extended() {
+                    b",\"ext\":true,\"name\":"
+                } else {
+                    b",\"ext\":false,\"name\":"
+                });
+            };
             let found = db
                 .message_index(id)
                 .and_then(|i| Some((i, db.messages().get(i)?)));
             match found {
-                None => out.extend_from_slice(b"null,\"signals\":{}"),
+                None => {
+                    head(out);
+                    out.extend_from_slice(b"null,\"signals\":{}");
+                }
                 Some((i, m)) => {
-                    out.extend_from_slice(names.message(i));
-                    out.extend_from_slice(b",\"signals\":{");
+                    // A message has one ID: what comes before its signals depends on the
+                    // interface only.
+                    cache.push_prefix(i, rec.iface, out, |out| {
+                        head(out);
+                        out.extend_from_slice(names.message(i));
+                        out.extend_from_slice(b",\"signals\":{");
+                    });
                     if f.is_remote() {
                         out.extend_from_slice(b"},\"remote\":true");
                     } else {
@@ -622,13 +634,11 @@ fn json_signals_cached(
     cache: &mut Cache,
     out: &mut Vec<u8>,
 ) {
-    push_present_signals(m, d, b",", out, |j, s, v, out| {
-        cache.push_signal(i, j, s, v, out, |out| {
-            if let Some(k) = names.signal_keys(i).get(j) {
-                out.extend_from_slice(k);
-            }
-            json_signal_value(s, v, choices, out);
-        });
+    cache.push_signals(i, m, d, b",", out, |j, s, v, out| {
+        if let Some(k) = names.signal_keys(i).get(j) {
+            out.extend_from_slice(k);
+        }
+        json_signal_value(s, v, choices, out);
     });
 }
 
@@ -696,23 +706,21 @@ fn text_signals(
     out.push(b' ');
     out.extend_from_slice(m.name.as_bytes());
     out.push(b'(');
-    push_present_signals(m, d, b", ", out, |j, s, v, out| {
-        cache.push_signal(i, j, s, v, out, |out| {
-            out.extend_from_slice(s.name.as_bytes());
-            out.extend_from_slice(b": ");
-            if let Some(name) = v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
-                out.extend_from_slice(name.as_bytes());
-                return;
-            }
-            match v.value {
-                Value::Int(i) => push_i64(i, out),
-                Value::Float(x) => python_float(x, out),
-            }
-            if !s.unit.is_empty() {
-                out.push(b' ');
-                out.extend_from_slice(s.unit.as_bytes());
-            }
-        });
+    cache.push_signals(i, m, d, b", ", out, |_, s, v, out| {
+        out.extend_from_slice(s.name.as_bytes());
+        out.extend_from_slice(b": ");
+        if let Some(name) = v.choice.and_then(|c| s.choice_name(c)).filter(|_| choices) {
+            out.extend_from_slice(name.as_bytes());
+            return;
+        }
+        match v.value {
+            Value::Int(i) => push_i64(i, out),
+            Value::Float(x) => python_float(x, out),
+        }
+        if !s.unit.is_empty() {
+            out.push(b' ');
+            out.extend_from_slice(s.unit.as_bytes());
+        }
     });
     out.push(b')');
 }

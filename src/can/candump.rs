@@ -382,7 +382,7 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
 
 /// Parses one line (without its newline). Returns `Ok(None)` for a blank line.
 pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
-    match parse_plain(line) {
+    match parse_plain(line.as_bytes()) {
         Some(r) => Ok(Some(r)),
         None => parse_general(line),
     }
@@ -428,8 +428,7 @@ fn parse_general(line: &str) -> Result<Option<Record<'_>>, LineError> {
 /// out of range, any error), which the general path reads. A line taken here gives the
 /// record the general path gives (a test checks it on random lines).
 #[inline]
-fn parse_plain(line: &str) -> Option<Record<'_>> {
-    let b = line.as_bytes();
+fn parse_plain(b: &[u8]) -> Option<Record<'_>> {
     if b.first() != Some(&b'(') {
         return None;
     }
@@ -485,12 +484,12 @@ fn parse_plain(line: &str) -> Option<Record<'_>> {
         return None;
     }
     let frame = Frame::new(id, &data[..data_s.len() / 2]).ok()?;
-    // `1 + close + 1 + 1` is where the interface starts; its ends are next to ASCII bytes,
-    // so they are char boundaries.
     let iface_at = close + 2;
     Some(Record {
         timestamp,
-        iface: line.get(iface_at..iface_at + iface_len)?,
+        // The rest of the line is ASCII; a line whose interface is not UTF-8 is refused as
+        // not UTF-8 by the general path.
+        iface: std::str::from_utf8(b.get(iface_at..iface_at + iface_len)?).ok()?,
         event: BusEvent::Frame(frame.with_timestamp(t_ns)),
         direction,
     })
@@ -674,6 +673,9 @@ impl<'a> SliceReader<'a> {
                     kind: LineError::TooLong(MAX_LINE),
                 });
             }
+            if let Some(r) = parse_plain(bytes) {
+                return Ok(Some(r));
+            }
             let s = std::str::from_utf8(bytes).map_err(|_| CandumpError::NotUtf8 { line })?;
             // Blank (only whitespace, as `str::trim` sees it, as `Reader` decides)?
             if !bytes.starts_with(b"(") && s.trim().is_empty() {
@@ -817,8 +819,8 @@ mod tests {
     use super::*;
 
     /// Lines near the form [`parse_plain`] takes: canonical lines with bytes changed,
-    /// inserted or removed.
-    fn near_plain_lines() -> Vec<String> {
+    /// inserted or removed (UTF-8 or not).
+    fn near_plain_lines() -> Vec<Vec<u8>> {
         let base = [
             "(1700000000.000136) can0 101#8B16976C",
             "(0001.5) vcan1 12345678#0011223344556677 R",
@@ -848,9 +850,7 @@ mod tests {
                     _ => {}
                 }
             }
-            if let Ok(s) = String::from_utf8(b) {
-                out.push(s);
-            }
+            out.push(b);
         }
         out
     }
@@ -859,7 +859,10 @@ mod tests {
     fn the_plain_path_gives_what_the_general_path_gives() {
         let mut taken = 0;
         for line in near_plain_lines() {
-            if let Some(r) = parse_plain(&line) {
+            let Ok(line) = String::from_utf8(line) else {
+                continue;
+            };
+            if let Some(r) = parse_plain(line.as_bytes()) {
                 taken += 1;
                 assert_eq!(parse_general(&line), Ok(Some(r)), "{line:?}");
             }
@@ -870,11 +873,10 @@ mod tests {
 
     #[test]
     fn a_slice_reader_reads_as_the_reader_does() {
-        let mut log = near_plain_lines().join("\n");
-        log.push_str("\n\n   \n\u{2003}\n");
-        log.push_str(&"9".repeat(MAX_LINE + 1));
-        log.push_str("\n(1.0) can0 123#00\n\u{ff}");
-        let mut bytes = log.into_bytes();
+        let mut bytes = near_plain_lines().join(&b'\n');
+        bytes.extend_from_slice("\n\n   \n\u{2003}\n".as_bytes());
+        bytes.extend_from_slice("9".repeat(MAX_LINE + 1).as_bytes());
+        bytes.extend_from_slice("\n(1.0) can0 123#00\n\u{ff}".as_bytes());
         bytes.extend_from_slice(b"\n(2.0) can0 123#\xff\n(3.0) can0 123#01");
         let mut a = Reader::new(&bytes[..]);
         let mut b = SliceReader::new(&bytes);

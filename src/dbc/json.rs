@@ -33,26 +33,18 @@ pub fn json_string(s: &str, out: &mut Vec<u8>) {
 }
 
 /// Appends the decimal digits of `n`.
-pub fn push_u64(mut n: u64, out: &mut Vec<u8>) {
-    let mut buf = [0u8; 20];
-    let mut i = buf.len();
-    loop {
-        i -= 1;
-        buf[i] = b'0' + (n % 10) as u8;
-        n /= 10;
-        if n == 0 {
-            break;
-        }
-    }
-    out.extend_from_slice(&buf[i..]);
+#[inline]
+pub fn push_u64(n: u64, out: &mut Vec<u8>) {
+    out.extend_from_slice(itoa::Buffer::new().format(n).as_bytes());
 }
 
 /// Appends the decimal digits of `n`, zero-padded on the left to at least `width` digits (as
 /// `format!("{n:0width$}")`).
 pub fn push_u64_padded(n: u64, width: usize, out: &mut Vec<u8>) {
-    let digits = if n == 0 { 1 } else { n.ilog10() as usize + 1 };
-    out.resize(out.len() + width.saturating_sub(digits), b'0');
-    push_u64(n, out);
+    let mut buf = itoa::Buffer::new();
+    let digits = buf.format(n).as_bytes();
+    out.resize(out.len() + width.saturating_sub(digits.len()), b'0');
+    out.extend_from_slice(digits);
 }
 
 /// Appends `n` in decimal.

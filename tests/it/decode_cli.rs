@@ -494,3 +494,31 @@ fn stdin_like_input_in_pieces_and_a_file_decode_alike() {
     let (_, reference, _) = decode_trickled(&log, true, false);
     assert!(out.as_bytes() == reference.as_slice());
 }
+
+/// A message met on several interfaces in turn: each line names its own (`cangate decode`
+/// keeps what a message's line holds before its signals, per interface).
+#[test]
+fn a_message_on_several_interfaces_names_each_line_s_own() {
+    let ifaces = ["can0", "vcan1", "can0", "can0", "x\"y", "vcan1"];
+    let mut log = String::new();
+    for (i, iface) in ifaces.iter().enumerate() {
+        log.push_str(&format!(
+            "(1700000000.{i:06}) {iface} 101#8B16976C\n(1700000000.{i:06}) {iface} 7FF#00\n"
+        ));
+    }
+    let (code, out, err) = decode_bytes(log.as_bytes(), true, false);
+    assert_eq!((code, err.as_str()), (exit::OK, ""));
+    let out = String::from_utf8(out).expect("utf8");
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object a line"))
+        .collect();
+    assert_eq!(lines.len(), 2 * ifaces.len());
+    for (pair, iface) in lines.chunks(2).zip(ifaces) {
+        assert_eq!(pair[0]["bus"], *iface, "{pair:?}");
+        assert_eq!(pair[0]["name"], "Small");
+        assert_eq!(pair[0]["id"], 257);
+        assert_eq!(pair[1]["bus"], *iface, "{pair:?}");
+        assert_eq!(pair[1]["name"], serde_json::Value::Null);
+    }
+}

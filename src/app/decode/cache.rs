@@ -1,5 +1,6 @@
-//! What `cangate decode` writes again and again, kept as text: the seconds of the timestamp (they change once a second of log), and the value
-//! text of short signals, by their raw bits.
+//! What `cangate decode` writes again and again, kept as text: the seconds of the timestamp
+//! (they change once a second of log), what a message's JSON line holds before its signals
+//! (its interface, ID and name), and the value text of short signals, by their raw bits.
 //!
 //! A signal's text (its name, and its number as the output format writes it, with its unit in
 //! plain text, or its choice name) depends only on the signal and its raw bits, so a signal of
@@ -9,8 +10,8 @@
 //! [`CACHE_BUDGET`] bytes together; past that, and for longer texts, signals are formatted
 //! each time. Either way the bytes written are the same.
 
-use crate::dbc::json::push_u64_padded;
-use crate::dbc::{Database, Signal, SignalValue};
+use crate::dbc::json::{push_present_signals, push_u64_padded};
+use crate::dbc::{Database, Decoded, Message, Signal, SignalValue};
 
 /// Signals up to this many bits keep their value texts (a table of 4096 entries at most).
 pub(super) const CACHED_BITS: u32 = 12;
@@ -36,20 +37,34 @@ struct SignalTexts {
 
 /// The text caches of one `cangate decode` run (one output format).
 pub(super) struct Cache {
-    /// Per message (by index in the database), per signal: its table, once made.
-    values: Vec<Vec<Option<SignalTexts>>>,
+    /// Per signal of every message, message after message: its table, once made.
+    values: Vec<Option<SignalTexts>>,
+    /// Per message (by index in the database): where its signals start in `values`, and how
+    /// many it has.
+    first: Vec<(usize, usize)>,
     used: usize,
     /// The seconds last written: (secs, width, text).
     secs: Option<(u64, u8, Vec<u8>)>,
+    /// Per message: the interface it was last seen on, and the text written for it before
+    /// its signals (empty until then).
+    prefixes: Vec<(Vec<u8>, Vec<u8>)>,
 }
 
 impl Cache {
     /// Empty caches for the messages of `db`.
     pub(super) fn new(db: &Database) -> Self {
+        let mut first = Vec::with_capacity(db.messages().len());
+        let mut total = 0;
+        for m in db.messages() {
+            first.push((total, m.signals().len()));
+            total += m.signals().len();
+        }
         Cache {
-            values: db.messages().iter().map(|_| Vec::new()).collect(),
+            values: (0..total).map(|_| None).collect(),
+            first,
             used: 0,
             secs: None,
+            prefixes: vec![(Vec::new(), Vec::new()); db.messages().len()],
         }
     }
 
@@ -66,65 +81,113 @@ impl Cache {
         }
     }
 
-    /// Appends the text of signal `sig` of message `msg` (`s`, decoded as `v`): from its
-    /// table when it was seen before, else written by `render` (and kept when it fits).
-    pub(super) fn push_signal(
+    /// Appends what is written for message `msg` on `iface` before its signals: kept from the
+    /// last frame of that message on that interface, else written by `render` (and kept).
+    #[inline]
+    pub(super) fn push_prefix(
         &mut self,
         msg: usize,
-        sig: usize,
-        s: &Signal,
-        v: &SignalValue,
+        iface: &str,
         out: &mut Vec<u8>,
         render: impl FnOnce(&mut Vec<u8>),
     ) {
-        let Some(t) = self.table(msg, sig, s.len) else {
+        let Some((seen, text)) = self.prefixes.get_mut(msg) else {
             return render(out);
         };
-        let key = (v.raw as usize) & (t.slots.len() - 1);
-        let Some(slot) = t.slots.get_mut(key) else {
-            return render(out);
-        };
-        let len = usize::from(slot.len);
-        if len > 0 {
-            out.extend_from_slice(&slot.text);
-            out.truncate(out.len() - SLOT + len);
+        if !text.is_empty() && seen.as_slice() == iface.as_bytes() {
+            out.extend_from_slice(text);
             return;
         }
         let at = out.len();
         render(out);
-        let new = &out[at..];
-        if !new.is_empty() && new.len() <= SLOT {
-            slot.text[..new.len()].copy_from_slice(new);
-            slot.len = new.len() as u8;
-        }
+        seen.clear();
+        seen.extend_from_slice(iface.as_bytes());
+        text.clear();
+        text.extend_from_slice(&out[at..]);
     }
 
-    /// The table of a signal of `bits` bits, made on first use; `None` for a signal too long
-    /// or when the budget is spent.
-    fn table(&mut self, msg: usize, sig: usize, bits: u32) -> Option<&mut SignalTexts> {
-        if bits > CACHED_BITS {
+    /// Appends, for each present signal of message `msg` (`m`, decoded in `d`) in order, its
+    /// text with `sep` between two: from the signal's table when its raw value was seen
+    /// before, else written by `render` (given the signal's index, the signal and its value)
+    /// and kept when it fits. The bytes are those of [`push_present_signals`] with `render`.
+    #[inline]
+    pub(super) fn push_signals(
+        &mut self,
+        msg: usize,
+        m: &Message,
+        d: &Decoded,
+        sep: &[u8],
+        out: &mut Vec<u8>,
+        mut render: impl FnMut(usize, &Signal, &SignalValue, &mut Vec<u8>),
+    ) {
+        let Some(&(first, n)) = self.first.get(msg) else {
+            return push_present_signals(m, d, sep, out, render);
+        };
+        let Cache { values, used, .. } = self;
+        let Some(tables) = values.get_mut(first..first + n) else {
+            return push_present_signals(m, d, sep, out, render);
+        };
+        let start = out.len();
+        for (j, ((s, v), table)) in m.signals().iter().zip(d.values()).zip(tables).enumerate() {
+            if !v.present {
+                continue;
+            }
+            match texts(table, used, s.len) {
+                None => render(j, s, v, out),
+                Some(t) => {
+                    // The table has 2^len slots and the raw value len bits.
+                    let key = (v.raw as usize) & (t.slots.len() - 1);
+                    match t.slots.get_mut(key) {
+                        Some(slot) if slot.len > 0 => {
+                            out.extend_from_slice(&slot.text);
+                            out.truncate(out.len() - SLOT + usize::from(slot.len));
+                        }
+                        Some(slot) => {
+                            let at = out.len();
+                            render(j, s, v, out);
+                            let new = &out[at..];
+                            if !new.is_empty() && new.len() <= SLOT {
+                                slot.text[..new.len()].copy_from_slice(new);
+                                slot.len = new.len() as u8;
+                            }
+                        }
+                        None => render(j, s, v, out),
+                    }
+                }
+            }
+            out.extend_from_slice(sep);
+        }
+        if out.len() > start {
+            out.truncate(out.len() - sep.len());
+        }
+    }
+}
+
+/// The table of a signal of `bits` bits (`table`, made on first use, its bytes counted in
+/// `used`); `None` for a signal too long or when the budget is spent.
+#[inline]
+fn texts<'t>(
+    table: &'t mut Option<SignalTexts>,
+    used: &mut usize,
+    bits: u32,
+) -> Option<&'t mut SignalTexts> {
+    if bits > CACHED_BITS {
+        return None;
+    }
+    if table.is_none() {
+        let entries = 1usize << bits;
+        let bytes = entries * std::mem::size_of::<Slot>();
+        if *used + bytes > CACHE_BUDGET {
             return None;
         }
-        let per_message = self.values.get_mut(msg)?;
-        if per_message.len() <= sig {
-            per_message.resize_with(sig + 1, || None);
-        }
-        let slot = per_message.get_mut(sig)?;
-        if slot.is_none() {
-            let entries = 1usize << bits;
-            let bytes = entries * std::mem::size_of::<Slot>();
-            if self.used + bytes > CACHE_BUDGET {
-                return None;
-            }
-            self.used += bytes;
-            let empty = Slot {
-                len: 0,
-                text: [0; SLOT],
-            };
-            *slot = Some(SignalTexts {
-                slots: vec![empty; entries],
-            });
-        }
-        slot.as_mut()
+        *used += bytes;
+        let empty = Slot {
+            len: 0,
+            text: [0; SLOT],
+        };
+        *table = Some(SignalTexts {
+            slots: vec![empty; entries],
+        });
     }
+    table.as_mut()
 }
