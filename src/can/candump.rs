@@ -382,7 +382,7 @@ pub fn parse_frame(s: &str, t_ns: u64) -> Result<BusEvent, LineError> {
 
 /// Parses one line (without its newline). Returns `Ok(None)` for a blank line.
 pub fn parse_line(line: &str) -> Result<Option<Record<'_>>, LineError> {
-    match parse_plain(line.as_bytes()) {
+    match parse_plain(line.as_bytes(), &mut "") {
         Some(r) => Ok(Some(r)),
         None => parse_general(line),
     }
@@ -428,7 +428,10 @@ fn parse_general(line: &str) -> Result<Option<Record<'_>>, LineError> {
 /// out of range, any error), which the general path reads. A line taken here gives the
 /// record the general path gives (a test checks it on random lines).
 #[inline]
-fn parse_plain(b: &[u8]) -> Option<Record<'_>> {
+///
+/// `iface` is the interface of the line before, if any: a line on the same one borrows it
+/// (the UTF-8 check of its name is then not made again); else it becomes this line's.
+fn parse_plain<'a>(b: &'a [u8], iface: &mut &'a str) -> Option<Record<'a>> {
     if b.first() != Some(&b'(') {
         return None;
     }
@@ -485,11 +488,15 @@ fn parse_plain(b: &[u8]) -> Option<Record<'_>> {
     }
     let frame = Frame::new(id, &data[..data_s.len() / 2]).ok()?;
     let iface_at = close + 2;
-    Some(Record {
-        timestamp,
+    let name = b.get(iface_at..iface_at + iface_len)?;
+    if name != iface.as_bytes() {
         // The rest of the line is ASCII; a line whose interface is not UTF-8 is refused as
         // not UTF-8 by the general path.
-        iface: std::str::from_utf8(b.get(iface_at..iface_at + iface_len)?).ok()?,
+        *iface = std::str::from_utf8(name).ok()?;
+    }
+    Some(Record {
+        timestamp,
+        iface,
         event: BusEvent::Frame(frame.with_timestamp(t_ns)),
         direction,
     })
@@ -638,6 +645,8 @@ impl<R: BufRead> Reader<R> {
 pub struct SliceReader<'a> {
     rest: &'a [u8],
     line: usize,
+    /// The interface of the last line read in candump's own form.
+    iface: &'a str,
 }
 
 impl<'a> SliceReader<'a> {
@@ -645,6 +654,7 @@ impl<'a> SliceReader<'a> {
         SliceReader {
             rest: bytes,
             line: 0,
+            iface: "",
         }
     }
 
@@ -673,7 +683,7 @@ impl<'a> SliceReader<'a> {
                     kind: LineError::TooLong(MAX_LINE),
                 });
             }
-            if let Some(r) = parse_plain(bytes) {
+            if let Some(r) = parse_plain(bytes, &mut self.iface) {
                 return Ok(Some(r));
             }
             let s = std::str::from_utf8(bytes).map_err(|_| CandumpError::NotUtf8 { line })?;
@@ -862,7 +872,7 @@ mod tests {
             let Ok(line) = String::from_utf8(line) else {
                 continue;
             };
-            if let Some(r) = parse_plain(line.as_bytes()) {
+            if let Some(r) = parse_plain(line.as_bytes(), &mut "") {
                 taken += 1;
                 assert_eq!(parse_general(&line), Ok(Some(r)), "{line:?}");
             }

@@ -14,7 +14,7 @@ impl Signal {
     }
 
     /// Physical value (and choice key) of raw bits.
-    #[inline]
+    #[inline(always)]
     pub(super) fn convert(&self, raw: u64) -> (Value, Option<i64>) {
         match self.value_type {
             ValueType::Unsigned | ValueType::Signed => {
