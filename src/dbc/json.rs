@@ -70,7 +70,7 @@ pub fn push_f64_debug(x: f64, out: &mut Vec<u8>) {
     }
     let mut buf = ryu::Buffer::new();
     let s = buf.format_finite(x).as_bytes();
-    if x != 0.0 && two_adic_valuation(x) == last_digit_exponent(s) - 1 {
+    if x != 0.0 && may_tie(x) && two_adic_valuation(x) == last_digit_exponent(s) - 1 {
         let _ = write!(out, "{x:?}");
         return;
     }
@@ -91,6 +91,21 @@ fn two_adic_valuation(x: f64) -> i32 {
         (frac | (1u64 << 52), exp - 1075)
     };
     e + m.trailing_zeros() as i32
+}
+
+/// Whether `x` (finite, not zero) can be halfway between two shortest candidates, by its
+/// bits alone. A tie needs `v = L - 1` (see [`two_adic_valuation`]), with `L` the power of
+/// ten of the last of at most 17 significant digits, so `L ≥ ⌊log10 |x|⌋ - 16`; and
+/// `log10 |x| ≥ e · log10 2` for `e = ⌊log2 |x|⌋`. So a tie needs
+/// `v ≥ ⌊e · 0.30103⌋ - 18`, one less for safety: most values with a full mantissa
+/// (`v ≈ e - 52`) are ruled out without reading their digits.
+fn may_tie(x: f64) -> bool {
+    let bits = x.to_bits();
+    let exp = ((bits >> 52) & 0x7FF) as i32;
+    let e = if exp == 0 { -1074 } else { exp - 1023 };
+    // ⌊e · log10 2⌋, rounded down (e · 30103 fits an i32 for |e| ≤ 1074).
+    let floor_log10 = (e * 30103).div_euclid(100_000);
+    two_adic_valuation(x) >= floor_log10 - 19
 }
 
 /// The power of ten of the last significant digit of a number as ryu writes it
@@ -282,7 +297,19 @@ mod tests {
     #[test]
     fn padded_integers_print_as_format_does() {
         let mut out = Vec::new();
-        for n in [0u64, 1, 9, 10, 99, 123456, 999999, 1_000_000, u64::MAX] {
+        let more = [
+            5,
+            100,
+            1005,
+            70_000,
+            123_456_789,
+            999_999_999_999_999_999,
+            10u64.pow(19) - 1,
+        ];
+        for n in [0u64, 1, 9, 10, 99, 123456, 999999, 1_000_000, u64::MAX]
+            .into_iter()
+            .chain(more)
+        {
             for w in 0..24 {
                 out.clear();
                 push_u64_padded(n, w, &mut out);
