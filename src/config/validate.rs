@@ -321,7 +321,7 @@ fn profile_drive(
         .iter()
         .find(|b| b.name == j.bus)
         .is_some_and(|b| b.fd);
-    let codec = match profile::build(r, fd) {
+    let codec = match profile::build_at(r, fd, f.gateway.control_rate_hz) {
         Ok(c) => c,
         Err(e) => {
             p.add(kd, e.to_string());

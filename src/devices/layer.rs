@@ -12,6 +12,7 @@ use super::{
     Staleness, StreamId, StreamInfo, StreamKind, WrenchSample,
 };
 
+mod bus_service;
 mod checks;
 
 use checks::{check_alive, check_payload, check_values};
@@ -58,6 +59,8 @@ pub struct DeviceLayer {
     /// Profile drives' received IDs: (bus, id, mask, stream); a frame matches when its ID
     /// agrees with `id` on the bits of `mask` (and is of the same 11/29-bit kind).
     profile_routes: Vec<(usize, CanId, u32, usize)>,
+    /// When each bus's once-per-bus heartbeat last went out (`layer/bus_service.rs`).
+    bus_heartbeat_ns: [Option<u64>; crate::safety::MAX_BUSES],
 }
 
 impl DeviceLayer {
@@ -111,6 +114,7 @@ impl DeviceLayer {
             hb_counter: 0,
             allowlist,
             profile_routes,
+            bus_heartbeat_ns: [None; crate::safety::MAX_BUSES],
             spec,
         })
     }
@@ -257,6 +261,7 @@ impl DeviceLayer {
         let Some(DriveTx::Profile(p)) = self.spec.drives.get_mut(joint) else {
             return None;
         };
+        p.codec.clock(now_ns);
         let kind = match p.codec.decode(frame) {
             Decode::Feedback(fb) => {
                 if fb.fault.is_some() {

@@ -601,10 +601,11 @@ fn profile_tx(
     let key = format!("joint[{j}].drive");
     let bus = ctx.bus(&format!("joint[{j}]"), &jc.bus)?;
     let fd = ctx.cfg.buses.get(bus).is_some_and(|b| b.fd);
-    let codec = profile::build(role, fd).map_err(|e| DeviceError::Profile {
-        key: key.clone(),
-        what: e.to_string(),
-    })?;
+    let codec =
+        profile::build_at(role, fd, ctx.cfg.control_rate_hz).map_err(|e| DeviceError::Profile {
+            key: key.clone(),
+            what: e.to_string(),
+        })?;
     let rx = codec.rx_ids();
     let Some(&(id, _)) = rx.first() else {
         return Err(DeviceError::Profile {

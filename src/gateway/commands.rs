@@ -110,6 +110,15 @@ impl Gateway {
         }
     }
 
+    /// What the drives need once per bus at the end of the cycle, after the commands: CANopen's
+    /// SYNC and the gateway's CANopen heartbeat (`DeviceLayer::bus_cycle`).
+    pub(super) fn send_bus_cycle(&mut self, out: &mut Outbox, now_ns: u64) {
+        let frames = self.dev.bus_cycle(now_ns);
+        for &(bus, f) in frames.iter() {
+            self.send(out, bus, f);
+        }
+    }
+
     /// Enable frames, every [`ENABLE_REPEAT_NS`], for the drives not yet Enabled.
     pub(super) fn send_enables(&mut self, out: &mut Outbox, now_ns: u64) {
         let due = self

@@ -104,6 +104,9 @@ impl Gateway {
         if self.phase != Phase::Done {
             self.send_polls(out);
         }
+        // Also in the tick that ended the run: its SYNC makes CANopen drives latch the last
+        // commands, the final disable included.
+        self.send_bus_cycle(out, now_ns);
         self.heartbeat(now_ns, out);
     }
 

@@ -3,6 +3,7 @@
 mod alloc;
 mod candump;
 mod causes;
+mod cia402;
 mod config_check;
 mod damage;
 mod dbc;

@@ -22,7 +22,7 @@ pub(super) fn check_profile<'a>(
         return; // validate names the unknown bus
     };
     // `validate` reports a profile that does not build.
-    let Ok(codec) = profile::build(role, bus.fd) else {
+    let Ok(codec) = profile::build_at(role, bus.fd, cfg.gateway.control_rate_hz) else {
         return;
     };
     let name = codec.describe();
@@ -72,6 +72,7 @@ pub(super) fn check_profile<'a>(
         ("reply", t.per_cycle_rx.iter().map(|s| (*s, rate)).collect()),
         ("feedback", t.streamed_rx.clone()),
     ];
+    bus_traffic(codec.as_ref(), &kd, &j.bus, rate, streams);
     for (what, frames) in groups {
         let several = frames.len() > 1;
         for (n, (shape, rate)) in frames.into_iter().enumerate() {
@@ -92,6 +93,33 @@ pub(super) fn check_profile<'a>(
                 }),
             });
         }
+    }
+}
+
+/// Frames a protocol sends once per bus (CANopen's SYNC and the gateway's heartbeat): counted
+/// once per bus, under the key of the first drive that needs them.
+fn bus_traffic<'a>(
+    codec: &dyn profile::DriveCodec,
+    kd: &str,
+    bus: &'a str,
+    control_rate_hz: f64,
+    streams: &mut Vec<Stream<'a>>,
+) {
+    for (name, shape, rate) in codec.bus_traffic() {
+        if streams.iter().any(|s| s.bus == bus && s.message == name) {
+            continue;
+        }
+        streams.push(Stream {
+            key: kd.to_string(),
+            bus,
+            message: name.to_string(),
+            rate_hz: Some(rate.unwrap_or(control_rate_hz)),
+            wire: Some(WireFrame {
+                extended: shape.extended,
+                len: shape.len,
+                fd: shape.fd,
+            }),
+        });
     }
 }
 

@@ -18,6 +18,7 @@
 //! The gateway side is [`DriveCodec`]; [`build`] makes one from the config's
 //! [`ProfileRole`], [`build_sim`] its simulated drive. Neither side allocates per frame.
 
+pub mod cia402;
 pub mod cubemars;
 pub mod damiao;
 pub mod mit;
@@ -174,6 +175,19 @@ impl Traffic {
     }
 }
 
+/// What a protocol needs once per bus rather than once per drive (CANopen's SYNC and the
+/// gateway's heartbeat): the device layer sends it, once per bus whatever the number of drives
+/// that ask for it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BusService {
+    /// A SYNC (`0x080`, no data) at the end of every control cycle, after the commands.
+    pub sync: bool,
+    /// The gateway's CANopen node: its heartbeat `0x700 + node`, Operational, every
+    /// `heartbeat_period_ns`.
+    pub heartbeat_node: u8,
+    pub heartbeat_period_ns: u64,
+}
+
 /// Why a command cannot be encoded.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum ProfileError {
@@ -237,6 +251,20 @@ pub trait DriveCodec: std::fmt::Debug + Send {
     fn watchdog(&self) -> Watchdog;
     /// The traffic of one control cycle, for the bus-load budget.
     fn traffic(&self) -> Traffic;
+    /// Frames sent once per bus whatever the number of drives on it, for the bus-load
+    /// budget: (name, shape, rate in Hz, `None` for the control rate). The same name on one
+    /// bus counts once.
+    fn bus_traffic(&self) -> Vec<(&'static str, FrameShape, Option<f64>)> {
+        Vec::new()
+    }
+    /// What it needs sent once per bus ([`BusService`]); `None` for most protocols.
+    fn bus_service(&self) -> Option<BusService> {
+        None
+    }
+    /// The time, ns: called by the device layer with each received frame of this drive and at
+    /// the end of each control cycle, for protocols with timeouts of their own (CANopen's SDO
+    /// and heartbeat consumer).
+    fn clock(&mut self, _now_ns: u64) {}
     /// A copy of this codec, in its present state.
     fn clone_box(&self) -> Box<dyn DriveCodec>;
 }
@@ -286,6 +314,8 @@ pub enum ProfileKind {
     Cubemars,
     /// mjbots moteus (CAN FD register protocol).
     Moteus,
+    /// CANopen CiA 402 drives (CSP, CSV, CST).
+    Cia402,
 }
 
 impl ProfileKind {
@@ -297,6 +327,7 @@ impl ProfileKind {
             ProfileKind::Odrive => "odrive",
             ProfileKind::Moteus => "moteus",
             ProfileKind::Cubemars => "cubemars",
+            ProfileKind::Cia402 => "cia402",
         }
     }
 }
@@ -346,6 +377,19 @@ pub struct ProfileRole {
     pub drive_kp: Option<f64>,
     /// Its kd likewise (moteus `servo.pid_position.kd`, N·m·s/rev).
     pub drive_kd: Option<f64>,
+    /// CiA 402: encoder increments per motor turn (position units of 0x6064 / 0x607A).
+    pub encoder_increments: Option<u32>,
+    /// CiA 402: the motor's rated torque, mN·m (0x6076, read back at start-up); torques are
+    /// per mille of it.
+    pub rated_torque_mnm: Option<u32>,
+    /// CiA 402: the drive's heartbeat period (0x1017), ms (default 100).
+    pub heartbeat_ms: Option<u32>,
+    /// CiA 402: the gateway's own node ID, whose heartbeat the drive watches (default 0x7F).
+    pub gateway_node: Option<u8>,
+    /// CiA 402: the objects of RPDO1, by name (default: controlword and the mode's target).
+    pub rpdo: Option<Vec<String>>,
+    /// CiA 402: the objects of TPDO1, by name (default: statusword, position_actual).
+    pub tpdo: Option<Vec<String>>,
 }
 
 impl ProfileRole {
@@ -372,6 +416,12 @@ impl ProfileRole {
             control_mode: None,
             drive_kp: None,
             drive_kd: None,
+            encoder_increments: None,
+            rated_torque_mnm: None,
+            heartbeat_ms: None,
+            gateway_node: None,
+            rpdo: None,
+            tpdo: None,
         }
     }
     /// A range override, checked positive and finite.
@@ -386,8 +436,19 @@ impl ProfileRole {
     }
 }
 
-/// The gateway-side codec of `role`, on a bus that is CAN FD when `fd`.
+/// The gateway-side codec of `role`, on a bus that is CAN FD when `fd`, at a control rate of
+/// 1 kHz (the profiles' tests; only CiA 402 depends on the rate).
 pub fn build(role: &ProfileRole, fd: bool) -> Result<Box<dyn DriveCodec>, ProfileConfigError> {
+    build_at(role, fd, 1000.0)
+}
+
+/// The gateway-side codec of `role`, on a bus that is CAN FD when `fd`, for a gateway
+/// running at `control_rate_hz` (CiA 402's interpolation period).
+pub fn build_at(
+    role: &ProfileRole,
+    fd: bool,
+    control_rate_hz: f64,
+) -> Result<Box<dyn DriveCodec>, ProfileConfigError> {
     check_common(role)?;
     match role.profile {
         ProfileKind::Damiao => Ok(Box::new(damiao::Codec::new(role, fd)?)),
@@ -396,7 +457,25 @@ pub fn build(role: &ProfileRole, fd: bool) -> Result<Box<dyn DriveCodec>, Profil
         ProfileKind::Odrive => Ok(Box::new(odrive::Codec::new(role, fd)?)),
         ProfileKind::Moteus => Ok(Box::new(moteus::Codec::new(role, fd)?)),
         ProfileKind::Cubemars => Ok(Box::new(cubemars::Codec::new(role, fd)?)),
+        ProfileKind::Cia402 => {
+            no_fd(role, fd)?;
+            Ok(Box::new(cia402::Codec::new(role, control_rate_hz)?))
+        }
     }
+}
+
+/// CiA 402 here is classic CAN (CANopen FD is another protocol).
+fn no_fd(role: &ProfileRole, fd: bool) -> Result<(), ProfileConfigError> {
+    if fd {
+        return Err(ProfileConfigError::Bad {
+            key: "profile",
+            what: format!(
+                "{} speaks classic CAN: put it on a bus with fd = false",
+                role.model
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// The simulated drive of `role`, on a bus that is CAN FD when `fd`.
@@ -409,6 +488,10 @@ pub fn build_sim(role: &ProfileRole, fd: bool) -> Result<Box<dyn SimDrive>, Prof
         ProfileKind::Odrive => Ok(Box::new(odrive::Sim::new(role, fd)?)),
         ProfileKind::Moteus => Ok(Box::new(moteus::Sim::new(role, fd)?)),
         ProfileKind::Cubemars => Ok(Box::new(cubemars::Sim::new(role, fd)?)),
+        ProfileKind::Cia402 => {
+            no_fd(role, fd)?;
+            Ok(Box::new(cia402::Sim::new(role)?))
+        }
     }
 }
 
