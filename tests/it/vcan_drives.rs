@@ -14,6 +14,8 @@
 
 use super::*;
 
+#[path = "canopen_vcan.rs"]
+mod canopen;
 #[path = "vcan_examples.rs"]
 mod examples;
 

@@ -12,8 +12,8 @@
 //!   `rated_torque_mnm`, then NMT start and the heartbeat saying Operational. A failure names
 //!   the object and the abort code's name.
 //! - Enable: controlword 0x06 → 0x07 → 0x0F through the RPDO, each step once the statusword
-//!   shows the state before it; a step that does not arrive within [`STEP_TIMEOUT_NS`] is a
-//!   fault naming the state the drive stuck in. Fault reset: bit 7's rising edge (0x00, then
+//!   shows the state before it; a step that does not arrive within [`STEP_TIMEOUT_NS`] (or
+//!   [`TIMEOUT_PERIODS`] control periods) is a fault naming the state the drive stuck in. Fault reset: bit 7's rising edge (0x00, then
 //!   0x80). Disable: 0x00, disable voltage (the drive's brake holds). Quick stop: 0x02.
 //! - Command: one RPDO, the controlword and the mode's set-point (and the offsets when
 //!   mapped), scaled by `encoder_increments` per motor turn, `gear_ratio` and
@@ -50,10 +50,14 @@ pub use setting::Setting;
 use setting::{Check, Step};
 pub use sim::Sim;
 
-/// An SDO unanswered this long fails, ns.
+/// An SDO unanswered this long fails, ns (or [`TIMEOUT_PERIODS`] control periods, whichever is
+/// longer).
 pub const SDO_TIMEOUT_NS: u64 = 500_000_000;
-/// An enable step whose state does not come within this is a fault, ns.
+/// An enable step whose state does not come within this is a fault, ns (or
+/// [`TIMEOUT_PERIODS`] control periods, whichever is longer).
 pub const STEP_TIMEOUT_NS: u64 = 500_000_000;
+/// The timeouts in control periods at the least (a slow loop waits longer).
+pub const TIMEOUT_PERIODS: u64 = 50;
 /// Reads of 0x6061 before a mode that does not show is a failure.
 const MODE_READS: u8 = 10;
 /// The drive's heartbeat is lost after this many of its periods.
@@ -115,7 +119,7 @@ impl Codec {
         Ok(Codec {
             steps: s.steps(),
             step: 0,
-            sdo: SdoClient::new(s.node, SDO_TIMEOUT_NS),
+            sdo: SdoClient::new(s.node, timeout_ns(&s, SDO_TIMEOUT_NS)),
             setup: Setup::Pending,
             mode_reads: 0,
             pending: None,
@@ -289,7 +293,7 @@ impl Codec {
         self.state = Some(state);
         if let Some((s, since)) = self.waiting
             && s == state
-            && self.now_ns.saturating_sub(since) > STEP_TIMEOUT_NS
+            && self.now_ns.saturating_sub(since) > timeout_ns(&self.s, STEP_TIMEOUT_NS)
             && self.cw != cw::DISABLE_VOLTAGE
         {
             self.stuck = Some(state);
@@ -338,6 +342,11 @@ impl Codec {
             cw::FAULT_RESET
         }
     }
+}
+
+/// `ns`, or [`TIMEOUT_PERIODS`] control periods when that is longer.
+fn timeout_ns(s: &Setting, ns: u64) -> u64 {
+    ns.max(TIMEOUT_PERIODS * u64::from(s.period_us) * 1000)
 }
 
 /// The enable-timeout message of each state.
