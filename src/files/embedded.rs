@@ -42,6 +42,7 @@ pub const FILES: &[BuiltIn] = built_in![
     "config/examples/arm6-classic.toml",
     "config/examples/arm6-fd.toml",
     "config/examples/arm6-myactuator.toml",
+    "config/examples/canopen6.toml",
     "config/examples/hand-guiding.toml",
     "config/examples/iso9283.toml",
     "config/examples/moteus-leg.toml",
