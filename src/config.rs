@@ -11,7 +11,8 @@
 //! Sections (see `config/gateway.toml` for a commented example):
 //! `[gateway]` (with `[gateway.realtime]`), `[[bus]]`, `[model]`, `[[joint]]` (with
 //! `encoder`, `drive`, `torque_sensor`, `limits`), `[imu]`, `[ft]`, `[estop]`, `[distance]`,
-//! `[[heartbeat]]`, `[controller]`, `[trajectory]`, `[safety]`, `[sim]`.
+//! `[[heartbeat]]`, `[controller]`, `[trajectory]`, `[safety]`, `[sim]`, `[zenoh]`
+//! ([`zenoh_table`]).
 
 pub mod check;
 mod motion;
@@ -23,6 +24,7 @@ mod sim_table;
 #[cfg(test)]
 mod tests;
 mod validate;
+pub mod zenoh_table;
 
 use std::path::{Path, PathBuf};
 

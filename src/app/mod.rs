@@ -26,6 +26,7 @@ pub mod run;
 pub mod sim;
 pub mod stats;
 pub mod summary;
+pub mod zenoh;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 

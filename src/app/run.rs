@@ -76,6 +76,8 @@ pub struct RunArgs {
     pub on_record_failure: OnRecordFailure,
     #[command(flatten)]
     pub live: super::live::LiveArgs,
+    #[command(flatten)]
+    pub zenoh: super::zenoh::ZenohArgs,
 }
 
 /// What a recording that fails during the run does to the run.
@@ -109,7 +111,8 @@ pub struct RunOptions {
     pub wait_for_reset: bool,
     /// What a failed recording does to the run.
     pub on_record_failure: OnRecordFailure,
-    /// The live view's tee (`--live`): the journal's messages go to it too.
+    /// The live view's tee (`--live`), Zenoh's (`--zenoh`) or both: the journal's messages go
+    /// to it too.
     pub live: Option<super::live::LiveTee>,
 }
 
@@ -132,6 +135,8 @@ impl Default for RunOptions {
 
 pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     let (loaded, config) = checked(args)?;
+    let database = Arc::new(loaded.database()?);
+    let zenoh_settings = super::zenoh::checked(&args.zenoh, &loaded, &database)?;
     // The summary's file is written at the end, renamed into place; that it can be written is
     // found now, before the run (exit 2).
     let summary_out = match &args.summary_json {
@@ -141,10 +146,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
     // The live view listens before the run starts (a port already taken is exit 2).
     let live = super::live::Live::start(
         &args.live,
-        Some(Arc::new(loaded.database()?)),
+        Some(database.clone()),
         Some(crate::engine::journal::JOINT_STATE_TOPIC),
         &live_channels(),
     )?;
+    // Zenoh's session opens before the run too (an endpoint taken is exit 2).
+    let zenoh = super::zenoh::Zenoh::start(zenoh_settings, database)?;
     let stop = StopRequest::default();
     watch_signals(stop.clone())?;
     let record = if args.no_record {
@@ -166,11 +173,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
         wait_for_reset: args.wait_reset,
         on_record_failure: args.on_record_failure,
         status_line: std::io::IsTerminal::is_terminal(&std::io::stderr()),
-        live: live.as_ref().map(super::live::Live::tee),
+        live: super::zenoh::tee(live.as_ref().map(super::live::Live::tee), zenoh.as_ref()),
         ..RunOptions::default()
     };
     let mut summary = run_gateway(&loaded, &config, &opts, stop)?;
     summary.live = live.map(super::live::Live::finish);
+    summary.zenoh = zenoh.map(super::zenoh::Zenoh::finish);
     // From here on, nothing changes how the run ended: a summary file or a stdout that cannot
     // be written is reported, and the exit code stays the outcome's (an E-stop is still 4).
     // The JSON first: a closed stdout must not lose it.
@@ -185,6 +193,12 @@ pub fn run(args: &RunArgs) -> anyhow::Result<u8> {
                 .live
                 .as_ref()
                 .map_or(Ok(()), |l| writeln!(out, "{}", l.line()))
+        })
+        .and_then(|()| {
+            summary
+                .zenoh
+                .as_ref()
+                .map_or(Ok(()), |z| writeln!(out, "{}", z.line()))
         })
         .and_then(|()| out.flush());
     // A reader that went away (`cangate run | head -1`) is not an error at all.

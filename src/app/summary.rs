@@ -174,6 +174,10 @@ pub struct Summary {
     pub reduced_speed_m_s: f64,
     /// The live view (`--live`), `null` without it (set by `run`).
     pub live: Option<LiveSummary>,
+    /// Publishing into Zenoh (`--zenoh`, set by `run`); the key is left out without it, so
+    /// that a summary without `--zenoh` stays as it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<super::zenoh::ZenohSummary>,
 }
 
 /// What the live view (`--live`) did over the run.
@@ -323,6 +327,7 @@ pub fn summarize(gw: &Gateway, cfg: &ConfigFile, stats: &LiveStats, t0_ns: u64) 
         ssm: crate::gateway::ssm::SsmSummary::of(gw.speed_override(), t0_ns),
         reduced_speed_m_s: gw.supervisor().reduced_speed_m_s(),
         live: None,
+        zenoh: None,
     }
 }
 

@@ -49,6 +49,10 @@ pub struct ConfigFile {
     /// may be left out).
     #[serde(default)]
     pub sim: SimSection,
+    /// `[zenoh]`: what `run --zenoh` publishes and how it reaches Zenoh (every key has a
+    /// default; the section may be left out).
+    #[serde(default)]
+    pub zenoh: super::zenoh_table::ZenohSection,
 }
 
 impl ConfigFile {

@@ -39,3 +39,4 @@ mod stats;
 mod task_space;
 mod vcan;
 mod vendor_urdf;
+mod zenoh;
