@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -23,6 +23,10 @@ use crate::record::recorder::{RecMsg, Tee};
 
 /// The feed's queue, messages: a few seconds of what the filters let through.
 const QUEUE: usize = 1024;
+
+/// How long the `zenoh` thread sleeps when its queue is empty (a sample waits at most this
+/// long before it is published).
+const POLL: Duration = Duration::from_millis(2);
 
 /// The gateway's command topic (phase and safety state) is sampled this often, so that a
 /// change is published within this period.
@@ -352,10 +356,13 @@ impl Publishing {
     /// published and refused.
     fn receive(&mut self, rx: &Receiver<RecMsg>, closed: &AtomicBool) -> (u64, u64) {
         loop {
-            match rx.recv_timeout(Duration::from_millis(100)) {
+            // Polled, never waited on: a receiver that waits registers with the channel, and
+            // the control thread's `try_send` would then take the channel's waker lock to wake
+            // it, a lock this (not real-time) thread may hold when it is preempted.
+            match rx.try_recv() {
                 Ok(m) => self.publish(m),
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+                Err(TryRecvError::Empty) => std::thread::sleep(POLL),
+                Err(TryRecvError::Disconnected) => break,
             }
             if closed.load(Ordering::Relaxed) {
                 while let Ok(m) = rx.try_recv() {
