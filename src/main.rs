@@ -55,6 +55,7 @@ fn main() -> ExitCode {
         Command::Stats(a) => app::stats::run(a),
         Command::Monitor(a) => app::monitor::run(a),
         Command::Config(a) => app::config_cmd::run(a),
+        Command::Fleet(a) => app::zenoh::fleet::run(a),
     };
     match result {
         Ok(code) => ExitCode::from(code),

@@ -52,6 +52,8 @@ pub enum Command {
     Monitor(crate::app::monitor::MonitorArgs),
     /// Write out the built-in default config (print), or it with its DBC and URDFs into a directory (init).
     Config(crate::app::config_cmd::ConfigArgs),
+    /// List the gateways publishing into Zenoh (`run --zenoh`) and their state (needs the zenoh feature).
+    Fleet(crate::app::zenoh::fleet::FleetArgs),
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@
 //! [`ZenohSummary::dropped`]); a thread of its own, `zenoh`, encodes and publishes, and
 //! Zenoh's own threads carry it. Nothing on the control thread waits for the network.
 
+pub mod fleet;
 pub mod ros;
 #[cfg(feature = "zenoh")]
 mod sink;

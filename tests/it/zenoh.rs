@@ -328,3 +328,86 @@ fn python_zenoh_peer_decodes_joint_states_and_losing_it_never_stops_the_loop() {
         "the node and its publishers are alive while it runs: {f}"
     );
 }
+
+#[test]
+fn fleet_in_a_build_without_the_feature_is_a_clear_error() {
+    if cfg!(feature = "zenoh") {
+        return;
+    }
+    let out = Command::new(CANGATE)
+        .args(["fleet", "--wait", "0"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("built without the zenoh feature"));
+}
+
+#[test]
+#[cfg_attr(
+    not(feature = "zenoh"),
+    ignore = "needs a zenoh build: CANGATE_ZENOH_BIN, as .ci/run sets it"
+)]
+fn zenoh_bin_fleet_lists_two_gateways_under_their_namespaces() {
+    let _g = crate::resim::live_runs();
+    let d = tempfile::tempdir().expect("tempdir");
+    let mut runs = Vec::new();
+    let mut endpoints = Vec::new();
+    for ns in ["arm1", "arm2"] {
+        let cfg = config_with(
+            d.path(),
+            &format!("{ns}.toml"),
+            &format!("namespace = '{ns}'"),
+        );
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let summary = d.path().join(format!("{ns}.json"));
+        let cfg_arg = cfg.display().to_string();
+        let (child, line) = start(
+            &[
+                "--config",
+                &cfg_arg,
+                "--zenoh-listen",
+                &endpoint,
+                "--duration",
+                "4",
+                "--no-record",
+            ],
+            &summary,
+        );
+        assert!(line.starts_with(&format!("zenoh: /{ns} zid ")), "{line}");
+        runs.push((child, summary, line));
+        endpoints.push(endpoint);
+    }
+    // Both are past their start-up (0.5 s) and have published a state.
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let out = Command::new(zenoh_bin())
+        .args([
+            "fleet",
+            "--wait",
+            "1.5",
+            "--connect",
+            &endpoints[0],
+            "--connect",
+            &endpoints[1],
+        ])
+        .output()
+        .expect("fleet runs");
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    for (child, summary, line) in runs {
+        let (code, run_out, _) = finish(child, summary.as_path());
+        assert!(code.is_some(), "{run_out}");
+        let zid = line.rsplit(' ').next().unwrap_or("");
+        let ns = line
+            .strip_prefix("zenoh: /")
+            .and_then(|l| l.split(' ').next())
+            .unwrap_or("");
+        let want = format!("/{ns}  zid {zid}  phase ");
+        assert!(
+            text.lines()
+                .any(|l| l.starts_with(&want) && l.contains("  safety ")),
+            "no `{want}…` line in {text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    assert!(text.ends_with("2 robots\n"), "{text}");
+}

@@ -194,6 +194,27 @@ pub fn string_cdr(s: &str, out: &mut Vec<u8>) {
     Cdr::new(out).string(s);
 }
 
+/// The text of a `std_msgs/msg/String` in CDR (`None`: not one).
+pub fn string_from_cdr(b: &[u8]) -> Option<String> {
+    let body = b.strip_prefix(&[0x00, 0x01, 0x00, 0x00])?;
+    let n = u32::from_le_bytes(body.get(..4)?.try_into().ok()?) as usize;
+    let text = body.get(4..4 + n.checked_sub(1)?)?;
+    (body.get(4 + n - 1) == Some(&0)).then(|| String::from_utf8_lossy(text).into_owned())
+}
+
+/// The namespace of a node token of cangate's (`@ros2_lv/<d>/<zid>/<nid>/<nid>/NN/%/%<ns>/cangate`)
+/// and the session's zid; `None` for any other token.
+pub fn cangate_node(token: &str) -> Option<(String, String)> {
+    let p: Vec<&str> = token.split('/').collect();
+    match p.as_slice() {
+        ["@ros2_lv", _, zid, nid, id, "NN", _, ns, NODE_NAME] if nid == id => Some((
+            ns.replace('%', "/").trim_matches('/').to_string(),
+            zid.to_string(),
+        )),
+        _ => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -251,6 +272,30 @@ mod tests {
         let mut b = Vec::new();
         string_cdr("hi", &mut b);
         assert_eq!(b, [0, 1, 0, 0, 3, 0, 0, 0, b'h', b'i', 0]);
+        assert_eq!(string_from_cdr(&b).as_deref(), Some("hi"));
+        for bad in [&b[..10], &b[1..], &[0, 1, 0, 0, 0, 0, 0, 0][..]] {
+            assert_eq!(string_from_cdr(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn node_tokens_of_cangate_give_the_namespace() {
+        let t = node_token(0, "ab12", 0, "lab/arm1");
+        assert_eq!(
+            cangate_node(&t),
+            Some(("lab/arm1".to_string(), "ab12".to_string()))
+        );
+        let p = publisher_token(
+            0,
+            "ab12",
+            0,
+            1,
+            "arm1",
+            "/arm1/joint_states",
+            JOINT_STATE_TYPE,
+        );
+        assert_eq!(cangate_node(&p), None);
+        assert_eq!(cangate_node("@ros2_lv/0/z/1/1/NN/%/%arm1/talker"), None);
     }
 
     #[test]
