@@ -40,3 +40,4 @@ mod stats;
 mod task_space;
 mod vcan;
 mod vendor_urdf;
+mod zenoh;
