@@ -1,4 +1,4 @@
-//! `config/examples/canopen6.toml` as two processes (not in the tier yet: see the test) (`cangate run` + `cangate sim`) on vcan0,
+//! `config/examples/canopen6.toml` as two processes (`cangate run` + `cangate sim`) on vcan0,
 //! gentle for qemu TCG, and candump's capture checked against docs/drives.md ("CiA 402"): the
 //! start-up SDOs of every node (NMT pre-operational, heartbeats, 0x6007, the PDO mapping,
 //! 0x60C2, 0x6060 and its read-back, 0x6076), NMT start, the 0x06 → 0x07 → 0x0F enable through
@@ -181,13 +181,12 @@ fn check_node(c: &Capture, node: u32) {
     assert!(hi - lo > 0.3, "{who}: the targets span only {lo}..{hi} rad");
 }
 
-/// Not in the vcan tier yet (its name has no `vcan_`): under qemu TCG the simulated drives
-/// (`cangate sim`) sent their boot-up messages but no SDO answer reached the bus, and the
-/// start-up timed out on 0x1017:00 (docs/drives.md, "On the wire"). Run it by name with
-/// `tests/vm/run canopen6_two_process`.
+/// The gateway may start before `cangate sim` listens: its first SDOs then go unheard, and the
+/// drives' boot-ups restart the start-up (docs/drives.md, "Start-up"); the checks take the
+/// first of each frame, so a repeated start-up still has to be in order.
 #[tokio::test]
-#[ignore = "needs vcan0: run tests/vm/run canopen6_two_process"]
-async fn canopen6_two_process_run_sends_the_documented_frames() {
+#[ignore = "needs vcan0: run tests/vm/run"]
+async fn vcan_profiles_canopen6_two_process_run_sends_the_documented_frames() {
     let _g = serial().await;
     let cfg = canopen6();
     // The start-up (25 SDOs a node, one per 20 ms) and the demo's 6 s.

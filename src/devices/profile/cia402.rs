@@ -60,6 +60,8 @@ pub const STEP_TIMEOUT_NS: u64 = 500_000_000;
 pub const TIMEOUT_PERIODS: u64 = 50;
 /// Reads of 0x6061 before a mode that does not show is a failure.
 const MODE_READS: u8 = 10;
+/// Times a start-up SDO that timed out is sent again before the start-up fails.
+pub const SDO_RETRIES: u8 = 2;
 /// The drive's heartbeat is lost after this many of its periods.
 const HEARTBEAT_LOST_PERIODS: u64 = 3;
 
@@ -93,6 +95,8 @@ pub struct Codec {
     sdo: SdoClient,
     setup: Setup,
     mode_reads: u8,
+    /// Timeouts of the present step's SDO so far (see [`SDO_RETRIES`]).
+    timeouts: u8,
     /// A segment or abort for the server, sent with the next start-up call.
     pending: Option<Frame>,
     now_ns: u64,
@@ -122,6 +126,7 @@ impl Codec {
             sdo: SdoClient::new(s.node, timeout_ns(&s, SDO_TIMEOUT_NS)),
             setup: Setup::Pending,
             mode_reads: 0,
+            timeouts: 0,
             pending: None,
             now_ns: 0,
             nmt: None,
@@ -222,6 +227,19 @@ impl Codec {
             }
         }
         self.step += 1;
+        self.timeouts = 0;
+    }
+
+    /// The node booted (again) during the start-up: it lost what it was told, and an SDO sent
+    /// before it listened went unheard. The start-up begins anew (CiA 302: a master
+    /// configures a node on its boot-up); nothing the node sent before its boot-up can still
+    /// come, so the transfer in progress is dropped without an abort.
+    fn restart(&mut self) {
+        self.sdo.cancel();
+        self.pending = None;
+        self.step = 0;
+        self.mode_reads = 0;
+        self.timeouts = 0;
     }
 
     fn decode_tpdo(&mut self, d: &[u8]) -> Decode {
@@ -412,6 +430,13 @@ impl DriveCodec for Codec {
                     if let Some(f) = send {
                         out(f);
                     }
+                    if matches!(error, sdo::SdoError::TimedOut { .. })
+                        && self.timeouts < SDO_RETRIES
+                    {
+                        // Unanswered (a lost frame, a node not yet listening): again.
+                        self.timeouts += 1;
+                        continue;
+                    }
                     self.step_failed(error);
                 }
                 return;
@@ -565,7 +590,10 @@ impl DriveCodec for Codec {
                 [b] => match NodeState::from_byte(*b) {
                     Some(s) => {
                         // A boot-up after the start-up: the node restarted, its PDOs are gone
-                        // (the feedback says so: `NOT_OPERATIONAL`).
+                        // (the feedback says so: `NOT_OPERATIONAL`). During it: again.
+                        if s == NodeState::BootUp && self.setup == Setup::Pending {
+                            self.restart();
+                        }
                         self.nmt = Some(s);
                         self.heartbeat_ns = self.now_ns;
                         Decode::Kept

@@ -33,6 +33,8 @@ struct Bus {
     feedback: Option<Feedback>,
     /// The gateway sends its heartbeat.
     gateway_alive: bool,
+    /// The drive is off (hears nothing, sends nothing) until then.
+    off_until_ns: u64,
 }
 
 impl Bus {
@@ -46,13 +48,14 @@ impl Bus {
             sent: Vec::new(),
             feedback: None,
             gateway_alive: true,
+            off_until_ns: 0,
         }
     }
 
     fn send_drive(&mut self, frames: Vec<Frame>) {
         for f in frames {
             self.sent.push(f);
-            if self.sim.accepts(f.id()) {
+            if self.now_ns >= self.off_until_ns && self.sim.accepts(f.id()) {
                 let mut replies = Vec::new();
                 self.sim
                     .on_frame(&f, self.now_ns, self.q, self.qd, &mut |r| replies.push(r));
@@ -84,6 +87,9 @@ impl Bus {
         }
         self.send_drive(v);
         self.now_ns += MS;
+        if self.now_ns < self.off_until_ns {
+            return;
+        }
         self.sim.step(self.now_ns, self.q, self.qd);
         let mut p = Vec::new();
         self.sim
@@ -200,6 +206,47 @@ fn start_up_configures_the_drive_over_sdo() {
     );
 }
 
+/// The two-process race (docs/drives.md, "On the wire"): the gateway's first SDOs go out
+/// before the drive listens. Its boot-up restarts the start-up, which then completes.
+#[test]
+fn a_drive_that_boots_after_the_first_sdo_is_configured_on_its_boot_up() {
+    let mut b = Bus::new(&role());
+    b.off_until_ns = 150 * MS;
+    b.configure();
+    assert_eq!(b.codec.setup(), Setup::Done);
+    let pre_ops: Vec<usize> = b
+        .sent
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.id().raw() == 0 && f.data() == [0x80, 3])
+        .map(|(k, _)| k)
+        .collect();
+    // Sent once unheard, once after the boot-up.
+    assert_eq!(pre_ops.len(), 2, "{pre_ops:?}");
+    let writes_1017 = b
+        .sent
+        .iter()
+        .filter(|f| f.id().raw() == 0x603 && f.data()[..4] == [0x2B, 0x17, 0x10, 0])
+        .count();
+    assert_eq!(writes_1017, 2);
+    assert_eq!(u32_of(&b.object(0x1017, 0)), 100);
+    assert_eq!(b.sim.nmt_state(), NodeState::Operational);
+
+    // Without a boot-up (the drive was on, one frame was lost): the timed-out SDO is sent
+    // again, SDO_RETRIES times at most.
+    let mut b = Bus::new(&role());
+    b.off_until_ns = 30 * MS;
+    b.sim.periodic(MS, 0.0, 0.0, &mut |_| {}); // booted while nobody listened
+    b.configure();
+    assert_eq!(b.codec.setup(), Setup::Done);
+    let writes_1017 = b
+        .sent
+        .iter()
+        .filter(|f| f.id().raw() == 0x603 && f.data()[..4] == [0x2B, 0x17, 0x10, 0])
+        .count();
+    assert_eq!(writes_1017, 2, "one unheard, one retry");
+}
+
 #[test]
 fn start_up_failures_name_the_object_and_the_abort() {
     let mut b = Bus::new(&role());
@@ -249,6 +296,12 @@ fn start_up_failures_name_the_object_and_the_abort() {
         panic!("{:?}", b.codec.setup());
     };
     assert!(why.contains("0x1017:00 timed out"), "{why}");
+    let writes_1017 = b
+        .sent
+        .iter()
+        .filter(|f| f.id().raw() == 0x603 && f.data()[..4] == [0x2B, 0x17, 0x10, 0])
+        .count();
+    assert_eq!(writes_1017, 1 + usize::from(SDO_RETRIES));
 }
 
 #[test]
