@@ -4,7 +4,8 @@
 //! 0x60C2, 0x6060 and its read-back, 0x6076), NMT start, the 0x06 → 0x07 → 0x0F enable through
 //! RPDO1, the TPDOs after SYNC, one SYNC per cycle, the gateway's heartbeat, and the final
 //! disable. The expected bytes are put together here from the documented facts, never by
-//! calling the codec. (A submodule of `vcan_drives.rs`: its capture helpers.)
+//! calling the codec. And python `canopen` (pip) as the master of one simulated drive
+//! (tests/python/canopen_master.py). (A submodule of `vcan_drives.rs`: its capture helpers.)
 
 use super::*;
 
@@ -205,4 +206,77 @@ async fn vcan_profiles_canopen6_two_process_run_sends_the_documented_frames() {
     );
     let hb = c.all(is(std_id(0x77F), &[0x05])).len();
     assert!((8..=14).contains(&hb), "{hb} gateway heartbeats in 12 s");
+}
+
+/// python `canopen` (pip; an implementation nobody here wrote) as the CANopen master of node 1
+/// of `cangate sim` with canopen6's drives on vcan0 (tests/python/canopen_master.py, its object
+/// dictionary built there from CiA 301 / 402): NMT and the heartbeat's state, expedited SDO
+/// download and upload (0x1017, 0x6060 / 0x6061, the statusword), a segmented upload (0x1008,
+/// the 31-byte device name) and a segmented download read back (0x2100), the abort of an object
+/// the drive lacks, and TPDO1 mapped by the library over SDO, sent after each of its SYNCs and
+/// decoded by its PDO map. The expected values are the simulated drive's documented ones
+/// (docs/drives.md, "CiA 402"), written out here.
+#[tokio::test]
+#[ignore = "needs vcan0 and python3 with canopen: run tests/vm/run"]
+async fn vcan_python_canopen_master_configures_and_reads_a_simulated_drive() {
+    let _g = serial().await;
+    let cfg = TempConfig::new(
+        "config/examples/canopen6.toml",
+        &[
+            ("enabled = true", "enabled = false"),
+            (
+                "collision_threshold_nm = [20.0, 20.0, 15.0, 6.0, 6.0, 6.0]",
+                "collision_threshold_nm = [20.0, 20.0, 15.0, 6.0, 6.0, 6.0]\n\n\
+                 [sim]\nphysics_hz = 1000.0",
+            ),
+        ],
+    );
+    let mut sim = Command::new(CANGATE);
+    sim.arg("sim")
+        .arg("--config")
+        .arg(&cfg.0)
+        .args(["--bus", "vcan0"]);
+    let sim = listening("vcan0", &mut sim);
+    let mut py = Command::new("python3");
+    py.arg(repo("tests/python/canopen_master.py"))
+        .args(["vcan0", "1"]);
+    let (st, out, err) = Background::spawn(&mut py).wait(Duration::from_secs(120));
+    let (sst, so, se) = sim.terminate(Duration::from_secs(20));
+    let all = format!("python ({st}):\n{out}\n{err}\nsim ({sst}):\n{so}\n{se}");
+    assert!(
+        st.success(),
+        "{all}\n(pip install canopen for the host's python3)"
+    );
+    eprintln!("{out}");
+    let got: std::collections::HashMap<&str, &str> =
+        out.lines().filter_map(|l| l.split_once(' ')).collect();
+    let want = |k: &str| {
+        *got.get(k)
+            .unwrap_or_else(|| panic!("python printed no `{k}`:\n{all}"))
+    };
+    assert_eq!(want("heartbeat_ms"), "100", "{all}");
+    assert_eq!(want("nmt_before"), "PRE-OPERATIONAL", "{all}");
+    assert_eq!(want("mode_display"), "8", "{all}");
+    // Switch on disabled, remote (bit 9): 0x0250.
+    assert_eq!(want("statusword"), "0x250", "{all}");
+    assert_eq!(
+        want("device_name"),
+        "cangate simulated CiA 402 drive",
+        "{all}"
+    );
+    assert_eq!(want("user_string"), "written by python canopen", "{all}");
+    // "Object does not exist in the object dictionary" (CiA 301).
+    assert_eq!(want("abort"), "0x6020000", "{all}");
+    assert_eq!(want("nmt_after"), "OPERATIONAL", "{all}");
+    assert_eq!(want("tpdo_received"), "3", "one TPDO per SYNC:\n{all}");
+    assert_eq!(want("tpdo_statusword"), "0x250", "{all}");
+    // Joint 1 (the base's yaw, limp and level) stays near 0: the TPDO's position and an SDO
+    // read right after it within 0.1 rad (16384 · 100 increments per turn).
+    let per_rad = 16384.0 * 100.0 / std::f64::consts::TAU;
+    let pdo: f64 = want("tpdo_position").parse().expect("a number");
+    let sdo: f64 = want("position_sdo").parse().expect("a number");
+    assert!(
+        (pdo - sdo).abs() < 0.1 * per_rad && pdo.abs() < std::f64::consts::PI * per_rad,
+        "{all}"
+    );
 }
