@@ -326,6 +326,7 @@ impl Sim {
         }
         self.sync_ns = Some((now_ns, self.sync_ns.map_or(0, |s| s.0)));
         self.prev_target_pos = self.target_pos;
+        let was_enabled = self.state == PowerState::OperationEnabled;
         if let Some((d, len)) = self.rpdo.take() {
             let (map, n) = self.mapping(0x1600);
             let want: usize = map.iter().flatten().map(Object::bytes).sum();
@@ -345,6 +346,11 @@ impl Sim {
                     }
                 }
             }
+        }
+        if !was_enabled {
+            // The first set-point of an enable has no speed of its own: the targets sent
+            // while disabled (0, or a stale one) are not a path to interpolate from.
+            self.prev_target_pos = self.target_pos;
         }
         self.update_actuals(q, qd);
         if self.value(0x1800, 1) & od::PDO_INVALID != 0 {

@@ -337,6 +337,29 @@ fn enable_runs_0x06_0x07_0x0f_each_on_its_state() {
     assert_eq!(b.feedback.map(|f| f.state), Some(DriveState::Disabled));
 }
 
+/// Enabled with no set-point sent before (the targets of the disabled RPDOs are 0, the joint
+/// at 0.3 rad): the jump to the actual position is not a speed, and the drive holds.
+#[test]
+fn the_first_target_of_an_enable_is_not_interpolated_from_the_disabled_ones() {
+    let mut b = Bus::new(&role());
+    b.configure();
+    for k in 0..200 {
+        if b.sim.power_state() == PowerState::OperationEnabled {
+            break;
+        }
+        b.cycle(&mut |c, out| {
+            if k % 20 == 0 {
+                c.control(DriveCtrl::Enable, out);
+            }
+        });
+    }
+    assert_eq!(b.sim.power_state(), PowerState::OperationEnabled);
+    let tau = b.sim.step(b.now_ns, b.q, 0.0);
+    let half = 0.5 * std::f64::consts::TAU / (4096.0 * 50.0);
+    let bound = sim::POS_GAIN * sim::VEL_GAIN * 50.0 * 50.0 * half;
+    assert!(tau.abs() <= bound, "{tau} > {bound}");
+}
+
 #[test]
 fn fault_during_enable_then_reset_on_the_rising_edge() {
     let mut b = Bus::new(&role());
