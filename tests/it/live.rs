@@ -89,8 +89,9 @@ fn start_live_run(duration_s: &str, summary: &Path) -> (Child, String) {
 }
 
 /// Waits for the run (a run of a few seconds that has not ended after a minute is killed: a
-/// loop blocked by a client); its exit code and stdout (the summary).
-fn finish(mut child: Child) -> (Option<i32>, String) {
+/// loop blocked by a client); its exit code and stdout (the summary). The Zenoh tests use it
+/// too.
+pub(crate) fn finish(mut child: Child) -> (Option<i32>, String) {
     let mut stdout = child.stdout.take().expect("stdout");
     let reader = std::thread::spawn(move || {
         let mut out = String::new();

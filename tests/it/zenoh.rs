@@ -130,33 +130,10 @@ fn free_port() -> u16 {
 }
 
 /// The run's exit code, stdout and summary, waited for at most a minute.
-fn finish(
-    mut child: std::process::Child,
-    summary: &Path,
-) -> (Option<i32>, String, serde_json::Value) {
-    use std::io::Read;
-    let mut stdout = child.stdout.take().expect("stdout");
-    let reader = std::thread::spawn(move || {
-        let mut out = String::new();
-        let _ = stdout.read_to_string(&mut out);
-        out
-    });
-    let mut status = None;
-    for _ in 0..600 {
-        if let Some(s) = child.try_wait().expect("wait") {
-            status = Some(s);
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(100));
-    }
-    let Some(status) = status else {
-        let _ = child.kill();
-        let _ = child.wait();
-        panic!("the run did not end within a minute: something blocked its loop");
-    };
-    let out = reader.join().expect("stdout reader");
+fn finish(child: std::process::Child, summary: &Path) -> (Option<i32>, String, serde_json::Value) {
+    let (code, out) = crate::live::finish(child);
     let v = serde_json::from_slice(&std::fs::read(summary).expect("the summary")).expect("JSON");
-    (status.code(), out, v)
+    (code, out, v)
 }
 
 /// Starts `cangate run --zenoh` with `args` and waits for its `zenoh: /NS zid Z` line.
